@@ -1,9 +1,9 @@
 """The ``rsv`` command line: one entry point with subcommands.
 
 Each concern registers its own subcommands: a module listed in ``_COMMAND_MODULES`` exposes
-``register(subparsers)``, which adds parsers whose ``func`` attribute runs the command and returns an
-exit status. Errors caused by the user's input (:class:`rsv_drake.errors.RsvError`) print as one line
-and exit with status 2; anything else is a bug and keeps its traceback.
+``register(subparsers)``, which adds parsers whose ``func`` attribute runs the command and
+returns an exit status. Errors caused by the user's input (:class:`rsv_drake.errors.RsvError`)
+print as one line and exit with status 2; anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations

@@ -17,5 +17,5 @@ SHARED_DIR = REPO_ROOT.parent / "shared"
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     if not SHARED_DIR.is_dir():
-        pytest.skip(f"../shared is absent (looked for {SHARED_DIR}); it holds the external test data")
+        pytest.skip(f"../shared is absent (looked for {SHARED_DIR}); it holds external test data")
     return SHARED_DIR

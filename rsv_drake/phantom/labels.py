@@ -1,9 +1,9 @@
 """Tissue label ids shared by the phantom, the ultrasound synthesizer, the segmenter and volumetry.
 
 The ids are part of the file formats we write (label volumes, label slices), so they never change
-meaning; new tissues take new ids. ``THYROID_TISSUES`` are the labels that make up the gland: the
-parenchyma and the nodules inside it (a cyst and an isoechoic lesion count toward the thyroid volume,
-as they do in a CT segmentation of the gland).
+meaning; new tissues take new ids. ``THYROID_TISSUES`` are the labels that make up the gland:
+the parenchyma and the nodules inside it (a cyst and an isoechoic lesion count toward the thyroid
+volume, as they do in a CT segmentation of the gland).
 """
 
 from __future__ import annotations

@@ -76,8 +76,8 @@ def extruded_ellipse_mesh(
     tris = []
     for i in range(segments):
         j = (i + 1) % segments
-        tris.append((i, segments + i, segments + j))
-        tris.append((i, segments + j, j))
+        tris.append((i, segments + j, segments + i))
+        tris.append((i, j, segments + j))
     for i in range(1, segments - 1):
         tris.append((0, i + 1, i))  # cap at -x, facing -x
         tris.append((segments, segments + i, segments + i + 1))  # cap at +x, facing +x
