@@ -1,0 +1,88 @@
+"""Lobe centering from the live thyroid mask (paper, "Lobe Positioning in the US Image").
+
+The left and right border bands of the mask (4 % of the image width each) are checked for thyroid:
+
+- thyroid in one band only: the lobe continues past that border (usually into the isthmus), so the
+  probe shifts sideways until the lobe's *outer* contour (the edge on the side whose band is free)
+  lies 6 % of the width from that border. This keeps the whole lobe in view and takes in as much
+  isthmus as fits.
+- thyroid in both bands: the probe shifts so that the mask's centre of mass moves to the image
+  centre (the lobe is wider than the field of view, or the probe sits on the isthmus).
+- neither band, or no thyroid: no shift.
+
+The 6 % target lies outside the 4 % band, so a corrected lobe does not re-trigger the rule on the
+next frame (the margin the paper keeps against excessive corrections).
+
+Sign convention: image column 0 is at the most negative probe y. Moving the probe by +dy along its
+y axis moves the imaged anatomy by -dy in the image, so a feature at column u moves to the target
+column u* when the probe moves by (u - u*) * lateral_spacing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from rsv_drake.errors import RsvError
+
+
+class CenteringCase(Enum):
+    NO_THYROID = "no_thyroid"
+    CENTERED = "centered"  # thyroid in neither border band
+    LEFT_ONLY = "left_only"  # thyroid touches the left band only: align the right (outer) edge
+    RIGHT_ONLY = "right_only"  # thyroid touches the right band only: align the left (outer) edge
+    BOTH = "both"  # thyroid in both bands: centre of mass to the image centre
+
+
+@dataclass(frozen=True)
+class CenteringResult:
+    case: CenteringCase
+    shift_m: float  # probe translation along its y axis that achieves the target (m)
+
+
+def centering_shift(
+    mask: np.ndarray,
+    lateral_spacing_m: float,
+    *,
+    band_fraction: float = 0.04,
+    target_fraction: float = 0.06,
+) -> CenteringResult:
+    """Sideways probe shift that centres the lobe, from a binary thyroid mask (rows = depth).
+
+    Args:
+        mask: (H, W) array, nonzero = thyroid.
+        lateral_spacing_m: pixel width along probe y (m).
+        band_fraction: width of each border band, as a fraction of the image width.
+        target_fraction: where the outer contour should end up, as a fraction of the width.
+
+    Returns:
+        The case that applied and the shift along probe y (m); 0 when no shift is needed.
+    """
+    mask = np.asarray(mask)
+    if mask.ndim != 2:
+        raise RsvError(f"centering needs a 2D mask, got shape {mask.shape}")
+    if not (0 < band_fraction < 0.5 and 0 < target_fraction < 0.5):
+        raise RsvError("band_fraction and target_fraction must lie in (0, 0.5)")
+    width = mask.shape[1]
+    columns = np.flatnonzero(np.any(mask != 0, axis=0))
+    if columns.size == 0:
+        return CenteringResult(CenteringCase.NO_THYROID, 0.0)
+    band = max(1, int(round(band_fraction * width)))
+    in_left = bool(columns[0] < band)
+    in_right = bool(columns[-1] >= width - band)
+    if in_left and in_right:
+        _, cols = np.nonzero(mask)
+        com = cols.mean() + 0.5  # pixel centres at u + 0.5
+        return CenteringResult(CenteringCase.BOTH, float((com - width / 2) * lateral_spacing_m))
+    if in_right:
+        # Outer contour = the left edge of the thyroid; bring it to target_fraction from the left.
+        edge = columns[0]
+        target = target_fraction * width
+        return CenteringResult(CenteringCase.RIGHT_ONLY, float((edge - target) * lateral_spacing_m))
+    if in_left:
+        edge = columns[-1] + 1  # right boundary of the last thyroid column
+        target = width - target_fraction * width
+        return CenteringResult(CenteringCase.LEFT_ONLY, float((edge - target) * lateral_spacing_m))
+    return CenteringResult(CenteringCase.CENTERED, 0.0)

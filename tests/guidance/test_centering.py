@@ -1,0 +1,57 @@
+import numpy as np
+import pytest
+
+from rsv_drake.guidance.centering import CenteringCase, centering_shift
+
+W, H, DY = 250, 100, 0.15e-3
+
+
+def _mask(c0, c1):
+    m = np.zeros((H, W), np.uint8)
+    m[30:60, c0:c1] = 1
+    return m
+
+
+def test_no_thyroid_and_centered_need_no_shift():
+    assert centering_shift(np.zeros((H, W)), DY).case is CenteringCase.NO_THYROID
+    r = centering_shift(_mask(80, 170), DY)
+    assert r.case is CenteringCase.CENTERED and r.shift_m == 0.0
+
+
+def test_right_band_only_aligns_left_outer_edge_at_six_percent():
+    # Thyroid runs off the right border (isthmus side); its left edge at column 100.
+    r = centering_shift(_mask(100, W), DY)
+    assert r.case is CenteringCase.RIGHT_ONLY
+    # Moving the probe by shift moves anatomy by -shift: edge 100 -> 0.06 * 250 = 15.
+    assert r.shift_m == pytest.approx((100 - 15) * DY)
+
+
+def test_left_band_only_aligns_right_outer_edge():
+    r = centering_shift(_mask(0, 120), DY)
+    assert r.case is CenteringCase.LEFT_ONLY
+    assert r.shift_m == pytest.approx((120 - (W - 15)) * DY)
+    assert r.shift_m < 0
+
+
+def test_corrected_lobe_does_not_retrigger():
+    # After the shift the edge sits at 6 %, outside the 4 % band: no further correction.
+    r = centering_shift(_mask(15, 140), DY)
+    assert r.case is CenteringCase.CENTERED
+
+
+def test_both_bands_moves_centre_of_mass_to_centre():
+    m = np.zeros((H, W), np.uint8)
+    m[:, 0:W] = 0
+    m[40:50, 0:W] = 1
+    m[10:90, 150:W] = 1  # more thyroid on the right: COM right of centre
+    r = centering_shift(m, DY)
+    _, cols = np.nonzero(m)
+    assert r.case is CenteringCase.BOTH
+    assert r.shift_m == pytest.approx((cols.mean() + 0.5 - W / 2) * DY)
+    assert r.shift_m > 0
+
+
+def test_band_edges_match_four_percent():
+    # Column 9 is inside the 10-column band (4 % of 250), column 10 is not.
+    assert centering_shift(_mask(9, 120), DY).case is CenteringCase.LEFT_ONLY
+    assert centering_shift(_mask(10, 120), DY).case is CenteringCase.CENTERED
