@@ -1,0 +1,330 @@
+"""The scan state machine (paper, Algorithms 1 and 2) as plain Python on plain data.
+
+:class:`ScanLogic` holds only parameters; all runtime data lives in :class:`ScanState`, which the
+``ScanGuidance`` LeafSystem keeps in its Context (abstract state) and advances with
+:meth:`ScanLogic.update`. Nothing here knows Drake systems, so every transition is testable with
+hand-made observations.
+
+Sequence per lobe (Algorithm 2), with continuous motion between checks:
+
+1. ``SETTLE``: hold the initial placement in contact for ``settle_s``.
+2. ``SEEK_FIRST_END``: move along -x of the initial probe frame; every ``step_m`` of travel, check
+   presence (every frame of the last ``presence_window_s`` has thyroid). Absent: the first end is
+   found; reverse, start recording.
+3. ``RECORD``: move along +x, recording. The first step after the reversal is taken unconditionally
+   ("move probe into thyroid again") and the presence window restarts there, so frames from beyond
+   the end do not stop the sweep at once. Absent again: the second end; stop recording.
+4. ``LIFT_OFF``: retract along the initial probe -z by ``lift_m`` (force control off).
+5. ``TRANSFER``: move, lifted, to above the next lobe's initial placement; ``DESCEND``: lower until
+   the measured contact force reaches ``contact_force_fraction`` of the setpoint; then ``SETTLE``.
+6. After the last lobe: ``DONE`` (lifted).
+
+Pose corrections (Algorithm 1) run every ``correction_period_s`` while seeking and recording:
+shadow rotation first (5 degree steps toward the shadow, +/-30 degree clamp, no rotation and a
+warning when both sides are in shadow), then lobe centering (clamped at +/-8 cm), each applied only
+when selected by ``corrections``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from rsv_drake.errors import RsvError
+from rsv_drake.guidance.centering import CenteringCase, centering_shift
+from rsv_drake.guidance.corrections import clamp, probe_target_pose, shadow_rotation_update
+from rsv_drake.guidance.presence import PresenceWindow
+
+CORRECTION_CHOICES = ("none", "shadow", "centering", "both")
+
+
+class Mode(Enum):
+    SETTLE = "settle"
+    SEEK_FIRST_END = "seek_first_end"
+    RECORD = "record"
+    LIFT_OFF = "lift_off"
+    TRANSFER = "transfer"
+    DESCEND = "descend"
+    DONE = "done"
+
+
+@dataclass
+class GuidanceParams:
+    """Guidance parameters; defaults are the paper's values where it gives them."""
+
+    step_m: float = 0.005  # step along probe x between presence checks (paper: 0.5 cm)
+    speed_m_per_s: float = 0.005  # continuous sweep speed
+    presence_window_s: float = 1.0  # thyroid present if every frame of the last second has it
+    min_frames_in_window: int = 5
+    corrections: str = "both"  # none | shadow | centering | both
+    correction_period_s: float = 0.5  # time between correction iterations (lets the image settle)
+    alpha_step_deg: float = 5.0
+    alpha_max_deg: float = 30.0
+    y_corr_max_m: float = 0.08
+    centering_band_fraction: float = 0.04
+    centering_target_fraction: float = 0.06
+    shadow_margin_fraction: float = 0.05
+    shadow_segments: int = 8
+    shadow_dark_fraction: float = 0.9
+    shadow_brightness: int = 70
+    settle_s: float = 1.0
+    lift_m: float = 0.03
+    lift_speed_m_per_s: float = 0.02
+    transfer_speed_m_per_s: float = 0.03
+    descend_speed_m_per_s: float = 0.005
+    contact_force_fraction: float = 0.6  # of force_setpoint_n: contact detected on descent
+    force_setpoint_n: float = 5.0  # the controller's setpoint, used to detect contact
+    max_travel_m: float = 0.12  # safety: give up a sweep direction after this much travel
+
+    def validate(self) -> None:
+        if self.corrections not in CORRECTION_CHOICES:
+            raise RsvError(
+                f"corrections must be one of {', '.join(CORRECTION_CHOICES)}, "
+                f"got '{self.corrections}'"
+            )
+        for name in ("step_m", "speed_m_per_s", "presence_window_s", "correction_period_s"):
+            if not getattr(self, name) > 0:
+                raise RsvError(f"guidance.{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclass
+class Observation:
+    """What guidance sees at one update: only what a real system has."""
+
+    time: float
+    image: np.ndarray | None  # latest B-mode image (uint8, rows = depth)
+    image_time: float
+    mask: np.ndarray | None  # latest thyroid mask (uint8)
+    thyroid_present: bool  # the segmenter's presence flag for that image
+    contact_force_n: float  # measured force along probe z (positive pushing into tissue)
+    lateral_spacing_m: float
+
+
+@dataclass
+class Event:
+    time: float
+    kind: str  # first_end, second_end, recording_start, recording_stop, rotation, centering, ...
+    lobe: int
+    detail: str = ""
+
+
+@dataclass
+class ScanState:
+    mode: Mode = Mode.SETTLE
+    lobe: int = 0
+    mode_start_t: float = 0.0
+    n_start: float = 0.0  # step position at the start of the current motion
+    direction: int = -1
+    n_steps: float = 0.0
+    last_check_index: int = 0
+    checks_to_skip: int = 0
+    alpha_rad: float = 0.0
+    y_corr_m: float = 0.0
+    z_offset_m: float = 0.0
+    transfer_from: np.ndarray | None = None  # (4, 4) pose at the start of a transfer
+    recording: bool = False
+    force_control: bool = True
+    last_correction_t: float = -math.inf
+    window: PresenceWindow = field(default_factory=PresenceWindow)
+    events: list[Event] = field(default_factory=list)
+    ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
+
+
+class ScanLogic:
+    """Parameters and transitions of the guided scan; see the module docstring."""
+
+    def __init__(self, params: GuidanceParams, placements: list[RigidTransform]):
+        """
+        Args:
+            params: guidance parameters.
+            placements: the initial probe pose X_WPinit of each lobe, in scan order.
+        """
+        params.validate()
+        if len(placements) < 1:
+            raise RsvError("a scan needs at least one lobe placement, got none")
+        self.params = params
+        self.placements = [RigidTransform(X) for X in placements]
+        self.n_lobes = len(self.placements)
+
+    def initial_state(self, t0: float = 0.0) -> ScanState:
+        p = self.params
+        return ScanState(
+            mode_start_t=t0,
+            window=PresenceWindow(p.presence_window_s, p.min_frames_in_window),
+            ends_found=[0] * self.n_lobes,
+        )
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _enter(self, s: ScanState, mode: Mode, t: float) -> None:
+        s.mode = mode
+        s.mode_start_t = t
+        s.n_start = s.n_steps
+
+    def _event(self, s: ScanState, t: float, kind: str, detail: str = "") -> None:
+        s.events.append(Event(t, kind, s.lobe, detail))
+
+    def _uses(self, which: str) -> bool:
+        return self.params.corrections in (which, "both")
+
+    # -- the update ------------------------------------------------------------------------------
+    def update(self, state: ScanState, obs: Observation) -> ScanState:
+        """Advance the state machine by one observation; returns a new state (input untouched)."""
+        s = copy.deepcopy(state)
+        p = self.params
+        t = obs.time
+        if obs.mask is not None and s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
+            s.window.add(obs.image_time, obs.thyroid_present)
+
+        if s.mode is Mode.SETTLE:
+            s.force_control = True
+            if t - s.mode_start_t >= p.settle_s:
+                s.direction = -1
+                s.last_check_index = 0
+                s.window.clear()
+                self._enter(s, Mode.SEEK_FIRST_END, t)
+        elif s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
+            self._sweep(s, obs)
+        elif s.mode is Mode.LIFT_OFF:
+            s.force_control = False
+            s.z_offset_m = max(-p.lift_m, -(t - s.mode_start_t) * p.lift_speed_m_per_s)
+            if s.z_offset_m <= -p.lift_m:
+                if s.lobe + 1 < self.n_lobes:
+                    s.transfer_from = self.desired_pose(s, t).GetAsMatrix4()
+                    s.lobe += 1
+                    s.n_steps, s.alpha_rad, s.y_corr_m = 0.0, 0.0, 0.0
+                    s.last_correction_t = -math.inf
+                    self._enter(s, Mode.TRANSFER, t)
+                else:
+                    self._enter(s, Mode.DONE, t)
+                    self._event(s, t, "done")
+        elif s.mode is Mode.TRANSFER:
+            s.force_control = False
+            start = RigidTransform(s.transfer_from)
+            goal = self._pose(s.lobe, 0.0, 0.0, 0.0, -p.lift_m)
+            if t - s.mode_start_t >= self._transfer_duration(start, goal):
+                s.z_offset_m = -p.lift_m
+                self._enter(s, Mode.DESCEND, t)
+        elif s.mode is Mode.DESCEND:
+            s.force_control = False
+            s.z_offset_m = min(0.005, -p.lift_m + (t - s.mode_start_t) * p.descend_speed_m_per_s)
+            if obs.contact_force_n >= p.contact_force_fraction * p.force_setpoint_n:
+                s.force_control = True
+                s.z_offset_m = 0.0
+                self._event(s, t, "contact", f"{obs.contact_force_n:.2f} N")
+                self._enter(s, Mode.SETTLE, t)
+        return s
+
+    def desired_pose(self, s: ScanState, t: float) -> RigidTransform:
+        """The probe pose guidance asks for now (paper's pose formula, plus lift and transfer)."""
+        p = self.params
+        if s.mode is Mode.TRANSFER:
+            start = RigidTransform(s.transfer_from)
+            goal = self._pose(s.lobe, 0.0, 0.0, 0.0, -p.lift_m)
+            duration = self._transfer_duration(start, goal)
+            frac = min(1.0, (t - s.mode_start_t) / duration)
+            q = start.rotation().ToQuaternion().slerp(frac, goal.rotation().ToQuaternion())
+            pos = (1 - frac) * start.translation() + frac * goal.translation()
+            return RigidTransform(RotationMatrix(q), pos)
+        return self._pose(s.lobe, s.n_steps, s.y_corr_m, s.alpha_rad, s.z_offset_m)
+
+    def _pose(self, lobe, n_steps, y_corr, alpha, z_offset) -> RigidTransform:
+        return probe_target_pose(
+            self.placements[lobe],
+            step_m=self.params.step_m,
+            n_steps=n_steps,
+            y_corr_m=y_corr,
+            alpha_rad=alpha,
+            z_offset_m=z_offset,
+        )
+
+    def _transfer_duration(self, start: RigidTransform, goal: RigidTransform) -> float:
+        distance = np.linalg.norm(goal.translation() - start.translation())
+        return max(1.0, distance / self.params.transfer_speed_m_per_s)
+
+    def _sweep(self, s: ScanState, obs: Observation) -> None:
+        p = self.params
+        t = obs.time
+        s.force_control = True
+        travelled = (t - s.mode_start_t) * p.speed_m_per_s
+        s.n_steps = s.n_start + s.direction * travelled / p.step_m
+        index = int(math.floor(travelled / p.step_m))
+        if index > s.last_check_index:
+            s.last_check_index = index
+            if s.checks_to_skip > 0:
+                s.checks_to_skip -= 1
+                s.window.clear()
+            else:
+                present = s.window.present(obs.image_time)
+                if present is False or travelled >= p.max_travel_m:
+                    self._lobe_end(s, t, present is False)
+                    return
+        if t - s.last_correction_t >= p.correction_period_s and obs.image is not None:
+            self._correct(s, obs)
+
+    def _lobe_end(self, s: ScanState, t: float, found: bool) -> None:
+        if not found:
+            self._event(s, t, "travel_limit", "no lobe end within max_travel_m")
+        if s.mode is Mode.SEEK_FIRST_END:
+            s.ends_found[s.lobe] += int(found)
+            self._event(s, t, "first_end", f"n_steps={s.n_steps:.2f}")
+            s.direction = +1
+            s.last_check_index = 0
+            s.checks_to_skip = 1
+            s.window.clear()
+            s.recording = True
+            self._event(s, t, "recording_start")
+            self._enter(s, Mode.RECORD, t)
+        else:
+            s.ends_found[s.lobe] += int(found)
+            self._event(s, t, "second_end", f"n_steps={s.n_steps:.2f}")
+            s.recording = False
+            self._event(s, t, "recording_stop")
+            self._enter(s, Mode.LIFT_OFF, t)
+
+    def _correct(self, s: ScanState, obs: Observation) -> None:
+        p = self.params
+        t = obs.time
+        changed = False
+        if self._uses("shadow"):
+            from rsv_drake.guidance.detectors import detect_shadow
+
+            shadow = detect_shadow(
+                obs.image,
+                margin_fraction=p.shadow_margin_fraction,
+                segments=p.shadow_segments,
+                dark_fraction=p.shadow_dark_fraction,
+                brightness=p.shadow_brightness,
+            )
+            u = shadow_rotation_update(
+                s.alpha_rad,
+                shadow.left,
+                shadow.right,
+                step_rad=math.radians(p.alpha_step_deg),
+                max_rad=math.radians(p.alpha_max_deg),
+            )
+            if u.both_sides:
+                self._event(s, t, "warning", "shadow on both sides: no rotation")
+            elif u.changed:
+                s.alpha_rad = u.alpha_rad
+                changed = True
+                self._event(s, t, "rotation", f"alpha={math.degrees(u.alpha_rad):.1f} deg")
+        if not changed and self._uses("centering") and obs.mask is not None:
+            r = centering_shift(
+                obs.mask,
+                obs.lateral_spacing_m,
+                band_fraction=p.centering_band_fraction,
+                target_fraction=p.centering_target_fraction,
+            )
+            if r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
+                new = clamp(s.y_corr_m + r.shift_m, p.y_corr_max_m)
+                if new != s.y_corr_m:
+                    s.y_corr_m = new
+                    changed = True
+                    self._event(s, t, "centering", f"{r.case.value} y_corr={new * 1e3:.1f} mm")
+        if changed:
+            s.last_correction_t = t

@@ -1,0 +1,108 @@
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from rsv_drake.errors import RsvError
+from rsv_drake.guidance.scan_logic import GuidanceParams, Mode, Observation, ScanLogic
+
+DY = 0.15e-3
+
+
+def _run(logic, lobes, *, t_end=200.0, dt=1 / 30):
+    """Drive the logic with a 1D world: lobe k has thyroid for probe x in lobes[k]."""
+    s = logic.initial_state(0.0)
+    trace = []
+    t = 0.0
+    while t < t_end and s.mode is not Mode.DONE:
+        X = logic.desired_pose(s, t)
+        x = X.translation()[0] - logic.placements[s.lobe].translation()[0]
+        lo, hi = lobes[s.lobe]
+        present = lo <= x <= hi
+        lifted = s.z_offset_m < -1e-3
+        mask = np.zeros((50, 250), np.uint8)
+        if present and not lifted:
+            mask[10:30, 80:170] = 1
+        force = 5.0 if s.z_offset_m >= 0 else 0.0
+        obs = Observation(
+            t, np.full((50, 250), 128, np.uint8), t, mask, present and not lifted, force, DY
+        )
+        s = logic.update(s, obs)
+        trace.append((t, s.mode, x, s.recording))
+        t += dt
+    return s, trace
+
+
+def test_two_lobes_complete_with_both_ends_and_full_coverage():
+    p = GuidanceParams(corrections="none")
+    placements = [RigidTransform([0.5, -0.02, 0.1]), RigidTransform([0.5, 0.02, 0.1])]
+    logic = ScanLogic(p, placements)
+    lobes = [(-0.021, 0.027), (-0.030, 0.018)]
+    s, trace = _run(logic, lobes)
+    assert s.mode is Mode.DONE
+    assert s.ends_found == [2, 2]
+    kinds = [e.kind for e in s.events]
+    assert kinds.count("first_end") == 2 and kinds.count("second_end") == 2
+    for k, (lo, hi) in enumerate(lobes):
+        xs = [x for (t, m, x, rec) in trace if rec and _lobe_at(trace, t, s) == k]
+        assert min(xs) < lo and max(xs) > hi  # the recording spans the whole lobe
+        assert min(xs) > lo - 2 * p.step_m - 1e-9  # and stops within two steps past each end
+        assert max(xs) < hi + 2 * p.step_m + 1e-9
+
+
+def _lobe_at(trace, t, s):
+    # Events carry the lobe; recording intervals lie between recording_start/stop of each lobe.
+    starts = [e for e in s.events if e.kind == "recording_start"]
+    stops = [e for e in s.events if e.kind == "recording_stop"]
+    for a, b in zip(starts, stops, strict=True):
+        if a.time <= t <= b.time:
+            return a.lobe
+    return -1
+
+
+def test_first_motion_goes_along_minus_x_and_lift_off_releases_force():
+    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform([0.5, 0, 0.1])])
+    s, trace = _run(logic, [(-0.01, 0.01)])
+    seek = [x for (t, m, x, r) in trace if m is Mode.SEEK_FIRST_END]
+    assert seek[-1] < seek[0] <= 0
+    lift = [e for e in s.events if e.kind == "done"]
+    assert lift and s.force_control is False and s.z_offset_m == pytest.approx(-0.03)
+
+
+def test_centering_correction_is_clamped():
+    p = GuidanceParams(corrections="centering", y_corr_max_m=0.004)
+    logic = ScanLogic(p, [RigidTransform()])
+    s = logic.initial_state()
+    s.mode = Mode.SEEK_FIRST_END
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:30, 150:250] = 1  # right band only, outer edge at column 150
+    for i in range(10):
+        obs = Observation(1.0 + i, np.full((50, 250), 128, np.uint8), 1.0 + i, mask, True, 5.0, DY)
+        s = logic.update(s, obs)
+    assert s.y_corr_m == pytest.approx(0.004)
+    assert any(e.kind == "centering" for e in s.events)
+
+
+def test_none_corrections_never_correct():
+    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform()])
+    s = logic.initial_state()
+    s.mode = Mode.SEEK_FIRST_END
+    mask = np.zeros((50, 250), np.uint8)
+    mask[:, 200:] = 1
+    s = logic.update(s, Observation(1.0, np.zeros((50, 250), np.uint8), 1.0, mask, True, 5, DY))
+    assert s.y_corr_m == 0 and s.alpha_rad == 0
+
+
+def test_bad_parameters():
+    with pytest.raises(RsvError, match="corrections"):
+        ScanLogic(GuidanceParams(corrections="sideways"), [RigidTransform()])
+    with pytest.raises(RsvError, match="placement"):
+        ScanLogic(GuidanceParams(), [])
+
+
+def test_update_does_not_mutate_input_state():
+    logic = ScanLogic(GuidanceParams(), [RigidTransform()])
+    s0 = logic.initial_state()
+    logic.update(s0, Observation(5.0, None, 5.0, None, False, 5.0, DY))
+    assert s0.mode is Mode.SETTLE and math.isclose(s0.mode_start_t, 0.0)
