@@ -1,0 +1,131 @@
+"""``ScanGuidance``: the image-guided scan state machine as a Drake LeafSystem.
+
+A thin wrapper around :class:`rsv_drake.guidance.scan_logic.ScanLogic`: the :class:`ScanState`
+lives in abstract state and advances in a periodic unrestricted update; the outputs are computed
+from that state. Everything it reads is what a real system has (image, mask, the contact force
+estimated from the measured joint torques); it never reads the plant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from rsv_drake.guidance.scan_logic import GuidanceParams, Mode, Observation, ScanLogic, ScanState
+
+_MODES = list(Mode)
+
+
+class ScanGuidance(LeafSystem):
+    """Image-guided scan of the thyroid lobes (paper, Algorithms 1 and 2).
+
+    .. pydrake_system::
+
+        name: ScanGuidance
+        input_ports:
+        - us.image
+        - us.image_time
+        - thyroid_mask
+        - thyroid_present
+        - probe.contact_force
+        output_ports:
+        - probe.pose_desired
+        - force_control
+        - recording
+        - lobe
+        - mode
+        - events
+        - state
+
+    ``us.image`` and ``thyroid_mask`` are abstract numpy uint8 arrays (rows = depth);
+    ``us.image_time``, ``thyroid_present`` and ``probe.contact_force`` (N, along probe z, positive
+    pushing into tissue) are 1-vectors. ``probe.pose_desired`` is an abstract RigidTransform (X_WP);
+    ``force_control``, ``recording``, ``lobe`` and ``mode`` (index into :class:`Mode`) are
+    1-vectors; ``events`` is the abstract list of :class:`Event` so far; ``state`` the whole
+    :class:`ScanState` (for notebooks and reports).
+    """
+
+    def __init__(
+        self,
+        *,
+        params: GuidanceParams,
+        placements: list[RigidTransform],
+        lateral_spacing_m: float,
+        period_s: float = 1.0 / 30.0,
+        offset_s: float = 0.0,
+    ):
+        super().__init__()
+        self.logic = ScanLogic(params, placements)
+        self._lateral_spacing_m = float(lateral_spacing_m)
+        empty = np.zeros((1, 1), np.uint8)
+        self.image_port = self.DeclareAbstractInputPort("us.image", AbstractValue.Make(empty))
+        self.image_time_port = self.DeclareVectorInputPort("us.image_time", 1)
+        self.mask_port = self.DeclareAbstractInputPort("thyroid_mask", AbstractValue.Make(empty))
+        self.present_port = self.DeclareVectorInputPort("thyroid_present", 1)
+        self.force_port = self.DeclareVectorInputPort("probe.contact_force", 1)
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make(self.logic.initial_state(0.0))
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
+        self.DeclareAbstractOutputPort(
+            "probe.pose_desired",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc_pose,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )
+        for name, fn in (
+            ("force_control", lambda s: float(s.force_control)),
+            ("recording", lambda s: float(s.recording)),
+            ("lobe", lambda s: float(s.lobe)),
+            ("mode", lambda s: float(_MODES.index(s.mode))),
+        ):
+            self.DeclareVectorOutputPort(
+                name,
+                1,
+                self._vector_calc(fn),
+                prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+            )
+        self.DeclareAbstractOutputPort(
+            "events",
+            lambda: AbstractValue.Make([]),
+            lambda c, out: out.set_value(list(self._state(c).events)),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )
+        self.DeclareAbstractOutputPort(
+            "state",
+            lambda: AbstractValue.Make(self.logic.initial_state(0.0)),
+            lambda c, out: out.set_value(self._state(c)),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)},
+        )
+
+    def _state(self, context) -> ScanState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _vector_calc(self, fn):
+        def calc(context, output: BasicVector):
+            output.SetAtIndex(0, fn(self._state(context)))
+
+        return calc
+
+    def _update(self, context, state) -> None:
+        s = self._state(context)
+        obs = Observation(
+            time=context.get_time(),
+            image=self.image_port.Eval(context),
+            image_time=float(self.image_time_port.Eval(context)[0]),
+            mask=self.mask_port.Eval(context),
+            thyroid_present=bool(self.present_port.Eval(context)[0] > 0.5),
+            contact_force_n=float(self.force_port.Eval(context)[0]),
+            lateral_spacing_m=self._lateral_spacing_m,
+        )
+        if obs.image is not None and obs.image.size <= 1:
+            obs.image, obs.mask = None, None  # no frame yet
+        state.get_mutable_abstract_state(self._state_index).set_value(self.logic.update(s, obs))
+
+    def _calc_pose(self, context, output) -> None:
+        output.set_value(self.logic.desired_pose(self._state(context), context.get_time()))
+
+    def is_done(self, context) -> bool:
+        return self._state(context).mode is Mode.DONE
