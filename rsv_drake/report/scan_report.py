@@ -1,0 +1,223 @@
+"""The human report of a scan: figures (PNG) and a Markdown page next to ``report.json``.
+
+Figures: force over time (with the setpoint and the recording intervals), the probe path (top and
+side views, coloured by lobe), corrections over time (rotation angle and lateral offset from the
+guidance events), frames at the key events (lobe ends, first and last recorded frames), and
+orthogonal slices of the compounded volume with the thyroid mask outlined.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from rsv_drake.recording.sweep_log import SweepLog
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def probe_force_n(log: SweepLog) -> np.ndarray:
+    """Contact force along probe z (N) from the logged wrench estimate [tx ty tz fx fy fz]."""
+    return log.wrench[:, 5] if log.wrench.size else np.zeros(0)
+
+
+def _recording_spans(log: SweepLog) -> list[tuple[float, float]]:
+    spans, start = [], None
+    for t, rec in zip(log.pose_times, log.pose_recording, strict=True):
+        if rec and start is None:
+            start = t
+        elif not rec and start is not None:
+            spans.append((start, t))
+            start = None
+    if start is not None:
+        spans.append((start, float(log.pose_times[-1])))
+    return spans
+
+
+def plot_force(log: SweepLog, setpoint_n: float, path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(log.pose_times, probe_force_n(log), lw=0.8, label="measured (from joint torques)")
+    ax.axhline(setpoint_n, color="k", ls="--", lw=0.8, label=f"setpoint {setpoint_n:g} N")
+    for a, b in _recording_spans(log):
+        ax.axvspan(a, b, color="tab:green", alpha=0.12)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("probe force (N)")
+    ax.set_title("Contact force (green: recording)")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_probe_path(log: SweepLog, path: Path) -> Path:
+    plt = _plt()
+    p = log.X_WP[:, :3, 3] * 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    for lobe in np.unique(log.pose_lobes):
+        sel = log.pose_lobes == lobe
+        rec = sel & log.pose_recording
+        for ax, (i, j) in zip(axes, [(0, 1), (0, 2)], strict=True):
+            ax.plot(p[sel, i], p[sel, j], lw=0.6, color="0.6")
+            ax.plot(p[rec, i], p[rec, j], ".", ms=1.5, label=f"lobe {lobe} recorded")
+    axes[0].set(xlabel="world x (mm)", ylabel="world y (mm)", title="Probe path, top view")
+    axes[1].set(xlabel="world x (mm)", ylabel="world z (mm)", title="Side view")
+    axes[0].legend(fontsize=7)
+    for ax in axes:
+        ax.set_aspect("equal", adjustable="datalim")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+_ALPHA = re.compile(r"alpha=(-?[\d.]+)")
+_YCORR = re.compile(r"y_corr=(-?[\d.]+)")
+
+
+def correction_series(events: list[dict]) -> dict[str, list[tuple[float, float]]]:
+    """Rotation (deg) and lateral offset (mm) over time, from guidance events."""
+    out = {"alpha_deg": [], "y_corr_mm": []}
+    for e in events:
+        detail = str(e.get("detail", ""))
+        if e["kind"] == "rotation" and (m := _ALPHA.search(detail)):
+            out["alpha_deg"].append((e["t"], float(m.group(1))))
+        elif e["kind"] == "centering" and (m := _YCORR.search(detail)):
+            out["y_corr_mm"].append((e["t"], float(m.group(1))))
+    return out
+
+
+def plot_corrections(events: list[dict], path: Path) -> Path:
+    plt = _plt()
+    series = correction_series(events)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 3.6), sharex=True)
+    for ax, key, label in zip(
+        axes, ("alpha_deg", "y_corr_mm"), ("rotation (deg)", "lateral offset (mm)"), strict=True
+    ):
+        pts = series[key]
+        if pts:
+            t, v = zip(*pts, strict=True)
+            ax.step(t, v, where="post", marker=".")
+        ax.set_ylabel(label)
+        for e in events:
+            if e["kind"] in ("first_end", "second_end"):
+                ax.axvline(e["t"], color="tab:red", lw=0.6, ls=":")
+    axes[0].set_title("Corrections over time (red: lobe ends)")
+    axes[1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_key_frames(log: SweepLog, path: Path, *, max_frames: int = 8) -> Path:
+    """Frames at the key events, with the thyroid mask outlined."""
+    plt = _plt()
+    picks: list[tuple[str, int]] = []
+    for lobe in np.unique(log.frame_lobes):
+        idx = log.lobe_frames(lobe)
+        if idx.size:
+            picks += [(f"lobe {lobe} first", idx[0]), (f"lobe {lobe} middle", idx[idx.size // 2])]
+            picks += [(f"lobe {lobe} last", idx[-1])]
+    picks = picks[:max_frames] or []
+    fig, axes = plt.subplots(1, max(1, len(picks)), figsize=(2.6 * max(1, len(picks)), 3))
+    axes = np.atleast_1d(axes)
+    for ax, (title, i) in zip(axes, picks, strict=False):
+        ax.imshow(log.images[i], cmap="gray", vmin=0, vmax=255, aspect="auto")
+        if log.masks[i] is not None and log.masks[i].any():
+            ax.contour(log.masks[i], levels=[0.5], colors="yellow", linewidths=0.7)
+        ax.set_title(f"{title}\nt={log.frame_times[i]:.2f} s", fontsize=8)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_volume_slices(
+    image: np.ndarray, mask: np.ndarray | None, spacing_mm: tuple[float, float, float], path: Path
+) -> Path:
+    """Three orthogonal slices through the centre of the mask (or the volume).
+
+    Arrays are indexed [i, j, k] along the volume's x, y, z axes.
+    """
+    plt = _plt()
+    if mask is not None and mask.any():
+        centre = np.round(np.argwhere(mask).mean(axis=0)).astype(int)
+    else:
+        centre = np.array(image.shape) // 2
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6))
+    sx, sy, sz = spacing_mm
+    views = [
+        ("axial (x = const)", np.s_[centre[0], :, :], (sy, sz)),
+        ("coronal (y = const)", np.s_[:, centre[1], :], (sx, sz)),
+        ("sagittal (z = const)", np.s_[:, :, centre[2]], (sx, sy)),
+    ]
+    for ax, (title, sl, (da, db)) in zip(axes, views, strict=True):
+        img = image[sl].T
+        ax.imshow(img, cmap="gray", origin="lower", aspect=db / da, vmin=0, vmax=255)
+        if mask is not None and mask[sl].any():
+            ax.contour(mask[sl].T.astype(float), levels=[0.5], colors="yellow", linewidths=0.7)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
+    """Write the human report: the headline numbers, a per-lobe table, events and figures."""
+    lines = ["# Robotic thyroid scan", ""]
+    vol, gt = report.get("volume_ml"), report.get("ground_truth_ml")
+    lines.append(f"- Thyroid volume: **{vol:.2f} ml**" if vol is not None else "- Volume: n/a")
+    if gt is not None:
+        lines.append(f"- Ground truth: {gt:.2f} ml (error {report.get('error_percent', 0):+.2f} %)")
+    if report.get("activity_mbq") is not None:
+        lines.append(f"- Radioiodine activity: {report['activity_mbq']:.0f} MBq")
+    f = report.get("force_n", {})
+    if f:
+        lines.append(
+            f"- Force while recording: mean {f['mean']:.2f} N, RMS error {f['rms_error']:.3f} N "
+            f"about {f['setpoint']:g} N, max {f['max']:.2f} N"
+        )
+    lines.append(
+        f"- Segmenter: {report.get('segmenter')}; corrections: {report.get('corrections')}; "
+        f"seed {report.get('seed')}"
+    )
+    lines.append(
+        f"- Simulated time {report.get('sim_time_s', 0):.1f} s, wall time "
+        f"{report.get('wall_time_s', 0):.1f} s"
+    )
+    lines += ["", "| lobe | volume (ml) | frames | sweep file |", "|---|---|---|---|"]
+    for lobe in report.get("lobes", []):
+        lines.append(
+            f"| {lobe['side']} | {lobe['volume_ml']:.2f} | {lobe['frames']} | "
+            f"`{lobe['sweep_file']}` |"
+        )
+    lines += ["", "## Figures", ""]
+    for title, fig in figures.items():
+        lines += [f"### {title}", "", f"![{title}]({fig})", ""]
+    lines += ["## Events", "", "| time (s) | lobe | event | detail |", "|---|---|---|---|"]
+    for e in report.get("events", []):
+        lines.append(
+            f"| {e['t']:.2f} | {e.get('lobe', '')} | {e['kind']} | {e.get('detail', '')} |"
+        )
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_json(report: dict, path: Path) -> Path:
+    path.write_text(json.dumps(report, indent=2, default=float) + "\n")
+    return path

@@ -1,0 +1,72 @@
+import numpy as np
+
+from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
+from rsv_drake.report.scan_report import (
+    correction_series,
+    plot_corrections,
+    plot_force,
+    plot_key_frames,
+    plot_probe_path,
+    plot_volume_slices,
+    write_markdown,
+)
+
+
+def _log(tmp_path):
+    rng = np.random.default_rng(1)
+    with SweepLogWriter(tmp_path / "scan") as w:
+        for i in range(60):
+            img = rng.integers(0, 255, (40, 30), dtype=np.uint8)
+            m = np.zeros((40, 30), np.uint8)
+            m[10:20, 5:25] = 1
+            w.add_frame(i / 30, i // 30, img, m)
+        for i in range(400):
+            X = np.eye(4)
+            X[:3, 3] = [0.5 + i * 1e-4, -0.02 if i < 200 else 0.02, 0.1]
+            wrench = np.array([0, 0, 0, 0, 0, 5 + 0.1 * np.sin(i)])
+            w.add_pose(i * 0.005, i // 200, X, np.zeros(7), wrench, 50 < i < 350)
+        w.add_event(0.5, "rotation", lobe=0, detail="alpha=-5.0 deg")
+        w.add_event(0.7, "centering", lobe=0, detail="right_only y_corr=3.2 mm")
+        w.add_event(0.9, "first_end", lobe=0, detail="")
+    return read_sweep_log(tmp_path / "scan")
+
+
+def _nonblank(path):
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(path)
+    return img.std() > 0.01
+
+
+def test_figures_render_and_are_not_blank(tmp_path):
+    log = _log(tmp_path)
+    figs = [
+        plot_force(log, 5.0, tmp_path / "force.png"),
+        plot_probe_path(log, tmp_path / "path.png"),
+        plot_corrections(log.events, tmp_path / "corr.png"),
+        plot_key_frames(log, tmp_path / "frames.png"),
+    ]
+    vol = np.random.default_rng(0).integers(0, 255, (30, 40, 20)).astype(np.uint8)
+    mask = np.zeros_like(vol)
+    mask[10:20, 10:30, 5:15] = 1
+    figs.append(plot_volume_slices(vol, mask, (0.3, 0.3, 0.3), tmp_path / "slices.png"))
+    assert all(p.exists() and _nonblank(p) for p in figs)
+
+
+def test_correction_series_parses_events(tmp_path):
+    s = correction_series(_log(tmp_path).events)
+    assert s == {"alpha_deg": [(0.5, -5.0)], "y_corr_mm": [(0.7, 3.2)]}
+
+
+def test_markdown_has_headline_numbers(tmp_path):
+    report = {
+        "volume_ml": 29.8,
+        "ground_truth_ml": 30.0,
+        "error_percent": -0.67,
+        "force_n": {"setpoint": 5.0, "mean": 5.01, "rms_error": 0.08, "max": 6.1},
+        "lobes": [{"side": "right", "volume_ml": 14.9, "frames": 300, "sweep_file": "r.igs.mha"}],
+        "events": [{"t": 1.0, "kind": "first_end", "lobe": 0}],
+        "activity_mbq": None,
+    }
+    text = write_markdown(report, {"Force": "force.png"}, tmp_path / "r.md").read_text()
+    assert "**29.80 ml**" in text and "error -0.67 %" in text and "| right | 14.90 | 300 |" in text
