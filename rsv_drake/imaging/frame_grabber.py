@@ -1,0 +1,136 @@
+"""``FrameGrabberSource``: B-mode frames from a real scanner through an OpenCV capture.
+
+A USB frame grabber (the paper's setup), a video file or a stream URL is opened with
+``cv2.VideoCapture``; each frame is converted to grey, cropped to the ultrasound region and stamped
+with the host clock at arrival (minus the configured device latency). The Image-to-Probe
+calibration and pixel spacing come from the scenario, as a PLUS configuration holds them.
+
+Dropped frames: a capture that reports its frame rate (``CAP_PROP_FPS``) is checked against the
+arrival times; a gap longer than 1.5 frame periods counts the missing frames as dropped. A failed
+read counts as a lost frame and repeats the last image (its time does not advance, so downstream
+consumers see no new frame).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from rsv_drake.errors import RsvError
+
+
+@dataclass
+class FrameGrabberConfig:
+    """Where frames come from and which part of them is the ultrasound image."""
+
+    source: str = "0"  # device index ("0"), a video file path or a stream URL
+    crop: list[int] = field(default_factory=list)  # [x, y, width, height] in pixels; [] = whole
+    pixel_spacing_mm: list[float] = field(default_factory=lambda: [0.15, 0.1])  # [lateral, axial]
+    image_to_probe: list[float] = field(default_factory=list)  # 16 numbers, row-major, mm
+    latency_s: float = 0.0  # device latency subtracted from the arrival time
+    period_s: float = 1.0 / 30.0  # polling period of the diagram event
+
+
+def open_capture(source: str):
+    import cv2
+
+    cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
+    if not cap.isOpened():
+        raise RsvError(
+            f"cannot open frame source '{source}': check the device index, file path or URL"
+        )
+    return cap
+
+
+def to_grey_crop(frame: np.ndarray, crop: list[int]) -> np.ndarray:
+    """Grey uint8 image of the crop rectangle [x, y, w, h] (whole frame when empty)."""
+    import cv2
+
+    if frame.ndim == 3:
+        frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    if crop:
+        x, y, w, h = crop
+        if x < 0 or y < 0 or w <= 0 or h <= 0 or y + h > frame.shape[0] or x + w > frame.shape[1]:
+            raise RsvError(
+                f"crop {crop} does not fit the {frame.shape[1]}x{frame.shape[0]} frame: "
+                "fix frame_grabber.crop in the scenario"
+            )
+        frame = frame[y : y + h, x : x + w]
+    return np.ascontiguousarray(frame, dtype=np.uint8)
+
+
+class FrameGrabberSource(LeafSystem):
+    """Frames from an OpenCV capture, polled periodically.
+
+    .. pydrake_system::
+
+        name: FrameGrabberSource
+        output_ports:
+        - us.image
+        - us.image_time
+        - us.dropped_frames
+
+    ``us.image`` is an abstract numpy uint8 array (rows = depth); ``us.image_time`` the host-clock
+    arrival time minus the latency (s, relative to the first frame's arrival unless
+    ``clock_origin`` is given); ``us.dropped_frames`` the count so far.
+    """
+
+    def __init__(self, config: FrameGrabberConfig, *, capture=None, clock=time.monotonic):
+        super().__init__()
+        self._config = config
+        self._capture = capture if capture is not None else open_capture(config.source)
+        self._clock = clock
+        fps = float(self._capture.get(5) or 0.0)  # cv2.CAP_PROP_FPS == 5
+        self._nominal_period = 1.0 / fps if fps > 0 else None
+        self._clock_origin: float | None = None
+        empty = np.zeros((1, 1), np.uint8)
+        self._state = self.DeclareAbstractState(
+            AbstractValue.Make({"image": empty, "time": -np.inf, "dropped": 0, "frames": 0})
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._grab)
+        self.DeclareAbstractOutputPort(
+            "us.image",
+            lambda: AbstractValue.Make(empty),
+            lambda c, out: out.set_value(self._get(c)["image"]),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+        self.DeclareVectorOutputPort(
+            "us.image_time",
+            1,
+            lambda c, out: out.SetAtIndex(0, max(self._get(c)["time"], -1.0)),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+        self.DeclareVectorOutputPort(
+            "us.dropped_frames",
+            1,
+            lambda c, out: out.SetAtIndex(0, self._get(c)["dropped"]),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+
+    def _get(self, context) -> dict:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _grab(self, context, state) -> None:
+        s = dict(self._get(context))
+        ok, frame = self._capture.read()
+        arrival = self._clock()
+        if not ok or frame is None:
+            s["dropped"] += 1
+        else:
+            if self._clock_origin is None:
+                self._clock_origin = arrival
+            t = arrival - self._clock_origin - self._config.latency_s
+            if self._nominal_period and np.isfinite(s["time"]):
+                gap = t - s["time"]
+                if gap > 1.5 * self._nominal_period:
+                    s["dropped"] += int(round(gap / self._nominal_period)) - 1
+            if t <= s["time"]:
+                t = np.nextafter(s["time"], np.inf)  # keep image times strictly increasing
+            s["image"] = to_grey_crop(frame, self._config.crop)
+            s["time"] = t
+            s["frames"] += 1
+        state.get_mutable_abstract_state(self._state).set_value(s)
