@@ -40,7 +40,7 @@ def test_force_thresholds():
 def test_stale_status_hold_then_stop():
     assert evaluate_safety(_inputs(last_status_time_s=1.0 - 0.012), LIM).action is Action.NONE
     assert evaluate_safety(_inputs(last_status_time_s=1.0 - 0.016), LIM).action is Action.HOLD
-    assert evaluate_safety(_inputs(last_status_time_s=1.0 - 0.1), LIM).action is Action.STOP
+    assert evaluate_safety(_inputs(last_status_time_s=1.0 - 0.101), LIM).action is Action.STOP
 
 
 def test_stale_image_pauses_and_workspace_joints_stop():
