@@ -1,0 +1,326 @@
+"""Pixel-based freehand compounding of tracked frames into a voxel grid (PLUS-conformant).
+
+``reconstruct`` pastes every pixel of every valid frame into the grid (nearest neighbour or
+trilinear splat), compounds overlapping pixels (MEAN, MAXIMUM, LATEST), then optionally fills
+holes. With ``optimization="FULL"`` it uses IGSIO's fixed-point arithmetic, so its output matches
+PLUS's reconstructions to within rounding. ``reconstruct_labels`` compounds label images with the
+same geometry but never blends label values (nearest pixel wins, or majority vote).
+
+Poses: ``image_to_reference`` maps image pixel coordinates (column, row, 0, 1) to the reconstruction
+frame in mm (PLUS's ImageToReference: the pixel scaling is inside the calibration).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rsv_drake.errors import RsvError
+from rsv_drake.reconstruction import kernels
+from rsv_drake.reconstruction.grid import Grid, Volume, check_memory, grid_from_extent
+from rsv_drake.reconstruction.plus_config import ReconstructionSettings
+
+_MODES = {"MEAN": kernels.MODE_MEAN, "MAXIMUM": kernels.MODE_MAXIMUM, "LATEST": kernels.MODE_LATEST}
+_HF_KINDS = {
+    "STICK": 0,
+    "NEAREST_NEIGHBOR": 1,
+    "GAUSSIAN": 2,
+    "GAUSSIAN_ACCUMULATION": 3,
+    "DISTANCE_WEIGHT_INVERSE": 4,
+}
+
+
+def _check_inputs(frames: np.ndarray, image_to_reference: np.ndarray, valid) -> np.ndarray:
+    if frames.ndim != 3:
+        raise RsvError(f"frames must be (N, H, W), got shape {frames.shape}")
+    n = frames.shape[0]
+    mats = np.asarray(image_to_reference, dtype=float)
+    if mats.shape != (n, 4, 4):
+        raise RsvError(f"need one 4x4 pose per frame: got {mats.shape} for {n} frames")
+    ok = np.ones(n, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).copy()
+    if ok.shape != (n,):
+        raise RsvError(f"valid must have one flag per frame ({n}), got shape {ok.shape}")
+    ok &= np.all(np.isfinite(mats), axis=(1, 2))
+    return ok
+
+
+def _clip_bounds(settings: ReconstructionSettings, w: int, h: int) -> np.ndarray:
+    ox, oy = settings.clip_rectangle_origin
+    sx, sy = settings.clip_rectangle_size
+    if sx > 0 and sy > 0:
+        x0, x1, y0, y1 = int(ox), int(ox + sx), int(oy), int(oy + sy)
+    else:
+        x0, x1, y0, y1 = 0, w - 1, 0, h - 1
+    return np.array([max(x0, 0), min(x1, w - 1), max(y0, 0), min(y1, h - 1)], dtype=np.int64)
+
+
+def _fan_params(settings: ReconstructionSettings) -> tuple[np.ndarray, bool]:
+    left, right = (np.tan(np.radians(a)) for a in settings.fan_angles_deg)
+    if left > right:
+        left, right = right, left
+    on = bool(left != 0 or right != 0)
+    fox, foy = settings.fan_origin_pixel
+    r0 = settings.fan_radius_start_pixel
+    r1 = settings.fan_radius_stop_pixel
+    fan = np.array([left, right, fox, foy, r0 * r0, r1 * r1, 1.0, 1.0], dtype=np.float64)
+    return fan, on
+
+
+def auto_grid(
+    image_to_reference: np.ndarray,
+    valid: np.ndarray,
+    image_shape_hw: tuple[int, int],
+    settings: ReconstructionSettings,
+    frame: str = "Reference",
+) -> Grid:
+    """PLUS's automatic extent: clipped image corners of all valid frames in the reference frame.
+
+    Origin = the minimum corner; ``round((max - origin) / spacing) + 1`` voxels per axis.
+    """
+    h, w = image_shape_hw
+    valid = np.asarray(valid, dtype=bool)
+    if not valid.any():
+        raise RsvError(
+            "no frame has a valid pose (all transforms INVALID or missing): nothing to reconstruct"
+        )
+    min_x, max_x, min_y, max_y = 0.0, float(w - 1), 0.0, float(h - 1)
+    ox, oy = settings.clip_rectangle_origin
+    sx, sy = settings.clip_rectangle_size
+    if sx > 0 and sy > 0:
+        min_x, max_x = max(min_x, ox), min(max_x, ox + sx)
+        min_y, max_y = max(min_y, oy), min(max_y, oy + sy)
+    corners = np.array(
+        [[min_x, min_y, 0, 1], [min_x, max_y, 0, 1], [max_x, min_y, 0, 1], [max_x, max_y, 0, 1]]
+    )
+    pts = np.einsum("nij,cj->nci", image_to_reference[valid], corners)[..., :3].reshape(-1, 3)
+    return grid_from_extent(pts.min(axis=0), pts.max(axis=0), settings.spacing_mm, frame=frame)
+
+
+def _grid_from_settings(settings, mats, ok, shape_hw, frame) -> Grid:
+    if settings.extent is not None and settings.origin_mm is not None:
+        e = settings.extent
+        shape = (e[1] - e[0] + 1, e[3] - e[2] + 1, e[5] - e[4] + 1)
+        origin = np.asarray(settings.origin_mm) + np.asarray(settings.spacing_mm) * [
+            e[0],
+            e[2],
+            e[4],
+        ]
+        return Grid(shape, tuple(settings.spacing_mm), tuple(origin.tolist()), frame=frame)
+    return auto_grid(mats, ok, shape_hw, settings, frame=frame)
+
+
+def _pixel_to_index(grid: Grid, mats: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,njk->nik", grid.frame_to_index(), mats)
+
+
+def reconstruct(
+    frames: np.ndarray,
+    image_to_reference: np.ndarray,
+    settings: ReconstructionSettings | None = None,
+    grid: Grid | None = None,
+    valid: np.ndarray | None = None,
+    memory_budget_bytes: float | None = None,
+    frame: str = "Reference",
+) -> Volume:
+    """Compound tracked frames into a volume.
+
+    Args:
+        frames: (N, H, W) uint8 B-mode frames (rows = depth, columns = lateral).
+        image_to_reference: (N, 4, 4) image pixel -> reconstruction frame (mm).
+        settings: reconstruction settings (spacing, interpolation, compounding, clipping, fan,
+            pixel rejection, hole filling); defaults to nearest neighbour, MEAN, 0.5 mm.
+        grid: output grid; None computes PLUS's automatic extent.
+        valid: (N,) frames to use (False: skipped and counted); poses with NaN are skipped too.
+        memory_budget_bytes: refuse grids whose buffers exceed this (default 4 GB).
+
+    Returns:
+        A uint8 :class:`Volume`; ``info`` has frames_used, frames_skipped, pixels_inserted,
+        holes_filled, accumulation_overflows, and ``accumulation`` (uint16 array) is in
+        ``info["accumulation"]``.
+    """
+    settings = settings or ReconstructionSettings()
+    settings.validate()
+    frames = np.asarray(frames)
+    ok = _check_inputs(frames, image_to_reference, valid)
+    if frames.dtype != np.uint8:
+        raise RsvError(f"B-mode frames must be uint8, got {frames.dtype}; convert or rescale first")
+    step = max(1, int(settings.skip_interval))
+    if step > 1:
+        keep = np.zeros_like(ok)
+        keep[::step] = True
+        ok &= keep
+    mats = np.asarray(image_to_reference, dtype=float)
+    n, h, w = frames.shape
+    if grid is None:
+        grid = _grid_from_settings(settings, mats, ok, (h, w), frame)
+    check_memory(grid, 3.0, memory_budget_bytes)
+    nx, ny, nz = grid.shape_xyz
+    out = np.zeros(grid.n_voxels, dtype=np.uint8)
+    acc = np.zeros(grid.n_voxels, dtype=np.uint16)
+    fan, fan_on = _fan_params(settings)
+    thr = settings.pixel_rejection_threshold
+    inserted, overflow = kernels.paste_frames(
+        np.ascontiguousarray(frames),
+        np.ascontiguousarray(_pixel_to_index(grid, mats)),
+        ok,
+        settings.interpolation == "LINEAR",
+        _MODES[settings.compounding],
+        settings.optimization == "FULL",
+        _clip_bounds(settings, w, h),
+        fan,
+        fan_on,
+        thr is not None,
+        float(thr) if thr is not None else 0.0,
+        out,
+        acc,
+        nx,
+        ny,
+        nz,
+    )
+    holes = 0
+    if settings.fill_holes and settings.hole_filling:
+        out, holes = fill_holes_plus(out, acc, grid, settings)
+    info = {
+        "frames_used": int(ok.sum()),
+        "frames_skipped": int(n - ok.sum()),
+        "pixels_inserted": int(inserted),
+        "accumulation_overflows": int(overflow),
+        "holes_filled": int(holes),
+        "voxels_hit": int(np.count_nonzero(acc)),
+        "accumulation": acc.reshape(nz, ny, nx),
+    }
+    return Volume(data=out.reshape(nz, ny, nx), grid=grid, info=info)
+
+
+def fill_holes_plus(
+    flat_volume: np.ndarray, flat_acc: np.ndarray, grid: Grid, settings: ReconstructionSettings
+) -> tuple[np.ndarray, int]:
+    """Apply the settings' hole-filling elements (PLUS semantics) to a flat volume."""
+    els = settings.hole_filling
+    kinds = np.array([_HF_KINDS[e.type] for e in els], dtype=np.int64)
+    size = max([e.size for e in els] + [1])
+    kern = np.zeros((len(els), size, size, size))
+    for n_el, e in enumerate(els):
+        if e.type in ("GAUSSIAN", "GAUSSIAN_ACCUMULATION", "DISTANCE_WEIGHT_INVERSE"):
+            kern[n_el, : e.size, : e.size, : e.size] = _hf_kernel(e)
+    nx, ny, nz = grid.shape_xyz
+    out, filled = kernels.fill_holes(
+        flat_volume,
+        flat_acc,
+        nx,
+        ny,
+        nz,
+        kinds,
+        np.array([e.size for e in els], dtype=np.int64),
+        np.array([e.min_ratio for e in els], dtype=np.float64),
+        np.array([e.stick_length_limit for e in els], dtype=np.int64),
+        np.array([e.number_of_sticks_to_use for e in els], dtype=np.int64),
+        kern,
+    )
+    return out, int(filled)
+
+
+def _hf_kernel(e) -> np.ndarray:
+    rng = (e.size - 1) / 2.0
+    z, y, x = np.meshgrid(*(np.arange(e.size) - rng,) * 3, indexing="ij")
+    d2 = x * x + y * y + z * z
+    if e.type == "DISTANCE_WEIGHT_INVERSE":
+        with np.errstate(divide="ignore"):
+            k = np.where(d2 > 0, 1.0 / np.sqrt(d2), 0.0)
+        return k.astype(np.float32).astype(float)
+    div = e.stdev * e.stdev * 2.0
+    term = (2 * np.pi) ** 1.5 * e.stdev**3
+    return (np.exp(-d2 / div) / term).astype(np.float32).astype(float)
+
+
+def reconstruct_labels(
+    labels: np.ndarray,
+    image_to_reference: np.ndarray,
+    grid: Grid,
+    settings: ReconstructionSettings | None = None,
+    method: str = "majority",
+    valid: np.ndarray | None = None,
+    fill_radius_voxels: float = 2.0,
+    memory_budget_bytes: float | None = None,
+) -> Volume:
+    """Compound label images (tissue ids) with the geometry of :func:`reconstruct`.
+
+    Label values are never blended. ``method="nearest"`` keeps the label of the latest pixel
+    nearest each voxel; ``"majority"`` keeps the label with most pixel votes per voxel (ties go
+    to the larger label id, so foreground wins a tie against background 0). Voxels no pixel hit
+    take the label of the nearest hit voxel within ``fill_radius_voxels`` (0: no filling);
+    farther ones stay 0.
+
+    Returns:
+        A uint8 (or the labels' dtype) :class:`Volume` with ``info["voxels_hit"]``.
+    """
+    settings = settings or ReconstructionSettings()
+    labels = np.asarray(labels)
+    ok = _check_inputs(labels, image_to_reference, valid)
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise RsvError(f"label images must be integers, got {labels.dtype}")
+    if labels.size and (labels.min() < 0 or labels.max() > 65535):
+        raise RsvError("label values must lie in 0..65535")
+    n, h, w = labels.shape
+    mats = _pixel_to_index(grid, np.asarray(image_to_reference, dtype=float))
+    fan, fan_on = _fan_params(settings)
+    clip = _clip_bounds(settings, w, h)
+    nx, ny, nz = grid.shape_xyz
+    ids = np.unique(labels)
+    out_dtype = np.uint8 if ids.max(initial=0) < 256 else np.uint16
+    if method == "nearest":
+        check_memory(grid, 3.0, memory_budget_bytes)
+        out = np.zeros(grid.n_voxels, dtype=np.uint16)
+        acc = np.zeros(grid.n_voxels, dtype=np.uint16)
+        kernels.paste_frames(
+            np.ascontiguousarray(labels.astype(np.uint16)),
+            mats,
+            ok,
+            False,
+            kernels.MODE_LATEST,
+            False,
+            clip,
+            fan,
+            fan_on,
+            False,
+            0.0,
+            out,
+            acc,
+            nx,
+            ny,
+            nz,
+        )
+        hit = acc > 0
+    elif method == "majority":
+        check_memory(grid, 2.0 * len(ids) + 3.0, memory_budget_bytes)
+        lut = np.full(int(ids.max(initial=0)) + 1, -1, dtype=np.int64)
+        lut[ids] = np.arange(len(ids))
+        counts = np.zeros((len(ids), grid.n_voxels), dtype=np.uint16)
+        kernels.vote_frames(
+            np.ascontiguousarray(labels), lut, mats, ok, clip, fan, fan_on, counts, nx, ny, nz
+        )
+        # argmax over reversed rows: ties go to the larger label id
+        best = len(ids) - 1 - np.argmax(counts[::-1], axis=0)
+        hit = counts.max(axis=0) > 0
+        out = ids[best].astype(np.uint16)
+        out[~hit] = 0
+        del counts
+    else:
+        raise RsvError(f"label compounding method {method!r}: use majority or nearest")
+    out = out.reshape(nz, ny, nx)
+    hit = hit.reshape(nz, ny, nx)
+    filled = 0
+    if fill_radius_voxels > 0 and hit.any() and not hit.all():
+        from scipy import ndimage
+
+        dist, (ki, ji, ii) = ndimage.distance_transform_edt(~hit, return_indices=True)
+        holes = (~hit) & (dist <= fill_radius_voxels)
+        out[holes] = out[ki[holes], ji[holes], ii[holes]]
+        filled = int(holes.sum())
+    info = {
+        "frames_used": int(ok.sum()),
+        "frames_skipped": int(n - ok.sum()),
+        "voxels_hit": int(hit.sum()),
+        "holes_filled": filled,
+        "method": method,
+    }
+    return Volume(data=out.astype(out_dtype), grid=grid, info=info)
