@@ -1,6 +1,6 @@
 """PLUS XML configuration: coordinate definitions and volume reconstruction settings.
 
-Reads ``<CoordinateDefinitions><Transform From=.. To=.. Matrix=../></CoordinateDefinitions>`` (static
+Reads ``<CoordinateDefinitions>`` ``<Transform From=.. To=.. Matrix=../>`` elements (static
 transforms such as the Image-to-Probe calibration, in mm) and the ``<VolumeReconstruction>``
 element (spacing, clipping, fan, interpolation, compounding, hole filling) as IGSIO's
 ``vtkIGSIOVolumeReconstructor::ReadConfiguration`` does, with the same defaults.

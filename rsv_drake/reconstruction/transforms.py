@@ -47,7 +47,7 @@ def resolve_chain(
     n = next(iter(per_frame.values())).shape[0] if per_frame else 1
     edges: dict[str, list[tuple[str, str, bool]]] = {}
     names = {**{k: False for k in per_frame}, **{k: True for k in static}}
-    for name, is_static in names.items():
+    for name in names:
         a, b = split_name(name)
         edges.setdefault(a, []).append((b, name, False))
         edges.setdefault(b, []).append((a, name, True))

@@ -1,0 +1,131 @@
+"""Volumetry: voxel-count volume, union of lobes, ellipsoid method, label extents.
+
+The paper compounds each lobe's masks, unites both lobes in one grid in the phantom frame, and
+counts voxels: ``V = d1 d2 d3 N``. The ellipsoid method (``V = c L W D``, c = 0.48 as in the paper;
+0.479 in Brunn 1981 / WHO; pi/6 = 0.524 geometrically) is the clinical 2D comparison.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from rsv_drake.errors import RsvError
+from rsv_drake.reconstruction.grid import Grid, Volume, check_memory
+
+
+def voxel_volume_ml(volume: Volume, ids: Iterable[int] | int | None = None) -> float:
+    """Volume of the voxels whose label is in ``ids`` (default: every nonzero label), in ml."""
+    data = volume.data
+    if ids is None:
+        n = int(np.count_nonzero(data))
+    else:
+        ids = [ids] if np.isscalar(ids) else list(ids)
+        n = int(np.isin(data, ids).sum())
+    return n * volume.grid.voxel_volume_mm3 / 1000.0
+
+
+def resample_labels(volume: Volume, grid: Grid, memory_budget_bytes: float | None = None) -> Volume:
+    """Nearest-neighbour resampling of a label volume onto ``grid`` (both in the same frame).
+
+    Voxels of ``grid`` outside ``volume`` get 0. Label values are never blended.
+    """
+    check_memory(grid, 8.0 + volume.data.itemsize, memory_budget_bytes)
+    nx, ny, nz = grid.shape_xyz
+    src = volume.grid.frame_to_index() @ grid.index_to_frame()
+    out = np.zeros((nz, ny, nx), dtype=volume.data.dtype)
+    sx, sy, sz = volume.grid.shape_xyz
+    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    for k in range(nz):  # one slice at a time keeps memory at O(nx ny)
+        p = (
+            src[:3, 0, None, None] * ii
+            + src[:3, 1, None, None] * jj
+            + (src[:3, 2] * k + src[:3, 3])[:, None, None]
+        )
+        idx = np.floor(p + 0.5).astype(np.int64)
+        inside = (
+            (idx[0] >= 0)
+            & (idx[0] < sx)
+            & (idx[1] >= 0)
+            & (idx[1] < sy)
+            & (idx[2] >= 0)
+            & (idx[2] < sz)
+        )
+        out[k][inside] = volume.data[idx[2][inside], idx[1][inside], idx[0][inside]]
+    return Volume(data=out, grid=grid, info={"resampled_from": volume.grid.shape_xyz})
+
+
+def union_grid(volumes: list[Volume], spacing_mm=None) -> Grid:
+    """Axis-aligned grid (in the volumes' common frame) covering all volumes' voxel centres."""
+    if not volumes:
+        raise RsvError("union of lobes needs at least one volume")
+    corners = []
+    for v in volumes:
+        nx, ny, nz = v.grid.shape_xyz
+        c = np.array([[i, j, k, 1] for i in (0, nx - 1) for j in (0, ny - 1) for k in (0, nz - 1)])
+        corners.append((c @ v.grid.index_to_frame().T)[:, :3])
+    pts = np.vstack(corners)
+    sp = np.asarray(spacing_mm if spacing_mm is not None else volumes[0].grid.spacing_mm, float)
+    sp = np.broadcast_to(sp, (3,))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    shape = tuple(int(np.ceil((hi[a] - lo[a]) / sp[a] - 1e-9)) + 1 for a in range(3))
+    return Grid(shape, tuple(sp.tolist()), tuple(lo.tolist()), frame=volumes[0].grid.frame)
+
+
+def union_volumes(
+    volumes: list[Volume], grid: Grid | None = None, memory_budget_bytes: float | None = None
+) -> Volume:
+    """Unite label volumes (both lobes) in one grid: a voxel is labelled if any volume labels it.
+
+    Where volumes disagree the larger label value wins; with binary thyroid masks this is the
+    logical OR. All volumes must be in the same frame (the phantom frame in the paper).
+    """
+    if not volumes:
+        raise RsvError("union of lobes needs at least one volume")
+    frames = {v.grid.frame for v in volumes}
+    if len(frames) > 1:
+        raise RsvError(f"volumes are in different frames {sorted(frames)}; resample them first")
+    grid = grid or union_grid(volumes)
+    out = None
+    for v in volumes:
+        r = resample_labels(v, grid, memory_budget_bytes).data
+        out = r if out is None else np.maximum(out, r)
+    return Volume(data=out, grid=grid, info={"n_volumes": len(volumes)})
+
+
+def ellipsoid_volume_ml(
+    length_mm: float, width_mm: float, depth_mm: float, c: float = 0.48
+) -> float:
+    """Ellipsoid method: V = c * L * W * D (lengths in mm, result in ml)."""
+    dims = np.array([length_mm, width_mm, depth_mm], dtype=float)
+    if not np.all(np.isfinite(dims)) or np.any(dims < 0):
+        raise RsvError(f"ellipsoid lengths {dims.tolist()} mm must be finite and non-negative")
+    return float(c * np.prod(dims) / 1000.0)
+
+
+def label_extents_mm(volume: Volume, ids: Iterable[int] | int | None = None) -> np.ndarray:
+    """Three maximal extents (mm) of a label, as a sonographer measures L, W, D.
+
+    The extents are the lengths of the label's voxel cloud along its principal axes (covariance
+    eigenvectors), measured from the outer faces of the voxels (voxel centre span plus one voxel's
+    size along that direction), sorted in decreasing order.
+    """
+    data = volume.data
+    mask = data != 0 if ids is None else np.isin(data, [ids] if np.isscalar(ids) else list(ids))
+    kji = np.argwhere(mask)
+    if kji.shape[0] == 0:
+        return np.zeros(3)
+    idx = np.column_stack([kji[:, 2], kji[:, 1], kji[:, 0], np.ones(len(kji))])
+    pts = (idx @ volume.grid.index_to_frame().T)[:, :3]
+    if len(pts) < 4:
+        span = pts.max(axis=0) - pts.min(axis=0) + np.asarray(volume.grid.spacing_mm)
+        return np.sort(span)[::-1]
+    centred = pts - pts.mean(axis=0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    proj = centred @ vecs
+    sp = np.asarray(volume.grid.spacing_mm)
+    axes_in_grid = np.linalg.inv(np.asarray(volume.grid.direction)) @ vecs
+    voxel_size = np.abs(axes_in_grid * sp[:, None]).sum(axis=0)  # voxel width along each axis
+    ext = proj.max(axis=0) - proj.min(axis=0) + voxel_size
+    return np.sort(ext)[::-1]
