@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from rsv_drake.reconstruction import (
+    Grid,
+    Volume,
+    ellipsoid_volume_ml,
+    grid_from_extent,
+    label_extents_mm,
+    reconstruct_labels,
+    union_volumes,
+    voxel_volume_ml,
+)
+from rsv_drake.reconstruction.synthetic import ellipsoid_fn, linear_sweep, slice_labels
+
+
+@pytest.mark.slow
+def test_ellipsoid_voxel_volume_within_one_percent_at_0p3mm():
+    a, b, c = 18.0, 7.0, 6.0
+    center = (20.0, 10.0, 8.0)
+    true_ml = 4 / 3 * np.pi * a * b * c / 1000
+    du = 0.12
+    w, h = 170, 140  # 20.4 mm x 16.8 mm
+    mats = linear_sweep(int(40 / 0.25), 0.25, (du, du), wobble_deg=2.0, width_px=w)
+    labels = slice_labels(ellipsoid_fn(center, (a, b, c)), mats, h, w)
+    lo = np.array(center) - [a + 1, b + 1, c + 1]
+    hi = np.array(center) + [a + 1, b + 1, c + 1]
+    vol = reconstruct_labels(labels, mats, grid_from_extent(lo, hi, 0.3), method="majority")
+    err = voxel_volume_ml(vol) / true_ml - 1
+    print(f"ellipsoid {true_ml:.3f} ml: voxel-count error {100 * err:+.3f} % at 0.3 mm")
+    assert abs(err) < 0.01
+    ext = label_extents_mm(vol)
+    assert np.allclose(ext, [2 * a, 2 * b, 2 * c], atol=0.7)
+
+
+def _box(lo, hi, spacing=0.5, label=1):
+    g = Grid((40, 40, 40), (spacing,) * 3, (0.0, 0.0, 0.0))
+    pts = g.centers_mm()
+    inside = np.all((pts >= lo) & (pts < hi), axis=-1)
+    return Volume(data=(inside * label).astype(np.uint8), grid=g)
+
+
+def test_voxel_volume_and_extents_of_a_box():
+    v = _box((2.0, 3.0, 4.0), (12.0, 8.0, 6.0))  # 10 x 5 x 2 mm
+    assert voxel_volume_ml(v) == pytest.approx(0.1)
+    assert voxel_volume_ml(v, ids=[2]) == 0.0
+    assert np.allclose(label_extents_mm(v), [10.0, 5.0, 2.0])
+
+
+def test_union_of_lobes_in_one_grid():
+    left = _box((1.0, 1.0, 1.0), (6.0, 6.0, 6.0))
+    right_grid = Grid((40, 40, 40), (0.5,) * 3, (10.0, 0.0, 0.0))
+    pts = right_grid.centers_mm()
+    inside = np.all((pts >= (12.0, 1.0, 1.0)) & (pts < (16.0, 5.0, 5.0)), axis=-1)
+    right = Volume(data=inside.astype(np.uint8), grid=right_grid)
+    u = union_volumes([left, right])
+    assert voxel_volume_ml(u) == pytest.approx(voxel_volume_ml(left) + voxel_volume_ml(right))
+    overlap = union_volumes([left, left])
+    assert voxel_volume_ml(overlap) == pytest.approx(voxel_volume_ml(left))
+
+
+def test_ellipsoid_formula():
+    assert ellipsoid_volume_ml(50, 20, 20) == pytest.approx(9.6)
+    assert ellipsoid_volume_ml(50, 20, 20, c=np.pi / 6) == pytest.approx(10.472, rel=1e-4)
+
+
+@pytest.mark.slow
+def test_cirs074_lobes_with_perfect_tracking():
+    phantom = pytest.importorskip(
+        "rsv_drake.phantom", reason="rsv_drake.phantom not on this branch yet"
+    )
+    if not hasattr(phantom, "load_phantom"):
+        pytest.skip("rsv_drake.phantom.load_phantom not available yet (phantom package pending)")
+    ph = phantom.load_phantom("cirs074")
+    truth = ph.ground_truth()["thyroid_ml"]
+    # sweep the whole neck crosswise: frames in the y-z plane, advancing along x (cranio-caudal)
+    du = 0.15
+    w, h = 480, 260  # 72 mm wide, 39 mm deep
+    mats = linear_sweep(int(80 / 0.25), 0.25, (du, du), start_mm=(-40.0, -36.0, -5.0), width_px=w)
+    thyroid_ids = getattr(ph, "thyroid_ids", None)
+
+    def fn(pts):
+        lab = np.asarray(ph.labels_at(pts))
+        if thyroid_ids is not None:
+            return np.isin(lab, list(thyroid_ids)).astype(np.uint8)
+        return (lab == getattr(ph, "thyroid_label", 1)).astype(np.uint8)
+
+    labels = slice_labels(fn, mats, h, w)
+    pts = np.concatenate(
+        [mats[[0, -1]] @ np.array([0, 0, 0, 1.0]), mats[[0, -1]] @ np.array([w - 1, h - 1, 0, 1.0])]
+    )[:, :3]
+    vol = reconstruct_labels(labels, mats, grid_from_extent(pts.min(0), pts.max(0), 0.3))
+    err = voxel_volume_ml(vol) / truth - 1
+    print(f"cirs074 thyroid {truth:.2f} ml: voxel-count error {100 * err:+.2f} % at 0.3 mm")
+    assert abs(err) < 0.01
