@@ -245,8 +245,8 @@ def reconstruct_labels(
     """Compound label images (tissue ids) with the geometry of :func:`reconstruct`.
 
     Label values are never blended. ``method="nearest"`` keeps the label of the latest pixel
-    nearest each voxel; ``"majority"`` keeps the label with most pixel votes per voxel (ties go
-    to the larger label id, so foreground wins a tie against background 0). Voxels no pixel hit
+    nearest each voxel; ``"majority"`` keeps the label with most pixel votes per voxel (a tie
+    takes the latest nearest pixel's label, which does not bias volumes either way). Voxels no pixel hit
     take the label of the nearest hit voxel within ``fill_radius_voxels`` (0: no filling);
     farther ones stay 0.
 
@@ -298,11 +298,37 @@ def reconstruct_labels(
         kernels.vote_frames(
             np.ascontiguousarray(labels), lut, mats, ok, clip, fan, fan_on, counts, nx, ny, nz
         )
-        # argmax over reversed rows: ties go to the larger label id
-        best = len(ids) - 1 - np.argmax(counts[::-1], axis=0)
-        hit = counts.max(axis=0) > 0
+        best = np.argmax(counts, axis=0)
+        top = counts.max(axis=0)
+        hit = top > 0
         out = ids[best].astype(np.uint16)
         out[~hit] = 0
+        if len(ids) > 1:
+            # a tie takes the latest pixel's label: breaking ties by label id would bias volumes
+            second = np.partition(counts, len(ids) - 2, axis=0)[len(ids) - 2]
+            tie = hit & (second == top)
+            if tie.any():
+                latest = np.zeros(grid.n_voxels, dtype=np.uint16)
+                scratch = np.zeros(grid.n_voxels, dtype=np.uint16)
+                kernels.paste_frames(
+                    np.ascontiguousarray(labels.astype(np.uint16)),
+                    mats,
+                    ok,
+                    False,
+                    kernels.MODE_LATEST,
+                    False,
+                    clip,
+                    fan,
+                    fan_on,
+                    False,
+                    0.0,
+                    latest,
+                    scratch,
+                    nx,
+                    ny,
+                    nz,
+                )
+                out[tie] = latest[tie]
         del counts
     else:
         raise RsvError(f"label compounding method {method!r}: use majority or nearest")

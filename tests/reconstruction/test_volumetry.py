@@ -14,7 +14,6 @@ from rsv_drake.reconstruction import (
 from rsv_drake.reconstruction.synthetic import ellipsoid_fn, linear_sweep, slice_labels
 
 
-@pytest.mark.slow
 def test_ellipsoid_voxel_volume_within_one_percent_at_0p3mm():
     a, b, c = 18.0, 7.0, 6.0
     center = (20.0, 10.0, 8.0)
