@@ -246,9 +246,9 @@ def reconstruct_labels(
 
     Label values are never blended. ``method="nearest"`` keeps the label of the latest pixel
     nearest each voxel; ``"majority"`` keeps the label with most pixel votes per voxel (a tie
-    takes the latest nearest pixel's label, which does not bias volumes either way). Voxels no pixel hit
-    take the label of the nearest hit voxel within ``fill_radius_voxels`` (0: no filling);
-    farther ones stay 0.
+    takes the latest nearest pixel's label, which does not bias volumes either way). Voxels no
+    pixel hit take the label of the nearest hit voxel within ``fill_radius_voxels`` (0: no
+    filling); farther ones stay 0.
 
     Returns:
         A uint8 (or the labels' dtype) :class:`Volume` with ``info["voxels_hit"]``.
