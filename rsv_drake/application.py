@@ -1,0 +1,146 @@
+"""The application above the station: estimator + controller, written once for sim and hardware.
+
+``build_contact_diagram(scenario)`` builds station -> ProbeStateEstimator ->
+CartesianImpedanceController -> station, with the desired probe pose from a
+:class:`DesiredPoseSource` schedule (or an exported input for a caller's own planner, such as the
+scan's guidance). The application reads only station ports and its own controller plant (built
+from the same SDF); only the sim-only ``ContactMetrics`` reads ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import SharedPointerSystem
+
+from rsv_drake.robot.contact_metrics import ContactMetrics
+from rsv_drake.robot.estimator import ProbeStateEstimator
+from rsv_drake.robot.impedance import CartesianImpedanceController
+from rsv_drake.robot.models import make_controller_plant
+from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
+from rsv_drake.robot.pose_source import DesiredPoseSource
+from rsv_drake.scenario import Scenario
+from rsv_drake.station import MakeStation, station_plant
+
+
+@dataclass
+class ContactDiagram:
+    """The closed loop and its named parts."""
+
+    diagram: Diagram
+    station: Diagram
+    estimator: ProbeStateEstimator
+    controller: CartesianImpedanceController
+    pose_source: DesiredPoseSource | None  # None when desired_pose is an exported input
+    metrics: ContactMetrics | None  # sim only
+    controller_plant: MultibodyPlant
+    q_init: np.ndarray  # joint angles (rad) of the initial placement
+    X_WP_init: RigidTransform  # the placement pose (face on the undeformed skin)
+
+
+def build_contact_diagram(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    pose_times: list[float] | None = None,
+    pose_knots: list[RigidTransform] | None = None,
+    export_desired_pose: bool = False,
+) -> ContactDiagram:
+    """Station + estimator + controller with the probe placed over the scenario's lobe.
+
+    Args:
+        scenario: the run's scenario.
+        meshcat: optional visualizer.
+        pose_times, pose_knots: a desired-pose schedule; default: hold the placement pose.
+        export_desired_pose: leave the controller's ``desired_pose`` as the diagram input
+            ``desired_pose`` instead of adding a DesiredPoseSource.
+
+    Returns:
+        ContactDiagram. Call :func:`initialize_placement` on a fresh context before simulating.
+    """
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat))
+    controller_plant = make_controller_plant(
+        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
+    )
+    builder.AddNamedSystem("app_controller_plant_owner", SharedPointerSystem(controller_plant))
+
+    X_WP_init = skin_target_pose(scenario.neck, scenario.placement)
+    q_nominal = np.asarray(scenario.placement.q_nominal, dtype=float)
+    q_init = solve_placement_ik(controller_plant, X_WP_init, q_nominal)
+
+    est = builder.AddNamedSystem("estimator", ProbeStateEstimator(controller_plant))
+    ctrl = builder.AddNamedSystem(
+        "controller",
+        CartesianImpedanceController(controller_plant, scenario.controller, q_nominal=q_init),
+    )
+    for name in ("iiwa.position_measured", "iiwa.velocity_estimated"):
+        builder.Connect(station.GetOutputPort(name), est.GetInputPort(name))
+        builder.Connect(station.GetOutputPort(name), ctrl.GetInputPort(name))
+    builder.Connect(
+        station.GetOutputPort("iiwa.torque_external"), est.GetInputPort("iiwa.torque_external")
+    )
+    builder.Connect(
+        est.GetOutputPort("probe.contact_force"), ctrl.GetInputPort("probe.contact_force")
+    )
+    builder.Connect(ctrl.GetOutputPort("iiwa.torque"), station.GetInputPort("iiwa.torque"))
+
+    source = None
+    if export_desired_pose:
+        builder.ExportInput(ctrl.GetInputPort("desired_pose"), "desired_pose")
+    else:
+        times = pose_times if pose_times is not None else [0.0]
+        knots = pose_knots if pose_knots is not None else [X_WP_init]
+        source = builder.AddNamedSystem("desired_pose", DesiredPoseSource(times, knots))
+        builder.Connect(source.get_output_port(), ctrl.GetInputPort("desired_pose"))
+    builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
+
+    plant = station_plant(station)
+    probe_gid = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("probe_body"))[0]
+    metrics = builder.AddNamedSystem("contact_metrics", ContactMetrics(scenario.probe, probe_gid))
+    builder.Connect(
+        station.GetOutputPort("contact_results"), metrics.GetInputPort("contact_results")
+    )
+    builder.Connect(
+        station.GetOutputPort("probe.pose_true"), metrics.GetInputPort("probe.pose_true")
+    )
+
+    for name in (
+        "iiwa.position_measured",
+        "iiwa.velocity_estimated",
+        "iiwa.torque_external",
+        "probe.pose_true",
+        "contact_results",
+    ):
+        builder.ExportOutput(station.GetOutputPort(name), name)
+    for name in ("probe.pose", "probe.velocity", "probe.wrench", "probe.contact_force"):
+        builder.ExportOutput(est.GetOutputPort(name), name)
+    builder.ExportOutput(ctrl.GetOutputPort("iiwa.torque"), "iiwa.torque")
+    builder.ExportOutput(ctrl.GetOutputPort("force_setpoint_applied"), "force_setpoint_applied")
+    builder.ExportOutput(metrics.GetOutputPort("force"), "contact.force_true")
+    builder.ExportOutput(metrics.GetOutputPort("face"), "contact.face")
+
+    diagram = builder.Build()
+    diagram.set_name("rsv_contact")
+    return ContactDiagram(
+        diagram, station, est, ctrl, source, metrics, controller_plant, q_init, X_WP_init
+    )
+
+
+def initialize_placement(cd: ContactDiagram, context: Context) -> None:
+    """Put the simulated arm at the placement configuration, at rest (simulation only).
+
+    ``context`` is the root context of the diagram that holds ``cd.diagram`` (or of it).
+
+    On hardware the operator has already placed the probe; the station's state is the robot's.
+    """
+    plant = station_plant(cd.station)
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    iiwa = plant.GetModelInstanceByName("iiwa")
+    plant.SetPositions(plant_context, iiwa, cd.q_init)
+    plant.SetVelocities(plant_context, iiwa, np.zeros(len(cd.q_init)))

@@ -1,0 +1,91 @@
+"""ProbeStateEstimator: probe pose, twist and contact wrench from the measured joints."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from rsv_drake.robot.kinematics import probe_pose_and_jacobian, wrench_from_joint_torques
+from rsv_drake.robot.models import probe_face_frame
+
+
+class ProbeStateEstimator(LeafSystem):
+    """Forward kinematics of the measured joints on the controller's own model.
+
+    .. pydrake_system::
+
+        name: ProbeStateEstimator
+        input_ports:
+        - iiwa.position_measured
+        - iiwa.velocity_estimated
+        - iiwa.torque_external
+        output_ports:
+        - probe.pose
+        - probe.velocity
+        - probe.wrench
+        - probe.contact_force
+
+    ``probe.pose`` is X_WP (RigidTransform); ``probe.velocity`` the spatial velocity [w; v] of P
+    in W (rad/s, m/s); ``probe.wrench`` the external wrench [M; F] on the probe at P, in W (N m,
+    N), from ``torque_external`` through the Jacobian pseudo-inverse; ``probe.contact_force`` (N)
+    the force with which the probe presses along its z axis into the tissue (positive in
+    contact): minus the wrench's force along P's z.
+
+    Args:
+        controller_plant: a finalized plant holding only the iiwa and the probe.
+    """
+
+    def __init__(self, controller_plant: MultibodyPlant):
+        super().__init__()
+        self._plant = controller_plant
+        self._frame_P = probe_face_frame(controller_plant)
+        self._context = controller_plant.CreateDefaultContext()
+        n = controller_plant.num_positions()
+        self._q = self.DeclareVectorInputPort("iiwa.position_measured", n)
+        self._v = self.DeclareVectorInputPort("iiwa.velocity_estimated", n)
+        self._tau = self.DeclareVectorInputPort("iiwa.torque_external", n)
+        self._kin_cache = self.DeclareCacheEntry(
+            "kinematics",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make((RigidTransform(), np.zeros((6, n)))),
+                calc=self._calc_kinematics,
+            ),
+            prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
+        )
+        self.DeclareAbstractOutputPort(
+            "probe.pose", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
+        )
+        self.DeclareVectorOutputPort("probe.velocity", 6, self._calc_velocity)
+        self.DeclareVectorOutputPort("probe.wrench", 6, self._calc_wrench)
+        self.DeclareVectorOutputPort("probe.contact_force", 1, self._calc_contact_force)
+
+    def _kin(self, context):
+        return self._kin_cache.Eval(context)
+
+    def _calc_kinematics(self, context, cache) -> None:
+        # The plant context is scratch space: every value it holds is set from inputs here.
+        cache.set_value(
+            probe_pose_and_jacobian(
+                self._plant, self._context, self._frame_P, self._q.Eval(context)
+            )
+        )
+
+    def _calc_pose(self, context, output) -> None:
+        output.set_value(self._kin(context)[0])
+
+    def _calc_velocity(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._kin(context)[1] @ self._v.Eval(context))
+
+    def _wrench(self, context) -> np.ndarray:
+        return wrench_from_joint_torques(self._kin(context)[1], self._tau.Eval(context))
+
+    def _calc_wrench(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._wrench(context))
+
+    def _calc_contact_force(self, context, output: BasicVector) -> None:
+        X_WP = self._kin(context)[0]
+        F_W = self._wrench(context)[3:]
+        output.SetFromVector([-float(X_WP.rotation().col(2) @ F_W)])

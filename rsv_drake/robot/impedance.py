@@ -1,0 +1,178 @@
+"""CartesianImpedanceController: impedance in x, y and rotations, force control along probe z.
+
+The control law (all at the probe face frame P, torque mode; the driver adds gravity)::
+
+    M_P   = K_r e_R - D_r w_P                        rotation errors and rates about P's axes
+    F_xy  = K_xy e_xy - D_xy v_xy                    position error in P's x-y
+    F_z   = f_d + k_p (f_d - f) + I - D_z v_z,       I' = k_i (f_d - f), |I| <= I_max
+    D_i   = 2 zeta_i sqrt(K_i Lambda_ii)             Lambda: Cartesian inertia at P, in P
+    tau   = J^T [R_WP M_P; R_WP F_P]
+            + (1 - J^T J^T+) (K_q (q_0 - q) - D_q v) - d_q v,    clipped to the torque limits
+
+f is the measured contact force along P's z (from ``torque_external`` through the Jacobian),
+f_d the force setpoint, ramped from 0 over ``force_ramp_s`` after start so that the probe, placed
+on the skin, settles without a force overshoot. The integral term removes the steady error that a
+model error (the probe mass in the robot's load data) would leave.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from rsv_drake.errors import DefinitionError
+from rsv_drake.robot.kinematics import (
+    probe_pose_and_jacobian,
+    rotation_error,
+    task_null_space_projector,
+)
+from rsv_drake.robot.models import probe_face_frame
+from rsv_drake.scenario import ControllerParams
+
+# Discrete state layout: [force integral (1), torque command (7)].
+_I = 0
+
+
+class CartesianImpedanceController(LeafSystem):
+    """Cartesian impedance with a force setpoint along the probe axis, in torque mode.
+
+    .. pydrake_system::
+
+        name: CartesianImpedanceController
+        input_ports:
+        - iiwa.position_measured
+        - iiwa.velocity_estimated
+        - probe.contact_force
+        - desired_pose
+        - force_setpoint (optional)
+        output_ports:
+        - iiwa.torque
+        - force_setpoint_applied
+
+    ``desired_pose`` is the desired X_WP (RigidTransform); its z (along P's axis) is ignored,
+    force control sets it. ``force_setpoint`` (N) overrides ``params.force_setpoint_n`` when
+    connected. ``iiwa.torque`` (N m) is held between updates every ``params.control_period_s``
+    (one period of delay, as over FRI). ``force_setpoint_applied`` is the ramped setpoint (N).
+
+    Args:
+        controller_plant: finalized plant with only the iiwa and the probe (our model).
+        params: gains (see ControllerParams).
+        q_nominal: null-space posture (7 rad).
+        start_time: the force ramp starts here (s).
+    """
+
+    def __init__(
+        self,
+        controller_plant: MultibodyPlant,
+        params: ControllerParams,
+        *,
+        q_nominal: np.ndarray,
+        start_time: float = 0.0,
+    ):
+        super().__init__()
+        n = controller_plant.num_positions()
+        q_nominal = np.asarray(q_nominal, dtype=float)
+        if q_nominal.shape != (n,):
+            raise DefinitionError(f"q_nominal must have {n} values, got {q_nominal.shape}")
+        self._plant = controller_plant
+        self._context = controller_plant.CreateDefaultContext()
+        self._frame_P = probe_face_frame(controller_plant)
+        self._p = params
+        self._q0 = q_nominal
+        self._t0 = float(start_time)
+        self._K = np.asarray(params.stiffness, dtype=float)
+        self._zeta = np.asarray(params.damping_ratio, dtype=float)
+        limits = np.array(
+            [
+                controller_plant.get_joint_actuator(i).effort_limit()
+                for i in controller_plant.GetJointActuatorIndices()
+            ]
+        )
+        self._tau_max = params.torque_limit_fraction * limits
+        self._q = self.DeclareVectorInputPort("iiwa.position_measured", n)
+        self._v = self.DeclareVectorInputPort("iiwa.velocity_estimated", n)
+        self._f = self.DeclareVectorInputPort("probe.contact_force", 1)
+        self._X_d = self.DeclareAbstractInputPort(
+            "desired_pose", AbstractValue.Make(RigidTransform())
+        )
+        self._f_set = self.DeclareVectorInputPort("force_setpoint", 1)
+        self._state = self.DeclareDiscreteState(1 + n)
+        self.DeclarePeriodicDiscreteUpdateEvent(params.control_period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "iiwa.torque", n, self._calc_torque, prerequisites_of_calc={self.xd_ticket()}
+        )
+        self.DeclareVectorOutputPort("force_setpoint_applied", 1, self._calc_setpoint)
+
+    def set_force_integral(self, context, integral_n: float) -> None:
+        """Preset the integral term (N), e.g. to resume a scan without a new ramp."""
+        context.get_mutable_discrete_state(self._state).SetAtIndex(_I, integral_n)
+
+    def _setpoint(self, context) -> float:
+        f = (
+            float(self._f_set.Eval(context)[0])
+            if self._f_set.HasValue(context)
+            else self._p.force_setpoint_n
+        )
+        t = context.get_time() - self._t0
+        ramp = 1.0 if self._p.force_ramp_s <= 0 else np.clip(t / self._p.force_ramp_s, 0.0, 1.0)
+        # Smoothstep ramp: zero rate at both ends keeps the contact transient small.
+        return f * ramp * ramp * (3 - 2 * ramp)
+
+    def _calc_setpoint(self, context, output: BasicVector) -> None:
+        output.SetFromVector([self._setpoint(context)])
+
+    def _calc_torque(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).value()[1:])
+
+    def _damping(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Per-axis damping (6) from the damping ratios and the Cartesian inertia in P."""
+        # The plant context holds q (set by probe_pose_and_jacobian just before).
+        M = self._plant.CalcMassMatrix(self._context)
+        Rb = np.zeros((6, 6))
+        Rb[:3, :3] = Rb[3:, 3:] = R
+        J_P = Rb.T @ J  # Jacobian with rows expressed in P
+        Lambda_inv = J_P @ np.linalg.solve(M, J_P.T)
+        lam = 1.0 / np.maximum(np.diag(Lambda_inv), 1e-9)  # diagonal approximation (kg, kg m^2)
+        return 2.0 * self._zeta * np.sqrt(self._K * lam)
+
+    def _update(self, context, discrete_state) -> None:
+        p = self._p
+        q = self._q.Eval(context)
+        v = self._v.Eval(context)
+        f_meas = float(self._f.Eval(context)[0])
+        X_WPd = self._X_d.Eval(context)
+        X_WP, J = probe_pose_and_jacobian(self._plant, self._context, self._frame_P, q)
+        R = X_WP.rotation().matrix()
+        V_W = J @ v
+        w_P, v_P = R.T @ V_W[:3], R.T @ V_W[3:]
+        e_R = R.T @ rotation_error(X_WPd.rotation(), X_WP.rotation())
+        e_p = R.T @ (X_WPd.translation() - X_WP.translation())
+
+        x = context.get_discrete_state(self._state).value()
+        f_d = self._setpoint(context)
+        err = f_d - f_meas
+        integral = float(
+            np.clip(
+                x[_I] + p.force_ki * err * p.control_period_s,
+                -p.integral_limit_n,
+                p.integral_limit_n,
+            )
+        )
+        D = self._damping(J, R)
+        M_P = self._K[:3] * e_R - D[:3] * w_P
+        F_P = self._K[3:] * e_p - D[3:] * v_P
+        F_P[2] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
+        W = np.concatenate([R @ M_P, R @ F_P])
+        tau = J.T @ W
+        # Posture in the null space of the task (the 7th degree of freedom).
+        tau += task_null_space_projector(J) @ (
+            p.posture_stiffness * (self._q0 - q) - p.posture_damping * v
+        )
+        tau -= p.joint_damping * v
+        tau = np.clip(tau, -self._tau_max, self._tau_max)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([[integral], tau])
+        )

@@ -1,0 +1,89 @@
+"""Initial placement, as the operator does it: the probe on a skin point, then inverse kinematics.
+
+``skin_target_pose`` gives X_WP for a face centre on the undeformed skin over a lobe, the probe z
+axis along the inward skin normal and x along the neck axis (N's x), optionally tilted about the
+probe x. ``solve_placement_ik`` finds joint angles that put the probe there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.solvers import Solve
+
+from rsv_drake.errors import RsvError
+from rsv_drake.robot.models import probe_face_frame
+from rsv_drake.scenario import NeckConfig, PlacementConfig
+
+
+def skin_point_N(neck: NeckConfig, placement: PlacementConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Skin point (3,) and outward unit normal (3,) in N for the placement's lobe."""
+    g = neck.geometry()
+    y = -placement.lobe_offset_y_m if placement.lobe == "right" else placement.lobe_offset_y_m
+    if abs(y) >= g.semi_axis_y_m or abs(placement.x_m) > g.length_m / 2:
+        raise RsvError(
+            f"placement (x={placement.x_m}, y={y}) lies off the neck; choose a point on the skin"
+        )
+    z = float(g.skin_z(y))
+    ny, nz = g.skin_normal(y)
+    return np.array([placement.x_m, y, z]), np.array([0.0, float(ny), float(nz)])
+
+
+def skin_target_pose(
+    neck: NeckConfig, placement: PlacementConfig, *, tilt_deg: float | None = None
+) -> RigidTransform:
+    """X_WP with the face centre on the undeformed skin over the lobe.
+
+    Args:
+        neck: neck geometry and its pose X_WN.
+        placement: lobe and position along the neck.
+        tilt_deg: rotation about the probe x (deg); default ``placement.tilt_deg``.
+    """
+    p_N, n_N = skin_point_N(neck, placement)
+    z = -n_N
+    x = np.array([1.0, 0.0, 0.0])
+    y = np.cross(z, x)
+    R_NP = RotationMatrix(np.column_stack([x, y, z]))
+    tilt = placement.tilt_deg if tilt_deg is None else tilt_deg
+    R_NP = R_NP @ RotationMatrix.MakeXRotation(np.radians(tilt))
+    return neck.X_WN.GetDeterministicValue() @ RigidTransform(R_NP, p_N)
+
+
+def solve_placement_ik(
+    plant: MultibodyPlant,
+    X_WP: RigidTransform,
+    q_nominal: np.ndarray,
+    *,
+    position_tol_m: float = 1e-4,
+    angle_tol_rad: float = 1e-3,
+) -> np.ndarray:
+    """Joint angles (7, rad) putting the probe face frame at X_WP, closest to ``q_nominal``.
+
+    Raises:
+        RsvError: when no solution within the joint limits exists (the pose is out of reach).
+    """
+    frame_P = probe_face_frame(plant)
+    ik = InverseKinematics(plant, with_joint_limits=True)
+    ik.AddPositionConstraint(
+        frame_P,
+        np.zeros(3),
+        plant.world_frame(),
+        X_WP.translation() - position_tol_m,
+        X_WP.translation() + position_tol_m,
+    )
+    ik.AddOrientationConstraint(
+        frame_P, RotationMatrix(), plant.world_frame(), X_WP.rotation(), angle_tol_rad
+    )
+    q = ik.q()
+    q0 = np.asarray(q_nominal, dtype=float)
+    ik.prog().AddQuadraticErrorCost(np.eye(len(q0)), q0, q)
+    ik.prog().SetInitialGuess(q, q0)
+    result = Solve(ik.prog())
+    if not result.is_success():
+        raise RsvError(
+            "no joint configuration reaches the placement pose; move the neck (neck.X_WN) "
+            "closer or change placement.q_nominal"
+        )
+    return result.GetSolution(q)

@@ -1,0 +1,43 @@
+# Named scenarios. Every entry starts from Defaults (YAML merge key) and overrides a few fields.
+# Load one with rsv_drake.scenario.load_scenario(scenario_name="...").
+Defaults: &defaults
+  simulation_duration: 3.0
+  plant_config:
+    time_step: 0.002
+    discrete_contact_approximation: sap
+    contact_model: hydroelastic_with_fallback
+  robot: !SimIiwa
+    driver:
+      control_mode: torque_only
+      ext_joint_filter_tau: 0.01
+  neck:
+    semi_axis_y_m: 0.060
+    semi_axis_z_m: 0.050
+    length_m: 0.16
+    hydroelastic_modulus: 2.0e+5
+    hunt_crossley_dissipation: 5.0
+    mu: 0.2
+  controller:
+    force_setpoint_n: 5.0
+
+Default:
+  <<: *defaults
+
+# The same run with a plant step of 1 ms.
+FineStep:
+  <<: *defaults
+  plant_config:
+    time_step: 0.001
+    discrete_contact_approximation: sap
+    contact_model: hydroelastic_with_fallback
+
+# The controller and the robot's load data believe the probe is 10 % heavier than it is.
+ProbeMassError:
+  <<: *defaults
+  probe_model_mass_scale: 1.1
+
+# Placement over the left lobe.
+LeftLobe:
+  <<: *defaults
+  placement:
+    lobe: left

@@ -1,0 +1,177 @@
+"""The station: the robot, probe and neck, simulated (or, later, real) behind fixed port names.
+
+``MakeStation(scenario)`` returns a Diagram whose ports are what a real setup offers:
+
+- input ``iiwa.torque`` (7, N m): joint torques added to the driver's own gravity compensation;
+- outputs ``iiwa.position_measured`` (7, rad), ``iiwa.velocity_estimated`` (7, rad/s),
+  ``iiwa.torque_external`` (7, N m: external joint torques as the robot estimates them),
+  ``iiwa.torque_commanded`` (7, N m);
+- simulation-only ground truth, never used by control: ``probe.pose_true`` (RigidTransform X_WP)
+  and ``contact_results`` (Drake ContactResults).
+
+The simulation backend is a MultibodyPlant (iiwa14 + probe + compliant neck) with SceneGraph,
+hydroelastic contact under SAP, and Drake's SimIiwaDriver in a torque mode. The plant and scene
+graph are reachable with ``GetSubsystemByName("plant")`` / ``("scene_graph")`` for sim-only
+consumers (visualization, the ultrasound synthesizer); the application never reads them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    AddCompliantHydroelasticProperties,
+    AddContactMaterial,
+    Box,
+    Convex,
+    Meshcat,
+    ProximityProperties,
+)
+from pydrake.manipulation import SimIiwaDriver
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import SharedPointerSystem
+
+from rsv_drake.errors import DefinitionError
+from rsv_drake.phantom.neck import extruded_ellipse_mesh, write_obj
+from rsv_drake.robot.models import add_iiwa_with_probe, make_controller_plant, probe_face_frame
+from rsv_drake.scenario import LcmIiwa, NeckConfig, Scenario
+
+CACHE_DIR = Path(__file__).resolve().parents[1] / ".cache"
+NECK_GEOMETRY_NAME = "neck"
+
+
+def neck_mesh_path(neck: NeckConfig, cache_dir: Path = CACHE_DIR) -> Path:
+    """Write (once) the neck's OBJ for this geometry into ``cache_dir`` and return its path."""
+    g = neck.geometry()
+    dims = f"{g.semi_axis_y_m:.5f}_{g.semi_axis_z_m:.5f}_{g.length_m:.5f}"
+    name = f"neck_{dims}_{neck.mesh_segments}.obj"
+    path = Path(cache_dir) / name
+    if not path.is_file():
+        v, t = extruded_ellipse_mesh(g, segments=neck.mesh_segments)
+        tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
+        write_obj(tmp, v, t)
+        tmp.replace(path)  # atomic: parallel test workers may write the same file
+    return path
+
+
+def add_neck(plant: MultibodyPlant, neck: NeckConfig, *, cache_dir: Path = CACHE_DIR) -> None:
+    """Register the compliant-hydroelastic neck (a Convex elliptic cylinder) and a table."""
+    X_WN = neck.X_WN.GetDeterministicValue()
+    mesh = Convex(str(neck_mesh_path(neck, cache_dir)))
+    props = ProximityProperties()
+    AddCompliantHydroelasticProperties(
+        resolution_hint=0.01, hydroelastic_modulus=neck.hydroelastic_modulus, properties=props
+    )
+    AddContactMaterial(
+        dissipation=neck.hunt_crossley_dissipation,
+        friction=CoulombFriction(neck.mu, neck.mu),
+        properties=props,
+    )
+    world = plant.world_body()
+    plant.RegisterCollisionGeometry(world, X_WN, mesh, NECK_GEOMETRY_NAME, props)
+    plant.RegisterVisualGeometry(world, X_WN, mesh, "neck_visual", np.array([0.93, 0.76, 0.65, 1]))
+    # The table: visual only (the neck is welded, so the table carries no load).
+    top = neck.table_height_m
+    X_WT = RigidTransform(np.array([*X_WN.translation()[:2], top - 0.02]))
+    plant.RegisterVisualGeometry(
+        world, X_WT, Box(0.5, 0.6, 0.04), "table_visual", np.array([0.55, 0.45, 0.35, 1])
+    )
+
+
+class _FramePose(LeafSystem):
+    """Pose of a frame in the world from the plant's body poses (ground truth)."""
+
+    def __init__(self, plant: MultibodyPlant, frame):
+        super().__init__()
+        self._body_index = frame.body().index()
+        self._X_BF = frame.GetFixedPoseInBodyFrame()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WF", lambda: AbstractValue.Make(RigidTransform()), self._calc
+        )
+
+    def _calc(self, context, output) -> None:
+        X_WB = self._poses.Eval(context)[int(self._body_index)]
+        output.set_value(X_WB @ self._X_BF)
+
+
+def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
+    """Build the station diagram for ``scenario`` (simulation backend).
+
+    Args:
+        scenario: a validated Scenario.
+        meshcat: when given, the plant is drawn there (``scenario.visualization``).
+
+    Returns:
+        A Diagram named ``station`` with the ports listed in the module docstring.
+
+    Raises:
+        DefinitionError: for the hardware backend (not built yet) or an impossible scenario.
+    """
+    scenario.validate()
+    if isinstance(scenario.robot, LcmIiwa):
+        raise DefinitionError(
+            "robot: !LcmIiwa (the hardware station) is not implemented yet; use robot: !SimIiwa {}"
+        )
+    mode = scenario.robot.driver.control_mode
+    if mode not in ("torque_only", "position_and_torque"):
+        raise DefinitionError(
+            "robot.driver.control_mode must be torque_only or position_and_torque "
+            f"(the impedance controller commands torques), got {mode!r}"
+        )
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    iiwa, _ = add_iiwa_with_probe(plant, probe=scenario.probe)
+    add_neck(plant, scenario.neck)
+    plant.Finalize()
+
+    # The robot's own model for its gravity compensation carries the load data the operator
+    # entered: the probe mass as our software believes it.
+    controller_plant = make_controller_plant(
+        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
+    )
+    builder.AddNamedSystem("controller_plant_owner", SharedPointerSystem(controller_plant))
+    driver = SimIiwaDriver.AddToBuilder(
+        builder, plant, iiwa, scenario.robot.driver, controller_plant
+    )
+    driver.set_name("iiwa.driver")
+    builder.ExportInput(driver.GetInputPort("torque"), "iiwa.torque")
+    if driver.HasInputPort("position"):
+        builder.ExportInput(driver.GetInputPort("position"), "iiwa.position")
+    for name in ("position_measured", "velocity_estimated", "torque_external", "torque_commanded"):
+        builder.ExportOutput(driver.GetOutputPort(name), f"iiwa.{name}")
+
+    pose = builder.AddNamedSystem("probe_pose_true", _FramePose(plant, probe_face_frame(plant)))
+    builder.Connect(plant.get_body_poses_output_port(), pose.get_input_port())
+    builder.ExportOutput(pose.get_output_port(), "probe.pose_true")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+
+    if meshcat is not None:
+        from pydrake.visualization import ApplyVisualizationConfig
+
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
+
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return diagram
+
+
+def station_plant(station: Diagram) -> MultibodyPlant:
+    """The station's MultibodyPlant (sim-only consumers: visualization, ultrasound, tests)."""
+    return station.GetSubsystemByName("plant")
+
+
+def neck_geometry_id(station: Diagram):
+    """GeometryId of the neck's collision geometry in the station's scene graph."""
+    plant = station_plant(station)
+    inspector = station.GetSubsystemByName("scene_graph").model_inspector()
+    for gid in plant.GetCollisionGeometriesForBody(plant.world_body()):
+        if inspector.GetName(gid) == NECK_GEOMETRY_NAME:
+            return gid
+    raise RuntimeError("the station has no neck geometry")
