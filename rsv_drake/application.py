@@ -49,6 +49,7 @@ def build_contact_diagram(
     meshcat: Meshcat | None = None,
     pose_times: list[float] | None = None,
     pose_knots: list[RigidTransform] | None = None,
+    pose_ramp_s: float = 0.25,
     export_desired_pose: bool = False,
 ) -> ContactDiagram:
     """Station + estimator + controller with the probe placed over the scenario's lobe.
@@ -57,6 +58,7 @@ def build_contact_diagram(
         scenario: the run's scenario.
         meshcat: optional visualizer.
         pose_times, pose_knots: a desired-pose schedule; default: hold the placement pose.
+        pose_ramp_s: speed ramp time at both ends of each schedule segment (s).
         export_desired_pose: leave the controller's ``desired_pose`` as the diagram input
             ``desired_pose`` instead of adding a DesiredPoseSource.
 
@@ -93,11 +95,17 @@ def build_contact_diagram(
     source = None
     if export_desired_pose:
         builder.ExportInput(ctrl.GetInputPort("desired_pose"), "desired_pose")
+        builder.ExportInput(ctrl.GetInputPort("desired_velocity"), "desired_velocity")
+        builder.ExportInput(ctrl.GetInputPort("desired_acceleration"), "desired_acceleration")
     else:
         times = pose_times if pose_times is not None else [0.0]
         knots = pose_knots if pose_knots is not None else [X_WP_init]
-        source = builder.AddNamedSystem("desired_pose", DesiredPoseSource(times, knots))
-        builder.Connect(source.get_output_port(), ctrl.GetInputPort("desired_pose"))
+        source = builder.AddNamedSystem(
+            "desired_pose", DesiredPoseSource(times, knots, ramp_s=pose_ramp_s)
+        )
+        builder.Connect(source.GetOutputPort("desired_pose"), ctrl.GetInputPort("desired_pose"))
+        for name in ("desired_velocity", "desired_acceleration"):
+            builder.Connect(source.GetOutputPort(name), ctrl.GetInputPort(name))
     builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
 
     plant = station_plant(station)

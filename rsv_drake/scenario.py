@@ -113,9 +113,9 @@ class ControllerParams:
     # Per-axis damping ratios (as KUKA's Cartesian impedance, 0.1-1): D = 2 zeta sqrt(K Lambda)
     # with Lambda the Cartesian inertia at P (reflected rotor inertia included); z unused.
     damping_ratio: list[float] = field(default_factory=lambda: [0.8, 0.8, 0.8, 0.8, 0.8, 0.0])
-    force_axis_damping: float = 120.0  # N s/m along P's z (sets the free-space approach speed)
-    force_kp: float = 0.5  # proportional gain on the force error (N/N)
-    force_ki: float = 8.0  # integral gain on the force error (1/s)
+    force_axis_damping: float = 400.0  # N s/m along P's z (free-space approach: f_d / D_z)
+    force_kp: float = 2.0  # proportional gain on the force error (N/N)
+    force_ki: float = 15.0  # integral gain on the force error (1/s)
     integral_limit_n: float = 4.0  # anti-windup bound on the integral term
     posture_stiffness: float = 4.0  # null-space pull to q_nominal (N m/rad)
     posture_damping: float = 6.0  # null-space damping (N m s/rad)

@@ -25,6 +25,8 @@ from rsv_drake.errors import RsvError
 from rsv_drake.robot.placement import skin_target_pose
 from rsv_drake.scenario import Scenario
 
+SPEED_RAMP_S = 0.5  # speed ramps at the ends of each motion (the cruise speed is the nominal)
+
 
 @dataclass
 class ContactRun:
@@ -48,21 +50,22 @@ def motion_schedule(
     slide_speed_m_s: float = 0.0075,
 ) -> tuple[list[float], list[RigidTransform], float]:
     """Desired-pose knots: hold X_WP0 until ``settle_s``, then tilt about P's x and/or slide
-    along P's x. Returns (times, poses, end time of the motion)."""
+    along P's x, each at its nominal rate between speed ramps of SPEED_RAMP_S. Returns (times,
+    poses, end time of the motion)."""
     times, poses = [0.0, settle_s], [X_WP0, X_WP0]
     t = settle_s
     X = X_WP0
     if tilt_deg != 0.0:
         if tilt_rate_deg_s <= 0:
             raise RsvError("tilt rate must be > 0 deg/s")
-        t += abs(tilt_deg) / tilt_rate_deg_s
+        t += abs(tilt_deg) / tilt_rate_deg_s + SPEED_RAMP_S
         X = X @ RigidTransform(RotationMatrix.MakeXRotation(np.radians(tilt_deg)), np.zeros(3))
         times.append(t)
         poses.append(X)
     if slide_m != 0.0:
         if slide_speed_m_s <= 0:
             raise RsvError("slide speed must be > 0 m/s")
-        t += abs(slide_m) / slide_speed_m_s
+        t += abs(slide_m) / slide_speed_m_s + SPEED_RAMP_S
         X = X @ RigidTransform([slide_m, 0.0, 0.0])
         times.append(t)
         poses.append(X)
@@ -104,7 +107,9 @@ def run_contact_experiment(
         slide_speed_m_s=slide_speed_m_s,
     )
     t_end = t_motion + hold_s
-    cd = build_contact_diagram(scenario, pose_times=times, pose_knots=poses)
+    cd = build_contact_diagram(
+        scenario, pose_times=times, pose_knots=poses, pose_ramp_s=SPEED_RAMP_S
+    )
 
     builder = DiagramBuilder()
     loop = builder.AddSystem(cd.diagram)

@@ -2,10 +2,9 @@
 
 The control law (all at the probe face frame P, torque mode; the driver adds gravity)::
 
-    M_P   = K_r e_R - D_r w_P                        rotation errors and rates about P's axes
-    F_xy  = K_xy e_xy - D_xy v_xy                    position error in P's x-y
-    F_z   = f_d + k_p (f_d - f) + I - D_z v_z,       I' = k_i (f_d - f), |I| <= I_max
-    D_i   = 2 zeta_i sqrt(K_i Lambda_ii)             Lambda: Cartesian inertia at P, in P
+    [M_P; F_P] = K e - D (V_P - V_dP)                impedance on rotations and P's x, y
+    F_z  = f_d + k_p (f_d - f) + I - D_z v_z,        I' = k_i (f_d - f), |I| <= I_max
+    D    = zeta (Lambda^1/2 K^1/2 + K^1/2 Lambda^1/2)   Lambda: Cartesian inertia at P, in P
     tau   = J^T [R_WP M_P; R_WP F_P]
             + (1 - J^T J^T+) (K_q (q_0 - q) - D_q v) - d_q v,    clipped to the torque limits
 
@@ -47,13 +46,19 @@ class CartesianImpedanceController(LeafSystem):
         - iiwa.velocity_estimated
         - probe.contact_force
         - desired_pose
+        - desired_velocity (optional)
+        - desired_acceleration (optional)
         - force_setpoint (optional)
         output_ports:
         - iiwa.torque
         - force_setpoint_applied
 
     ``desired_pose`` is the desired X_WP (RigidTransform); its z (along P's axis) is ignored,
-    force control sets it. ``force_setpoint`` (N) overrides ``params.force_setpoint_n`` when
+    force control sets it. ``desired_velocity`` (6: [w; v] of P in W) is its rate, zero when
+    unconnected; damping acts on the velocity error so a moving target is tracked without lag.
+    ``desired_acceleration`` (6, in W) adds the inertial feed-forward Lambda A_d (rotations and
+    P's x, y) so that starting and stopping a motion does not shake the contact.
+    ``force_setpoint`` (N) overrides ``params.force_setpoint_n`` when
     connected. ``iiwa.torque`` (N m) is held between updates every ``params.control_period_s``
     (one period of delay, as over FRI). ``force_setpoint_applied`` is the ramped setpoint (N).
 
@@ -98,6 +103,8 @@ class CartesianImpedanceController(LeafSystem):
         self._X_d = self.DeclareAbstractInputPort(
             "desired_pose", AbstractValue.Make(RigidTransform())
         )
+        self._V_d = self.DeclareVectorInputPort("desired_velocity", 6)
+        self._A_d = self.DeclareVectorInputPort("desired_acceleration", 6)
         self._f_set = self.DeclareVectorInputPort("force_setpoint", 1)
         self._state = self.DeclareDiscreteState(1 + n)
         self.DeclarePeriodicDiscreteUpdateEvent(params.control_period_s, 0.0, self._update)
@@ -127,16 +134,29 @@ class CartesianImpedanceController(LeafSystem):
     def _calc_torque(self, context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state).value()[1:])
 
-    def _damping(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Per-axis damping (6) from the damping ratios and the Cartesian inertia in P."""
+    def _cartesian_inertia(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Cartesian inertia Lambda (6 x 6, in P) at P, reflected rotor inertia included."""
         # The plant context holds q (set by probe_pose_and_jacobian just before).
         M = self._plant.CalcMassMatrix(self._context)
         Rb = np.zeros((6, 6))
         Rb[:3, :3] = Rb[3:, 3:] = R
         J_P = Rb.T @ J  # Jacobian with rows expressed in P
-        Lambda_inv = J_P @ np.linalg.solve(M, J_P.T)
-        lam = 1.0 / np.maximum(np.diag(Lambda_inv), 1e-9)  # diagonal approximation (kg, kg m^2)
-        return 2.0 * self._zeta * np.sqrt(self._K * lam)
+        Lambda = np.linalg.inv(J_P @ np.linalg.solve(M, J_P.T) + 1e-6 * np.eye(6))
+        return 0.5 * (Lambda + Lambda.T)
+
+    def _damping(self, Lambda: np.ndarray) -> np.ndarray:
+        """Damping matrix (6 x 6, in P) for the damping ratios, from the Cartesian inertia.
+
+        D = Z (L K^1/2 + K^1/2 L) with L = Lambda^1/2 and Z = diag(zeta): for decoupled axes
+        D_ii = 2 zeta_i sqrt(K_i Lambda_ii); the full matrix also damps coupled modes (a rotation
+        about P's x moves the flange sideways).
+        """
+        w, U = np.linalg.eigh(Lambda)
+        L = (U * np.sqrt(np.clip(w, 0.0, None))) @ U.T
+        k = np.sqrt(self._K)
+        Z = np.sqrt(self._zeta)
+        # Symmetric, positive semi-definite: Z^1/2 (L k + k L) Z^1/2 with k, Z diagonal.
+        return Z[:, None] * (L * k[None, :] + k[:, None] * L) * Z[None, :]
 
     def _update(self, context, discrete_state) -> None:
         p = self._p
@@ -161,10 +181,20 @@ class CartesianImpedanceController(LeafSystem):
                 p.integral_limit_n,
             )
         )
-        D = self._damping(J, R)
-        M_P = self._K[:3] * e_R - D[:3] * w_P
-        F_P = self._K[3:] * e_p - D[3:] * v_P
-        F_P[2] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
+        V_err = np.concatenate([w_P, v_P])
+        if self._V_d.HasValue(context):
+            V_d = self._V_d.Eval(context)
+            V_err[:3] -= R.T @ V_d[:3]
+            V_err[3:5] -= (R.T @ V_d[3:])[:2]  # along z the force loop sets the motion
+        Lambda = self._cartesian_inertia(J, R)
+        W_P = self._K * np.concatenate([e_R, e_p]) - self._damping(Lambda) @ V_err
+        if self._A_d.HasValue(context):
+            A_d = self._A_d.Eval(context)
+            A_dP = np.concatenate([R.T @ A_d[:3], R.T @ A_d[3:]])
+            A_dP[5] = 0.0  # along z the force loop sets the motion
+            W_P += Lambda @ A_dP
+        W_P[5] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
+        M_P, F_P = W_P[:3], W_P[3:]
         W = np.concatenate([R @ M_P, R @ F_P])
         tau = J.T @ W
         # Posture in the null space of the task (the 7th degree of freedom).
