@@ -28,7 +28,7 @@ def probe_pose_and_jacobian(
 
 
 def wrench_from_joint_torques(
-    J: np.ndarray, tau: np.ndarray, *, damping: float = 1e-4
+    J: np.ndarray, tau: np.ndarray, *, damping: float = 1e-6
 ) -> np.ndarray:
     """Wrench W = [M; F] at P (in W) with J^T W = tau in the least-squares sense.
 
@@ -39,7 +39,7 @@ def wrench_from_joint_torques(
     return np.linalg.solve(JJt, J @ tau)
 
 
-def task_null_space_projector(J: np.ndarray, *, damping: float = 1e-4) -> np.ndarray:
+def task_null_space_projector(J: np.ndarray, *, damping: float = 1e-6) -> np.ndarray:
     """Projector (nv x nv) of joint torques onto those that produce no wrench at P.
 
     N = I - J^T (J J^T + damping I)^-1 J.

@@ -1,0 +1,90 @@
+"""Scenario loading, station ports and the initial placement (no long simulation)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from rsv_drake.application import build_contact_diagram, initialize_placement
+from rsv_drake.errors import DefinitionError, RsvError
+from rsv_drake.robot.placement import skin_point_N, skin_target_pose
+from rsv_drake.scenario import LcmIiwa, SimIiwa, load_scenario, scenario_names
+from rsv_drake.station import MakeStation, neck_geometry_id, neck_mesh_path
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_every_named_scenario_builds_and_steps(name):
+    scenario = load_scenario(scenario_name=name)
+    assert isinstance(scenario.robot, SimIiwa)
+    assert scenario.plant_config.discrete_contact_approximation == "sap"
+    cd = build_contact_diagram(scenario)
+    sim = Simulator(cd.diagram)
+    initialize_placement(cd, sim.get_mutable_context())
+    sim.AdvanceTo(0.02)
+    assert np.all(np.isfinite(cd.diagram.GetOutputPort("iiwa.torque").Eval(sim.get_context())))
+
+
+def test_station_ports():
+    station = MakeStation(load_scenario())
+    inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())}
+    outputs = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
+    assert inputs == {"iiwa.torque"}
+    assert {
+        "iiwa.position_measured",
+        "iiwa.velocity_estimated",
+        "iiwa.torque_external",
+        "probe.pose_true",
+        "contact_results",
+    } <= outputs
+    assert (
+        neck_geometry_id(station).is_valid()
+        if hasattr(neck_geometry_id(station), "is_valid")
+        else True
+    )
+
+
+def test_yaml_overrides_and_errors(tmp_path):
+    s = load_scenario(data="robot: !LcmIiwa {}\nneck: {hydroelastic_modulus: 1.5e+5}")
+    assert isinstance(s.robot, LcmIiwa) and s.neck.hydroelastic_modulus == 1.5e5
+    with pytest.raises(DefinitionError, match="not implemented"):
+        MakeStation(s)
+    with pytest.raises(DefinitionError, match="nek"):
+        load_scenario(data="nek: {}")
+    with pytest.raises(DefinitionError, match="semi_axis_y_m"):
+        load_scenario(data="neck: {semi_axis_y_m: -0.1}")
+    with pytest.raises(DefinitionError, match="sap"):
+        load_scenario(data="plant_config: {discrete_contact_approximation: lagged}")
+    with pytest.raises(DefinitionError, match="does not exist"):
+        load_scenario(filename=tmp_path / "missing.yaml")
+    bad = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_only}}")
+    with pytest.raises(DefinitionError, match="control_mode"):
+        MakeStation(bad)
+
+
+def test_neck_mesh_cached_and_placement_over_right_lobe(tmp_path):
+    s = load_scenario()
+    path = neck_mesh_path(s.neck, tmp_path)
+    assert path.is_file() and path.read_text().startswith("v ")
+    p_N, n_N = skin_point_N(s.neck, s.placement)
+    assert p_N[1] == pytest.approx(-0.022)  # patient right is -y in N
+    assert p_N[2] == pytest.approx(s.neck.geometry().skin_z(-0.022))
+    X_WP = skin_target_pose(s.neck, s.placement)
+    R_WN = s.neck.X_WN.GetDeterministicValue().rotation().matrix()
+    assert R_WN[:, 2] == pytest.approx([0, 0, 1])  # N's z is world-up
+    assert X_WP.rotation().matrix()[:, 2] == pytest.approx(-(R_WN @ n_N))  # probe z inward
+    assert X_WP.rotation().matrix()[:, 0] == pytest.approx(R_WN[:, 0])  # probe x along the neck
+    left = load_scenario(data="placement: {lobe: left}")
+    assert skin_point_N(left.neck, left.placement)[0][1] == pytest.approx(0.022)
+    with pytest.raises(RsvError, match="off the neck"):
+        skin_point_N(s.neck, load_scenario(data="placement: {x_m: 0.5}").placement)
+
+
+def test_placement_ik_puts_probe_on_target():
+    cd = build_contact_diagram(load_scenario())
+    sim = Simulator(cd.diagram)
+    ctx = sim.get_mutable_context()
+    initialize_placement(cd, ctx)
+    X_true = cd.diagram.GetOutputPort("probe.pose_true").Eval(ctx)
+    X_est = cd.diagram.GetOutputPort("probe.pose").Eval(ctx)
+    assert np.allclose(X_true.translation(), cd.X_WP_init.translation(), atol=2e-4)
+    assert np.allclose(X_true.rotation().matrix(), cd.X_WP_init.rotation().matrix(), atol=2e-3)
+    assert np.allclose(X_est.GetAsMatrix4(), X_true.GetAsMatrix4(), atol=1e-9)

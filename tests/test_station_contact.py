@@ -1,0 +1,101 @@
+"""Closed-loop contact: settle at 5 N, tilt, slide, model error (simulations shared per module)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rsv_drake.cli import main
+from rsv_drake.robot.contact_experiment import run_contact_experiment
+from rsv_drake.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+FORCE_LIMIT_N = 15.0
+
+
+@pytest.fixture(scope="module")
+def settled():
+    return run_contact_experiment(load_scenario(), settle_s=1.5, hold_s=2.0)
+
+
+@pytest.fixture(scope="module")
+def mass_error():
+    return run_contact_experiment(
+        load_scenario(scenario_name="ProbeMassError"), settle_s=1.5, hold_s=2.0
+    )
+
+
+@pytest.fixture(scope="module")
+def tilted():
+    return run_contact_experiment(load_scenario(), settle_s=1.5, tilt_deg=20.0, hold_s=1.5)
+
+
+@pytest.fixture(scope="module")
+def slid():
+    return run_contact_experiment(
+        load_scenario(), settle_s=1.5, slide_m=0.05, slide_speed_m_s=0.01, hold_s=0.3
+    )
+
+
+@pytest.mark.parametrize("run", ["settled", "mass_error"])
+def test_settled_force_rms_within_0p3_n(run, request):
+    s = request.getfixturevalue(run).summary
+    assert s["motion"]["duration_s"] - s["motion"]["settle_s"] == pytest.approx(2.0)
+    assert s["force_n"]["rms_error"] <= 0.3
+    assert abs(s["force_n"]["mean"] - 5.0) <= 0.1
+    assert s["force_n"]["max"] < FORCE_LIMIT_N
+
+
+def test_mass_error_is_a_real_model_change(mass_error):
+    assert mass_error.summary["scenario"]["probe_model_mass_scale"] == pytest.approx(1.1)
+
+
+def test_estimator_force_matches_ground_truth(settled):
+    late = settled.t_force > 1.5
+    assert np.max(np.abs(settled.force_measured[late] - settled.force_true[late])) < 0.1
+
+
+def test_flat_contact_covers_the_face(settled):
+    c = settled.summary["contact"]
+    assert c["face_fraction"] >= 0.95
+    assert 0.95 * 380.0 <= c["area_mm2"] <= 380.0 + 1e-6
+    assert abs(c["centroid_y_mm"]) < 2.0
+
+
+def test_tilt_makes_contact_one_sided(tilted, settled):
+    c = tilted.summary["contact"]
+    assert c["face_fraction"] < 0.8
+    # The pressure centroid moves well off the face centre along P's y.
+    assert abs(c["centroid_y_mm"]) > 5.0 + abs(settled.summary["contact"]["centroid_y_mm"])
+    assert tilted.summary["force_n"]["max"] < FORCE_LIMIT_N
+
+
+def test_slide_keeps_force_within_1_n(slid):
+    s = slid.summary
+    assert s["motion"]["slide_mm"] == pytest.approx(50.0)
+    assert s["force_n"]["max_abs_error"] <= 1.0
+    assert s["force_n"]["max"] < FORCE_LIMIT_N
+    assert s["contact"]["face_fraction"] >= 0.95
+
+
+def test_first_contact_never_exceeds_limit(settled):
+    first = settled.t_force < 1.5
+    assert np.max(settled.force_true[first]) < FORCE_LIMIT_N
+    assert np.max(settled.force_true[first]) < 1.2 * 5.0  # smooth ramp: little overshoot
+
+
+def test_cli_writes_json(tmp_path, capsys):
+    out = tmp_path / "sim.json"
+    assert main(["simulate", "--settle", "0.6", "--duration", "0.1", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert set(report["force_n"]) >= {"setpoint", "mean", "rms_error", "max"}
+    assert set(report["contact"]) >= {"area_mm2", "face_fraction"}
+    assert report["real_time_factor"] > 0
+    assert "real-time factor" in capsys.readouterr().out
+
+
+def test_cli_bad_scenario_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("neck: {semi_axis_y_m: -1}\n")
+    assert main(["simulate", "--scenario", str(bad)]) == 2
+    assert "semi_axis_y_m" in capsys.readouterr().err
