@@ -2,7 +2,8 @@
 
 Runs the settled-contact experiment of ``rsv simulate`` (probe over the right lobe, 5 N) at plant
 steps of 1 ms and 2 ms and prints the median real-time factor of several runs, the run's force
-RMS error (which includes the end of the settling). Usage: ``python benchmarks/bench_station.py [--repeats N]``.
+RMS error (which includes the end of the settling).
+Usage: ``python benchmarks/bench_station.py [--repeats N]``.
 """
 
 from __future__ import annotations
