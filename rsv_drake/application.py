@@ -21,7 +21,7 @@ from pydrake.systems.primitives import SharedPointerSystem
 from rsv_drake.robot.contact_metrics import ContactMetrics
 from rsv_drake.robot.estimator import ProbeStateEstimator
 from rsv_drake.robot.impedance import CartesianImpedanceController
-from rsv_drake.robot.models import make_controller_plant
+from rsv_drake.robot.models import make_controller_plant, probe_face_geometry_id
 from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
 from rsv_drake.robot.pose_source import DesiredPoseSource
 from rsv_drake.scenario import Scenario
@@ -108,30 +108,26 @@ def build_contact_diagram(
             builder.Connect(source.GetOutputPort(name), ctrl.GetInputPort(name))
     builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
 
-    plant = station_plant(station)
-    probe_gid = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("probe_body"))[0]
-    metrics = builder.AddNamedSystem("contact_metrics", ContactMetrics(scenario.probe, probe_gid))
-    builder.Connect(
-        station.GetOutputPort("contact_results"), metrics.GetInputPort("contact_results")
-    )
-    builder.Connect(
-        station.GetOutputPort("probe.pose_true"), metrics.GetInputPort("probe.pose_true")
-    )
-
-    for name in (
-        "iiwa.position_measured",
-        "iiwa.velocity_estimated",
-        "iiwa.torque_external",
-        "probe.pose_true",
-        "contact_results",
-    ):
+    for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
         builder.ExportOutput(station.GetOutputPort(name), name)
+
+    metrics = None
+    if station.HasOutputPort("contact_results"):  # sim-only ground truth
+        plant = station_plant(station)
+        probe_gid = probe_face_geometry_id(plant)
+        metrics = builder.AddNamedSystem(
+            "contact_metrics", ContactMetrics(scenario.probe, probe_gid)
+        )
+        for name in ("contact_results", "probe.pose_true"):
+            builder.Connect(station.GetOutputPort(name), metrics.GetInputPort(name))
+            builder.ExportOutput(station.GetOutputPort(name), name)
+        builder.ExportOutput(metrics.GetOutputPort("force"), "contact.force_true")
+        builder.ExportOutput(metrics.GetOutputPort("face"), "contact.face")
+
     for name in ("probe.pose", "probe.velocity", "probe.wrench", "probe.contact_force"):
         builder.ExportOutput(est.GetOutputPort(name), name)
     builder.ExportOutput(ctrl.GetOutputPort("iiwa.torque"), "iiwa.torque")
     builder.ExportOutput(ctrl.GetOutputPort("force_setpoint_applied"), "force_setpoint_applied")
-    builder.ExportOutput(metrics.GetOutputPort("force"), "contact.force_true")
-    builder.ExportOutput(metrics.GetOutputPort("face"), "contact.face")
 
     diagram = builder.Build()
     diagram.set_name("rsv_contact")

@@ -60,6 +60,8 @@ def test_flat_contact_covers_the_face(settled):
     assert c["face_fraction"] >= 0.95
     assert 0.95 * 380.0 <= c["area_mm2"] <= 380.0 + 1e-6
     assert abs(c["centroid_y_mm"]) < 2.0
+    assert np.all(settled.profile_pa > 0)  # every element coupled
+    assert c["coupled_elements"] == 128
 
 
 def test_tilt_makes_contact_one_sided(tilted, settled):
@@ -68,6 +70,13 @@ def test_tilt_makes_contact_one_sided(tilted, settled):
     # The pressure centroid moves well off the face centre along P's y.
     assert abs(c["centroid_y_mm"]) > 5.0 + abs(settled.summary["contact"]["centroid_y_mm"])
     assert tilted.summary["force_n"]["max"] < FORCE_LIMIT_N
+    # Elements at the lifted edge see no pressure; the loaded edge is on the centroid's side.
+    prof = tilted.profile_pa
+    lifted_edge, loaded_edge = (
+        (prof[:16], prof[-16:]) if c["centroid_y_mm"] > 0 else (prof[-16:], prof[:16])
+    )
+    assert np.all(lifted_edge == 0) and np.all(loaded_edge > 0)
+    assert c["coupled_elements"] < 0.8 * 128
 
 
 def test_slide_keeps_force_within_1_n(slid):

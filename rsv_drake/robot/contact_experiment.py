@@ -22,8 +22,11 @@ from pydrake.systems.primitives import VectorLogSink
 
 from rsv_drake.application import build_contact_diagram, initialize_placement
 from rsv_drake.errors import RsvError
+from rsv_drake.robot.contact_analysis import face_pressure_profile, patch_from_contact_results
+from rsv_drake.robot.models import probe_face_geometry_id
 from rsv_drake.robot.placement import skin_target_pose
 from rsv_drake.scenario import Scenario
+from rsv_drake.station import station_plant
 
 SPEED_RAMP_S = 0.5  # speed ramps at the ends of each motion (the cruise speed is the nominal)
 
@@ -38,6 +41,7 @@ class ContactRun:
     force_measured: np.ndarray  # (n,) N, the estimator's (from torque_external)
     t_face: np.ndarray  # (m,) s
     face: np.ndarray  # (5, m) area m^2, fraction, face force N, centroid x, y in P (m)
+    profile_pa: np.ndarray  # (128,) face pressure per element along P's y at the end (Pa)
 
 
 def motion_schedule(
@@ -144,6 +148,18 @@ def run_contact_experiment(
     if progress:
         print(file=sys.stderr)
 
+    loop_ctx = loop.GetMyContextFromRoot(context)
+    patch = patch_from_contact_results(
+        loop.GetOutputPort("contact_results").Eval(loop_ctx),
+        probe_face_geometry_id(station_plant(cd.station)),
+    )
+    profile = face_pressure_profile(
+        patch,
+        loop.GetOutputPort("probe.pose_true").Eval(loop_ctx),
+        face_width_m=scenario.probe.face_width_m,
+        face_thickness_m=scenario.probe.face_thickness_m,
+        n_elements=128,
+    )
     lf = log_f.FindLog(context)
     lm = log_m.FindLog(context)
     lface = log_face.FindLog(context)
@@ -184,4 +200,5 @@ def run_contact_experiment(
         },
         "real_time_factor": float(t_end / wall),
     }
-    return ContactRun(summary, t_f, f_true, f_meas, lface.sample_times(), face)
+    summary["contact"]["coupled_elements"] = int(np.count_nonzero(profile > 0))
+    return ContactRun(summary, t_f, f_true, f_meas, lface.sample_times(), face, profile)

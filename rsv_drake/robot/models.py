@@ -91,3 +91,9 @@ def probe_face_frame(plant: MultibodyPlant) -> Frame:
 def flange_frame(plant: MultibodyPlant) -> Frame:
     """The iiwa flange frame F."""
     return plant.GetFrameByName(FLANGE_FRAME)
+
+
+def probe_face_geometry_id(plant: MultibodyPlant):
+    """GeometryId of the probe face's (rigid hydroelastic) collision geometry."""
+    (gid,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("probe_body"))
+    return gid

@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     centroid = "n/a" if c["centroid_y_mm"] is None else f"{c['centroid_y_mm']:+.2f} mm"
     print(
         f"contact: area {c['area_mm2']:.1f} mm^2  face fraction {c['face_fraction']:.3f}  "
-        f"pressure centroid y {centroid}"
+        f"pressure centroid y {centroid}  coupled elements {c['coupled_elements']}/128"
     )
     step = s["scenario"]["time_step_s"]
     print(f"real-time factor: {s['real_time_factor']:.2f} (plant step {step} s)")
