@@ -4,6 +4,7 @@ The control law (all at the probe face frame P, torque mode; the driver adds gra
 
     [M_P; F_P] = K e - D (V_P - V_dP)                impedance on rotations and P's x, y
     F_z  = f_d + k_p (f_d - f) + I - D_z v_z,        I' = k_i (f_d - f), |I| <= I_max
+           - (Lambda^-1)_z,xy,r [M_P; F_xy] / (Lambda^-1)_zz   (no z acceleration from the others)
     D    = zeta (Lambda^1/2 K^1/2 + K^1/2 Lambda^1/2)   Lambda: Cartesian inertia at P, in P
     tau   = J^T [R_WP M_P; R_WP F_P]
             + (1 - J^T J^T+) (K_q (q_0 - q) - D_q v) - d_q v,    clipped to the torque limits
@@ -135,14 +136,17 @@ class CartesianImpedanceController(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state).value()[1:])
 
     def _cartesian_inertia(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Cartesian inertia Lambda (6 x 6, in P) at P, reflected rotor inertia included."""
+        """Cartesian inertia Lambda (6 x 6, in P) at P, reflected rotor inertia included, and
+        its inverse (the Cartesian mobility)."""
         # The plant context holds q (set by probe_pose_and_jacobian just before).
         M = self._plant.CalcMassMatrix(self._context)
         Rb = np.zeros((6, 6))
         Rb[:3, :3] = Rb[3:, 3:] = R
         J_P = Rb.T @ J  # Jacobian with rows expressed in P
-        Lambda = np.linalg.inv(J_P @ np.linalg.solve(M, J_P.T) + 1e-6 * np.eye(6))
-        return 0.5 * (Lambda + Lambda.T)
+        Lambda_inv = J_P @ np.linalg.solve(M, J_P.T)
+        Lambda_inv = 0.5 * (Lambda_inv + Lambda_inv.T)
+        Lambda = np.linalg.inv(Lambda_inv + 1e-6 * np.eye(6))
+        return 0.5 * (Lambda + Lambda.T), Lambda_inv
 
     def _damping(self, Lambda: np.ndarray) -> np.ndarray:
         """Damping matrix (6 x 6, in P) for the damping ratios, from the Cartesian inertia.
@@ -186,14 +190,17 @@ class CartesianImpedanceController(LeafSystem):
             V_d = self._V_d.Eval(context)
             V_err[:3] -= R.T @ V_d[:3]
             V_err[3:5] -= (R.T @ V_d[3:])[:2]  # along z the force loop sets the motion
-        Lambda = self._cartesian_inertia(J, R)
+        Lambda, Lambda_inv = self._cartesian_inertia(J, R)
         W_P = self._K * np.concatenate([e_R, e_p]) - self._damping(Lambda) @ V_err
         if self._A_d.HasValue(context):
             A_d = self._A_d.Eval(context)
             A_dP = np.concatenate([R.T @ A_d[:3], R.T @ A_d[3:]])
             A_dP[5] = 0.0  # along z the force loop sets the motion
             W_P += Lambda @ A_dP
+        # Force axis, dynamically decoupled: cancel the acceleration along P's z that the
+        # impedance wrench on the other axes would cause through the arm's coupled inertia.
         W_P[5] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
+        W_P[5] -= (Lambda_inv[5, :5] @ W_P[:5]) / Lambda_inv[5, 5]
         M_P, F_P = W_P[:3], W_P[3:]
         W = np.concatenate([R @ M_P, R @ F_P])
         tau = J.T @ W
