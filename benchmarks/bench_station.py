@@ -31,15 +31,17 @@ def main() -> None:
     for h in (0.002, 0.001):
         scenario = load_scenario()
         scenario.plant_config.time_step = h
-        rtfs, rms = [], []
+        rtfs, cpu_rtfs, rms = [], [], []
         for _ in range(args.repeats):
             r = run_contact_experiment(scenario, settle_s=1.0, hold_s=args.hold)
             rtfs.append(r.summary["real_time_factor"])
+            cpu_rtfs.append(r.summary["cpu_real_time_factor"])
             rms.append(r.summary["force_n"]["rms_error"])
         print(
             f"plant step {h * 1000:.0f} ms: closed loop real-time factor median "
             f"{statistics.median(rtfs):.2f} (min {min(rtfs):.2f}, max {max(rtfs):.2f}, "
-            f"{args.repeats} runs of {1.0 + args.hold:.1f} s); "
+            f"{args.repeats} runs of {1.0 + args.hold:.1f} s); per CPU second "
+            f"{statistics.median(cpu_rtfs):.2f}; "
             f"force rms error {np.median(rms):.3f} N"
         )
 

@@ -18,6 +18,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import SharedPointerSystem
 
+from rsv_drake.errors import DefinitionError
 from rsv_drake.robot.contact_metrics import ContactMetrics
 from rsv_drake.robot.estimator import ProbeStateEstimator
 from rsv_drake.robot.impedance import CartesianImpedanceController
@@ -67,6 +68,11 @@ def build_contact_diagram(
     """
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat))
+    if station.HasInputPort("iiwa.position"):
+        raise DefinitionError(
+            "the contact controller commands torques only; set robot.driver.control_mode: "
+            "torque_only"
+        )
     controller_plant = make_controller_plant(
         probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
     )

@@ -128,7 +128,7 @@ class Scenario:
     """One run: plant, simulator, robot backend, probe, neck, controller and placement."""
 
     random_seed: int = 0
-    simulation_duration: float = 3.0  # s
+    simulation_duration: float = 3.0  # s, for runs that have no schedule of their own
     plant_config: MultibodyPlantConfig = field(default_factory=_default_plant_config)
     simulator_config: SimulatorConfig = field(
         default_factory=lambda: SimulatorConfig(

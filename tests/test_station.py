@@ -58,6 +58,10 @@ def test_yaml_overrides_and_errors(tmp_path):
     bad = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_only}}")
     with pytest.raises(DefinitionError, match="control_mode"):
         MakeStation(bad)
+    both = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_and_torque}}")
+    assert MakeStation(both).HasInputPort("iiwa.position")
+    with pytest.raises(DefinitionError, match="torque_only"):
+        build_contact_diagram(both)
 
 
 def test_neck_mesh_cached_and_placement_over_right_lobe(tmp_path):

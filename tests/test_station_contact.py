@@ -70,6 +70,7 @@ def test_tilt_makes_contact_one_sided(tilted, settled):
     # The pressure centroid moves well off the face centre along P's y.
     assert abs(c["centroid_y_mm"]) > 5.0 + abs(settled.summary["contact"]["centroid_y_mm"])
     assert tilted.summary["force_n"]["max"] < FORCE_LIMIT_N
+    assert tilted.summary["force_n"]["max_abs_error"] <= 1.0  # the force axis is decoupled
     # Elements at the lifted edge see no pressure; the loaded edge is on the centroid's side.
     prof = tilted.profile_pa
     lifted_edge, loaded_edge = (

@@ -133,7 +133,7 @@ def run_contact_experiment(
     context = simulator.get_mutable_context()
     initialize_placement(cd, context)
     simulator.Initialize()
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     n_chunks = max(1, int(np.ceil(t_end / 0.5)))
     for k in range(1, n_chunks + 1):
         simulator.AdvanceTo(min(t_end, k * t_end / n_chunks))
@@ -144,7 +144,7 @@ def run_contact_experiment(
                 file=sys.stderr,
                 flush=True,
             )
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     if progress:
         print(file=sys.stderr)
 
@@ -199,6 +199,8 @@ def run_contact_experiment(
             "centroid_y_mm": float(last[4] * 1000.0) if np.isfinite(last[4]) else None,
         },
         "real_time_factor": float(t_end / wall),
+        # Simulated time over this process's CPU time: robust to other load on the machine.
+        "cpu_real_time_factor": float(t_end / cpu),
     }
     summary["contact"]["coupled_elements"] = int(np.count_nonzero(profile > 0))
     return ContactRun(summary, t_f, f_true, f_meas, lface.sample_times(), face, profile)
