@@ -54,6 +54,10 @@ class SimIiwa:
     """Simulation backend: the plant stands in for the arm, Drake's SimIiwaDriver for its box."""
 
     driver: IiwaDriver = field(default_factory=_default_driver)
+    # Drake's simulated driver reports the true contact torques as torque_external. The real
+    # robot estimates them from its load data; True adds that estimate's error, the gravity
+    # torque of (true - modelled) probe mass, as a real iiwa would report it.
+    model_error_in_torque_external: bool = False
 
 
 @dataclass

@@ -41,3 +41,14 @@ LeftLobe:
   <<: *defaults
   placement:
     lobe: left
+
+# As ProbeMassError, and torque_external is estimated from the same wrong load data, as a real
+# iiwa reports it: the force estimate is then biased by the probe's missing weight.
+ProbeMassErrorRobotEstimate:
+  <<: *defaults
+  probe_model_mass_scale: 1.1
+  robot: !SimIiwa
+    driver:
+      control_mode: torque_only
+      ext_joint_filter_tau: 0.01
+    model_error_in_torque_external: true

@@ -101,6 +101,35 @@ class _FramePose(LeafSystem):
         output.set_value(X_WB @ self._X_BF)
 
 
+class _LoadDataExternalTorque(LeafSystem):
+    """External joint torques as a robot with (possibly wrong) load data estimates them.
+
+    In statics the robot attributes to the environment whatever its model does not explain:
+    tau_ext_robot = tau_contact + tau_g_true(q) - tau_g_model(q), with tau_g the generalized
+    force of gravity (Drake's CalcGravityGeneralizedForces) of the true plant and of the model.
+    """
+
+    def __init__(self, plant: MultibodyPlant, iiwa, model_plant: MultibodyPlant):
+        super().__init__()
+        self._plant, self._iiwa, self._model = plant, iiwa, model_plant
+        self._ctx = plant.CreateDefaultContext()
+        self._model_ctx = model_plant.CreateDefaultContext()
+        n = model_plant.num_positions()
+        self._true = self.DeclareVectorInputPort("true", n)
+        self._q = self.DeclareVectorInputPort("q", n)
+        self.DeclareVectorOutputPort("torque_external", n, self._calc)
+
+    def _calc(self, context, output) -> None:
+        q = self._q.Eval(context)
+        self._plant.SetPositions(self._ctx, self._iiwa, q)
+        g_true = self._plant.GetVelocitiesFromArray(
+            self._iiwa, self._plant.CalcGravityGeneralizedForces(self._ctx)
+        )
+        self._model.SetPositions(self._model_ctx, q)
+        g_model = self._model.CalcGravityGeneralizedForces(self._model_ctx)
+        output.SetFromVector(self._true.Eval(context) + g_true - g_model)
+
+
 def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
     """Build the station diagram for ``scenario`` (simulation backend).
 
@@ -144,8 +173,17 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     builder.ExportInput(driver.GetInputPort("torque"), "iiwa.torque")
     if driver.HasInputPort("position"):
         builder.ExportInput(driver.GetInputPort("position"), "iiwa.position")
-    for name in ("position_measured", "velocity_estimated", "torque_external", "torque_commanded"):
+    for name in ("position_measured", "velocity_estimated", "torque_commanded"):
         builder.ExportOutput(driver.GetOutputPort(name), f"iiwa.{name}")
+    if scenario.robot.model_error_in_torque_external:
+        biased = builder.AddNamedSystem(
+            "load_data_torque_external", _LoadDataExternalTorque(plant, iiwa, controller_plant)
+        )
+        builder.Connect(driver.GetOutputPort("torque_external"), biased.GetInputPort("true"))
+        builder.Connect(driver.GetOutputPort("position_measured"), biased.GetInputPort("q"))
+        builder.ExportOutput(biased.get_output_port(), "iiwa.torque_external")
+    else:
+        builder.ExportOutput(driver.GetOutputPort("torque_external"), "iiwa.torque_external")
 
     pose = builder.AddNamedSystem("probe_pose_true", _FramePose(plant, probe_face_frame(plant)))
     builder.Connect(plant.get_body_poses_output_port(), pose.get_input_port())

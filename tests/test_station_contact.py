@@ -109,3 +109,17 @@ def test_cli_bad_scenario_exits_2(tmp_path, capsys):
     bad.write_text("neck: {semi_axis_y_m: -1}\n")
     assert main(["simulate", "--scenario", str(bad)]) == 2
     assert "semi_axis_y_m" in capsys.readouterr().err
+
+
+def test_load_data_error_biases_the_robots_force_estimate():
+    # A real iiwa estimates torque_external from its load data: a 10 % heavier probe model makes
+    # the estimate see the missing weight as contact, and the true force falls short by
+    # 0.1 m g along the probe axis (the controller holds the estimate at the setpoint).
+    s = load_scenario(scenario_name="ProbeMassErrorRobotEstimate")
+    run = run_contact_experiment(s, settle_s=1.5, hold_s=0.5)
+    late = run.t_force > 1.5
+    n = s.neck.geometry().skin_normal(-s.placement.lobe_offset_y_m)
+    expected = 0.1 * s.probe.mass_kg * 9.81 * n[1]  # n[1]: the normal's vertical component
+    shortfall = np.mean(run.force_measured[late] - run.force_true[late])
+    assert shortfall == pytest.approx(expected, rel=0.05)
+    assert abs(np.mean(run.force_measured[late]) - 5.0) < 0.02
