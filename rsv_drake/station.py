@@ -17,6 +17,8 @@ consumers (visualization, the ultrasound synthesizer); the application never rea
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +42,7 @@ from rsv_drake.phantom.neck import extruded_ellipse_mesh, write_obj
 from rsv_drake.robot.models import add_iiwa_with_probe, make_controller_plant, probe_face_frame
 from rsv_drake.scenario import LcmIiwa, NeckConfig, Scenario
 
-CACHE_DIR = Path(__file__).resolve().parents[1] / ".cache"
+CACHE_DIR = Path(os.environ.get("RSV_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache"))
 NECK_GEOMETRY_NAME = "neck"
 
 
@@ -50,6 +52,10 @@ def neck_mesh_path(neck: NeckConfig, cache_dir: Path = CACHE_DIR) -> Path:
     dims = f"{g.semi_axis_y_m:.5f}_{g.semi_axis_z_m:.5f}_{g.length_m:.5f}"
     name = f"neck_{dims}_{neck.mesh_segments}.obj"
     path = Path(cache_dir) / name
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only install: use the temporary directory
+        path = Path(tempfile.gettempdir()) / "rsv_drake_cache" / name
     if not path.is_file():
         v, t = extruded_ellipse_mesh(g, segments=neck.mesh_segments)
         tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")

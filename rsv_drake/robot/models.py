@@ -18,6 +18,7 @@ from rsv_drake.robot.sdf_models import (
     IIWA_SDF,
     PROBE_FACE_FRAME,
     PROBE_MOUNT_FRAME,
+    iiwa14_sdf,
     probe_sdf,
 )
 
@@ -43,7 +44,10 @@ def add_iiwa_with_probe(
         (iiwa model instance, probe model instance).
     """
     parser = Parser(plant)
-    (iiwa,) = parser.AddModels(str(IIWA_SDF))
+    if IIWA_SDF.is_file():
+        (iiwa,) = parser.AddModels(str(IIWA_SDF))
+    else:  # an installed package without the repository's models/ folder: same text
+        (iiwa,) = parser.AddModelsFromString(iiwa14_sdf(), "sdf")
     (probe_instance,) = parser.AddModelsFromString(
         probe_sdf(probe, mass_kg=probe_mass_kg, mu=probe_mu), "sdf"
     )
