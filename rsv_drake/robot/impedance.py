@@ -2,17 +2,22 @@
 
 The control law (all at the probe face frame P, torque mode; the driver adds gravity)::
 
-    [M_P; F_P] = K e - D (V_P - V_dP)                impedance on rotations and P's x, y
-    F_z  = f_d + k_p (f_d - f) + I - D_z v_z,        I' = k_i (f_d - f), |I| <= I_max
-           - (Lambda^-1)_z,xy,r [M_P; F_xy] / (Lambda^-1)_zz   (no z acceleration from the others)
-    D    = zeta (Lambda^1/2 K^1/2 + K^1/2 Lambda^1/2)   Lambda: Cartesian inertia at P, in P
-    tau   = J^T [R_WP M_P; R_WP F_P]
-            + (1 - J^T J^T+) (K_q (q_0 - q) - D_q v) - d_q v,    clipped to the torque limits
+    [M_P; F_xy] = K e - D (V_P - V_dP) + Lambda A_dP     impedance on rotations and P's x, y
+    F_z  = f_d + k_p (f_d - f) + I - D_z v_z             I' = k_i (f_d - f), |I| <= I_max
+           - (Lambda^-1)_z,* [M_P; F_xy] / (Lambda^-1)_zz   (no z acceleration from the others)
+    D    = Z^1/2 (L K^1/2 + K^1/2 L) Z^1/2               Z = diag(zeta), L = Lambda^1/2
+    tau  = J^T [R_WP M_P; R_WP F_P]
+           + (I - J^T (J J^T)^-1 J) (K_q (q_0 - q) - D_q v) - d_q v,   clipped to the limits
+
+Lambda is the Cartesian inertia at P in P's axes (from our model, reflected rotor inertia
+included); e the pose error in P's axes; V_dP, A_dP the desired velocity and acceleration.
 
 f is the measured contact force along P's z (from ``torque_external`` through the Jacobian),
 f_d the force setpoint, ramped from 0 over ``force_ramp_s`` after start so that the probe, placed
 on the skin, settles without a force overshoot. The integral term removes the steady error that a
-model error (the probe mass in the robot's load data) would leave.
+model error in the gravity compensation (the probe mass in the robot's load data) would leave; a
+bias in the force estimate itself (torque_external from the same wrong load data) it cannot see.
+Decoupling the force axis through Lambda^-1 keeps tilts and slides from pumping the contact.
 """
 
 from __future__ import annotations
