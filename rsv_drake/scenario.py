@@ -206,6 +206,10 @@ def load_scenario(
             path = Path(filename)
             if not path.is_file():
                 raise DefinitionError(f"scenario file {path} does not exist; pass an existing YAML")
+            if scenario_name is not None and scenario_name not in scenario_names(path):
+                raise DefinitionError(
+                    f"no scenario {scenario_name!r} in {path}; choose one of {scenario_names(path)}"
+                )
             result = yaml_load_typed(
                 schema=Scenario, filename=str(path), child_name=scenario_name, defaults=result
             )

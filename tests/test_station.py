@@ -53,6 +53,8 @@ def test_yaml_overrides_and_errors(tmp_path):
         load_scenario(data="neck: {semi_axis_y_m: -0.1}")
     with pytest.raises(DefinitionError, match="sap"):
         load_scenario(data="plant_config: {discrete_contact_approximation: lagged}")
+    with pytest.raises(DefinitionError, match="choose one of"):
+        load_scenario(scenario_name="NoSuchScenario")
     with pytest.raises(DefinitionError, match="does not exist"):
         load_scenario(filename=tmp_path / "missing.yaml")
     bad = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_only}}")

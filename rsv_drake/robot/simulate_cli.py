@@ -19,8 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", type=Path, help="scenario YAML (default: the packaged one)")
     p.add_argument(
         "--scenario-name",
-        help="top-level entry of the scenario file (default: Default for the packaged file, "
-        "the whole document otherwise)",
+        help="entry of a file of named scenarios (default: Default); a file without a "
+        "Defaults entry is one scenario",
     )
     p.add_argument("--duration", type=float, default=2.0, help="hold time after the motion (s)")
     p.add_argument("--settle", type=float, default=1.5, help="settling time before motion (s)")
@@ -39,14 +39,17 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scenario is not None and not args.scenario.is_file():
         raise RsvError(f"scenario file {args.scenario} does not exist; pass an existing YAML")
-    name = args.scenario_name
-    if args.scenario is None and name is None:
-        name = "Default"
-    if args.scenario is None:
-        from rsv_drake.scenario import SCENARIOS_YAML
+    from rsv_drake.scenario import SCENARIOS_YAML, scenario_names
 
-        args.scenario = SCENARIOS_YAML
-    scenario = load_scenario(filename=args.scenario, scenario_name=name)
+    path = args.scenario if args.scenario is not None else SCENARIOS_YAML
+    name = args.scenario_name
+    if name is None and "Defaults" in path.read_text():
+        # A file of named scenarios: take its Default entry.
+        names = scenario_names(path)
+        if "Default" not in names:
+            raise RsvError(f"{path} holds named scenarios {names}; choose one with --scenario-name")
+        name = "Default"
+    scenario = load_scenario(filename=path, scenario_name=name)
     if args.time_step is not None:
         if args.time_step <= 0:
             raise RsvError("--time-step must be > 0 s")
