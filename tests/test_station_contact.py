@@ -62,10 +62,12 @@ def test_flat_contact_covers_the_face(settled):
     assert abs(c["centroid_y_mm"]) < 2.0
     assert np.all(settled.profile_pa > 0)  # every element coupled
     assert c["coupled_elements"] == 128
+    assert 2.0 < settled.summary["probe_motion_true"]["sink_z_mm"] < 8.0  # a few mm at 5 N
 
 
 def test_tilt_makes_contact_one_sided(tilted, settled):
     c = tilted.summary["contact"]
+    assert tilted.summary["probe_motion_true"]["tilt_x_deg"] == pytest.approx(20.0, abs=1.0)
     assert c["face_fraction"] < 0.8
     # The pressure centroid moves well off the face centre along P's y.
     assert abs(c["centroid_y_mm"]) > 5.0 + abs(settled.summary["contact"]["centroid_y_mm"])
@@ -83,6 +85,7 @@ def test_tilt_makes_contact_one_sided(tilted, settled):
 def test_slide_keeps_force_within_1_n(slid):
     s = slid.summary
     assert s["motion"]["slide_mm"] == pytest.approx(50.0)
+    assert s["probe_motion_true"]["travel_x_mm"] == pytest.approx(50.0, abs=1.0)
     assert s["force_n"]["max_abs_error"] <= 1.0
     assert s["force_n"]["max"] < FORCE_LIMIT_N
     assert s["contact"]["face_fraction"] >= 0.95

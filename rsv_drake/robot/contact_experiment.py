@@ -149,6 +149,10 @@ def run_contact_experiment(
         print(file=sys.stderr)
 
     loop_ctx = loop.GetMyContextFromRoot(context)
+    X_WP_end = loop.GetOutputPort("probe.pose_true").Eval(loop_ctx)
+    # The probe's true motion in the frame of the placement pose P0.
+    X_P0P = X_WP0.inverse() @ X_WP_end
+    R = X_P0P.rotation().matrix()
     patch = patch_from_contact_results(
         loop.GetOutputPort("contact_results").Eval(loop_ctx),
         probe_face_geometry_id(station_plant(cd.station)),
@@ -197,6 +201,12 @@ def run_contact_experiment(
             "face_fraction": float(last[1]),
             "face_force_n": float(last[2]),
             "centroid_y_mm": float(last[4] * 1000.0) if np.isfinite(last[4]) else None,
+        },
+        "probe_motion_true": {
+            "travel_x_mm": float(X_P0P.translation()[0] * 1000.0),
+            "travel_y_mm": float(X_P0P.translation()[1] * 1000.0),
+            "sink_z_mm": float(X_P0P.translation()[2] * 1000.0),  # indentation
+            "tilt_x_deg": float(np.degrees(np.arctan2(R[2, 1], R[1, 1]))),
         },
         "real_time_factor": float(t_end / wall),
         # Simulated time over this process's CPU time: robust to other load on the machine.
