@@ -125,6 +125,8 @@ class ControllerParams:
     posture_damping: float = 6.0  # null-space damping (N m s/rad)
     joint_damping: float = 0.3  # joint-space damping on all joints (N m s/rad)
     torque_limit_fraction: float = 0.8  # of the joint torque limits in the facts table
+    free_z_stiffness: float = 1500.0  # N/m along P's z when force control is off (lift-off)
+    free_z_damping_ratio: float = 0.8
 
 
 @dataclass

@@ -37,7 +37,8 @@ from rsv_drake.robot.kinematics import (
 from rsv_drake.robot.models import probe_face_frame
 from rsv_drake.scenario import ControllerParams
 
-# Discrete state layout: [force integral (1), torque command (7)].
+# Discrete state layout: [force integral, torque command (n), force control on (1/0),
+# time of the last switch to force control, measured force at that switch].
 _I = 0
 
 
@@ -55,6 +56,7 @@ class CartesianImpedanceController(LeafSystem):
         - desired_velocity (optional)
         - desired_acceleration (optional)
         - force_setpoint (optional)
+        - force_control (optional)
         output_ports:
         - iiwa.torque
         - force_setpoint_applied
@@ -65,7 +67,11 @@ class CartesianImpedanceController(LeafSystem):
     ``desired_acceleration`` (6, in W) adds the inertial feed-forward Lambda A_d (rotations and
     P's x, y) so that starting and stopping a motion does not shake the contact.
     ``force_setpoint`` (N) overrides ``params.force_setpoint_n`` when
-    connected. ``iiwa.torque`` (N m) is held between updates every ``params.control_period_s``
+    connected. ``force_control`` (1 or 0, default 1) switches P's z between force control and
+    impedance (stiffness ``params.free_z_stiffness``, for lift-off and moves through free space,
+    where the desired pose's z is tracked); on each switch back to force control the integral
+    restarts and the setpoint ramps from the measured force over ``force_ramp_s``.
+    ``iiwa.torque`` (N m) is held between updates every ``params.control_period_s``
     (one period of delay, as over FRI). ``force_setpoint_applied`` is the ramped setpoint (N).
 
     Args:
@@ -112,7 +118,11 @@ class CartesianImpedanceController(LeafSystem):
         self._V_d = self.DeclareVectorInputPort("desired_velocity", 6)
         self._A_d = self.DeclareVectorInputPort("desired_acceleration", 6)
         self._f_set = self.DeclareVectorInputPort("force_setpoint", 1)
-        self._state = self.DeclareDiscreteState(1 + n)
+        self._fc = self.DeclareVectorInputPort("force_control", 1)
+        self._n = n
+        self._state = self.DeclareDiscreteState(
+            np.concatenate([np.zeros(1 + n), [1.0, self._t0, 0.0]])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(params.control_period_s, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "iiwa.torque", n, self._calc_torque, prerequisites_of_calc={self.xd_ticket()}
@@ -123,22 +133,28 @@ class CartesianImpedanceController(LeafSystem):
         """Preset the integral term (N), e.g. to resume a scan without a new ramp."""
         context.get_mutable_discrete_state(self._state).SetAtIndex(_I, integral_n)
 
-    def _setpoint(self, context) -> float:
+    def _setpoint(self, context, x: np.ndarray | None = None) -> float:
         f = (
             float(self._f_set.Eval(context)[0])
             if self._f_set.HasValue(context)
             else self._p.force_setpoint_n
         )
-        t = context.get_time() - self._t0
+        if x is None:
+            x = context.get_discrete_state(self._state).value()
+        t_switch, f0 = x[2 + self._n], x[3 + self._n]
+        t = context.get_time() - t_switch
         ramp = 1.0 if self._p.force_ramp_s <= 0 else np.clip(t / self._p.force_ramp_s, 0.0, 1.0)
         # Smoothstep ramp: zero rate at both ends keeps the contact transient small.
-        return f * ramp * ramp * (3 - 2 * ramp)
+        return f0 + (f - f0) * ramp * ramp * (3 - 2 * ramp)
+
+    def _force_control(self, context) -> bool:
+        return not self._fc.HasValue(context) or float(self._fc.Eval(context)[0]) > 0.5
 
     def _calc_setpoint(self, context, output: BasicVector) -> None:
         output.SetFromVector([self._setpoint(context)])
 
     def _calc_torque(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).value()[1:])
+        output.SetFromVector(context.get_discrete_state(self._state).value()[1 : 1 + self._n])
 
     def _cartesian_inertia(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Cartesian inertia Lambda (6 x 6, in P) at P, reflected rotor inertia included, and
@@ -153,7 +169,7 @@ class CartesianImpedanceController(LeafSystem):
         Lambda = np.linalg.inv(Lambda_inv + 1e-6 * np.eye(6))
         return 0.5 * (Lambda + Lambda.T), Lambda_inv
 
-    def _damping(self, Lambda: np.ndarray) -> np.ndarray:
+    def _damping(self, Lambda: np.ndarray, K: np.ndarray, zeta: np.ndarray) -> np.ndarray:
         """Damping matrix (6 x 6, in P) for the damping ratios, from the Cartesian inertia.
 
         D = Z (L K^1/2 + K^1/2 L) with L = Lambda^1/2 and Z = diag(zeta): for decoupled axes
@@ -162,8 +178,8 @@ class CartesianImpedanceController(LeafSystem):
         """
         w, U = np.linalg.eigh(Lambda)
         L = (U * np.sqrt(np.clip(w, 0.0, None))) @ U.T
-        k = np.sqrt(self._K)
-        Z = np.sqrt(self._zeta)
+        k = np.sqrt(K)
+        Z = np.sqrt(zeta)
         # Symmetric, positive semi-definite: Z^1/2 (L k + k L) Z^1/2 with k, Z diagonal.
         return Z[:, None] * (L * k[None, :] + k[:, None] * L) * Z[None, :]
 
@@ -180,9 +196,14 @@ class CartesianImpedanceController(LeafSystem):
         e_R = R.T @ rotation_error(X_WPd.rotation(), X_WP.rotation())
         e_p = R.T @ (X_WPd.translation() - X_WP.translation())
 
-        x = context.get_discrete_state(self._state).value()
-        f_d = self._setpoint(context)
-        err = f_d - f_meas
+        x = context.get_discrete_state(self._state).value().copy()
+        force_on = self._force_control(context)
+        if force_on and x[1 + self._n] < 0.5:  # back to force control: ramp from here
+            x[_I] = 0.0
+            x[2 + self._n] = context.get_time()
+            x[3 + self._n] = max(0.0, f_meas)
+        f_d = self._setpoint(context, x)
+        err = f_d - f_meas if force_on else 0.0
         integral = float(
             np.clip(
                 x[_I] + p.force_ki * err * p.control_period_s,
@@ -190,22 +211,32 @@ class CartesianImpedanceController(LeafSystem):
                 p.integral_limit_n,
             )
         )
+        if not force_on:
+            integral = 0.0
         V_err = np.concatenate([w_P, v_P])
         if self._V_d.HasValue(context):
             V_d = self._V_d.Eval(context)
             V_err[:3] -= R.T @ V_d[:3]
-            V_err[3:5] -= (R.T @ V_d[3:])[:2]  # along z the force loop sets the motion
+            v_dP = R.T @ V_d[3:]
+            # Along z the force loop sets the motion, unless z is under impedance.
+            V_err[3:6] -= v_dP if not force_on else np.array([v_dP[0], v_dP[1], 0.0])
         Lambda, Lambda_inv = self._cartesian_inertia(J, R)
-        W_P = self._K * np.concatenate([e_R, e_p]) - self._damping(Lambda) @ V_err
+        K, zeta = self._K, self._zeta
+        if not force_on:
+            K, zeta = K.copy(), zeta.copy()
+            K[5], zeta[5] = p.free_z_stiffness, p.free_z_damping_ratio
+        W_P = K * np.concatenate([e_R, e_p]) - self._damping(Lambda, K, zeta) @ V_err
         if self._A_d.HasValue(context):
             A_d = self._A_d.Eval(context)
             A_dP = np.concatenate([R.T @ A_d[:3], R.T @ A_d[3:]])
-            A_dP[5] = 0.0  # along z the force loop sets the motion
+            if force_on:
+                A_dP[5] = 0.0  # along z the force loop sets the motion
             W_P += Lambda @ A_dP
-        # Force axis, dynamically decoupled: cancel the acceleration along P's z that the
-        # impedance wrench on the other axes would cause through the arm's coupled inertia.
-        W_P[5] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
-        W_P[5] -= (Lambda_inv[5, :5] @ W_P[:5]) / Lambda_inv[5, 5]
+        if force_on:
+            # Force axis, dynamically decoupled: cancel the acceleration along P's z that the
+            # impedance wrench on the other axes would cause through the arm's coupled inertia.
+            W_P[5] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
+            W_P[5] -= (Lambda_inv[5, :5] @ W_P[:5]) / Lambda_inv[5, 5]
         M_P, F_P = W_P[:3], W_P[3:]
         W = np.concatenate([R @ M_P, R @ F_P])
         tau = J.T @ W
@@ -216,5 +247,5 @@ class CartesianImpedanceController(LeafSystem):
         tau -= p.joint_damping * v
         tau = np.clip(tau, -self._tau_max, self._tau_max)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([[integral], tau])
+            np.concatenate([[integral], tau, [float(force_on)], x[2 + self._n :]])
         )

@@ -88,7 +88,9 @@ def test_controller_ramp_integral_and_stiffness(plant):
     assert F_P[1] == pytest.approx(1500.0 * 0.002, rel=1e-3)
     # Integral: a persistent 1 N shortfall accumulates k_i * 1 N * period per update.
     ctrl.GetInputPort("probe.contact_force").FixValue(ctx, [4.0])
-    ctx.SetDiscreteState(np.zeros(8))
+    x = ctx.get_discrete_state_vector().value().copy()
+    x[0] = 0.0  # reset the integral only
+    ctx.SetDiscreteState(x)
     for k in range(3):
         _step(ctrl, ctx, 10.0 + k * 0.005)
     p = ControllerParams()
@@ -137,3 +139,26 @@ def test_trapezoid_and_pose_source():
     assert src.velocity_at(2.0)[4] == pytest.approx(0.05 / 1.5)
     with pytest.raises(RsvError, match="increasing"):
         DesiredPoseSource([1.0, 1.0], [X0, X1])
+
+
+def test_force_control_off_tracks_z_and_switching_back_ramps_from_measured_force(plant):
+    X_WP, J = _kin(plant)
+    ctrl, ctx = _controller(plant)
+    p = ControllerParams()
+    # Force control off: a 2 mm desired offset along P's z gives K_z * 2 mm along z.
+    ctrl.GetInputPort("force_control").FixValue(ctx, [0.0])
+    ctrl.GetInputPort("probe.contact_force").FixValue(ctx, [3.0])
+    ctrl.GetInputPort("desired_pose").FixValue(ctx, X_WP @ RigidTransform([0.0, 0.0, -0.002]))
+    tau = _step(ctrl, ctx, 10.0)
+    F_P = X_WP.rotation().inverse() @ np.linalg.lstsq(J.T, tau, rcond=None)[0][3:]
+    assert F_P[2] == pytest.approx(-p.free_z_stiffness * 0.002, rel=1e-3)
+    assert ctx.get_discrete_state_vector().value()[0] == 0.0  # integral held at zero
+    # Back on at t = 10.005 with 3 N measured: the setpoint ramps from 3 N to 5 N.
+    ctrl.GetInputPort("force_control").FixValue(ctx, [1.0])
+    _step(ctrl, ctx, 10.005)
+    ctx.SetTime(10.005)
+    assert ctrl.GetOutputPort("force_setpoint_applied").Eval(ctx)[0] == pytest.approx(3.0)
+    ctx.SetTime(10.005 + p.force_ramp_s / 2)
+    assert ctrl.GetOutputPort("force_setpoint_applied").Eval(ctx)[0] == pytest.approx(4.0)
+    ctx.SetTime(10.005 + p.force_ramp_s)
+    assert ctrl.GetOutputPort("force_setpoint_applied").Eval(ctx)[0] == pytest.approx(5.0)
