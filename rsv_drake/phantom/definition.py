@@ -342,7 +342,11 @@ def _load_merged(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         raise DefinitionError(f"base must be a phantom name or file, got {base!r}")
     beside = path.parent / (base if base.endswith((".yaml", ".yml")) else f"{base}.yaml")
     base_path = beside if beside.is_file() else resolve_path(base)
-    return _deep_merge(_load_merged(base_path.resolve(), (*seen, path)), data)
+    inherited = _load_merged(base_path.resolve(), (*seen, path))
+    # A derived definition has its own identity: name (default: its file stem) and description.
+    inherited.pop("name", None)
+    inherited.pop("description", None)
+    return _deep_merge(inherited, data)
 
 
 def load_definition(name_or_path: str | Path) -> PhantomDefinition:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import quad
 
-from rsv_drake.phantom.geometry import union_polar_measure
+from rsv_drake.phantom.geometry import polar_measure, union_polar_measure
 
 M3_PER_ML = 1e-6
 
@@ -41,7 +41,7 @@ def _angles(span: float | None, n_rays: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(phis), np.concatenate(weights)
 
 
-def thyroid_ground_truth(phantom, *, n_rays: int = 4096, n_slices: int = 1200) -> dict:
+def thyroid_ground_truth(phantom, *, n_rays: int = 2048, n_slices: int = 600) -> dict:
     """Thyroid volume (ml) of a :class:`~rsv_drake.phantom.anatomy.Phantom`.
 
     Returns ``{"thyroid_ml", "lobes_ml": {"left", "right"}, "isthmus_ml", "method"}``: lobes_ml
@@ -79,17 +79,32 @@ def thyroid_ground_truth(phantom, *, n_rays: int = 4096, n_slices: int = 1200) -
         exact["right"] += val
 
     # Ray-fan bracket: union minus sum of shapes, per side; plus the isthmus-only part.
-    span = ist.span if ist is not None else None
-    phi, w = _angles(span, n_rays)
-    sphi, cphi = np.sin(phi), np.cos(phi)
-    left_ray = phi < np.pi
     ranges = [lobe.x_range for lobe in lobes] + ([ist.x_range] if ist is not None else [])
     xa, xb = min(r[0] for r in ranges), max(r[1] for r in ranges)
     h = (xb - xa) / n_slices
     xs = xa + h * (np.arange(n_slices) + 0.5)
-    bracket = {"left": 0.0, "right": 0.0}
-    isthmus_only = 0.0
-    for start in range(0, n_slices, 64):
+    b_left, b_right, only = _bracket(phantom, xs, n_rays)
+    bracket = {"left": float(b_left.sum()) * h, "right": float(b_right.sum()) * h}
+    isthmus_only = float(only.sum()) * h
+
+    lobes_ml = {s: (exact[s] + bracket[s]) / M3_PER_ML for s in ("left", "right")}
+    return {
+        "thyroid_ml": lobes_ml["left"] + lobes_ml["right"],
+        "lobes_ml": lobes_ml,
+        "isthmus_ml": isthmus_only / M3_PER_ML,
+        "method": "cavalieri: exact ellipse/sector areas + ray-fan union correction",
+    }
+
+
+def _bracket(phantom, xs: np.ndarray, n_rays: int):
+    """Per slice: (left, right) of U - sum R_k, and the isthmus area outside the lobes (m^2)."""
+    lobes = [phantom.lobes["left"], phantom.lobes["right"]]
+    ist = phantom.isthmus
+    phi, w = _angles(ist.span if ist is not None else None, n_rays)
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    left_ray = phi < np.pi
+    out_l, out_r, out_i = [], [], []
+    for start in range(0, xs.size, 64):
         x = xs[start : start + 64, None]
         lo_c, hi_c, lo_f, hi_f = [], [], [], []
         for lobe in lobes:
@@ -107,19 +122,28 @@ def thyroid_ground_truth(phantom, *, n_rays: int = 4096, n_slices: int = 1200) -
             lo_f.append(lo)
             hi_f.append(hi)
         union = union_polar_measure(np.stack(lo_c, -1), np.stack(hi_c, -1))
-        shapes = sum(0.5 * (hf * hf - lf * lf) for lf, hf in zip(lo_f, hi_f, strict=True))
+        shapes = sum(polar_measure(lf, hf) for lf, hf in zip(lo_f, hi_f, strict=True))
         diff = (union - shapes) * w
-        bracket["left"] += float(diff[:, left_ray].sum()) * h
-        bracket["right"] += float(diff[:, ~left_ray].sum()) * h
-        isthmus_only += float(((union - lobes_union) * w).sum()) * h
+        out_l.append(diff[:, left_ray].sum(axis=1))
+        out_r.append(diff[:, ~left_ray].sum(axis=1))
+        out_i.append(((union - lobes_union) * w).sum(axis=1))
+    return np.concatenate(out_l), np.concatenate(out_r), np.concatenate(out_i)
 
-    lobes_ml = {s: (exact[s] + bracket[s]) / M3_PER_ML for s in ("left", "right")}
-    return {
-        "thyroid_ml": lobes_ml["left"] + lobes_ml["right"],
-        "lobes_ml": lobes_ml,
-        "isthmus_ml": isthmus_only / M3_PER_ML,
-        "method": "cavalieri: exact ellipse/sector areas + ray-fan union correction",
-    }
+
+def section_areas(phantom, xs: np.ndarray, *, n_rays: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """Gland section areas (left of y = 0, right of y = 0) at x positions xs, in m^2."""
+    xs = np.atleast_1d(np.asarray(xs, dtype=float))
+    left = np.zeros(xs.shape)
+    right = np.zeros(xs.shape)
+    shapes = [phantom.lobes["left"], phantom.lobes["right"]]
+    if phantom.isthmus is not None:
+        shapes.append(phantom.isthmus)
+    for shape in shapes:
+        el, er = shape.exact_area(xs)
+        left += el
+        right += er
+    bl, br, _ = _bracket(phantom, xs, n_rays)
+    return left + bl, right + br
 
 
 def slice_area_raster(phantom, x: float, *, step: float = 2e-5) -> float:
