@@ -95,7 +95,7 @@ thyroid:
 extras: []
 
 contact:                     # compliant hydroelastic neck for the station
-  hydroelastic_modulus_pa: 2.0e5
-  hunt_crossley_dissipation_s_per_m: 1.0
-  mu_static: 0.2             # gel-lubricated skin
-  mu_dynamic: 0.15
+  hydroelastic_modulus_pa: 2.0e5           # about 4 mm indentation at 5 N on this neck
+  hunt_crossley_dissipation_s_per_m: 5.0
+  mu_static: 0.2                           # gel-lubricated skin
+  mu_dynamic: 0.2

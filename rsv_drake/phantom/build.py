@@ -28,6 +28,7 @@ SUMMARY = "summary.json"
 LABELS = "labels.nrrd"
 NECK_MESH = "neck.obj"
 THYROID_MESH = "thyroid.obj"
+NECK_SEGMENTS = 64  # as the station's Convex neck: 5 mm facets (more cost more in SAP)
 
 
 def default_cache_dir() -> Path:
@@ -131,7 +132,7 @@ def build_phantom(
     volume.write(paths["labels"])
     t_write = time.perf_counter() - t0
 
-    write_obj(paths["neck"], *extruded_ellipse_mesh(phantom.neck, segments=128))
+    write_obj(paths["neck"], *extruded_ellipse_mesh(phantom.neck, segments=NECK_SEGMENTS))
 
     t0 = time.perf_counter()
     lo, hi = phantom.thyroid_bounds()

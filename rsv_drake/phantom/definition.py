@@ -466,10 +466,10 @@ def parse_definition(data: dict, *, source: str = "<mapping>") -> PhantomDefinit
     contact = ContactDef(
         hydroelastic_modulus_pa=cs.number("hydroelastic_modulus_pa", 2.0e5, positive=True),
         hunt_crossley_dissipation_s_per_m=cs.number(
-            "hunt_crossley_dissipation_s_per_m", 1.0, nonneg=True
+            "hunt_crossley_dissipation_s_per_m", 5.0, nonneg=True
         ),
         mu_static=cs.number("mu_static", 0.2, nonneg=True),
-        mu_dynamic=cs.number("mu_dynamic", 0.15, nonneg=True),
+        mu_dynamic=cs.number("mu_dynamic", 0.2, nonneg=True),
     )
     cs.finish()
     if contact.mu_dynamic > contact.mu_static:

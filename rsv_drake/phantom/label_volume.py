@@ -46,10 +46,6 @@ class LabelVolume:
             raise RsvError(f"label volume spacing must be positive, got {self.spacing_m}")
         if not np.all(np.isfinite(self.origin_m)):
             raise RsvError(f"label volume origin must be finite, got {self.origin_m}")
-        self._flat = self.data.reshape(-1)
-        self._strides = np.array(
-            [self.data.shape[1] * self.data.shape[2], self.data.shape[2], 1], dtype=np.int64
-        )
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -64,22 +60,30 @@ class LabelVolume:
         return self.origin_m[axis] + self.spacing_m[axis] * np.arange(self.data.shape[axis])
 
     def sample(self, points_N: np.ndarray) -> np.ndarray:
-        """Nearest-voxel tissue ids (uint8, shape (...)) of points (..., 3) in N; 0 outside."""
+        """Nearest-voxel tissue ids (uint8, shape (...)) of points (..., 3) in N; 0 outside.
+
+        Vectorised: per axis round to the nearest index, accumulate a flat index, one ``take``.
+        """
         p = np.asarray(points_N, dtype=float)
         shape = p.shape[:-1]
         p = p.reshape(-1, 3)
-        idx = np.rint((p - self.origin_m) / self.spacing_m)
-        dims = np.array(self.data.shape)
-        inside = np.all((idx >= 0) & (idx < dims), axis=1)
-        idx = np.clip(idx, 0, dims - 1).astype(np.int64)
-        flat = idx @ self._strides
-        out = self._flat.take(flat)
-        out[~inside] = 0
+        data = np.ascontiguousarray(self.data, dtype=np.uint8)  # no copy unless reassigned
+        dims = data.shape
+        strides = (dims[1] * dims[2], dims[2], 1)
+        ok = np.ones(p.shape[0], dtype=bool)
+        flat = np.zeros(p.shape[0], dtype=np.int64)
+        for axis in range(3):
+            q = np.rint((p[:, axis] - self.origin_m[axis]) * (1.0 / self.spacing_m[axis]))
+            ok &= (q >= 0) & (q < dims[axis])
+            flat += q.astype(np.int64) * strides[axis]
+        flat[~ok] = 0
+        out = data.reshape(-1).take(flat)
+        out[~ok] = 0
         return out.reshape(shape)
 
     def count(self, ids) -> int:
         """Number of voxels whose id is in ``ids``."""
-        hist = np.bincount(self._flat, minlength=256)
+        hist = np.bincount(self.data.reshape(-1), minlength=256)
         return int(sum(hist[i] for i in np.atleast_1d(ids)))
 
     def write(self, path: str | Path, *, compress: bool = True) -> Path:
@@ -92,7 +96,8 @@ class LabelVolume:
                 f"cannot write a label volume as {path.name}: use one of {', '.join(SUFFIXES)}"
             )
         path.parent.mkdir(parents=True, exist_ok=True)
-        image = sitk.GetImageFromArray(np.transpose(self.data, (2, 1, 0)))
+        # A contiguous (k, j, i) copy: SimpleITK is very slow on a transposed view.
+        image = sitk.GetImageFromArray(np.ascontiguousarray(np.transpose(self.data, (2, 1, 0))))
         image.SetSpacing(tuple(float(v) / MM for v in self.spacing_m))
         image.SetOrigin(tuple(float(v) / MM for v in self.origin_m))
         image.SetDirection((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
@@ -125,13 +130,13 @@ def read_label_volume(path: str | Path) -> LabelVolume:
         raise FileFormatError(
             f"{path} has a non-identity direction matrix: label volumes are axis-aligned in N"
         )
-    arr = sitk.GetArrayFromImage(image)
+    arr = sitk.GetArrayViewFromImage(image)
     if arr.dtype != np.uint8:
         if arr.min() < 0 or arr.max() > 255 or not np.issubdtype(arr.dtype, np.integer):
             raise FileFormatError(f"{path} does not hold uint8 tissue ids (dtype {arr.dtype})")
         arr = arr.astype(np.uint8)
     return LabelVolume(
-        data=np.transpose(arr, (2, 1, 0)),
+        data=np.ascontiguousarray(np.transpose(arr, (2, 1, 0))),
         spacing_m=np.array(image.GetSpacing()) * MM,
         origin_m=np.array(image.GetOrigin()) * MM,
     )

@@ -27,7 +27,7 @@ def test_build_writes_files_and_uses_the_cache(tmp_path):
     assert np.array_equal(r2.label_volume.data, vol.data)
     # The neck OBJ is the closed elliptic cylinder of the definition.
     v = [line for line in r1.neck_mesh_path.read_text().splitlines() if line.startswith("v ")]
-    assert len(v) == 256
+    assert len(v) == 128
 
 
 def test_changed_definition_rebuilds(tmp_path):
