@@ -61,7 +61,7 @@ thyroid:
     x_mm: 5
     height_mm: 15
     thickness_mm: 4.0
-    span_deg: 72
+    span_deg: 72             # half angle from anterior; `auto` fits it to the lobes
   lobes:
     right:                   # patient right = -y
       x_mm: 0

@@ -13,6 +13,7 @@ clavicle:
 thyroid:
   isthmus:
     x_mm: 8
+    span_deg: auto   # chosen so the band ends inside both lobes (see thyroid.py)
   lobes:
     right:
       x_mm: 8

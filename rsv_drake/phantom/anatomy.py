@@ -18,7 +18,9 @@ Labels are painted in this order, later structures overriding earlier ones:
 
 Validation guarantees that the gland (10-11) overlaps none of 7-9 and stays under the skin, so
 nothing painted after the gland except its own nodules touches it: the thyroid's label set is
-exactly the union of lobes and isthmus, which is what :mod:`ground_truth` integrates.
+exactly the union of lobes and isthmus, which is what :mod:`ground_truth` integrates. The gland
+may press into the fat and muscle bands (3-5), which it overrides; extras (6) never hold gland
+tissue.
 """
 
 from __future__ import annotations
@@ -91,6 +93,7 @@ class Phantom:
                 thyroid_scale=th.scale,
                 trachea_z=self.trachea_z,
                 hug_radius=self.hug_radius,
+                lobes=self.lobes,
             )
             if th.isthmus is not None
             else None

@@ -130,7 +130,7 @@ class IsthmusDef:
     x_m: float  # centre along the neck axis
     height_m: float  # cranio-caudal extent
     thickness_m: float  # largest thickness (radial, over the trachea)
-    span_rad: float  # half angle of the arc over the trachea, from anterior
+    span_rad: float | None  # half angle of the arc over the trachea from anterior; None: auto
     taper: float  # thickness profile exponent in x
 
 
@@ -563,7 +563,7 @@ def _thyroid(s: _Section) -> ThyroidDef:
             x_m=i_s.mm("x_mm", 0.0),
             height_m=i_s.mm("height_mm", positive=True),
             thickness_m=i_s.mm("thickness_mm", positive=True),
-            span_rad=math.radians(i_s.number("span_deg", positive=True, hi=170.0)),
+            span_rad=_span(i_s),
             taper=i_s.number("taper", 0.5, positive=True),
         )
         i_s.finish()
@@ -581,6 +581,12 @@ def _thyroid(s: _Section) -> ThyroidDef:
         isthmus=isthmus,
         lobes=lobes,
     )
+
+
+def _span(s: _Section) -> float | None:
+    if s.raw("span_deg", "auto") == "auto":
+        return None
+    return math.radians(s.number("span_deg", positive=True, hi=170.0))
 
 
 def _lobe(s: _Section, side: str, nodules_enabled: bool) -> LobeDef:

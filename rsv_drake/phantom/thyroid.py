@@ -185,16 +185,55 @@ class IsthmusShape:
     """Arc band over the trachea joining the lobes (see the module docstring)."""
 
     def __init__(
-        self, isthmus: IsthmusDef, *, thyroid_scale: float, trachea_z: float, hug_radius: float
+        self,
+        isthmus: IsthmusDef,
+        *,
+        thyroid_scale: float,
+        trachea_z: float,
+        hug_radius: float,
+        lobes: dict[str, LobeShape] | None = None,
     ):
         self.definition = isthmus
         self.x0 = isthmus.x_m
         self.half_height = 0.5 * isthmus.height_m * thyroid_scale
         self.t0 = isthmus.thickness_m * thyroid_scale
-        self.span = isthmus.span_rad
+        self.span = isthmus.span_rad if isthmus.span_rad is not None else math.pi / 2
         self.p = isthmus.taper
         self.trachea_z = trachea_z
         self.hug_radius = hug_radius
+        self.auto_span = isthmus.span_rad is None
+        if self.auto_span and lobes is not None:
+            self.span = self._choose_span(lobes)
+
+    def _choose_span(self, lobes: dict[str, LobeShape]) -> float:
+        """Smallest half angle whose end caps lie inside both lobes at every height, plus 5 deg.
+
+        Both caps must be inside their lobe's ellipse over the whole band height; of the valid
+        angles the first run is taken and the span set 5 deg (at most half the run) past its
+        start, so the band reaches well into the lobes. Raises DefinitionError if none works.
+        """
+        from rsv_drake.errors import DefinitionError
+
+        x0, x1 = self.x_range
+        xs = np.linspace(x0, x1, 18)[1:-1]
+        spans = np.radians(np.arange(20.0, 170.0, 0.5))
+        ok = np.ones(spans.size, dtype=bool)
+        for i, a in enumerate(spans):
+            self.span = float(a)
+            for side, cap in self.end_caps(xs, 7).items():
+                if not lobes[side].contains_ellipse(cap).all():
+                    ok[i] = False
+                    break
+        if not ok.any():
+            raise DefinitionError(
+                "thyroid.isthmus: no span_deg lets the band end inside both lobes at every "
+                "height; lower thyroid.isthmus.height_mm or bring the lobes toward the trachea"
+            )
+        first = int(np.argmax(ok))
+        run = first
+        while run + 1 < ok.size and ok[run + 1]:
+            run += 1
+        return float(spans[first] + min(np.radians(5.0), 0.5 * (spans[run] - spans[first])))
 
     @property
     def x_range(self) -> tuple[float, float]:

@@ -139,3 +139,37 @@ def test_substernal_lobe_passes_under_the_clavicle():
 def test_contact_defaults(cirs):
     assert cirs.contact.hydroelastic_modulus_pa == pytest.approx(2e5)
     assert cirs.contact.mu_dynamic <= cirs.contact.mu_static
+
+
+def _variant(tmp_path, text):
+    from rsv_drake.phantom import phantom_dir
+
+    path = tmp_path / "v.yaml"
+    path.write_text(f"base: {phantom_dir() / 'cirs074.yaml'}\n{text}\n")
+    return load_phantom(path)
+
+
+def test_auto_isthmus_span_follows_moved_lobes(tmp_path):
+    moved = (
+        "thyroid:\n  isthmus: {span_deg: auto}\n  lobes:\n"
+        "    left: {y_mm: 21.5, length_mm: 58}\n    right: {y_mm: -20.5, width_mm: 25}"
+    )
+    ph = _variant(tmp_path, moved)
+    span = np.degrees(ph.isthmus.span)
+    assert 40 < span < 120
+    for side, cap in ph.isthmus.end_caps(np.linspace(*ph.isthmus.x_range, 12)[1:-1], 5).items():
+        assert ph.lobes[side].contains_ellipse(cap).all()
+
+
+def test_extra_structures_are_painted(tmp_path):
+    ph = _variant(
+        tmp_path,
+        "extras:\n  - {name: rib, tissue: bone, shape: cylinder, y_mm: -40, centre_depth_mm: 70, "
+        "radii_mm: [1, 4, 4]}\n  - {name: node, tissue: jugular, shape: ellipsoid, x_mm: 50, "
+        "y_mm: 30, centre_depth_mm: 30, radii_mm: [3, 3, 3]}",
+    )
+    z0 = ph.skin_apex_z
+    pts = np.array(
+        [[-0.07, -0.040, z0 - 0.070], [0.05, 0.030, z0 - 0.030], [0.06, 0.030, z0 - 0.030]]
+    )
+    assert ph.labels_at(pts).tolist() == [T["bone"], T["jugular"], T["soft_tissue"]]
