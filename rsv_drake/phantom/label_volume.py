@@ -82,9 +82,13 @@ class LabelVolume:
         return out.reshape(shape)
 
     def count(self, ids) -> int:
-        """Number of voxels whose id is in ``ids``."""
-        hist = np.bincount(self.data.reshape(-1), minlength=256)
-        return int(sum(hist[i] for i in np.atleast_1d(ids)))
+        """Number of voxels whose id is in ``ids`` (slab by slab: no big temporaries)."""
+        lut = np.zeros(256, dtype=bool)
+        lut[np.atleast_1d(np.asarray(ids, dtype=np.int64))] = True
+        total = 0
+        for i in range(0, self.data.shape[0], 32):
+            total += int(np.count_nonzero(lut[self.data[i : i + 32]]))
+        return total
 
     def write(self, path: str | Path, *, compress: bool = True) -> Path:
         """Write as .nrrd/.nhdr/.mha/.mhd/.nii(.gz) in millimetres (see the module docstring)."""
