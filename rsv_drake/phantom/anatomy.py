@@ -282,10 +282,16 @@ class Phantom:
             def clavicle(p, cl=cl):
                 p = np.asarray(p)
                 out = np.zeros(p.shape[:-1], dtype=bool)
+                # The skin-following depth is at least min(ay, az) (1 - rho): a cheap shell
+                # test before the Newton solve.
+                rho = np.sqrt((p[..., 1] / ay) ** 2 + (p[..., 2] / az) ** 2)
+                d_max = cl.centre_depth_m + cl.radius_depth_m
                 near = (
                     (np.abs(p[..., 0] - cl.x_m) <= cl.radius_x_m)
                     & (p[..., 2] > 0)
                     & (np.abs(p[..., 1]) <= cl.half_width_m)
+                    & (rho <= 1.0)
+                    & (min(ay, az) * (1.0 - rho) <= d_max)
                 )
                 if near.any():
                     q = p[near]

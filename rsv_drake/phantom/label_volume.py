@@ -74,8 +74,9 @@ class LabelVolume:
         flat = np.zeros(p.shape[0], dtype=np.int64)
         for axis in range(3):
             q = np.rint((p[:, axis] - self.origin_m[axis]) * (1.0 / self.spacing_m[axis]))
-            ok &= (q >= 0) & (q < dims[axis])
-            flat += q.astype(np.int64) * strides[axis]
+            inside = (q >= 0) & (q < dims[axis])  # False for NaN
+            ok &= inside
+            flat += np.where(inside, q, 0.0).astype(np.int64) * strides[axis]
         flat[~ok] = 0
         out = data.reshape(-1).take(flat)
         out[~ok] = 0

@@ -38,8 +38,8 @@ def test_sample_is_nearest_voxel_and_zero_outside(coarse):
     jitter = rng.uniform(-0.49, 0.49, idx.shape)
     pts = vol.origin_m + (idx + jitter) * vol.spacing_m
     assert np.array_equal(vol.sample(pts), vol.data[idx[:, 0], idx[:, 1], idx[:, 2]])
-    far = np.array([[0.2, 0, 0], [0, -0.07, 0], [0, 0, 0.0511]])
-    assert vol.sample(far).tolist() == [0, 0, 0]
+    far = np.array([[0.2, 0, 0], [0, -0.07, 0], [0, 0, 0.0511], [np.nan, 0, 0]])
+    assert vol.sample(far).tolist() == [0, 0, 0, 0]
     assert vol.sample(pts.reshape(50, 100, 3)).shape == (50, 100)
 
 
