@@ -473,6 +473,13 @@ def _validate(ph: Phantom) -> None:
                 "outside): move it toward the lobe centre or make it smaller"
             )
 
+    for i, a in enumerate(ph.nodules):
+        for b in ph.nodules[i + 1 :]:
+            if b.contains(a.surface(dirs)).any() or a.contains(b.surface(dirs)).any():
+                raise DefinitionError(
+                    f"{a.field} and {b.field} overlap: nodules cannot share tissue; move one"
+                )
+
 
 def _check_gland_points(ph: Phantom, field: str, pts: np.ndarray) -> None:
     d = ph.definition

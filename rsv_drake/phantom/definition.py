@@ -14,7 +14,34 @@ skin (skin, fat, strap muscles, sternocleidomastoids, clavicle) use the depth be
 measured between concentric shrunken ellipses.
 
 Every problem raises :class:`rsv_drake.errors.DefinitionError` naming the field, e.g.
-``thyroid.lobes.right.length_mm must be positive, got -3``.
+``thyroid.lobes.right.length_mm must be positive, got -3``; unknown fields are errors too.
+
+Fields (``?`` optional, with its default; a section set to ``null`` is absent):
+
+    format? (rsv-phantom/1)  name? (file stem)  description? ("")  base? (none)
+    neck: semi_axis_y_mm, semi_axis_z_mm, length_mm            -> NeckGeometry
+    layers: skin_mm, fat_mm                                    skin-following shells
+    strap_muscles?: thickness_mm, half_width_mm, midline_gap_mm? (0)
+    sternocleidomastoids?: thickness_mm, y_min_mm, y_max_mm    bands under the fat, z > 0
+    trachea: centre_depth_mm, lumen_radius_mm, wall_mm         air inside a cartilage wall
+    carotids, jugulars: y_mm (lateral, mirrored), centre_depth_mm, radius_mm,
+                        left?/right?: {any of those three}     per-side overrides
+    vertebra?: centre_depth_mm, radius_mm                      bone on the midline
+    clavicle?: x_mm, centre_depth_mm (below the local skin), radius_x_mm, radius_depth_mm,
+               half_width_mm                                   bone bar across the front
+    thyroid: scale? (1), nodules? (true), trachea_gap_mm? (1)
+      isthmus?: x_mm? (0), height_mm, thickness_mm, span_deg? (auto), taper? (0.5)
+      lobes: left, right: x_mm? (0), y_mm (signed), centre_depth_mm, length_mm, width_mm,
+             depth_mm, taper? (0.5), caudal_bulk? (0), tilt_deg? (0), pole_shift_y_mm? (0),
+             pole_shift_depth_mm? (0), scale? (1),
+             nodules?: [{tissue: cyst|lesion, offset_mm: [dx, dy, dz], radii_mm: [rx, ry, rz]}]
+    extras?: [{name?, tissue, shape: ellipsoid|cylinder, x_mm? (0), y_mm, centre_depth_mm,
+               radii_mm: [rx, ry, rz]}]                        cylinders run along x
+    contact?: hydroelastic_modulus_pa? (2e5), hunt_crossley_dissipation_s_per_m? (5),
+              mu_static? (0.2), mu_dynamic? (0.2)
+
+The lobe and isthmus geometry is described in :mod:`rsv_drake.phantom.thyroid`, the paint order
+of the structures in :mod:`rsv_drake.phantom.anatomy`.
 """
 
 from __future__ import annotations

@@ -84,6 +84,13 @@ def test_base_merge_overrides_one_field(tmp_path):
             "thyroid.lobes.right.nodules[0] must lie inside its lobe",
         ),
         ("thyroid: {nodules: maybe}", "thyroid.nodules must be true or false"),
+        (
+            "thyroid: {lobes: {left: {nodules: [{tissue: cyst, offset_mm: [0, 0, 0], "
+            "radii_mm: [3, 3, 3]}, {tissue: lesion, offset_mm: [4, 0, 0], radii_mm: [3, 3, 3]}]}}}",
+            "thyroid.lobes.left.nodules[0] and thyroid.lobes.left.nodules[1] overlap",
+        ),
+        ("trachea: {centre_depth_mm: 95}", "trachea reaches outside the neck"),
+        ("thyroid: {lobes: {right: {centre_depth_mm: 5}}}", "reaches outside the neck"),
         ("format: rsv-phantom/9", "format must be"),
         ("contact: {mu_static: 0.1, mu_dynamic: 0.3}", "contact.mu_dynamic"),
     ],
