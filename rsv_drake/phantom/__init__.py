@@ -13,6 +13,7 @@ metres). Tissue ids: :mod:`rsv_drake.phantom.labels`.
 
 from rsv_drake.phantom.anatomy import Phantom, Structure, load_phantom
 from rsv_drake.phantom.build import BuildResult, build_phantom, default_cache_dir
+from rsv_drake.phantom.contact import neck_proximity_properties, register_neck
 from rsv_drake.phantom.definition import (
     PhantomDefinition,
     available_phantoms,
@@ -41,7 +42,9 @@ __all__ = [
     "extruded_ellipse_mesh",
     "load_definition",
     "load_phantom",
+    "neck_proximity_properties",
     "phantom_dir",
     "read_label_volume",
+    "register_neck",
     "write_obj",
 ]
