@@ -1,9 +1,10 @@
 """Derived phantom files, cached: label volume, neck contact mesh, gland surface, JSON summary.
 
 ``build_phantom`` writes into ``<cache_dir>/<name>-<hash12>-<voxel>um/`` (default cache dir:
-``.cache/phantoms/`` at the repository root). The folder name carries the definition hash (which
-covers the merged definition and the derivation version) and the voxel size, so a changed
-definition builds into a new folder and an unchanged one is read back from the cache.
+``.cache/phantoms/`` at the repository root, or ``$RSV_CACHE_DIR/phantoms``). The folder name
+carries the definition hash (which covers the merged definition and the derivation version) and
+the voxel size, so a changed definition builds into a new folder and an unchanged one is read
+back from the cache.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ NECK_SEGMENTS = 64  # as the station's Convex neck: 5 mm facets (more cost more 
 
 
 def default_cache_dir() -> Path:
+    """``$RSV_CACHE_DIR/phantoms`` if set (as the station's cache), else ``.cache/phantoms/``."""
+    env = os.environ.get("RSV_CACHE_DIR")
+    if env:
+        return Path(env) / "phantoms"
     import rsv_drake
 
     return Path(rsv_drake.__file__).resolve().parents[1] / ".cache" / "phantoms"

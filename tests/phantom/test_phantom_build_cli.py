@@ -95,3 +95,12 @@ def test_cirs074_at_0p2_mm(tmp_path):
     assert np.allclose(reader.GetSpacing(), [0.2, 0.2, 0.2])
     assert np.allclose(reader.GetOrigin(), np.array(s["origin_m"]) * 1e3)
     assert reader.GetSize() == (800, 602, 502)
+
+
+def test_default_cache_dir_follows_rsv_cache_dir(monkeypatch, tmp_path):
+    from rsv_drake.phantom import default_cache_dir
+
+    monkeypatch.setenv("RSV_CACHE_DIR", str(tmp_path))
+    assert default_cache_dir() == tmp_path / "phantoms"
+    monkeypatch.delenv("RSV_CACHE_DIR")
+    assert default_cache_dir().parts[-2:] == (".cache", "phantoms")
