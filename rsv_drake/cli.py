@@ -18,6 +18,7 @@ _COMMAND_MODULES = [
     "rsv_drake.robot.simulate_cli",
     "rsv_drake.reconstruction.cli",
     "rsv_drake.bench_cli",
+    "rsv_drake.phantom.cli",
 ]
 
 
