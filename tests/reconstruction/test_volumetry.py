@@ -65,24 +65,23 @@ def test_ellipsoid_formula():
 
 @pytest.mark.slow
 def test_cirs074_lobes_with_perfect_tracking():
-    phantom = pytest.importorskip(
-        "rsv_drake.phantom", reason="rsv_drake.phantom not on this branch yet"
-    )
-    if not hasattr(phantom, "load_phantom"):
-        pytest.skip("rsv_drake.phantom.load_phantom not available yet (phantom package pending)")
-    ph = phantom.load_phantom("cirs074")
-    truth = ph.ground_truth()["thyroid_ml"]
-    # sweep the whole neck crosswise: frames in the y-z plane, advancing along x (cranio-caudal)
-    du = 0.15
-    w, h = 480, 260  # 72 mm wide, 39 mm deep
-    mats = linear_sweep(int(80 / 0.25), 0.25, (du, du), start_mm=(-40.0, -36.0, -5.0), width_px=w)
-    thyroid_ids = getattr(ph, "thyroid_ids", None)
+    from rsv_drake.phantom import load_phantom
+    from rsv_drake.phantom.labels import THYROID_IDS
 
-    def fn(pts):
-        lab = np.asarray(ph.labels_at(pts))
-        if thyroid_ids is not None:
-            return np.isin(lab, list(thyroid_ids)).astype(np.uint8)
-        return (lab == getattr(ph, "thyroid_label", 1)).astype(np.uint8)
+    ph = load_phantom("cirs074")
+    truth = ph.ground_truth()["thyroid_ml"]
+    lo, hi = (np.asarray(b) * 1e3 for b in ph.thyroid_bounds())  # mm in N
+    # Sweep the whole gland crosswise: frames in the y-z plane, advancing along x (the neck
+    # axis), 0.25 mm apart, with 0.15 mm pixels and 3 mm of margin around the gland.
+    du, margin = 0.15, 3.0
+    start = lo - margin
+    w = int(np.ceil((hi[1] - lo[1] + 2 * margin) / du)) + 1
+    h = int(np.ceil((hi[2] - lo[2] + 2 * margin) / du)) + 1
+    n = int(np.ceil((hi[0] - lo[0] + 2 * margin) / 0.25)) + 1
+    mats = linear_sweep(n, 0.25, (du, du), start_mm=tuple(start), width_px=w)
+
+    def fn(pts_mm):
+        return np.isin(ph.labels_at(pts_mm * 1e-3), THYROID_IDS).astype(np.uint8)
 
     labels = slice_labels(fn, mats, h, w)
     pts = np.concatenate(
