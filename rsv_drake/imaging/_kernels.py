@@ -1,0 +1,284 @@
+"""Compiled per-pixel loops of the B-mode synthesizer (numba, single-threaded, deterministic).
+
+Internal arrays are beam-major, shape (cols, rows): one contiguous beam per column, so the
+sequential depth recurrences (attenuation, transmission, speed-of-sound depth mapping) run along
+memory. The public API in :mod:`rsv_drake.imaging.bmode` returns (rows, cols) images.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_KX = np.uint64(0x9E3779B97F4A7C15)
+_KY = np.uint64(0xC2B2AE3D27D4EB4F)
+_KZ = np.uint64(0x165667B19E3779F9)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S40 = np.uint64(40)
+_M24 = np.uint64(0xFFFFFF)
+_PHI1 = 0.6180339887498949  # golden-ratio offsets stagger the coarse x cells per (y, z) cell
+_PHI2 = 0.7548776662466927
+
+
+_S16 = np.uint64(16)
+_S32 = np.uint64(32)
+_S48 = np.uint64(48)
+_M16 = np.uint64(0xFFFF)
+_CELL_OFFSET = float(1 << 30)  # keeps cell coordinates positive so truncation is floor
+# Each part is the sum of two int16 uniforms (std 2^15 sqrt(2/3)); scaled to variance 1/2.
+_UNIFORM_SCALE = math.sqrt(0.75) / float(1 << 15)
+
+
+@njit(cache=True)
+def _field_block(bx, by, bz, q, ox, oy, oz, w, seed, acc_re, acc_im):
+    """Elevation-integrated scatterer field of n samples (vectorisable: no branches, no gathers).
+
+    b* are lattice-cell coordinates (offset positive), o* the plane offsets in cells. A cell's
+    scatterer is present when 24 hash bits fall below q (occupancy * 2**24); its complex amplitude
+    has real and imaginary parts that are each a sum of two uniform 16-bit values (triangular, zero
+    mean, unit complex variance after _UNIFORM_SCALE); summed over planes and the PSF they are
+    Gaussian for practical purposes, without a table gather in the loop.
+    """
+    n = bx.shape[0]
+    for i in range(n):
+        acc_re[i] = 0.0
+        acc_im[i] = 0.0
+    for k in range(ox.shape[0]):
+        wk = w[k]
+        oxk = ox[k]
+        oyk = oy[k]
+        ozk = oz[k]
+        for i in range(n):
+            iy = np.int64(by[i] + oyk)
+            iz = np.int64(bz[i] + ozk)
+            # Golden-ratio stagger of the coarse x cells per (y, z) cell: frames shifted along x
+            # change cells gradually, so correlation falls smoothly with elevational shift.
+            t = np.float64(iy) * _PHI1 + np.float64(iz) * _PHI2
+            ix = np.int64(bx[i] + oxk + (t - np.float64(np.int64(t))))
+            h = (np.uint64(ix) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
+            h = (h ^ (h >> _S30)) * _MIX1
+            h = (h ^ (h >> _S27)) * _MIX2
+            h = h ^ (h >> _S31)
+            a = np.float64(np.int16(h & _M16)) + np.float64(np.int16((h >> _S16) & _M16))
+            b = np.float64(np.int16((h >> _S32) & _M16)) + np.float64(np.int16(h >> _S48))
+            # Occupancy from bits not used by the amplitude (another odd multiplier).
+            occ = wk if (((h * _KX) >> _S40) & _M24) < q[i] else 0.0
+            acc_re[i] += occ * a
+            acc_im[i] += occ * b
+
+
+@njit(cache=True)
+def sample_scatterers(points, elev, offsets, weights, inv_cell, seed, q24):
+    """Elevation-integrated complex scatterer field (unit variance) at (n, 3) points in N (m).
+
+    Returns (n, 2) float64 (re, im); the same field the frame loop uses, for tests and tools.
+    """
+    n = points.shape[0]
+    bx = np.empty(n)
+    by = np.empty(n)
+    bz = np.empty(n)
+    q = np.full(n, q24)
+    for i in range(n):
+        bx[i] = points[i, 0] * inv_cell[0] + _CELL_OFFSET
+        by[i] = points[i, 1] * inv_cell[1] + _CELL_OFFSET
+        bz[i] = points[i, 2] * inv_cell[2] + _CELL_OFFSET
+    ox = offsets * elev[0] * inv_cell[0]
+    oy = offsets * elev[1] * inv_cell[1]
+    oz = offsets * elev[2] * inv_cell[2]
+    re = np.empty(n)
+    im = np.empty(n)
+    _field_block(bx, by, bz, q, ox, oy, oz, weights, seed, re, im)
+    out = np.empty((n, 2))
+    for i in range(n):
+        out[i, 0] = re[i] * _UNIFORM_SCALE
+        out[i, 1] = im[i] * _UNIFORM_SCALE
+    return out
+
+
+@njit(cache=True)
+def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
+    """Undeformed N points of beam samples at physical depths (r + 1/2) dz, shape (cols, rows, 3).
+
+    Compression model of :mod:`rsv_drake.imaging.probe`.
+    """
+    for c in range(face.shape[0]):
+        d = indentation[c]
+        top = compression_depth - d
+        scale = compression_depth / top
+        for r in range(n_rows):
+            z = (r + 0.5) * dz
+            s = z * scale - d if z < top else z
+            out[c, r, 0] = face[c, 0] + s * beam[0]
+            out[c, r, 1] = face[c, 1] + s * beam[1]
+            out[c, r, 2] = face[c, 2] + s * beam[2]
+
+
+@njit(cache=True)
+def reflectivity(
+    labels1,
+    face,
+    beam,
+    elev,
+    indentation,
+    dz,
+    n_rows,
+    compression_depth,
+    c_ratio,
+    amp,
+    q24,
+    att_step,
+    impedance,
+    lens_impedance,
+    tgc_step,
+    specular_amp,
+    col_gain,
+    offsets,
+    weights,
+    inv_cell,
+    seed,
+    out_iq,
+    out_labels,
+):
+    """Complex echo reflectivity of every pixel before the in-plane PSF, beam-major.
+
+    Per beam (column) walking down in image depth: the speed-of-sound depth mapping (physical depth
+    advances by dz * c / c0 of the tissue there), the tissue label actually imaged at each pixel,
+    the diffuse echo (elevation-integrated world-anchored scatterers times sqrt backscatter),
+    specular echoes at impedance changes (amplitude R), the two-way attenuation and transmission
+    losses (1 - R^2 per interface) accumulated so far, TGC and the coupling gain of the column.
+
+    Args:
+        labels1: (cols, rows1) uint8 labels at physical depths (r + 1/2) dz (see label_points).
+        c_ratio, amp, att_step, impedance: per-label tables (c / c0 clipped, sqrt backscatter
+            over sqrt occupancy, two-way amplitude factor per pixel step, impedance in MRayl);
+            q24: per-label occupancy threshold out of 2**24 (uint64).
+        tgc_step: TGC amplitude gain per pixel step; specular_amp: echo of |R| = 1.
+        col_gain: (cols,) two-way coupling amplitude per column.
+        out_iq: (cols, rows, 2) float32 written; out_labels: (cols, rows) uint8 written.
+    """
+    n_cols = face.shape[0]
+    rows1 = labels1.shape[1]
+    half_step = np.sqrt(att_step) * math.sqrt(tgc_step)
+    inv_ratio = 1.0 / c_ratio
+    t_edge = np.empty(rows1 + 1)
+    ox = offsets * elev[0] * inv_cell[0]
+    oy = offsets * elev[1] * inv_cell[1]
+    oz = offsets * elev[2] * inv_cell[2]
+    bx = np.empty(n_rows)
+    by = np.empty(n_rows)
+    bz = np.empty(n_rows)
+    q = np.empty(n_rows, dtype=np.uint64)
+    scale_px = np.empty(n_rows)
+    spec_px = np.empty(n_rows)
+    acc_re = np.empty(n_rows)
+    acc_im = np.empty(n_rows)
+    for c in range(n_cols):
+        d = indentation[c]
+        top = compression_depth - d
+        scale = compression_depth / top
+        fx = face[c, 0]
+        fy = face[c, 1]
+        fz = face[c, 2]
+        g = col_gain[c]
+        # Display depth of the upper edge of each physical sample: echo time at c0 of the path.
+        t_edge[0] = 0.0
+        for i in range(rows1):
+            t_edge[i + 1] = t_edge[i] + dz * inv_ratio[labels1[c, i]]
+        i = 0
+        a = 1.0  # two-way amplitude after losses and TGC at the upper edge of the pixel
+        prev = -1
+        z_prev = lens_impedance
+        any_echo = False
+        for r in range(n_rows):
+            # Physical sample shown at this display row (monotone two-pointer walk).
+            z_disp = (r + 0.5) * dz
+            while i < rows1 - 1 and t_edge[i + 1] <= z_disp:
+                i += 1
+            lab = labels1[c, i]
+            zc = i * dz + (z_disp - t_edge[i]) * c_ratio[lab]
+            out_labels[c, r] = lab
+            # Interface with the tissue above: specular echo and transmission loss.
+            spec = 0.0
+            if lab != prev:
+                z_now = impedance[lab]
+                refl = (z_now - z_prev) / (z_now + z_prev)
+                if prev >= 0:
+                    spec = refl * specular_amp
+                a *= 1.0 - refl * refl
+                prev = lab
+                z_prev = z_now
+            half = half_step[lab]
+            a_mid = a * half
+            gain = a_mid * g
+            s = zc * scale - d if zc < top else zc
+            bx[r] = (fx + s * beam[0]) * inv_cell[0] + _CELL_OFFSET
+            by[r] = (fy + s * beam[1]) * inv_cell[1] + _CELL_OFFSET
+            bz[r] = (fz + s * beam[2]) * inv_cell[2] + _CELL_OFFSET
+            q[r] = q24[lab]
+            scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE
+            spec_px[r] = spec * gain
+            if scale_px[r] > 0.0:
+                any_echo = True
+            a = a_mid * half
+            if a < 1e-12:
+                a = 0.0
+        if any_echo:
+            _field_block(bx, by, bz, q, ox, oy, oz, weights, seed, acc_re, acc_im)
+            for r in range(n_rows):
+                out_iq[c, r, 0] = acc_re[r] * scale_px[r] + spec_px[r]
+                out_iq[c, r, 1] = acc_im[r] * scale_px[r]
+        else:
+            for r in range(n_rows):
+                out_iq[c, r, 0] = spec_px[r]
+                out_iq[c, r, 1] = 0.0
+
+
+# log2(1 + x) on [0, 1) as a polynomial: the log compression runs on float bits, vectorised.
+_X = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 64))
+_LOG2_POLY = np.polyfit(_X, np.log2(1.0 + _X), 5)
+_P5, _P4, _P3, _P2, _P1, _P0 = (float(v) for v in _LOG2_POLY)
+_MANT = np.int32(0x7FFFFF)
+_INV_MANT = 1.0 / float(1 << 23)
+
+
+@njit(cache=True)
+def envelope(iq, noise, off_c, off_r, noise_amp, env, inten):
+    """Envelope and intensity (float32, beam-major) of the IQ field plus receiver noise."""
+    n_cols = iq.shape[0]
+    n_rows = iq.shape[1]
+    for c in range(n_cols):
+        for r in range(n_rows):
+            re = iq[c, r, 0] + noise_amp * noise[c + off_c, r + off_r, 0]
+            im = iq[c, r, 1] + noise_amp * noise[c + off_c, r + off_r, 1]
+            v = re * re + im * im
+            inten[c, r] = v
+            env[c, r] = np.sqrt(v)
+
+
+@njit(cache=True)
+def log_compress(bits, gain_db, dynamic_range_db, image):
+    """uint8 = 255 * clip((10 log10(I) + gain_db + DR) / DR, 0, 1) from float32 bits of I.
+
+    log2(I) = exponent + log2(1 + mantissa) with a fitted polynomial (error < 1e-4, far below
+    the 0.24 dB of one grey level at 60 dB).
+    """
+    scale = 255.0 / dynamic_range_db
+    offset = (gain_db + dynamic_range_db) * scale + 0.5
+    k = 10.0 * math.log10(2.0) * scale
+    n_cols = bits.shape[0]
+    n_rows = bits.shape[1]
+    for c in range(n_cols):
+        for r in range(n_rows):
+            b = bits[c, r]
+            e = np.float64((b >> 23) - 127)
+            x = np.float64(b & _MANT) * _INV_MANT
+            p = ((((_P5 * x + _P4) * x + _P3) * x + _P2) * x + _P1) * x + _P0
+            v = k * (e + p) + offset
+            v = min(max(v, 0.0), 255.0)
+            image[c, r] = np.uint8(v)

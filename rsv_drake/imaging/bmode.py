@@ -1,0 +1,276 @@
+"""Contact-aware B-mode image formation (convolution model) on plain arrays.
+
+One frame, :func:`synthesize_frame`:
+
+1. Geometry. Each column is a beam from its face point along P z. Tissue under an indenting face is
+   compressed (model in :mod:`rsv_drake.imaging.probe`), so labels and speckle are looked up at
+   undeformed, tissue-fixed points in N; the image starts at the skin and skips nothing.
+2. Labels. The caller's ``label_sampler`` gives the tissue id at those points. With
+   ``model_speed_of_sound`` the physical depth of image row r advances by dz * c / c0 of the
+   tissue there (c / c0 clipped to [0.9, 1.1]; faster media are shadowed anyway), so slow fat
+   looks thicker, as on a scanner that assumes c0.
+3. Scatterers. A complex circular Gaussian scatterer field lives on a lattice fixed in N
+   (``scatterer_cell_m``; value from splitmix64(cell, seed)), so speckle is identical for the
+   same seed and pose and moves with the tissue. The slice thickness is integrated over a few
+   elevational planes with Gaussian weights, which sets the elevational decorrelation. A tissue's
+   scatterer density sets the fraction of occupied cells (few scatterers per resolution cell give
+   sub-Rayleigh speckle); backscatter scales the amplitude.
+4. Specular echoes at impedance changes along the beam (amplitude R = (Z2 - Z1) / (Z2 + Z1)
+   relative to ``specular_db``) and transmission loss 1 - R^2 per interface, so air (trachea)
+   gives a bright line and then total shadow; two-way attenuation (dB/cm/MHz of each tissue along
+   the path) compensated by TGC.
+5. Coupling. Each element's coupling in [0, 1] (from the contact pressure) is mapped to columns,
+   smoothed over ``coupling_transition_m`` and squared (transmit and receive): uncoupled columns
+   carry only the noise floor.
+6. In-plane PSF (separable, :mod:`rsv_drake.imaging.psf`) applied to the complex field with
+   OpenCV, receiver noise, envelope, log compression with gain and dynamic range.
+
+Scope and limits: no refraction, no angle dependence of specular echoes, no reverberation; the
+scatterer lattice is coarse along N x (the neck axis), which is right for transverse views whose
+elevation is close to N x and decorrelates speckle too fast under elevational motion of a probe
+turned far from that (longitudinal views).
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from rsv_drake.errors import RsvError
+from rsv_drake.imaging import _kernels
+from rsv_drake.imaging.probe import ProbeConfig, check_indentation, check_pose, column_elements
+from rsv_drake.imaging.psf import axial_kernel, elevation_planes, lateral_kernel
+from rsv_drake.imaging.tissue import TissueAcoustics
+
+LabelSampler = Callable[[np.ndarray], np.ndarray]
+
+_NOISE_PAD = 64
+_C_RATIO_RANGE = (0.9, 1.1)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One synthesized B-mode frame; arrays have shape (rows, cols) = (depth, lateral)."""
+
+    image: np.ndarray  # uint8 B-mode image
+    labels: np.ndarray  # uint8 tissue id imaged at each pixel centre (after compression)
+    envelope: np.ndarray  # float32 envelope before log compression (unit = 0 dB speckle rms)
+    column_gain: np.ndarray  # float64 (cols,) two-way coupling amplitude of each column
+
+
+@lru_cache(maxsize=8)
+def _noise_bank(seed: int, n_cols: int, n_rows: int) -> np.ndarray:
+    """Unit-variance complex noise, beam-major with padding for per-pose offsets."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x0015E])
+    shape = (n_cols + _NOISE_PAD, n_rows + _NOISE_PAD, 2)
+    return rng.normal(0.0, math.sqrt(0.5), size=shape).astype(np.float32)
+
+
+def _seed_hash(seed: int) -> np.uint64:
+    h = (int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
+    h ^= h >> 29
+    return np.uint64(h)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """Per-(config, acoustics) constants of the frame loop."""
+
+    c_ratio: np.ndarray
+    amp: np.ndarray
+    q24: np.ndarray
+    att_step: np.ndarray
+    impedance: np.ndarray
+    tgc_step: float
+    specular_amp: float
+    offsets: np.ndarray
+    weights: np.ndarray
+    inv_cell: np.ndarray
+    kernel_axial: np.ndarray
+    kernel_lateral: np.ndarray
+    rows1: int
+    elements: np.ndarray
+    transition_sigma_px: float
+    noise_amp: float
+
+
+_PREPARED: dict[tuple[int, int], tuple[ProbeConfig, TissueAcoustics, _Prepared]] = {}
+
+
+def _prepare(config: ProbeConfig, acoustics: TissueAcoustics) -> _Prepared:
+    key = (id(config), id(acoustics))
+    hit = _PREPARED.get(key)
+    if hit is not None and hit[0] is config and hit[1] is acoustics:
+        return hit[2]
+    f_mhz = config.frequency_hz * 1e-6
+    dz_cm = config.dz * 100.0
+    if config.model_speed_of_sound:
+        c_ratio = np.clip(acoustics.speed_of_sound_m_s / config.speed_of_sound_m_s, *_C_RATIO_RANGE)
+    else:
+        c_ratio = np.ones(acoustics.n_ids)
+    cell_mm3 = float(np.prod(config.scatterer_cell_m)) * 1e9
+    occupancy = np.clip(acoustics.scatterer_density_per_mm3 * cell_mm3, 0.0, 1.0)
+    amp = np.where(
+        occupancy > 0, acoustics.backscatter_amplitude / np.sqrt(np.maximum(occupancy, 1e-12)), 0.0
+    )
+    q24 = np.round(occupancy * (1 << 24)).astype(np.uint64)
+    loss_db = 2.0 * acoustics.attenuation_db_cm_mhz * f_mhz * dz_cm * c_ratio
+    offsets, weights = elevation_planes(config)
+    rows1 = int(math.ceil(config.n_rows * _C_RATIO_RANGE[1])) + 2
+    prepared = _Prepared(
+        c_ratio=c_ratio.astype(float),
+        amp=amp.astype(float),
+        q24=q24,
+        att_step=10.0 ** (-loss_db / 20.0),
+        impedance=acoustics.impedance_mrayl.astype(float),
+        tgc_step=10.0 ** (2.0 * config.tgc_db_cm_mhz * f_mhz * dz_cm / 20.0),
+        specular_amp=10.0 ** (config.specular_db / 20.0),
+        offsets=offsets,
+        weights=weights,
+        inv_cell=1.0 / np.asarray(config.scatterer_cell_m, dtype=float),
+        kernel_axial=axial_kernel(config),
+        kernel_lateral=lateral_kernel(config),
+        rows1=rows1,
+        elements=column_elements(config),
+        transition_sigma_px=config.coupling_transition_m / 2.3548 / config.dy,
+        noise_amp=10.0 ** (config.noise_floor_db / 20.0),
+    )
+    if len(_PREPARED) > 16:
+        _PREPARED.clear()
+    _PREPARED[key] = (config, acoustics, prepared)
+    return prepared
+
+
+def column_gain(coupling: np.ndarray, config: ProbeConfig) -> np.ndarray:
+    """Two-way coupling amplitude per column from per-element coupling in [0, 1].
+
+    Each column takes the coupling of the element under it; the profile is smoothed with a
+    Gaussian of FWHM ``coupling_transition_m`` (a short transition) and squared.
+    """
+    cpl = np.asarray(coupling, dtype=float)
+    if cpl.shape != (config.n_elements,):
+        raise RsvError(
+            f"coupling must have one value per element ({config.n_elements}), got shape {cpl.shape}"
+        )
+    if not np.all(np.isfinite(cpl)):
+        raise RsvError("coupling contains NaN or infinite values")
+    cols = np.clip(cpl, 0.0, 1.0)[column_elements(config)]
+    sigma = config.coupling_transition_m / 2.3548 / config.dy
+    if sigma > 0.3:
+        half = max(1, math.ceil(3 * sigma))
+        x = np.arange(-half, half + 1)
+        k = np.exp(-0.5 * (x / sigma) ** 2)
+        k /= k.sum()
+        padded = np.pad(cols, half, mode="edge")
+        cols = np.convolve(padded, k, mode="valid")
+    return cols * cols
+
+
+def synthesize_frame(
+    X_NP: np.ndarray,
+    label_sampler: LabelSampler,
+    coupling: np.ndarray,
+    indentation_m: np.ndarray | None,
+    config: ProbeConfig,
+    acoustics: TissueAcoustics,
+    seed: int,
+) -> Frame:
+    """Synthesize one B-mode frame.
+
+    Args:
+        X_NP: (4, 4) pose of the probe frame P in the phantom frame N (m).
+        label_sampler: maps (..., 3) float64 points in N (m) to uint8 tissue ids of the same
+            leading shape (0 = outside).
+        coupling: (n_elements,) acoustic coupling of each element in [0, 1].
+        indentation_m: (cols,) face depth below the undeformed skin per column (m), or None.
+        config: the probe and scanner settings.
+        acoustics: tissue properties per label.
+        seed: scatterer-field seed; the same seed and pose give the identical frame.
+
+    Returns:
+        A :class:`Frame`.
+    """
+    X = check_pose(X_NP)
+    d_col = check_indentation(indentation_m, config)
+    gain_col = column_gain(coupling, config)
+    prep = _prepare(config, acoustics)
+    rows, cols = config.shape
+    R = X[:3, :3]
+    beam = np.ascontiguousarray(R[:, 2])
+    elev = np.ascontiguousarray(R[:, 0])
+    y = -0.5 * config.width_m + (np.arange(cols) + 0.5) * config.dy
+    face = X[:3, 3][None, :] + y[:, None] * R[:, 1][None, :]
+
+    points = np.empty((cols, prep.rows1, 3))
+    _kernels.label_points(
+        face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, points
+    )
+    labels1 = np.asarray(label_sampler(points))
+    if labels1.shape != (cols, prep.rows1):
+        raise RsvError(
+            f"label_sampler returned shape {labels1.shape} for points of shape {points.shape}: "
+            f"it must return one label per point"
+        )
+    labels1 = np.ascontiguousarray(labels1, dtype=np.uint8)
+    if int(labels1.max()) >= acoustics.n_ids:
+        raise RsvError(
+            f"label_sampler returned tissue id {int(labels1.max())}, unknown to "
+            f"rsv_drake.phantom.labels (ids 0..{acoustics.n_ids - 1})"
+        )
+
+    iq = np.empty((cols, rows, 2), dtype=np.float32)
+    labels_beam = np.empty((cols, rows), dtype=np.uint8)
+    _kernels.reflectivity(
+        labels1,
+        face,
+        beam,
+        elev,
+        d_col,
+        config.dz,
+        rows,
+        config.compression_depth_m,
+        prep.c_ratio,
+        prep.amp,
+        prep.q24,
+        prep.att_step,
+        prep.impedance,
+        config.lens_impedance_mrayl,
+        prep.tgc_step,
+        prep.specular_amp,
+        gain_col,
+        prep.offsets,
+        prep.weights,
+        prep.inv_cell,
+        _seed_hash(seed),
+        iq,
+        labels_beam,
+    )
+    # Beam-major array: OpenCV's x axis is depth, its y axis is lateral.
+    iq = cv2.sepFilter2D(
+        iq,
+        -1,
+        prep.kernel_axial,
+        prep.kernel_lateral,
+        borderType=cv2.BORDER_REFLECT_101,
+    )
+    noise = _noise_bank(seed, cols, rows)
+    pose_hash = zlib.crc32(X.tobytes()) ^ (int(seed) & 0xFFFFFFFF)
+    off_c = int(pose_hash % _NOISE_PAD)
+    off_r = int((pose_hash // _NOISE_PAD) % _NOISE_PAD)
+    env_beam = np.empty((cols, rows), dtype=np.float32)
+    inten = np.empty((cols, rows), dtype=np.float32)
+    _kernels.envelope(iq, noise, off_c, off_r, prep.noise_amp, env_beam, inten)
+    image_beam = np.empty((cols, rows), dtype=np.uint8)
+    _kernels.log_compress(inten.view(np.int32), config.gain_db, config.dynamic_range_db, image_beam)
+    return Frame(
+        image=cv2.transpose(image_beam),
+        labels=cv2.transpose(labels_beam),
+        envelope=cv2.transpose(env_beam),
+        column_gain=gain_col,
+    )

@@ -1,0 +1,309 @@
+"""Linear-array probe configuration and image geometry.
+
+Probe frame P: origin at the centre of the probe face, x = elevation (normal to the image plane),
+y = lateral (across the face width), z = axial depth into the tissue. The image is an array of shape
+(rows, cols) = (depth, lateral): pixel (u=col, v=row), column 0 at the most negative P y, row 0 at
+the face. Pixel centres lie at y = -width/2 + (col + 1/2) * dy and z = (row + 1/2) * dz.
+
+Compression model (what the image shows under an indenting probe). ``indentation_m[col]`` = d is how
+far the face at that column is pressed below the undeformed skin along the beam. The undeformed
+tissue between the skin and the compression depth D_c (measured from the undeformed skin) is
+squeezed linearly into image depth [0, D_c - d]; deeper tissue is not displaced. For image depth z
+the undeformed point is
+
+    face + (sigma(z) - d) * beam,   sigma(z) = z * D_c / (D_c - d)  for z < D_c - d,
+                                    sigma(z) = z + d                 otherwise,
+
+so the image starts at the skin, nothing is skipped, and tissue labels and speckle are looked up at
+undeformed (tissue-fixed) coordinates. d is clipped to [0, 0.9 D_c].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rsv_drake.errors import RsvError
+
+FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))  # 2.3548
+
+
+@dataclass(frozen=True)
+class ProbeConfig:
+    """A linear array and the B-mode processing chain of its scanner (SI units)."""
+
+    frequency_hz: float = 12.0e6  # centre frequency (the paper images at 12 MHz)
+    bandwidth_fraction: float = 0.75  # -6 dB pulse-echo bandwidth / centre frequency
+    f_number: float = 2.0  # focal depth / aperture; lateral FWHM ~ wavelength * F#
+    elevation_fwhm_m: float = 2.0e-3  # slice thickness (elevational two-way amplitude FWHM)
+    width_m: float = 0.038  # face width = image width
+    depth_m: float = 0.045  # imaging depth
+    n_elements: int = 192  # transducer elements across the width
+    axial_spacing_m: float = 0.05e-3  # pixel size along depth (finer than the axial PSF)
+    lateral_spacing_m: float = 0.15e-3  # pixel size along width (upper bound; cols = ceil)
+    speed_of_sound_m_s: float = 1540.0  # the scanner's beamforming assumption c0
+    dynamic_range_db: float = 60.0  # log-compression window: [gain - DR, gain] maps to [0, 255]
+    gain_db: float = -28.0  # overall receive gain applied before log compression
+    tgc_db_cm_mhz: float = 0.5  # time-gain compensation (two-way, per cm depth and MHz)
+    noise_floor_db: float = -40.0  # electronic noise rms re the speckle of 0 dB backscatter
+    specular_db: float = 40.0  # echo of a perfect flat reflector re 0 dB diffuse backscatter
+    compression_depth_m: float = 0.025  # D_c of the compression model (module docstring)
+    coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
+    elevation_plane_spacing_m: float = 0.4e-3  # spacing of the elevational integration planes
+    # Scatterer lattice cell in the phantom frame N (x, y, z). Coarse along N x (the neck axis,
+    # the sweep direction of transverse scans) so that a few elevational planes integrate the
+    # slice thickness; fine along y and z, finer than the pixels, so speckle is PSF-limited.
+    scatterer_cell_m: tuple[float, float, float] = field(default=(0.4e-3, 0.1e-3, 0.04e-3))
+    model_speed_of_sound: bool = True  # tissue speed of sound shifts echoes in depth
+    lens_impedance_mrayl: float = 1.6  # acoustic impedance of the face (matched to skin)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "frequency_hz",
+            "bandwidth_fraction",
+            "f_number",
+            "elevation_fwhm_m",
+            "width_m",
+            "depth_m",
+            "axial_spacing_m",
+            "lateral_spacing_m",
+            "speed_of_sound_m_s",
+            "dynamic_range_db",
+            "compression_depth_m",
+            "coupling_transition_m",
+            "elevation_plane_spacing_m",
+            "lens_impedance_mrayl",
+        )
+        for name in positive:
+            value = float(getattr(self, name))
+            if not math.isfinite(value) or value <= 0.0:
+                raise RsvError(f"probe.{name} must be positive and finite, got {value}")
+        for name in ("gain_db", "tgc_db_cm_mhz", "noise_floor_db", "specular_db"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise RsvError(f"probe.{name} must be finite, got {value}")
+        if self.bandwidth_fraction > 2.0:
+            raise RsvError(
+                f"probe.bandwidth_fraction must be at most 2 (a fraction of the centre frequency), "
+                f"got {self.bandwidth_fraction}"
+            )
+        if len(self.scatterer_cell_m) != 3 or not all(
+            math.isfinite(h) and h > 0 for h in self.scatterer_cell_m
+        ):
+            raise RsvError(
+                "probe.scatterer_cell_m must be three positive lengths, "
+                f"got {self.scatterer_cell_m}"
+            )
+        if int(self.n_elements) != self.n_elements or self.n_elements < 1:
+            raise RsvError(f"probe.n_elements must be a positive integer, got {self.n_elements}")
+        if self.n_elements > self.n_cols:
+            raise RsvError(
+                f"probe.n_elements ({self.n_elements}) exceeds the {self.n_cols} image columns: "
+                f"use fewer elements or a finer lateral_spacing_m"
+            )
+        if self.n_rows < 2 or self.n_cols < 2:
+            raise RsvError(
+                f"probe image of {self.n_rows} x {self.n_cols} pixels is too small: "
+                f"check depth_m, width_m and the pixel spacings"
+            )
+        if self.n_rows * self.n_cols > 16_000_000:
+            raise RsvError(
+                f"probe image of {self.n_rows} x {self.n_cols} pixels is too large: "
+                f"use coarser axial_spacing_m / lateral_spacing_m"
+            )
+
+    # Image grid ---------------------------------------------------------------------------
+    @property
+    def n_rows(self) -> int:
+        """Image rows (depth)."""
+        return max(1, math.ceil(self.depth_m / self.axial_spacing_m - 1e-9))
+
+    @property
+    def n_cols(self) -> int:
+        """Image columns (lateral)."""
+        return max(1, math.ceil(self.width_m / self.lateral_spacing_m - 1e-9))
+
+    @property
+    def dz(self) -> float:
+        """Actual axial pixel size (m): depth_m / n_rows (at most axial_spacing_m)."""
+        return self.depth_m / self.n_rows
+
+    @property
+    def dy(self) -> float:
+        """Actual lateral pixel size (m): width_m / n_cols (at most lateral_spacing_m)."""
+        return self.width_m / self.n_cols
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape (rows, cols)."""
+        return (self.n_rows, self.n_cols)
+
+    @property
+    def element_pitch_m(self) -> float:
+        return self.width_m / self.n_elements
+
+    # Point spread function ------------------------------------------------------------------
+    @property
+    def wavelength_m(self) -> float:
+        return self.speed_of_sound_m_s / self.frequency_hz
+
+    @property
+    def axial_fwhm_theory_m(self) -> float:
+        """Axial resolution c / (2 B) with B the absolute bandwidth (the textbook figure)."""
+        return self.speed_of_sound_m_s / (2.0 * self.bandwidth_fraction * self.frequency_hz)
+
+    @property
+    def lateral_fwhm_theory_m(self) -> float:
+        """Lateral resolution wavelength * F-number (the textbook figure)."""
+        return self.wavelength_m * self.f_number
+
+    @property
+    def axial_sigma_m(self) -> float:
+        """Std of the Gaussian pulse-echo envelope along depth (m).
+
+        A Gaussian pulse whose spectrum has -6 dB full width B has spectral std
+        sigma_f = B / 2.355, time-envelope std 1 / (2 pi sigma_f) and, round trip, depth std
+        c sigma_t / 2. Its envelope FWHM is 0.88 c / (2 B).
+        """
+        sigma_f = self.bandwidth_fraction * self.frequency_hz / FWHM_PER_SIGMA
+        return self.speed_of_sound_m_s / (2.0 * 2.0 * math.pi * sigma_f)
+
+    @property
+    def lateral_sigma_m(self) -> float:
+        """Std of the Gaussian approximation of the focused pulse-echo beam (FWHM = lambda F#)."""
+        return self.lateral_fwhm_theory_m / FWHM_PER_SIGMA
+
+    @property
+    def elevation_sigma_m(self) -> float:
+        return self.elevation_fwhm_m / FWHM_PER_SIGMA
+
+
+def pixel_points_P(config: ProbeConfig) -> np.ndarray:
+    """Pixel centres in the probe frame P for the undeformed image (no compression).
+
+    Returns:
+        (rows, cols, 3) float64 array of [x=0, y, z] in metres.
+    """
+    rows, cols = config.shape
+    y = -0.5 * config.width_m + (np.arange(cols) + 0.5) * config.dy
+    z = (np.arange(rows) + 0.5) * config.dz
+    points = np.zeros((rows, cols, 3))
+    points[..., 1] = y[None, :]
+    points[..., 2] = z[:, None]
+    return points
+
+
+def column_lateral_m(config: ProbeConfig) -> np.ndarray:
+    """Lateral P y (m) of each column centre, shape (cols,)."""
+    return -0.5 * config.width_m + (np.arange(config.n_cols) + 0.5) * config.dy
+
+
+def column_elements(config: ProbeConfig) -> np.ndarray:
+    """Index of the element that covers each column centre, shape (cols,) int."""
+    y = column_lateral_m(config)
+    e = np.floor((y + 0.5 * config.width_m) / config.element_pitch_m).astype(int)
+    return np.clip(e, 0, config.n_elements - 1)
+
+
+def undeformed_depth(
+    z_m: np.ndarray, indentation_m: np.ndarray, compression_depth_m: float
+) -> np.ndarray:
+    """Compression model: signed depth along the beam, from the face, of the undeformed point.
+
+    Args:
+        z_m: image depth below the face (m), any shape broadcastable with ``indentation_m``.
+        indentation_m: face depth below the undeformed skin along the beam (m), clipped to
+            [0, 0.9 compression_depth_m].
+        compression_depth_m: D_c (m).
+
+    Returns:
+        sigma(z) - d (m): add ``beam * value`` to the face point to get the undeformed point.
+    """
+    z = np.asarray(z_m, dtype=float)
+    d = np.clip(np.asarray(indentation_m, dtype=float), 0.0, 0.9 * compression_depth_m)
+    squeezed = z * compression_depth_m / (compression_depth_m - d)
+    sigma = np.where(z < compression_depth_m - d, squeezed, z + d)
+    return sigma - d
+
+
+def check_pose(X_NP: np.ndarray) -> np.ndarray:
+    """Validate a 4x4 homogeneous pose; return it as float64. Raise RsvError for bad input."""
+    X = np.asarray(X_NP, dtype=float)
+    if X.shape != (4, 4):
+        raise RsvError(f"probe pose X_NP must be a 4x4 matrix, got shape {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise RsvError("probe pose X_NP contains NaN or infinite values: pass a finite pose")
+    R = X[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise RsvError("probe pose X_NP rotation is not a proper rotation matrix")
+    return X
+
+
+def check_indentation(indentation_m: np.ndarray | None, config: ProbeConfig) -> np.ndarray:
+    """Validate per-column indentation (m); None means zero. Negative values are clipped to 0."""
+    if indentation_m is None:
+        return np.zeros(config.n_cols)
+    d = np.asarray(indentation_m, dtype=float)
+    if d.shape != (config.n_cols,):
+        raise RsvError(
+            f"indentation_m must have one value per image column ({config.n_cols}), "
+            f"got shape {d.shape}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise RsvError("indentation_m contains NaN or infinite values")
+    return np.clip(d, 0.0, 0.9 * config.compression_depth_m)
+
+
+def pixels_to_N(
+    X_NP: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    config: ProbeConfig,
+    indentation_m: np.ndarray | None = None,
+    elevation_m: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """Map (fractional) pixel coordinates, plus elevational offsets, to undeformed points in N.
+
+    Uses the compression model of this module (no speed-of-sound correction).
+
+    Args:
+        X_NP: (4, 4) pose of the probe frame P in the phantom frame N (m).
+        rows, cols: pixel coordinates (v, u), broadcastable; integer values are pixel centres.
+        config: the probe.
+        indentation_m: (cols,) indentation per column, or None for none.
+        elevation_m: offset along P x (m), broadcastable with rows and cols.
+
+    Returns:
+        (..., 3) float64 points in N (m).
+    """
+    X = check_pose(X_NP)
+    d_col = check_indentation(indentation_m, config)
+    rows, cols, elev = np.broadcast_arrays(
+        np.asarray(rows, dtype=float), np.asarray(cols, dtype=float), np.asarray(elevation_m)
+    )
+    y = -0.5 * config.width_m + (cols + 0.5) * config.dy
+    z = (rows + 0.5) * config.dz
+    col_index = np.clip(np.rint(cols).astype(int), 0, config.n_cols - 1)
+    s = undeformed_depth(z, d_col[col_index], config.compression_depth_m)
+    p_P = np.stack([elev.astype(float), y, s], axis=-1)
+    return p_P @ X[:3, :3].T + X[:3, 3]
+
+
+def pixel_points_N(
+    X_NP: np.ndarray,
+    config: ProbeConfig,
+    indentation_m: np.ndarray | None = None,
+    elevation_m: float = 0.0,
+) -> np.ndarray:
+    """Undeformed points in N of all pixel centres, shape (rows, cols, 3) (m)."""
+    rows, cols = config.shape
+    return pixels_to_N(
+        X_NP,
+        np.arange(rows)[:, None],
+        np.arange(cols)[None, :],
+        config,
+        indentation_m,
+        elevation_m,
+    )

@@ -1,0 +1,61 @@
+"""Label samplers: tissue id at points in the phantom frame N.
+
+:class:`VolumeLabelSampler` looks up a uint8 label volume (axis-aligned in N) by nearest voxel, in a
+compiled loop, and returns 0 (outside) beyond the volume. It satisfies the ``label_sampler``
+contract of :func:`rsv_drake.imaging.bmode.synthesize_frame`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rsv_drake.errors import RsvError
+
+
+@njit(cache=True)
+def _lookup(points, volume, origin, inv_spacing, out):
+    nx, ny, nz = volume.shape
+    for i in range(points.shape[0]):
+        fx = (points[i, 0] - origin[0]) * inv_spacing[0] + 0.5
+        fy = (points[i, 1] - origin[1]) * inv_spacing[1] + 0.5
+        fz = (points[i, 2] - origin[2]) * inv_spacing[2] + 0.5
+        if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
+            out[i] = volume[int(fx), int(fy), int(fz)]
+        else:
+            out[i] = 0
+
+
+class VolumeLabelSampler:
+    """Nearest-voxel lookup in a label volume.
+
+    Args:
+        volume: (nx, ny, nz) uint8 tissue ids; voxel (i, j, k) is centred at
+            origin + (i, j, k) * spacing in N.
+        origin_m: (3,) centre of voxel (0, 0, 0) in N (m).
+        spacing_m: (3,) voxel size (m).
+    """
+
+    def __init__(self, volume: np.ndarray, origin_m: np.ndarray, spacing_m: np.ndarray) -> None:
+        vol = np.asarray(volume)
+        if vol.ndim != 3 or vol.dtype != np.uint8:
+            raise RsvError(f"label volume must be a 3-D uint8 array, got {vol.dtype} {vol.shape}")
+        origin = np.asarray(origin_m, dtype=float)
+        spacing = np.asarray(spacing_m, dtype=float)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise RsvError("label volume origin must be 3 finite numbers (m)")
+        if spacing.shape != (3,) or not all(math.isfinite(s) and s > 0 for s in spacing):
+            raise RsvError("label volume spacing must be 3 positive numbers (m)")
+        self.volume = np.ascontiguousarray(vol)
+        self.origin = origin
+        self.spacing = spacing
+        self._inv = 1.0 / spacing
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points, dtype=float)
+        flat = np.ascontiguousarray(pts.reshape(-1, 3))
+        out = np.empty(flat.shape[0], dtype=np.uint8)
+        _lookup(flat, self.volume, self.origin, self._inv, out)
+        return out.reshape(pts.shape[:-1])
