@@ -209,7 +209,8 @@ def reflectivity(
                 z_now = impedance[lab]
                 refl = (z_now - z_prev) / (z_now + z_prev)
                 if prev >= 0:
-                    spec = refl * specular_amp
+                    # The interface echo is not reduced by its own transmission loss.
+                    spec = refl * specular_amp * a * g
                 a *= 1.0 - refl * refl
                 prev = lab
                 z_prev = z_now
@@ -222,7 +223,7 @@ def reflectivity(
             bz[r] = (fz + s * beam[2]) * inv_cell[2] + _CELL_OFFSET
             q[r] = q24[lab]
             scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE
-            spec_px[r] = spec * gain
+            spec_px[r] = spec
             if scale_px[r] > 0.0:
                 any_echo = True
             a = a_mid * half

@@ -45,7 +45,7 @@ class ProbeConfig:
     lateral_spacing_m: float = 0.15e-3  # pixel size along width (upper bound; cols = ceil)
     speed_of_sound_m_s: float = 1540.0  # the scanner's beamforming assumption c0
     dynamic_range_db: float = 60.0  # log-compression window: [gain - DR, gain] maps to [0, 255]
-    gain_db: float = -28.0  # overall receive gain applied before log compression
+    gain_db: float = -25.0  # overall receive gain applied before log compression
     tgc_db_cm_mhz: float = 0.5  # time-gain compensation (two-way, per cm depth and MHz)
     noise_floor_db: float = -40.0  # electronic noise rms re the speckle of 0 dB backscatter
     specular_db: float = 40.0  # echo of a perfect flat reflector re 0 dB diffuse backscatter

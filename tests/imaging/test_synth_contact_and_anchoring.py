@@ -1,0 +1,142 @@
+"""Synthesizer contact model (coupling, compression) and tissue anchoring of speckle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rsv_drake.errors import RsvError
+from rsv_drake.guidance.detectors import detect_shadow
+from rsv_drake.imaging.bmode import column_gain, synthesize_frame
+from rsv_drake.imaging.probe import ProbeConfig, pixel_points_N
+from rsv_drake.imaging.testing import AnalyticNeck, homogeneous_sampler, probe_pose
+from rsv_drake.imaging.tissue import TissueAcoustics
+from rsv_drake.phantom.labels import TISSUE_IDS as T
+
+CFG = ProbeConfig()
+AC = TissueAcoustics()
+ONES = np.ones(CFG.n_elements)
+NECK = AnalyticNeck()
+HOMOGENEOUS = homogeneous_sampler("thyroid")
+
+
+def test_uncoupled_elements_give_dark_columns_and_the_detector_fires_there_only():
+    X = probe_pose(y_m=-0.013)
+    n_off = int(0.25 * CFG.n_elements)
+    cpl = ONES.copy()
+    cpl[:n_off] = 0.0
+    f = synthesize_frame(X, NECK, cpl, None, CFG, AC, 1)
+    edge = int(0.25 * CFG.n_cols)
+    uncoupled = f.image[:, : edge - 10].astype(float).mean()
+    coupled = f.image[:, edge + 10 :].astype(float).mean()
+    assert uncoupled < 0.05 * coupled
+    # Short transition: within +-2 mm of the contact edge the gain goes from < 1 % to > 99 %.
+    g = f.column_gain
+    assert g[edge - 14] < 0.01 and g[edge + 14] > 0.99
+    r = detect_shadow(f.image)
+    assert r.left and not r.right
+    cpl = ONES.copy()
+    cpl[-n_off:] = 0.0
+    r = detect_shadow(synthesize_frame(X, NECK, cpl, None, CFG, AC, 1).image)
+    assert r.right and not r.left
+
+
+@pytest.mark.parametrize("y_m", [-0.013, 0.0, 0.013])
+def test_full_coupling_never_fires_the_shadow_detector(y_m):
+    f = synthesize_frame(probe_pose(y_m=y_m), NECK, ONES, None, CFG, AC, 1)
+    r = detect_shadow(f.image)
+    assert not r.left and not r.right
+
+
+def test_column_gain_validation_and_partial_coupling():
+    assert np.allclose(column_gain(np.full(CFG.n_elements, 0.5), CFG), 0.25)  # two-way
+    with pytest.raises(RsvError, match="coupling"):
+        column_gain(np.ones(5), CFG)
+    with pytest.raises(RsvError, match="NaN"):
+        column_gain(np.full(CFG.n_elements, np.nan), CFG)
+
+
+def test_indentation_compresses_tissue_without_gap_or_skipped_anatomy():
+    d = 0.004
+    X = probe_pose(y_m=0.02, face_z_m=-d)  # pressed 4 mm into the neck, lateral to the trachea
+    f_flat = synthesize_frame(probe_pose(y_m=0.02), NECK, ONES, None, CFG, AC, 1)
+    f_press = synthesize_frame(X, NECK, ONES, np.full(CFG.n_cols, d), CFG, AC, 1)
+    col = 127
+    flat, press = f_flat.labels[:, col], f_press.labels[:, col]
+    assert press[0] == T["skin"]  # no air gap, the skin is imaged first
+    for tissue in ("skin", "fat", "strap_muscle"):
+        assert T[tissue] in press  # nothing skipped
+    # Superficial layers are squeezed by (D_c - d) / D_c.
+    ratio = np.count_nonzero(press == T["fat"]) / np.count_nonzero(flat == T["fat"])
+    assert ratio == pytest.approx((0.025 - d) / 0.025, abs=0.03)
+    # Deep tissue is not displaced: image depth z >= D_c - d shows undeformed depth z + d.
+    k = int(0.030 / CFG.dz)
+    shift = int(round(d / CFG.dz))
+    assert np.mean(press[k : k + 200] == flat[k + shift : k + shift + 200]) > 0.98
+    # Without speed-of-sound effects the labels are exactly the sampler at pixel_points_N.
+    cfg = ProbeConfig(model_speed_of_sound=False)
+    f = synthesize_frame(X, NECK, ONES, np.full(cfg.n_cols, d), cfg, AC, 1)
+    assert np.array_equal(f.labels, NECK(pixel_points_N(X, cfg, np.full(cfg.n_cols, d))))
+
+
+def test_same_seed_and_pose_give_identical_frames_other_seed_other_speckle():
+    X = probe_pose(x_m=0.003, y_m=-0.01, roll_rad=0.1)
+    a = synthesize_frame(X, NECK, ONES, None, CFG, AC, 5)
+    b = synthesize_frame(X.copy(), NECK, ONES.copy(), None, CFG, AC, 5)
+    assert a.image.tobytes() == b.image.tobytes()
+    assert a.envelope.tobytes() == b.envelope.tobytes()
+    assert np.array_equal(a.labels, b.labels)
+    c = synthesize_frame(X, NECK, ONES, None, CFG, AC, 6)
+    assert np.array_equal(a.labels, c.labels)
+    assert a.image.tobytes() != c.image.tobytes()
+    # In a homogeneous region the speckle of two seeds is uncorrelated.
+    f1 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 5)
+    f2 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 6)
+    inside = f1.labels == T["thyroid"]
+    inside[:100] = False  # below the tilted face's air wedge
+    assert abs(np.corrcoef(f1.envelope[inside], f2.envelope[inside])[0, 1]) < 0.02
+
+
+def test_speckle_moves_with_the_tissue_under_lateral_motion():
+    a = synthesize_frame(probe_pose(), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope
+    b = synthesize_frame(probe_pose(y_m=CFG.dy), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope
+    # P y = -N y: moving the probe +dy along N y moves the tissue one column right in the image.
+    r = np.corrcoef(a[50:850, 5:-6].ravel(), b[50:850, 6:-5].ravel())[0, 1]
+    assert r > 0.99
+
+
+def test_correlation_falls_monotonically_with_elevational_shift():
+    shifts = np.arange(0.0, 2.0001e-3, 0.25e-3)
+    base = synthesize_frame(probe_pose(), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope[50:850]
+    corr = []
+    for dx in shifts:
+        e = synthesize_frame(probe_pose(x_m=dx), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope
+        corr.append(np.corrcoef(base.ravel(), e[50:850].ravel())[0, 1])
+    corr = np.array(corr)
+    assert corr[0] == pytest.approx(1.0)
+    assert np.all(np.diff(corr) < -0.02)  # strictly falling, by more than the estimate noise
+    assert 0.3 < corr[4] < 0.6  # about half at 1 mm for a 2 mm slice thickness
+    assert corr[-1] < 0.1
+
+
+def test_pose_off_the_phantom_gives_a_dark_image_without_error():
+    X = probe_pose(face_z_m=0.05)  # 5 cm above the skin, in air
+    for cpl in (ONES, np.zeros(CFG.n_elements)):
+        f = synthesize_frame(X, NECK, cpl, None, CFG, AC, 1)
+        assert f.image.shape == CFG.shape
+        assert f.image.mean() < 2.0
+        assert np.all(f.labels == T["outside"])
+
+
+def test_bad_inputs_raise_clear_errors():
+    X = probe_pose()
+    bad = X.copy()
+    bad[0, 3] = np.nan
+    with pytest.raises(RsvError, match="NaN"):
+        synthesize_frame(bad, NECK, ONES, None, CFG, AC, 1)
+    with pytest.raises(RsvError, match="indentation_m"):
+        synthesize_frame(X, NECK, ONES, np.zeros(3), CFG, AC, 1)
+    with pytest.raises(RsvError, match="label_sampler"):
+        synthesize_frame(X, lambda p: np.zeros(3, np.uint8), ONES, None, CFG, AC, 1)
+    with pytest.raises(RsvError, match="tissue id"):
+        synthesize_frame(X, lambda p: np.full(p.shape[:-1], 200, np.uint8), ONES, None, CFG, AC, 1)
