@@ -90,11 +90,11 @@ def test_same_seed_and_pose_give_identical_frames_other_seed_other_speckle():
     assert np.array_equal(a.labels, c.labels)
     assert a.image.tobytes() != c.image.tobytes()
     # In a homogeneous region the speckle of two seeds is uncorrelated.
-    f1 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 5)
-    f2 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 6)
-    inside = f1.labels == T["thyroid"]
-    inside[:100] = False  # below the tilted face's air wedge
-    assert abs(np.corrcoef(f1.envelope[inside], f2.envelope[inside])[0, 1]) < 0.02
+    # (The rolled face leaves an air gap that shadows whole columns, so compare level poses.)
+    X = probe_pose(x_m=0.003, y_m=-0.01)
+    e1 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 5).envelope[50:850]
+    e2 = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 6).envelope[50:850]
+    assert abs(np.corrcoef(e1.ravel(), e2.ravel())[0, 1]) < 0.02
 
 
 def test_speckle_moves_with_the_tissue_under_lateral_motion():
