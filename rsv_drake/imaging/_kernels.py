@@ -20,6 +20,7 @@ _KZ = np.uint64(0x165667B19E3779F9)
 _S30 = np.uint64(30)
 _S27 = np.uint64(27)
 _S31 = np.uint64(31)
+_S29 = np.uint64(29)
 _S40 = np.uint64(40)
 _M24 = np.uint64(0xFFFFFF)
 _PHI1 = 0.6180339887498949  # golden-ratio offsets stagger the coarse x cells per (y, z) cell
@@ -39,7 +40,9 @@ _UNIFORM_SCALE = math.sqrt(0.75) / float(1 << 15)
 def _field_block(bx, by, bz, q, ox, oy, oz, w, seed, acc_re, acc_im):
     """Elevation-integrated scatterer field of n samples (vectorisable: no branches, no gathers).
 
-    b* are lattice-cell coordinates (offset positive), o* the plane offsets in cells. A cell's
+    b* are lattice-cell coordinates (offset positive), o* the plane offsets in cells. The cell key
+    (odd-constant products of the cell indices, xor the seed) is mixed by one multiply-xorshift
+    round (cheaper than _cell_hash, and enough for these few output bits). A cell's
     scatterer is present when 24 hash bits fall below q (occupancy * 2**24); its complex amplitude
     has real and imaginary parts that are each a sum of two uniform 16-bit values (triangular, zero
     mean, unit complex variance after _UNIFORM_SCALE); summed over planes and the PSF they are
@@ -62,9 +65,8 @@ def _field_block(bx, by, bz, q, ox, oy, oz, w, seed, acc_re, acc_im):
             t = np.float64(iy) * _PHI1 + np.float64(iz) * _PHI2
             ix = np.int64(bx[i] + oxk + (t - np.float64(np.int64(t))))
             h = (np.uint64(ix) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
-            h = (h ^ (h >> _S30)) * _MIX1
-            h = (h ^ (h >> _S27)) * _MIX2
-            h = h ^ (h >> _S31)
+            h = (h ^ (h >> _S32)) * _MIX1
+            h = h ^ (h >> _S29)
             a = np.float64(np.int16(h & _M16)) + np.float64(np.int16((h >> _S16) & _M16))
             b = np.float64(np.int16((h >> _S32) & _M16)) + np.float64(np.int16(h >> _S48))
             # Occupancy from bits not used by the amplitude (another odd multiplier).
@@ -194,7 +196,8 @@ def reflectivity(
         a = 1.0  # two-way amplitude after losses and TGC at the upper edge of the pixel
         prev = -1
         z_prev = lens_impedance
-        any_echo = False
+        r_lo = n_rows  # rows [r_lo, r_hi) carry diffuse echoes; the field is computed there only
+        r_hi = 0
         for r in range(n_rows):
             # Physical sample shown at this display row (monotone two-pointer walk).
             z_disp = (r + 0.5) * dz
@@ -225,19 +228,32 @@ def reflectivity(
             scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE
             spec_px[r] = spec
             if scale_px[r] > 0.0:
-                any_echo = True
+                if r < r_lo:
+                    r_lo = r
+                r_hi = r + 1
             a = a_mid * half
             if a < 1e-12:
                 a = 0.0
-        if any_echo:
-            _field_block(bx, by, bz, q, ox, oy, oz, weights, seed, acc_re, acc_im)
-            for r in range(n_rows):
-                out_iq[c, r, 0] = acc_re[r] * scale_px[r] + spec_px[r]
+        for r in range(n_rows):
+            out_iq[c, r, 0] = spec_px[r]
+            out_iq[c, r, 1] = 0.0
+        if r_hi > r_lo:
+            _field_block(
+                bx[r_lo:r_hi],
+                by[r_lo:r_hi],
+                bz[r_lo:r_hi],
+                q[r_lo:r_hi],
+                ox,
+                oy,
+                oz,
+                weights,
+                seed,
+                acc_re[r_lo:r_hi],
+                acc_im[r_lo:r_hi],
+            )
+            for r in range(r_lo, r_hi):
+                out_iq[c, r, 0] += acc_re[r] * scale_px[r]
                 out_iq[c, r, 1] = acc_im[r] * scale_px[r]
-        else:
-            for r in range(n_rows):
-                out_iq[c, r, 0] = spec_px[r]
-                out_iq[c, r, 1] = 0.0
 
 
 # log2(1 + x) on [0, 1) as a polynomial: the log compression runs on float bits, vectorised.

@@ -34,6 +34,7 @@ turned far from that (longitudinal views).
 from __future__ import annotations
 
 import math
+import threading
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -76,6 +77,29 @@ def _seed_hash(seed: int) -> np.uint64:
     h = (int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
     h ^= h >> 29
     return np.uint64(h)
+
+
+_THREAD = threading.local()
+
+
+def _workspace(rows: int, cols: int, rows1: int) -> dict[str, np.ndarray]:
+    """Per-thread scratch arrays, reused across frames (fresh large arrays cost page faults)."""
+    key = (rows, cols, rows1)
+    work = getattr(_THREAD, "work", None)
+    if work is None or work["key"] != key:
+        work = {
+            "key": key,
+            "points": np.empty((cols, rows1, 3)),
+            "labels1": np.empty((cols, rows1), dtype=np.uint8),
+            "iq": np.empty((cols, rows, 2), dtype=np.float32),
+            "iq_psf": np.empty((cols, rows, 2), dtype=np.float32),
+            "labels": np.empty((cols, rows), dtype=np.uint8),
+            "env": np.empty((cols, rows), dtype=np.float32),
+            "intensity": np.empty((cols, rows), dtype=np.float32),
+            "image": np.empty((cols, rows), dtype=np.uint8),
+        }
+        _THREAD.work = work
+    return work
 
 
 @dataclass(frozen=True)
@@ -186,7 +210,9 @@ def synthesize_frame(
     Args:
         X_NP: (4, 4) pose of the probe frame P in the phantom frame N (m).
         label_sampler: maps (..., 3) float64 points in N (m) to uint8 tissue ids of the same
-            leading shape (0 = outside).
+            leading shape (0 = outside). A sampler with a ``sample_beams`` method (as
+            :class:`rsv_drake.imaging.sampling.VolumeLabelSampler`) is used through that fast
+            path instead, with identical labels.
         coupling: (n_elements,) acoustic coupling of each element in [0, 1].
         indentation_m: (cols,) face depth below the undeformed skin per column (m), or None.
         config: the probe and scanner settings.
@@ -207,25 +233,31 @@ def synthesize_frame(
     y = -0.5 * config.width_m + (np.arange(cols) + 0.5) * config.dy
     face = X[:3, 3][None, :] + y[:, None] * R[:, 1][None, :]
 
-    points = np.empty((cols, prep.rows1, 3))
-    _kernels.label_points(
-        face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, points
-    )
-    labels1 = np.asarray(label_sampler(points))
-    if labels1.shape != (cols, prep.rows1):
-        raise RsvError(
-            f"label_sampler returned shape {labels1.shape} for points of shape {points.shape}: "
-            f"it must return one label per point"
+    work = _workspace(rows, cols, prep.rows1)
+    fast = getattr(label_sampler, "sample_beams", None)
+    if fast is not None:
+        labels1 = work["labels1"]
+        fast(face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, labels1)
+    else:
+        points = work["points"]
+        _kernels.label_points(
+            face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, points
         )
-    labels1 = np.ascontiguousarray(labels1, dtype=np.uint8)
+        labels1 = np.asarray(label_sampler(points))
+        if labels1.shape != (cols, prep.rows1):
+            raise RsvError(
+                f"label_sampler returned shape {labels1.shape} for points of shape "
+                f"{points.shape}: it must return one label per point"
+            )
+        labels1 = np.ascontiguousarray(labels1, dtype=np.uint8)
     if int(labels1.max()) >= acoustics.n_ids:
         raise RsvError(
             f"label_sampler returned tissue id {int(labels1.max())}, unknown to "
             f"rsv_drake.phantom.labels (ids 0..{acoustics.n_ids - 1})"
         )
 
-    iq = np.empty((cols, rows, 2), dtype=np.float32)
-    labels_beam = np.empty((cols, rows), dtype=np.uint8)
+    iq = work["iq"]
+    labels_beam = work["labels"]
     _kernels.reflectivity(
         labels1,
         face,
@@ -252,21 +284,23 @@ def synthesize_frame(
         labels_beam,
     )
     # Beam-major array: OpenCV's x axis is depth, its y axis is lateral.
-    iq = cv2.sepFilter2D(
+    iq_psf = work["iq_psf"]
+    cv2.sepFilter2D(
         iq,
         -1,
         prep.kernel_axial,
         prep.kernel_lateral,
+        dst=iq_psf,
         borderType=cv2.BORDER_REFLECT_101,
     )
     noise = _noise_bank(seed, cols, rows)
     pose_hash = zlib.crc32(X.tobytes()) ^ (int(seed) & 0xFFFFFFFF)
     off_c = int(pose_hash % _NOISE_PAD)
     off_r = int((pose_hash // _NOISE_PAD) % _NOISE_PAD)
-    env_beam = np.empty((cols, rows), dtype=np.float32)
-    inten = np.empty((cols, rows), dtype=np.float32)
-    _kernels.envelope(iq, noise, off_c, off_r, prep.noise_amp, env_beam, inten)
-    image_beam = np.empty((cols, rows), dtype=np.uint8)
+    env_beam = work["env"]
+    inten = work["intensity"]
+    _kernels.envelope(iq_psf, noise, off_c, off_r, prep.noise_amp, env_beam, inten)
+    image_beam = work["image"]
     _kernels.log_compress(inten.view(np.int32), config.gain_db, config.dynamic_range_db, image_beam)
     return Frame(
         image=cv2.transpose(image_beam),

@@ -51,11 +51,11 @@ class ProbeConfig:
     specular_db: float = 40.0  # echo of a perfect flat reflector re 0 dB diffuse backscatter
     compression_depth_m: float = 0.025  # D_c of the compression model (module docstring)
     coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
-    elevation_plane_spacing_m: float = 0.4e-3  # spacing of the elevational integration planes
+    elevation_plane_spacing_m: float = 0.5e-3  # spacing of the elevational integration planes
     # Scatterer lattice cell in the phantom frame N (x, y, z). Coarse along N x (the neck axis,
     # the sweep direction of transverse scans) so that a few elevational planes integrate the
     # slice thickness; fine along y and z, finer than the pixels, so speckle is PSF-limited.
-    scatterer_cell_m: tuple[float, float, float] = field(default=(0.4e-3, 0.1e-3, 0.04e-3))
+    scatterer_cell_m: tuple[float, float, float] = field(default=(0.5e-3, 0.1e-3, 0.04e-3))
     model_speed_of_sound: bool = True  # tissue speed of sound shifts echoes in depth
     lens_impedance_mrayl: float = 1.6  # acoustic impedance of the face (matched to skin)
 

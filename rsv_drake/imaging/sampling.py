@@ -2,7 +2,8 @@
 
 :class:`VolumeLabelSampler` looks up a uint8 label volume (axis-aligned in N) by nearest voxel, in a
 compiled loop, and returns 0 (outside) beyond the volume. It satisfies the ``label_sampler``
-contract of :func:`rsv_drake.imaging.bmode.synthesize_frame`.
+contract of :func:`rsv_drake.imaging.bmode.synthesize_frame` and also offers its optional fast path
+``sample_beams`` (labels computed along the beams without materialising the points).
 """
 
 from __future__ import annotations
@@ -26,6 +27,32 @@ def _lookup(points, volume, origin, inv_spacing, out):
             out[i] = volume[int(fx), int(fy), int(fz)]
         else:
             out[i] = 0
+
+
+@njit(cache=True)
+def _lookup_beams(face, beam, indentation, dz, n_rows, compression_depth, volume, origin, inv, out):
+    """Fused label_points + lookup: labels of beam samples without materialising the points."""
+    nx, ny, nz = volume.shape
+    for c in range(face.shape[0]):
+        d = indentation[c]
+        top = compression_depth - d
+        scale = compression_depth / top
+        gx = (face[c, 0] - origin[0]) * inv[0] + 0.5
+        gy = (face[c, 1] - origin[1]) * inv[1] + 0.5
+        gz = (face[c, 2] - origin[2]) * inv[2] + 0.5
+        bx = beam[0] * inv[0]
+        by = beam[1] * inv[1]
+        bz = beam[2] * inv[2]
+        for r in range(n_rows):
+            z = (r + 0.5) * dz
+            s = z * scale - d if z < top else z
+            fx = gx + s * bx
+            fy = gy + s * by
+            fz = gz + s * bz
+            if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
+                out[c, r] = volume[int(fx), int(fy), int(fz)]
+            else:
+                out[c, r] = 0
 
 
 class VolumeLabelSampler:
@@ -59,3 +86,31 @@ class VolumeLabelSampler:
         out = np.empty(flat.shape[0], dtype=np.uint8)
         _lookup(flat, self.volume, self.origin, self._inv, out)
         return out.reshape(pts.shape[:-1])
+
+    def sample_beams(
+        self,
+        face: np.ndarray,
+        beam: np.ndarray,
+        indentation_m: np.ndarray,
+        dz: float,
+        n_rows: int,
+        compression_depth_m: float,
+        out: np.ndarray,
+    ) -> None:
+        """Optional fast path of the synthesizer: labels along every beam, written into ``out``.
+
+        Same points as :func:`rsv_drake.imaging._kernels.label_points` (compression model), same
+        labels as calling the sampler on them.
+        """
+        _lookup_beams(
+            face,
+            beam,
+            indentation_m,
+            dz,
+            n_rows,
+            compression_depth_m,
+            self.volume,
+            self.origin,
+            self._inv,
+            out,
+        )
