@@ -13,20 +13,14 @@ import numpy as np
 from numba import njit
 
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
-_MIX2 = np.uint64(0x94D049BB133111EB)
 _KX = np.uint64(0x9E3779B97F4A7C15)
 _KY = np.uint64(0xC2B2AE3D27D4EB4F)
 _KZ = np.uint64(0x165667B19E3779F9)
-_S30 = np.uint64(30)
-_S27 = np.uint64(27)
-_S31 = np.uint64(31)
 _S29 = np.uint64(29)
 _S40 = np.uint64(40)
 _M24 = np.uint64(0xFFFFFF)
 _PHI1 = 0.6180339887498949  # golden-ratio offsets stagger the coarse x cells per (y, z) cell
 _PHI2 = 0.7548776662466927
-
-
 _S16 = np.uint64(16)
 _S32 = np.uint64(32)
 _S48 = np.uint64(48)
@@ -42,7 +36,7 @@ def _field_block(bx, by, bz, q, ox, oy, oz, w, seed, acc_re, acc_im):
 
     b* are lattice-cell coordinates (offset positive), o* the plane offsets in cells. The cell key
     (odd-constant products of the cell indices, xor the seed) is mixed by one multiply-xorshift
-    round (cheaper than _cell_hash, and enough for these few output bits). A cell's
+    round (enough for the few output bits used; pass a well-mixed seed, bmode._seed_hash). A cell's
     scatterer is present when 24 hash bits fall below q (occupancy * 2**24); its complex amplitude
     has real and imaginary parts that are each a sum of two uniform 16-bit values (triangular, zero
     mean, unit complex variance after _UNIFORM_SCALE); summed over planes and the PSF they are

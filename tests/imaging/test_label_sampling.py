@@ -54,3 +54,27 @@ def test_bad_volumes_raise():
         VolumeLabelSampler(np.zeros((2, 2, 2), np.float32), np.zeros(3), np.ones(3))
     with pytest.raises(RsvError):
         VolumeLabelSampler(np.zeros((2, 2, 2), np.uint8), np.zeros(3), np.array([1.0, 0.0, 1.0]))
+
+
+def test_scatterer_field_statistics_and_occupancy():
+    from rsv_drake.imaging._kernels import sample_scatterers
+    from rsv_drake.imaging.bmode import _seed_hash
+
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.02, 0.02, size=(100_000, 3))
+    one = np.array([0.0]), np.array([1.0])
+    inv_cell = 1.0 / np.array([0.5e-3, 0.1e-3, 0.04e-3])
+    elev = np.array([1.0, 0.0, 0.0])
+    full = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 24))
+    assert abs(full.mean()) < 0.01
+    assert full[:, 0].var() == pytest.approx(0.5, rel=0.03)
+    assert full[:, 1].var() == pytest.approx(0.5, rel=0.03)
+    assert abs(np.corrcoef(full[:, 0], full[:, 1])[0, 1]) < 0.02
+    quarter = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 22))
+    occupied = np.mean(np.abs(quarter[:, 0]) + np.abs(quarter[:, 1]) > 0)
+    assert occupied == pytest.approx(0.25, abs=0.01)
+    # World-anchored: the same points give the same values; another seed other values.
+    again = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 24))
+    assert np.array_equal(full, again)
+    other = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(10), np.uint64(1 << 24))
+    assert abs(np.corrcoef(full[:, 0], other[:, 0])[0, 1]) < 0.02
