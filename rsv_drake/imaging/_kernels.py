@@ -116,6 +116,44 @@ def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
 
 
 @njit(cache=True)
+def _transition_row(labels1, c, i, above, below, window):
+    """Row nearest to i in column c where the labels change from ``above`` to ``below``; -1."""
+    rows1 = labels1.shape[1]
+    for k in range(window + 1):
+        for j in (i - k, i + k):
+            if 1 <= j < rows1 and labels1[c, j] == below and labels1[c, j - 1] == above:
+                return j
+    return -1
+
+
+@njit(cache=True)
+def _interface_tilt(labels1, c, i, above, below, half, dz, dy):
+    """Angle (rad) between an interface and the image's lateral axis at (column c, row i).
+
+    The same label transition is searched in the columns c - half and c + half (one side at the
+    image edges); the slope of the line through the matches gives the tilt. No match (a steep or
+    ending interface) returns pi / 2.
+    """
+    n_cols = labels1.shape[0]
+    window = 4 * half * max(1, int(dy / dz))  # slopes up to about 76 degrees
+    c_lo = max(0, c - half)
+    c_hi = min(n_cols - 1, c + half)
+    j_lo = _transition_row(labels1, c_lo, i, above, below, window) if c_lo < c else i
+    j_hi = _transition_row(labels1, c_hi, i, above, below, window) if c_hi > c else i
+    if j_lo < 0 and j_hi < 0:
+        return 0.5 * math.pi
+    if j_lo < 0:
+        j_lo = i
+        c_lo = c
+    if j_hi < 0:
+        j_hi = i
+        c_hi = c
+    if c_hi == c_lo:
+        return 0.5 * math.pi
+    return math.atan(abs(j_hi - j_lo) * dz / ((c_hi - c_lo) * dy))
+
+
+@njit(cache=True)
 def reflectivity(
     labels1,
     face,
@@ -138,6 +176,9 @@ def reflectivity(
     weights,
     inv_cell,
     seed,
+    dy,
+    slope_cols,
+    inv_spec_width2,
     out_iq,
     out_labels,
 ):
@@ -156,6 +197,8 @@ def reflectivity(
             q24: per-label occupancy threshold out of 2**24 (uint64).
         tgc_step: TGC amplitude gain per pixel step; specular_amp: echo of |R| = 1.
         col_gain: (cols,) two-way coupling amplitude per column.
+        dy: lateral pixel size (m); slope_cols: lateral half-baseline (columns) of the interface
+            slope estimate; inv_spec_width2: 1 / (angular width of specular echoes in rad)^2.
         out_iq: (cols, rows, 2) float32 written; out_labels: (cols, rows) uint8 written.
     """
     n_cols = face.shape[0]
@@ -206,8 +249,11 @@ def reflectivity(
                 z_now = impedance[lab]
                 refl = (z_now - z_prev) / (z_now + z_prev)
                 if prev >= 0:
-                    # The interface echo is not reduced by its own transmission loss.
-                    spec = refl * specular_amp * a * g
+                    # The interface echo is not reduced by its own transmission loss; it reaches
+                    # the aperture only where the interface faces the beam.
+                    tilt = _interface_tilt(labels1, c, i, prev, lab, slope_cols, dz, dy)
+                    directivity = math.exp(-0.5 * tilt * tilt * inv_spec_width2)
+                    spec = refl * specular_amp * a * g * directivity
                 a *= 1.0 - refl * refl
                 prev = lab
                 z_prev = z_now

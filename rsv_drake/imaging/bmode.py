@@ -9,23 +9,26 @@ One frame, :func:`synthesize_frame`:
    ``model_speed_of_sound`` the physical depth of image row r advances by dz * c / c0 of the
    tissue there (c / c0 clipped to [0.9, 1.1]; faster media are shadowed anyway), so slow fat
    looks thicker, as on a scanner that assumes c0.
-3. Scatterers. A complex circular Gaussian scatterer field lives on a lattice fixed in N
-   (``scatterer_cell_m``; value from splitmix64(cell, seed)), so speckle is identical for the
-   same seed and pose and moves with the tissue. The slice thickness is integrated over a few
-   elevational planes with Gaussian weights, which sets the elevational decorrelation. A tissue's
-   scatterer density sets the fraction of occupied cells (few scatterers per resolution cell give
-   sub-Rayleigh speckle); backscatter scales the amplitude.
+3. Scatterers. A zero-mean complex scatterer field (independent parts, unit variance, value from
+   a hash of the cell and seed) lives on a lattice fixed in N (``scatterer_cell_m``), so speckle
+   is identical for the same seed and pose and moves with the tissue; summed over planes and the
+   PSF it is circular Gaussian, so the envelope is Rayleigh. The slice thickness is integrated
+   over a few elevational planes with Gaussian weights, which sets the elevational decorrelation.
+   A tissue's scatterer density sets the fraction of occupied cells (few scatterers per
+   resolution cell give sub-Rayleigh speckle); backscatter scales the amplitude.
 4. Specular echoes at impedance changes along the beam (amplitude R = (Z2 - Z1) / (Z2 + Z1)
-   relative to ``specular_db``) and transmission loss 1 - R^2 per interface, so air (trachea)
-   gives a bright line and then total shadow; two-way attenuation (dB/cm/MHz of each tissue along
-   the path) compensated by TGC.
+   relative to ``specular_db``, times exp(-tilt^2 / (2 w^2)) with the interface tilt from the
+   beam's normal estimated from the labels of neighbouring columns and w = ``specular_width_deg``,
+   so vessel and trachea side walls stay dark as on a scanner) and transmission loss 1 - R^2 per
+   interface, so air (trachea) gives a bright line and then total shadow; two-way attenuation
+   (dB/cm/MHz of each tissue along the path) compensated by TGC.
 5. Coupling. Each element's coupling in [0, 1] (from the contact pressure) is mapped to columns,
    smoothed over ``coupling_transition_m`` and squared (transmit and receive): uncoupled columns
    carry only the noise floor.
 6. In-plane PSF (separable, :mod:`rsv_drake.imaging.psf`) applied to the complex field with
    OpenCV, receiver noise, envelope, log compression with gain and dynamic range.
 
-Scope and limits: no refraction, no angle dependence of specular echoes, no reverberation; the
+Scope and limits: no refraction, no reverberation, no depth-dependent slice thickness; the
 scatterer lattice is coarse along N x (the neck axis), which is right for transverse views whose
 elevation is close to N x and decorrelates speckle too fast under elevational motion of a probe
 turned far from that (longitudinal views).
@@ -122,6 +125,8 @@ class _Prepared:
     elements: np.ndarray
     transition_sigma_px: float
     noise_amp: float
+    slope_cols: int
+    inv_spec_width2: float
 
 
 _PREPARED: dict[tuple[int, int], tuple[ProbeConfig, TissueAcoustics, _Prepared]] = {}
@@ -164,6 +169,8 @@ def _prepare(config: ProbeConfig, acoustics: TissueAcoustics) -> _Prepared:
         elements=column_elements(config),
         transition_sigma_px=config.coupling_transition_m / 2.3548 / config.dy,
         noise_amp=10.0 ** (config.noise_floor_db / 20.0),
+        slope_cols=max(1, round(0.5e-3 / config.dy)),
+        inv_spec_width2=1.0 / math.radians(config.specular_width_deg) ** 2,
     )
     if len(_PREPARED) > 16:
         _PREPARED.clear()
@@ -280,6 +287,9 @@ def synthesize_frame(
         prep.weights,
         prep.inv_cell,
         _seed_hash(seed),
+        config.dy,
+        prep.slope_cols,
+        prep.inv_spec_width2,
         iq,
         labels_beam,
     )

@@ -49,6 +49,7 @@ class ProbeConfig:
     tgc_db_cm_mhz: float = 0.5  # time-gain compensation (two-way, per cm depth and MHz)
     noise_floor_db: float = -40.0  # electronic noise rms re the speckle of 0 dB backscatter
     specular_db: float = 40.0  # echo of a perfect flat reflector re 0 dB diffuse backscatter
+    specular_width_deg: float = 15.0  # angular width of specular echoes (~ receive aperture)
     compression_depth_m: float = 0.025  # D_c of the compression model (module docstring)
     coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
     elevation_plane_spacing_m: float = 0.5e-3  # spacing of the elevational integration planes
@@ -75,6 +76,7 @@ class ProbeConfig:
             "coupling_transition_m",
             "elevation_plane_spacing_m",
             "lens_impedance_mrayl",
+            "specular_width_deg",
         )
         for name in positive:
             value = float(getattr(self, name))

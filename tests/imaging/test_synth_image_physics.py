@@ -121,3 +121,28 @@ def test_labels_follow_the_clinical_layer_order(neck_frame):
         first.setdefault(int(v), i)
     assert column[0] == T["skin"]  # the image starts at the skin
     assert first[T["skin"]] < first[T["fat"]] < first[T["strap_muscle"]] < first[T["thyroid"]]
+
+
+def test_specular_echoes_fade_where_the_interface_is_steep():
+    f = synthesize_frame(probe_pose(y_m=0.0), AnalyticNeck(), ONES, None, CFG, AC, 1)
+    img, lab = f.image.astype(float), f.labels
+    centre = CFG.n_cols // 2
+    side = centre + int(round(0.007 / CFG.dy))  # air wall tilted ~55 degrees from the lateral
+
+    def interface_peak(col, img=img):
+        air = np.where(lab[:, col] == T["trachea_air"])[0][0]
+        return img[air - 3 : air + 3, col].max()
+
+    assert interface_peak(centre) > 200
+    assert interface_peak(side) < 0.6 * interface_peak(centre)
+    flat = synthesize_frame(
+        probe_pose(y_m=0.0),
+        AnalyticNeck(),
+        ONES,
+        None,
+        ProbeConfig(specular_width_deg=90.0),
+        AC,
+        1,
+    )
+    # Without directivity the steep wall is bright.
+    assert interface_peak(side, flat.image.astype(float)) > 200
