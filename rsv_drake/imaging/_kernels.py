@@ -19,8 +19,7 @@ _KZ = np.uint64(0x165667B19E3779F9)
 _S29 = np.uint64(29)
 _S40 = np.uint64(40)
 _M24 = np.uint64(0xFFFFFF)
-_PHI1 = 0.6180339887498949  # golden-ratio offsets stagger the coarse x cells per (y, z) cell
-_PHI2 = 0.7548776662466927
+_TWO_THIRDS_NEG = -2.0 / 3.0
 _S16 = np.uint64(16)
 _S32 = np.uint64(32)
 _S48 = np.uint64(48)
@@ -31,69 +30,82 @@ _UNIFORM_SCALE = math.sqrt(0.75) / float(1 << 15)
 
 
 @njit(cache=True)
-def _field_block(bx, by, bz, q, ox, oy, oz, w, seed, acc_re, acc_im):
+def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, acc_re, acc_im):
     """Elevation-integrated scatterer field of n samples (vectorisable: no branches, no gathers).
 
-    b* are lattice-cell coordinates (offset positive), o* the plane offsets in cells. The cell key
-    (odd-constant products of the cell indices, xor the seed) is mixed by one multiply-xorshift
-    round (enough for the few output bits used; pass a well-mixed seed, bmode._seed_hash). A cell's
-    scatterer is present when 24 hash bits fall below q (occupancy * 2**24); its complex amplitude
-    has real and imaginary parts that are each a sum of two uniform 16-bit values (triangular, zero
-    mean, unit complex variance after _UNIFORM_SCALE); summed over planes and the PSF they are
-    Gaussian for practical purposes, without a table gather in the loop.
+    The scatterer lattice has one coarse axis (most aligned with the elevation direction) and two
+    fine axes; c0, c1, c2 are a sample's lattice coordinates in cells (offset positive). The
+    elevational line p + x e, |x| <= half_len, crosses at most ``n_cells`` coarse cells; each
+    crossed cell contributes its scatterer times the integral of the slice profile (biweight
+    (1 - (x / half_len)^2)^2) over the part of the line inside it, looked up in the fine axes at
+    that part's midpoint. Moving the probe changes these weights continuously, so frame
+    correlation falls smoothly with elevational shift. ``rate*`` are cells per metre along e.
+
+    A cell's key (odd-constant products of its indices, xor the seed, which must be well mixed)
+    goes through one multiply-xorshift round. The cell holds a scatterer when 24 bits of
+    another product fall below q (occupancy * 2**24); its real and imaginary parts are each a
+    sum of two uniform 16-bit values (zero mean, unit complex variance after _UNIFORM_SCALE).
     """
-    n = bx.shape[0]
+    n = c0.shape[0]
+    v_prev = np.empty(n)  # profile coordinate and its integral at the last cell boundary
+    f_prev = np.empty(n)
     for i in range(n):
         acc_re[i] = 0.0
         acc_im[i] = 0.0
-    for k in range(ox.shape[0]):
-        wk = w[k]
-        oxk = ox[k]
-        oyk = oy[k]
-        ozk = oz[k]
+        v_prev[i] = -1.0
+        f_prev[i] = -8.0 / 15.0  # integral of the biweight from 0 to -1 (in units of half_len)
+    abs_rate = abs(rate0)
+    scale_v = 1.0 / (abs_rate * half_len)  # cells -> profile coordinate v = x / half_len
+    sign_len = half_len if rate0 >= 0.0 else -half_len
+    span = half_len * abs_rate
+    for k in range(n_cells):
         for i in range(n):
-            iy = np.int64(by[i] + oyk)
-            iz = np.int64(bz[i] + ozk)
-            # Golden-ratio stagger of the coarse x cells per (y, z) cell: frames shifted along x
-            # change cells gradually, so correlation falls smoothly with elevational shift.
-            t = np.float64(iy) * _PHI1 + np.float64(iz) * _PHI2
-            ix = np.int64(bx[i] + oxk + (t - np.float64(np.int64(t))))
-            h = (np.uint64(ix) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
+            x0 = c0[i]
+            j = np.int64(x0 - span) + k
+            # Upper boundary of cell j along the line, clipped to the profile.
+            v = min(max((np.float64(j) + 1.0 - x0) * scale_v, -1.0), 1.0)
+            v2 = v * v
+            f = v * (1.0 + v2 * (_TWO_THIRDS_NEG + v2 * 0.2))
+            weight = (f - f_prev[i]) * half_len
+            xm = 0.5 * (v + v_prev[i]) * sign_len
+            v_prev[i] = v
+            f_prev[i] = f
+            iy = np.int64(c1[i] + rate1 * xm)
+            iz = np.int64(c2[i] + rate2 * xm)
+            h = (np.uint64(j) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
             h = (h ^ (h >> _S32)) * _MIX1
             h = h ^ (h >> _S29)
             a = np.float64(np.int16(h & _M16)) + np.float64(np.int16((h >> _S16) & _M16))
             b = np.float64(np.int16((h >> _S32) & _M16)) + np.float64(np.int16(h >> _S48))
-            # Occupancy from bits not used by the amplitude (another odd multiplier).
-            occ = wk if (((h * _KX) >> _S40) & _M24) < q[i] else 0.0
+            occ = weight if (((h * _KX) >> _S40) & _M24) < q[i] else 0.0
             acc_re[i] += occ * a
             acc_im[i] += occ * b
 
 
 @njit(cache=True)
-def sample_scatterers(points, elev, offsets, weights, inv_cell, seed, q24):
+def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q24):
     """Elevation-integrated complex scatterer field (unit variance) at (n, 3) points in N (m).
 
-    Returns (n, 2) float64 (re, im); the same field the frame loop uses, for tests and tools.
+    ``perm`` orders N's axes as (coarse, fine 1, fine 2) and ``inv_cell`` holds their inverse
+    cell sizes (see bmode._lattice). Returns (n, 2) float64 (re, im): the field the frame loop
+    uses, for tests and tools.
     """
     n = points.shape[0]
-    bx = np.empty(n)
-    by = np.empty(n)
-    bz = np.empty(n)
+    c0 = np.empty(n)
+    c1 = np.empty(n)
+    c2 = np.empty(n)
     q = np.full(n, q24)
     for i in range(n):
-        bx[i] = points[i, 0] * inv_cell[0] + _CELL_OFFSET
-        by[i] = points[i, 1] * inv_cell[1] + _CELL_OFFSET
-        bz[i] = points[i, 2] * inv_cell[2] + _CELL_OFFSET
-    ox = offsets * elev[0] * inv_cell[0]
-    oy = offsets * elev[1] * inv_cell[1]
-    oz = offsets * elev[2] * inv_cell[2]
+        c0[i] = points[i, perm[0]] * inv_cell[0] + _CELL_OFFSET
+        c1[i] = points[i, perm[1]] * inv_cell[1] + _CELL_OFFSET
+        c2[i] = points[i, perm[2]] * inv_cell[2] + _CELL_OFFSET
     re = np.empty(n)
     im = np.empty(n)
-    _field_block(bx, by, bz, q, ox, oy, oz, weights, seed, re, im)
+    _field_block(c0, c1, c2, q, half_len, rates[0], rates[1], rates[2], n_cells, seed, re, im)
     out = np.empty((n, 2))
     for i in range(n):
-        out[i, 0] = re[i] * _UNIFORM_SCALE
-        out[i, 1] = im[i] * _UNIFORM_SCALE
+        out[i, 0] = re[i] * _UNIFORM_SCALE * norm
+        out[i, 1] = im[i] * _UNIFORM_SCALE * norm
     return out
 
 
@@ -158,7 +170,6 @@ def reflectivity(
     labels1,
     face,
     beam,
-    elev,
     indentation,
     dz,
     n_rows,
@@ -172,9 +183,12 @@ def reflectivity(
     tgc_step,
     specular_amp,
     col_gain,
-    offsets,
-    weights,
+    perm,
     inv_cell,
+    half_len,
+    rates,
+    n_cells,
+    field_norm,
     seed,
     dy,
     slope_cols,
@@ -206,9 +220,7 @@ def reflectivity(
     half_step = np.sqrt(att_step) * math.sqrt(tgc_step)
     inv_ratio = 1.0 / c_ratio
     t_edge = np.empty(rows1 + 1)
-    ox = offsets * elev[0] * inv_cell[0]
-    oy = offsets * elev[1] * inv_cell[1]
-    oz = offsets * elev[2] * inv_cell[2]
+    a0, a1, a2 = perm[0], perm[1], perm[2]
     bx = np.empty(n_rows)
     by = np.empty(n_rows)
     bz = np.empty(n_rows)
@@ -261,11 +273,14 @@ def reflectivity(
             a_mid = a * half
             gain = a_mid * g
             s = zc * scale - d if zc < top else zc
-            bx[r] = (fx + s * beam[0]) * inv_cell[0] + _CELL_OFFSET
-            by[r] = (fy + s * beam[1]) * inv_cell[1] + _CELL_OFFSET
-            bz[r] = (fz + s * beam[2]) * inv_cell[2] + _CELL_OFFSET
+            px = fx + s * beam[0]
+            py = fy + s * beam[1]
+            pz = fz + s * beam[2]
+            bx[r] = (px if a0 == 0 else (py if a0 == 1 else pz)) * inv_cell[0] + _CELL_OFFSET
+            by[r] = (px if a1 == 0 else (py if a1 == 1 else pz)) * inv_cell[1] + _CELL_OFFSET
+            bz[r] = (px if a2 == 0 else (py if a2 == 1 else pz)) * inv_cell[2] + _CELL_OFFSET
             q[r] = q24[lab]
-            scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE
+            scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE * field_norm
             spec_px[r] = spec
             if scale_px[r] > 0.0:
                 if r < r_lo:
@@ -283,10 +298,11 @@ def reflectivity(
                 by[r_lo:r_hi],
                 bz[r_lo:r_hi],
                 q[r_lo:r_hi],
-                ox,
-                oy,
-                oz,
-                weights,
+                half_len,
+                rates[0],
+                rates[1],
+                rates[2],
+                n_cells,
                 seed,
                 acc_re[r_lo:r_hi],
                 acc_im[r_lo:r_hi],

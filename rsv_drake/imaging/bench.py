@@ -48,7 +48,6 @@ def run_bench_synth(frames: int = 200, json_out: str | Path | None = None, seed:
     from rsv_drake.errors import RsvError
     from rsv_drake.imaging.bmode import synthesize_frame
     from rsv_drake.imaging.probe import ProbeConfig
-    from rsv_drake.imaging.psf import elevation_planes
     from rsv_drake.imaging.sampling import VolumeLabelSampler
     from rsv_drake.imaging.testing import AnalyticNeck, probe_pose
     from rsv_drake.imaging.tissue import TissueAcoustics
@@ -100,7 +99,6 @@ def run_bench_synth(frames: int = 200, json_out: str | Path | None = None, seed:
         "first_frame_s": first,
         "image_shape_hw": list(config.shape),
         "pixel_mm": [config.dz * 1e3, config.dy * 1e3],
-        "elevation_planes": int(elevation_planes(config)[0].size),
         "threads": 1,
         "cpu_count": os.cpu_count(),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,

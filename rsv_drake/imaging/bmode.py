@@ -11,11 +11,13 @@ One frame, :func:`synthesize_frame`:
    looks thicker, as on a scanner that assumes c0.
 3. Scatterers. A zero-mean complex scatterer field (independent parts, unit variance, value from
    a hash of the cell and seed) lives on a lattice fixed in N (``scatterer_cell_m``), so speckle
-   is identical for the same seed and pose and moves with the tissue; summed over planes and the
-   PSF it is circular Gaussian, so the envelope is Rayleigh. The slice thickness is integrated
-   over a few elevational planes with Gaussian weights, which sets the elevational decorrelation.
-   A tissue's scatterer density sets the fraction of occupied cells (few scatterers per
-   resolution cell give sub-Rayleigh speckle); backscatter scales the amplitude.
+   is identical for the same seed and pose and moves with the tissue. The lattice is coarse along
+   the N axis nearest the elevation direction; each pixel integrates the slice profile exactly
+   over the coarse cells its elevational line crosses (the weights change continuously with the
+   pose, so frame correlation falls smoothly with elevational shift). Summed over cells and the
+   PSF the field is circular Gaussian, so the envelope is Rayleigh. A tissue's scatterer density
+   sets the fraction of occupied cells (few scatterers per resolution cell give sub-Rayleigh
+   speckle); backscatter scales the amplitude.
 4. Specular echoes at impedance changes along the beam (amplitude R = (Z2 - Z1) / (Z2 + Z1)
    relative to ``specular_db``, times exp(-tilt^2 / (2 w^2)) with the interface tilt from the
    beam's normal estimated from the labels of neighbouring columns and w = ``specular_width_deg``,
@@ -28,10 +30,10 @@ One frame, :func:`synthesize_frame`:
 6. In-plane PSF (separable, :mod:`rsv_drake.imaging.psf`) applied to the complex field with
    OpenCV, receiver noise, envelope, log compression with gain and dynamic range.
 
-Scope and limits: no refraction, no reverberation, no depth-dependent slice thickness; the
-scatterer lattice is coarse along N x (the neck axis), which is right for transverse views whose
-elevation is close to N x and decorrelates speckle too fast under elevational motion of a probe
-turned far from that (longitudinal views).
+Scope and limits: no refraction, no reverberation, no depth-dependent slice thickness. Each
+crossed coarse cell is looked up in the fine axes at one point, so for a probe turned far (up to
+45 degrees) from the lattice axes, speckle decorrelates faster than physical under elevational
+motion (still smoothly); crossing 45 degrees re-assigns the lattice axes (new speckle).
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ import numpy as np
 from rsv_drake.errors import RsvError
 from rsv_drake.imaging import _kernels
 from rsv_drake.imaging.probe import ProbeConfig, check_indentation, check_pose, column_elements
-from rsv_drake.imaging.psf import axial_kernel, elevation_planes, lateral_kernel
+from rsv_drake.imaging.psf import axial_kernel, elevation_half_length, lateral_kernel
 from rsv_drake.imaging.tissue import TissueAcoustics
 
 LabelSampler = Callable[[np.ndarray], np.ndarray]
@@ -80,6 +82,45 @@ def _seed_hash(seed: int) -> np.uint64:
     h = (int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF
     h ^= h >> 29
     return np.uint64(h)
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """The scatterer lattice seen from one probe orientation (see :func:`_lattice`)."""
+
+    perm: np.ndarray  # N axes ordered (coarse, lateral-fine, axial-fine)
+    inv_cell: np.ndarray  # 1 / cell size along those axes (1/m)
+    rates: np.ndarray  # cells per metre along the elevation direction, per lattice axis
+    n_cells: int  # coarse cells an elevational line can cross
+    norm: float  # makes the elevation-integrated field unit variance
+    seed_mix: np.uint64  # distinct speckle for each lattice orientation
+
+
+_AXIS_SEED = (np.uint64(0), np.uint64(0xA24BAED4963EE407), np.uint64(0x9FB21C651E98DF25))
+
+
+def _lattice(config: ProbeConfig, elev: np.ndarray, beam: np.ndarray, half_len: float) -> _Lattice:
+    """Assign the cell sizes to N's axes for this orientation and set up the elevational line.
+
+    The coarse (elevational) size goes to the N axis most aligned with the elevation direction,
+    the axial size to the remaining axis most aligned with the beam, the lateral size to the
+    last: the lattice is fixed in N (speckle moves with the tissue, rolls about the elevation
+    axis keep it), and only an orientation change across 45 degrees re-assigns the axes.
+    """
+    e = np.abs(elev)
+    coarse = int(np.argmax(e))
+    rest = [a for a in range(3) if a != coarse]
+    axial = rest[int(np.argmax(np.abs(beam[rest])))]
+    lateral = rest[0] if rest[1] == axial else rest[1]
+    perm = np.array([coarse, lateral, axial], dtype=np.int64)
+    h_elev, h_lat, h_ax = config.scatterer_cell_m
+    inv_cell = 1.0 / np.array([h_elev, h_lat, h_ax])
+    rates = elev[perm] * inv_cell
+    span = half_len * abs(rates[0])
+    n_cells = int(math.ceil(2.0 * span)) + 1
+    # Sum of squared cell weights ~ (line length per cell) * integral of the profile squared.
+    norm = 1.0 / math.sqrt(256.0 / 315.0 * half_len / abs(rates[0]))
+    return _Lattice(perm, inv_cell, rates, n_cells, norm, _AXIS_SEED[coarse])
 
 
 _THREAD = threading.local()
@@ -116,9 +157,7 @@ class _Prepared:
     impedance: np.ndarray
     tgc_step: float
     specular_amp: float
-    offsets: np.ndarray
-    weights: np.ndarray
-    inv_cell: np.ndarray
+    half_len: float
     kernel_axial: np.ndarray
     kernel_lateral: np.ndarray
     rows1: int
@@ -150,7 +189,6 @@ def _prepare(config: ProbeConfig, acoustics: TissueAcoustics) -> _Prepared:
     )
     q24 = np.round(occupancy * (1 << 24)).astype(np.uint64)
     loss_db = 2.0 * acoustics.attenuation_db_cm_mhz * f_mhz * dz_cm * c_ratio
-    offsets, weights = elevation_planes(config)
     rows1 = int(math.ceil(config.n_rows * _C_RATIO_RANGE[1])) + 2
     prepared = _Prepared(
         c_ratio=c_ratio.astype(float),
@@ -160,9 +198,7 @@ def _prepare(config: ProbeConfig, acoustics: TissueAcoustics) -> _Prepared:
         impedance=acoustics.impedance_mrayl.astype(float),
         tgc_step=10.0 ** (2.0 * config.tgc_db_cm_mhz * f_mhz * dz_cm / 20.0),
         specular_amp=10.0 ** (config.specular_db / 20.0),
-        offsets=offsets,
-        weights=weights,
-        inv_cell=1.0 / np.asarray(config.scatterer_cell_m, dtype=float),
+        half_len=elevation_half_length(config),
         kernel_axial=axial_kernel(config),
         kernel_lateral=lateral_kernel(config),
         rows1=rows1,
@@ -236,7 +272,7 @@ def synthesize_frame(
     rows, cols = config.shape
     R = X[:3, :3]
     beam = np.ascontiguousarray(R[:, 2])
-    elev = np.ascontiguousarray(R[:, 0])
+    lattice = _lattice(config, R[:, 0], R[:, 2], prep.half_len)
     y = -0.5 * config.width_m + (np.arange(cols) + 0.5) * config.dy
     face = X[:3, 3][None, :] + y[:, None] * R[:, 1][None, :]
 
@@ -269,7 +305,6 @@ def synthesize_frame(
         labels1,
         face,
         beam,
-        elev,
         d_col,
         config.dz,
         rows,
@@ -283,10 +318,13 @@ def synthesize_frame(
         prep.tgc_step,
         prep.specular_amp,
         gain_col,
-        prep.offsets,
-        prep.weights,
-        prep.inv_cell,
-        _seed_hash(seed),
+        lattice.perm,
+        lattice.inv_cell,
+        prep.half_len,
+        lattice.rates,
+        lattice.n_cells,
+        lattice.norm,
+        _seed_hash(seed) ^ lattice.seed_mix,
         config.dy,
         prep.slope_cols,
         prep.inv_spec_width2,

@@ -52,11 +52,11 @@ class ProbeConfig:
     specular_width_deg: float = 15.0  # angular width of specular echoes (~ receive aperture)
     compression_depth_m: float = 0.025  # D_c of the compression model (module docstring)
     coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
-    elevation_plane_spacing_m: float = 0.5e-3  # spacing of the elevational integration planes
-    # Scatterer lattice cell in the phantom frame N (x, y, z). Coarse along N x (the neck axis,
-    # the sweep direction of transverse scans) so that a few elevational planes integrate the
-    # slice thickness; fine along y and z, finer than the pixels, so speckle is PSF-limited.
-    scatterer_cell_m: tuple[float, float, float] = field(default=(0.5e-3, 0.1e-3, 0.04e-3))
+    # Scatterer lattice cell (elevational, lateral, axial), fixed in the phantom frame N. Each
+    # size goes to the N axis most aligned with that probe axis (the elevational one first), so
+    # for transverse views the coarse axis is the neck axis. Coarse elevationally: the slice is
+    # integrated over a few cells; fine in-plane, finer than the pixels: PSF-limited speckle.
+    scatterer_cell_m: tuple[float, float, float] = field(default=(0.6e-3, 0.1e-3, 0.04e-3))
     model_speed_of_sound: bool = True  # tissue speed of sound shifts echoes in depth
     lens_impedance_mrayl: float = 1.6  # acoustic impedance of the face (matched to skin)
 
@@ -74,7 +74,6 @@ class ProbeConfig:
             "dynamic_range_db",
             "compression_depth_m",
             "coupling_transition_m",
-            "elevation_plane_spacing_m",
             "lens_impedance_mrayl",
             "specular_width_deg",
         )

@@ -2,7 +2,8 @@
 
 The PSF is separable: along depth the envelope of a Gaussian pulse (std ``axial_sigma_m`` from
 frequency and bandwidth), laterally a Gaussian with FWHM wavelength * F-number, and elevationally a
-Gaussian slice profile (FWHM ``elevation_fwhm_m``) integrated over a few planes. The synthesizer
+slice profile of FWHM ``elevation_fwhm_m`` integrated along the elevational line through each
+pixel. The synthesizer
 works at baseband (complex IQ), so the in-plane kernels are the real envelopes; the carrier phase is
 carried by the complex circular scatterers.
 
@@ -38,17 +39,14 @@ def lateral_kernel(config: ProbeConfig) -> np.ndarray:
     return gaussian_kernel(config.lateral_sigma_m / config.dy)
 
 
-def elevation_planes(
-    config: ProbeConfig, min_weight: float = 0.15
-) -> tuple[np.ndarray, np.ndarray]:
-    """Elevational integration planes: offsets along P x (m) and amplitude weights.
+BIWEIGHT_FWHM_PER_HALF_LENGTH = 2.0 * math.sqrt(1.0 - 1.0 / math.sqrt(2.0))  # 1.0824
 
-    Planes are spaced ``elevation_plane_spacing_m`` symmetric about the image plane, kept while
-    the Gaussian slice profile is at least ``min_weight``; weights have unit sum of squares.
+
+def elevation_half_length(config: ProbeConfig) -> float:
+    """Half length (m) of the elevational slice profile (1 - (x / L)^2)^2, |x| <= L.
+
+    The biweight is a compact Gaussian look-alike whose integral over any interval is a
+    polynomial, so the synthesizer integrates it exactly over each scatterer cell; L is set so
+    that its FWHM equals ``elevation_fwhm_m``.
     """
-    sigma = config.elevation_sigma_m
-    step = config.elevation_plane_spacing_m
-    half = int(math.floor(sigma * math.sqrt(-2.0 * math.log(min_weight)) / step + 1e-9))
-    offsets = np.arange(-half, half + 1, dtype=float) * step
-    w = np.exp(-0.5 * (offsets / sigma) ** 2)
-    return offsets, w / math.sqrt(float(np.sum(w * w)))
+    return config.elevation_fwhm_m / BIWEIGHT_FWHM_PER_HALF_LENGTH

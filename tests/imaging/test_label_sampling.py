@@ -57,24 +57,32 @@ def test_bad_volumes_raise():
 
 
 def test_scatterer_field_statistics_and_occupancy():
-    from rsv_drake.imaging._kernels import sample_scatterers
-    from rsv_drake.imaging.bmode import _seed_hash
+    from rsv_drake.imaging._kernels import sample_field
+    from rsv_drake.imaging.bmode import _lattice, _seed_hash
+    from rsv_drake.imaging.psf import elevation_half_length
 
+    cfg = ProbeConfig()
+    half = elevation_half_length(cfg)
+    lat = _lattice(cfg, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, -1.0]), half)
+    assert list(lat.perm) == [0, 1, 2]  # transverse view: coarse along the neck axis N x
     rng = np.random.default_rng(1)
     pts = rng.uniform(-0.02, 0.02, size=(100_000, 3))
-    one = np.array([0.0]), np.array([1.0])
-    inv_cell = 1.0 / np.array([0.5e-3, 0.1e-3, 0.04e-3])
-    elev = np.array([1.0, 0.0, 0.0])
-    full = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 24))
+
+    def field(seed, q24=1 << 24):
+        args = (lat.perm, lat.inv_cell, half, lat.rates, lat.n_cells, lat.norm)
+        return sample_field(pts, *args, _seed_hash(seed), np.uint64(q24))
+
+    full = field(9)
     assert abs(full.mean()) < 0.01
-    assert full[:, 0].var() == pytest.approx(0.5, rel=0.03)
-    assert full[:, 1].var() == pytest.approx(0.5, rel=0.03)
+    assert full[:, 0].var() == pytest.approx(0.5, rel=0.05)
+    assert full[:, 1].var() == pytest.approx(0.5, rel=0.05)
     assert abs(np.corrcoef(full[:, 0], full[:, 1])[0, 1]) < 0.02
-    quarter = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 22))
-    occupied = np.mean(np.abs(quarter[:, 0]) + np.abs(quarter[:, 1]) > 0)
-    assert occupied == pytest.approx(0.25, abs=0.01)
+    # A quarter occupancy keeps the mean intensity (amplitudes are scaled in the frame loop).
+    quarter = field(9, 1 << 22)
+    assert np.mean(np.sum(quarter**2, axis=1)) == pytest.approx(0.25, rel=0.05)
     # World-anchored: the same points give the same values; another seed other values.
-    again = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(9), np.uint64(1 << 24))
-    assert np.array_equal(full, again)
-    other = sample_scatterers(pts, elev, *one, inv_cell, _seed_hash(10), np.uint64(1 << 24))
-    assert abs(np.corrcoef(full[:, 0], other[:, 0])[0, 1]) < 0.02
+    assert np.array_equal(full, field(9))
+    assert abs(np.corrcoef(full[:, 0], field(10)[:, 0])[0, 1]) < 0.02
+    # A longitudinal view moves the coarse axis to N y.
+    turned = _lattice(cfg, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0]), half)
+    assert list(turned.perm) == [1, 0, 2]
