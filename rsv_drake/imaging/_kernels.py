@@ -17,16 +17,16 @@ _KX = np.uint64(0x9E3779B97F4A7C15)
 _KY = np.uint64(0xC2B2AE3D27D4EB4F)
 _KZ = np.uint64(0x165667B19E3779F9)
 _S29 = np.uint64(29)
-_S40 = np.uint64(40)
-_M24 = np.uint64(0xFFFFFF)
 _TWO_THIRDS_NEG = -2.0 / 3.0
-_S16 = np.uint64(16)
+_S12 = np.uint64(12)
+_S24 = np.uint64(24)
 _S32 = np.uint64(32)
+_S36 = np.uint64(36)
 _S48 = np.uint64(48)
-_M16 = np.uint64(0xFFFF)
+_M12 = np.uint64(0xFFF)
 _CELL_OFFSET = float(1 << 30)  # keeps cell coordinates positive so truncation is floor
-# Each part is the sum of two int16 uniforms (std 2^15 sqrt(2/3)); scaled to variance 1/2.
-_UNIFORM_SCALE = math.sqrt(0.75) / float(1 << 15)
+# Each part is the sum of two 12-bit uniforms, centred (std 4096 / sqrt(6)); scaled to variance 1/2.
+_UNIFORM_SCALE = math.sqrt(3.0) / 4096.0
 
 
 @njit(cache=True)
@@ -42,9 +42,9 @@ def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, ac
     correlation falls smoothly with elevational shift. ``rate*`` are cells per metre along e.
 
     A cell's key (odd-constant products of its indices, xor the seed, which must be well mixed)
-    goes through one multiply-xorshift round. The cell holds a scatterer when 24 bits of
-    another product fall below q (occupancy * 2**24); its real and imaginary parts are each a
-    sum of two uniform 16-bit values (zero mean, unit complex variance after _UNIFORM_SCALE).
+    goes through one multiply-xorshift round. The cell holds a scatterer when the top 16 bits
+    fall below q (occupancy * 2**16); its real and imaginary parts are each a centred sum of two
+    12-bit uniforms from the other bits (zero mean, unit complex variance after _UNIFORM_SCALE).
     """
     n = c0.shape[0]
     v_prev = np.empty(n)  # profile coordinate and its integral at the last cell boundary
@@ -75,15 +75,15 @@ def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, ac
             h = (np.uint64(j) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
             h = (h ^ (h >> _S32)) * _MIX1
             h = h ^ (h >> _S29)
-            a = np.float64(np.int16(h & _M16)) + np.float64(np.int16((h >> _S16) & _M16))
-            b = np.float64(np.int16((h >> _S32) & _M16)) + np.float64(np.int16(h >> _S48))
-            occ = weight if (((h * _KX) >> _S40) & _M24) < q[i] else 0.0
+            a = np.float64(h & _M12) + np.float64((h >> _S12) & _M12) - 4095.0
+            b = np.float64((h >> _S24) & _M12) + np.float64((h >> _S36) & _M12) - 4095.0
+            occ = weight if (h >> _S48) < q[i] else 0.0
             acc_re[i] += occ * a
             acc_im[i] += occ * b
 
 
 @njit(cache=True)
-def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q24):
+def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q16):
     """Elevation-integrated complex scatterer field (unit variance) at (n, 3) points in N (m).
 
     ``perm`` orders N's axes as (coarse, fine 1, fine 2) and ``inv_cell`` holds their inverse
@@ -94,7 +94,7 @@ def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q
     c0 = np.empty(n)
     c1 = np.empty(n)
     c2 = np.empty(n)
-    q = np.full(n, q24)
+    q = np.full(n, q16)
     for i in range(n):
         c0[i] = points[i, perm[0]] * inv_cell[0] + _CELL_OFFSET
         c1[i] = points[i, perm[1]] * inv_cell[1] + _CELL_OFFSET
@@ -176,7 +176,7 @@ def reflectivity(
     compression_depth,
     c_ratio,
     amp,
-    q24,
+    q16,
     att_step,
     impedance,
     lens_impedance,
@@ -208,7 +208,7 @@ def reflectivity(
         labels1: (cols, rows1) uint8 labels at physical depths (r + 1/2) dz (see label_points).
         c_ratio, amp, att_step, impedance: per-label tables (c / c0 clipped, sqrt backscatter
             over sqrt occupancy, two-way amplitude factor per pixel step, impedance in MRayl);
-            q24: per-label occupancy threshold out of 2**24 (uint64).
+            q16: per-label occupancy threshold out of 2**16 (uint64).
         tgc_step: TGC amplitude gain per pixel step; specular_amp: echo of |R| = 1.
         col_gain: (cols,) two-way coupling amplitude per column.
         dy: lateral pixel size (m); slope_cols: lateral half-baseline (columns) of the interface
@@ -279,7 +279,7 @@ def reflectivity(
             bx[r] = (px if a0 == 0 else (py if a0 == 1 else pz)) * inv_cell[0] + _CELL_OFFSET
             by[r] = (px if a1 == 0 else (py if a1 == 1 else pz)) * inv_cell[1] + _CELL_OFFSET
             bz[r] = (px if a2 == 0 else (py if a2 == 1 else pz)) * inv_cell[2] + _CELL_OFFSET
-            q[r] = q24[lab]
+            q[r] = q16[lab]
             scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE * field_norm
             spec_px[r] = spec
             if scale_px[r] > 0.0:

@@ -152,7 +152,7 @@ class _Prepared:
 
     c_ratio: np.ndarray
     amp: np.ndarray
-    q24: np.ndarray
+    q16: np.ndarray
     att_step: np.ndarray
     impedance: np.ndarray
     tgc_step: float
@@ -187,13 +187,13 @@ def _prepare(config: ProbeConfig, acoustics: TissueAcoustics) -> _Prepared:
     amp = np.where(
         occupancy > 0, acoustics.backscatter_amplitude / np.sqrt(np.maximum(occupancy, 1e-12)), 0.0
     )
-    q24 = np.round(occupancy * (1 << 24)).astype(np.uint64)
+    q16 = np.round(occupancy * (1 << 16)).astype(np.uint64)
     loss_db = 2.0 * acoustics.attenuation_db_cm_mhz * f_mhz * dz_cm * c_ratio
     rows1 = int(math.ceil(config.n_rows * _C_RATIO_RANGE[1])) + 2
     prepared = _Prepared(
         c_ratio=c_ratio.astype(float),
         amp=amp.astype(float),
-        q24=q24,
+        q16=q16,
         att_step=10.0 ** (-loss_db / 20.0),
         impedance=acoustics.impedance_mrayl.astype(float),
         tgc_step=10.0 ** (2.0 * config.tgc_db_cm_mhz * f_mhz * dz_cm / 20.0),
@@ -311,7 +311,7 @@ def synthesize_frame(
         config.compression_depth_m,
         prep.c_ratio,
         prep.amp,
-        prep.q24,
+        prep.q16,
         prep.att_step,
         prep.impedance,
         config.lens_impedance_mrayl,

@@ -56,7 +56,7 @@ class ProbeConfig:
     # size goes to the N axis most aligned with that probe axis (the elevational one first), so
     # for transverse views the coarse axis is the neck axis. Coarse elevationally: the slice is
     # integrated over a few cells; fine in-plane, finer than the pixels: PSF-limited speckle.
-    scatterer_cell_m: tuple[float, float, float] = field(default=(0.6e-3, 0.1e-3, 0.04e-3))
+    scatterer_cell_m: tuple[float, float, float] = field(default=(0.75e-3, 0.1e-3, 0.04e-3))
     model_speed_of_sound: bool = True  # tissue speed of sound shifts echoes in depth
     lens_impedance_mrayl: float = 1.6  # acoustic impedance of the face (matched to skin)
 

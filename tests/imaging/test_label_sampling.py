@@ -68,9 +68,9 @@ def test_scatterer_field_statistics_and_occupancy():
     rng = np.random.default_rng(1)
     pts = rng.uniform(-0.02, 0.02, size=(100_000, 3))
 
-    def field(seed, q24=1 << 24):
+    def field(seed, q16=1 << 16):
         args = (lat.perm, lat.inv_cell, half, lat.rates, lat.n_cells, lat.norm)
-        return sample_field(pts, *args, _seed_hash(seed), np.uint64(q24))
+        return sample_field(pts, *args, _seed_hash(seed), np.uint64(q16))
 
     full = field(9)
     assert abs(full.mean()) < 0.01
@@ -78,7 +78,7 @@ def test_scatterer_field_statistics_and_occupancy():
     assert full[:, 1].var() == pytest.approx(0.5, rel=0.05)
     assert abs(np.corrcoef(full[:, 0], full[:, 1])[0, 1]) < 0.02
     # A quarter occupancy keeps the mean intensity (amplitudes are scaled in the frame loop).
-    quarter = field(9, 1 << 22)
+    quarter = field(9, 1 << 14)
     assert np.mean(np.sum(quarter**2, axis=1)) == pytest.approx(0.25, rel=0.05)
     # World-anchored: the same points give the same values; another seed other values.
     assert np.array_equal(full, field(9))
