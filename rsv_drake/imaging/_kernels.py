@@ -18,15 +18,16 @@ _KY = np.uint64(0xC2B2AE3D27D4EB4F)
 _KZ = np.uint64(0x165667B19E3779F9)
 _S29 = np.uint64(29)
 _TWO_THIRDS_NEG = -2.0 / 3.0
-_S12 = np.uint64(12)
+_S8 = np.uint64(8)
+_S16 = np.uint64(16)
 _S24 = np.uint64(24)
 _S32 = np.uint64(32)
-_S36 = np.uint64(36)
+_S40 = np.uint64(40)
 _S48 = np.uint64(48)
-_M12 = np.uint64(0xFFF)
+_M8 = np.uint64(0xFF)
 _CELL_OFFSET = float(1 << 30)  # keeps cell coordinates positive so truncation is floor
-# Each part is the sum of two 12-bit uniforms, centred (std 4096 / sqrt(6)); scaled to variance 1/2.
-_UNIFORM_SCALE = math.sqrt(3.0) / 4096.0
+# Each part is a centred sum of three 8-bit uniforms (variance 3 (256^2 - 1) / 12), scaled to 1/2.
+_UNIFORM_SCALE = math.sqrt(0.5 / (3.0 * (256.0**2 - 1.0) / 12.0))
 
 
 @njit(cache=True)
@@ -43,8 +44,8 @@ def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, ac
 
     A cell's key (odd-constant products of its indices, xor the seed, which must be well mixed)
     goes through one multiply-xorshift round. The cell holds a scatterer when the top 16 bits
-    fall below q (occupancy * 2**16); its real and imaginary parts are each a centred sum of two
-    12-bit uniforms from the other bits (zero mean, unit complex variance after _UNIFORM_SCALE).
+    fall below q (occupancy * 2**16); its real and imaginary parts are each a centred sum of three
+    8-bit uniforms from the other bits (zero mean, unit complex variance after _UNIFORM_SCALE).
     """
     n = c0.shape[0]
     v_prev = np.empty(n)  # profile coordinate and its integral at the last cell boundary
@@ -75,8 +76,18 @@ def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, ac
             h = (np.uint64(j) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
             h = (h ^ (h >> _S32)) * _MIX1
             h = h ^ (h >> _S29)
-            a = np.float64(h & _M12) + np.float64((h >> _S12) & _M12) - 4095.0
-            b = np.float64((h >> _S24) & _M12) + np.float64((h >> _S36) & _M12) - 4095.0
+            a = (
+                np.float64(h & _M8)
+                + np.float64((h >> _S8) & _M8)
+                + np.float64((h >> _S16) & _M8)
+                - 382.5
+            )
+            b = (
+                np.float64((h >> _S24) & _M8)
+                + np.float64((h >> _S32) & _M8)
+                + np.float64((h >> _S40) & _M8)
+                - 382.5
+            )
             occ = weight if (h >> _S48) < q[i] else 0.0
             acc_re[i] += occ * a
             acc_im[i] += occ * b
