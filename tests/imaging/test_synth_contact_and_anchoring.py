@@ -105,18 +105,46 @@ def test_speckle_moves_with_the_tissue_under_lateral_motion():
     assert r > 0.99
 
 
-def test_correlation_falls_monotonically_with_elevational_shift():
+def _turned(yaw_rad=0.0, pitch_rad=0.0):
+    cy, sy, cp, sp = np.cos(yaw_rad), np.sin(yaw_rad), np.cos(pitch_rad), np.sin(pitch_rad)
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    X = probe_pose(face_z_m=-0.01)  # 1 cm inside the homogeneous tissue: no air under the face
+    X[:3, :3] = Rz @ Ry @ X[:3, :3]
+    return X
+
+
+@pytest.mark.parametrize(
+    ("yaw_deg", "pitch_deg"), [(0.0, 0.0), (7.0, 0.0), (0.0, 10.0), (30.0, 5.0), (90.0, 0.0)]
+)
+def test_correlation_falls_monotonically_with_elevational_shift(yaw_deg, pitch_deg):
+    X0 = _turned(np.radians(yaw_deg), np.radians(pitch_deg))
     shifts = np.arange(0.0, 2.0001e-3, 0.25e-3)
-    base = synthesize_frame(probe_pose(), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope[50:850]
+    base = synthesize_frame(X0, HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope[50:850]
     corr = []
     for dx in shifts:
-        e = synthesize_frame(probe_pose(x_m=dx), HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope
+        X = X0.copy()
+        X[:3, 3] += dx * X0[:3, 0]  # along the probe's elevation axis
+        e = synthesize_frame(X, HOMOGENEOUS, ONES, None, CFG, AC, 1).envelope
         corr.append(np.corrcoef(base.ravel(), e[50:850].ravel())[0, 1])
     corr = np.array(corr)
     assert corr[0] == pytest.approx(1.0)
     assert np.all(np.diff(corr) < -0.02)  # strictly falling, by more than the estimate noise
     assert 0.3 < corr[4] < 0.6  # about half at 1 mm for a 2 mm slice thickness
     assert corr[-1] < 0.1
+
+
+def test_slow_tissue_looks_thicker_as_on_a_scanner_assuming_c0():
+    X = probe_pose(y_m=0.02)
+    on = synthesize_frame(X, NECK, ONES, None, CFG, AC, 1).labels[:, 127]
+    off = synthesize_frame(
+        X, NECK, ONES, None, ProbeConfig(model_speed_of_sound=False), AC, 1
+    ).labels[:, 127]
+    fat_on = np.count_nonzero(on == T["fat"])
+    fat_off = np.count_nonzero(off == T["fat"])
+    c_fat = AC["fat"].speed_of_sound_m_s
+    assert fat_off == pytest.approx(0.003 / CFG.dz, abs=1)
+    assert fat_on / fat_off == pytest.approx(CFG.speed_of_sound_m_s / c_fat, abs=0.02)
 
 
 def test_pose_off_the_phantom_gives_a_dark_image_without_error():
