@@ -1,0 +1,368 @@
+"""Compiled per-pixel loops of the B-mode synthesizer (numba, single-threaded, deterministic).
+
+Internal arrays are beam-major, shape (cols, rows): one contiguous beam per column, so the
+sequential depth recurrences (attenuation, transmission, speed-of-sound depth mapping) run along
+memory. The public API in :mod:`rsv_drake.imaging.bmode` returns (rows, cols) images.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_KX = np.uint64(0x9E3779B97F4A7C15)
+_KY = np.uint64(0xC2B2AE3D27D4EB4F)
+_KZ = np.uint64(0x165667B19E3779F9)
+_S29 = np.uint64(29)
+_TWO_THIRDS_NEG = -2.0 / 3.0
+_S8 = np.uint64(8)
+_S16 = np.uint64(16)
+_S24 = np.uint64(24)
+_S32 = np.uint64(32)
+_S40 = np.uint64(40)
+_S48 = np.uint64(48)
+_M8 = np.uint64(0xFF)
+_CELL_OFFSET = float(1 << 30)  # keeps cell coordinates positive so truncation is floor
+# Each part is a centred sum of three 8-bit uniforms (variance 3 (256^2 - 1) / 12), scaled to 1/2.
+_UNIFORM_SCALE = math.sqrt(0.5 / (3.0 * (256.0**2 - 1.0) / 12.0))
+
+
+@njit(cache=True)
+def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, acc_re, acc_im):
+    """Elevation-integrated scatterer field of n samples (vectorisable: no branches, no gathers).
+
+    The scatterer lattice has one coarse axis (most aligned with the elevation direction) and two
+    fine axes; c0, c1, c2 are a sample's lattice coordinates in cells (offset positive). The
+    elevational line p + x e, |x| <= half_len, crosses at most ``n_cells`` coarse cells; each
+    crossed cell contributes its scatterer times the integral of the slice profile (biweight
+    (1 - (x / half_len)^2)^2) over the part of the line inside it, looked up in the fine axes at
+    that part's midpoint. Moving the probe changes these weights continuously, so frame
+    correlation falls smoothly with elevational shift. ``rate*`` are cells per metre along e.
+
+    A cell's key (odd-constant products of its indices, xor the seed, which must be well mixed)
+    goes through one multiply-xorshift round. The cell holds a scatterer when the top 16 bits
+    fall below q (occupancy * 2**16); its real and imaginary parts are each a centred sum of three
+    8-bit uniforms from the other bits (zero mean, unit complex variance after _UNIFORM_SCALE).
+    """
+    n = c0.shape[0]
+    v_prev = np.empty(n)  # profile coordinate and its integral at the last cell boundary
+    f_prev = np.empty(n)
+    for i in range(n):
+        acc_re[i] = 0.0
+        acc_im[i] = 0.0
+        v_prev[i] = -1.0
+        f_prev[i] = -8.0 / 15.0  # integral of the biweight from 0 to -1 (in units of half_len)
+    abs_rate = abs(rate0)
+    scale_v = 1.0 / (abs_rate * half_len)  # cells -> profile coordinate v = x / half_len
+    sign_len = half_len if rate0 >= 0.0 else -half_len
+    span = half_len * abs_rate
+    for k in range(n_cells):
+        for i in range(n):
+            x0 = c0[i]
+            j = np.int64(x0 - span) + k
+            # Upper boundary of cell j along the line, clipped to the profile.
+            v = min(max((np.float64(j) + 1.0 - x0) * scale_v, -1.0), 1.0)
+            v2 = v * v
+            f = v * (1.0 + v2 * (_TWO_THIRDS_NEG + v2 * 0.2))
+            weight = (f - f_prev[i]) * half_len
+            xm = 0.5 * (v + v_prev[i]) * sign_len
+            v_prev[i] = v
+            f_prev[i] = f
+            iy = np.int64(c1[i] + rate1 * xm)
+            iz = np.int64(c2[i] + rate2 * xm)
+            h = (np.uint64(j) * _KX) ^ (np.uint64(iy) * _KY) ^ (np.uint64(iz) * _KZ) ^ seed
+            h = (h ^ (h >> _S32)) * _MIX1
+            h = h ^ (h >> _S29)
+            a = (
+                np.float64(h & _M8)
+                + np.float64((h >> _S8) & _M8)
+                + np.float64((h >> _S16) & _M8)
+                - 382.5
+            )
+            b = (
+                np.float64((h >> _S24) & _M8)
+                + np.float64((h >> _S32) & _M8)
+                + np.float64((h >> _S40) & _M8)
+                - 382.5
+            )
+            occ = weight if (h >> _S48) < q[i] else 0.0
+            acc_re[i] += occ * a
+            acc_im[i] += occ * b
+
+
+@njit(cache=True)
+def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q16):
+    """Elevation-integrated complex scatterer field (unit variance) at (n, 3) points in N (m).
+
+    ``perm`` orders N's axes as (coarse, fine 1, fine 2) and ``inv_cell`` holds their inverse
+    cell sizes (see bmode._lattice). Returns (n, 2) float64 (re, im): the field the frame loop
+    uses, for tests and tools.
+    """
+    n = points.shape[0]
+    c0 = np.empty(n)
+    c1 = np.empty(n)
+    c2 = np.empty(n)
+    q = np.full(n, q16)
+    for i in range(n):
+        c0[i] = points[i, perm[0]] * inv_cell[0] + _CELL_OFFSET
+        c1[i] = points[i, perm[1]] * inv_cell[1] + _CELL_OFFSET
+        c2[i] = points[i, perm[2]] * inv_cell[2] + _CELL_OFFSET
+    re = np.empty(n)
+    im = np.empty(n)
+    _field_block(c0, c1, c2, q, half_len, rates[0], rates[1], rates[2], n_cells, seed, re, im)
+    out = np.empty((n, 2))
+    for i in range(n):
+        out[i, 0] = re[i] * _UNIFORM_SCALE * norm
+        out[i, 1] = im[i] * _UNIFORM_SCALE * norm
+    return out
+
+
+@njit(cache=True)
+def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
+    """Undeformed N points of beam samples at physical depths (r + 1/2) dz, shape (cols, rows, 3).
+
+    Compression model of :mod:`rsv_drake.imaging.probe`.
+    """
+    for c in range(face.shape[0]):
+        d = indentation[c]
+        top = compression_depth - d
+        scale = compression_depth / top
+        for r in range(n_rows):
+            z = (r + 0.5) * dz
+            s = z * scale - d if z < top else z
+            out[c, r, 0] = face[c, 0] + s * beam[0]
+            out[c, r, 1] = face[c, 1] + s * beam[1]
+            out[c, r, 2] = face[c, 2] + s * beam[2]
+
+
+@njit(cache=True)
+def _transition_row(labels1, c, i, above, below, window):
+    """Row nearest to i in column c where the labels change from ``above`` to ``below``; -1."""
+    rows1 = labels1.shape[1]
+    for k in range(window + 1):
+        for j in (i - k, i + k):
+            if 1 <= j < rows1 and labels1[c, j] == below and labels1[c, j - 1] == above:
+                return j
+    return -1
+
+
+@njit(cache=True)
+def _interface_tilt(labels1, c, i, above, below, half, dz, dy):
+    """Angle (rad) between an interface and the image's lateral axis at (column c, row i).
+
+    The same label transition is searched in the columns c - half and c + half (one side at the
+    image edges); the slope of the line through the matches gives the tilt. No match (a steep or
+    ending interface) returns pi / 2.
+    """
+    n_cols = labels1.shape[0]
+    window = 4 * half * max(1, int(dy / dz))  # slopes up to about 76 degrees
+    c_lo = max(0, c - half)
+    c_hi = min(n_cols - 1, c + half)
+    j_lo = _transition_row(labels1, c_lo, i, above, below, window) if c_lo < c else i
+    j_hi = _transition_row(labels1, c_hi, i, above, below, window) if c_hi > c else i
+    if j_lo < 0 and j_hi < 0:
+        return 0.5 * math.pi
+    if j_lo < 0:
+        j_lo = i
+        c_lo = c
+    if j_hi < 0:
+        j_hi = i
+        c_hi = c
+    if c_hi == c_lo:
+        return 0.5 * math.pi
+    return math.atan(abs(j_hi - j_lo) * dz / ((c_hi - c_lo) * dy))
+
+
+@njit(cache=True)
+def reflectivity(
+    labels1,
+    face,
+    beam,
+    indentation,
+    dz,
+    n_rows,
+    compression_depth,
+    c_ratio,
+    amp,
+    q16,
+    att_step,
+    impedance,
+    lens_impedance,
+    tgc_step,
+    specular_amp,
+    col_gain,
+    perm,
+    inv_cell,
+    half_len,
+    rates,
+    n_cells,
+    field_norm,
+    seed,
+    dy,
+    slope_cols,
+    inv_spec_width2,
+    out_iq,
+    out_labels,
+):
+    """Complex echo reflectivity of every pixel before the in-plane PSF, beam-major.
+
+    Per beam (column) walking down in image depth: the speed-of-sound depth mapping (physical depth
+    advances by dz * c / c0 of the tissue there), the tissue label actually imaged at each pixel,
+    the diffuse echo (elevation-integrated world-anchored scatterers times sqrt backscatter),
+    specular echoes at impedance changes (amplitude R), the two-way attenuation and transmission
+    losses (1 - R^2 per interface) accumulated so far, TGC and the coupling gain of the column.
+
+    Args:
+        labels1: (cols, rows1) uint8 labels at physical depths (r + 1/2) dz (see label_points).
+        c_ratio, amp, att_step, impedance: per-label tables (c / c0 clipped, sqrt backscatter
+            over sqrt occupancy, two-way amplitude factor per pixel step, impedance in MRayl);
+            q16: per-label occupancy threshold out of 2**16 (uint64).
+        tgc_step: TGC amplitude gain per pixel step; specular_amp: echo of |R| = 1.
+        col_gain: (cols,) two-way coupling amplitude per column.
+        dy: lateral pixel size (m); slope_cols: lateral half-baseline (columns) of the interface
+            slope estimate; inv_spec_width2: 1 / (angular width of specular echoes in rad)^2.
+        out_iq: (cols, rows, 2) float32 written; out_labels: (cols, rows) uint8 written.
+    """
+    n_cols = face.shape[0]
+    rows1 = labels1.shape[1]
+    half_step = np.sqrt(att_step) * math.sqrt(tgc_step)
+    inv_ratio = 1.0 / c_ratio
+    t_edge = np.empty(rows1 + 1)
+    a0, a1, a2 = perm[0], perm[1], perm[2]
+    bx = np.empty(n_rows)
+    by = np.empty(n_rows)
+    bz = np.empty(n_rows)
+    q = np.empty(n_rows, dtype=np.uint64)
+    scale_px = np.empty(n_rows)
+    spec_px = np.empty(n_rows)
+    acc_re = np.empty(n_rows)
+    acc_im = np.empty(n_rows)
+    for c in range(n_cols):
+        d = indentation[c]
+        top = compression_depth - d
+        scale = compression_depth / top
+        fx = face[c, 0]
+        fy = face[c, 1]
+        fz = face[c, 2]
+        g = col_gain[c]
+        # Display depth of the upper edge of each physical sample: echo time at c0 of the path.
+        t_edge[0] = 0.0
+        for i in range(rows1):
+            t_edge[i + 1] = t_edge[i] + dz * inv_ratio[labels1[c, i]]
+        i = 0
+        a = 1.0  # two-way amplitude after losses and TGC at the upper edge of the pixel
+        prev = -1
+        z_prev = lens_impedance
+        r_lo = n_rows  # rows [r_lo, r_hi) carry diffuse echoes; the field is computed there only
+        r_hi = 0
+        for r in range(n_rows):
+            # Physical sample shown at this display row (monotone two-pointer walk).
+            z_disp = (r + 0.5) * dz
+            while i < rows1 - 1 and t_edge[i + 1] <= z_disp:
+                i += 1
+            lab = labels1[c, i]
+            zc = i * dz + (z_disp - t_edge[i]) * c_ratio[lab]
+            out_labels[c, r] = lab
+            # Interface with the tissue above: specular echo and transmission loss.
+            spec = 0.0
+            if lab != prev:
+                z_now = impedance[lab]
+                refl = (z_now - z_prev) / (z_now + z_prev)
+                if prev >= 0:
+                    # The interface echo is not reduced by its own transmission loss; it reaches
+                    # the aperture only where the interface faces the beam.
+                    tilt = _interface_tilt(labels1, c, i, prev, lab, slope_cols, dz, dy)
+                    directivity = math.exp(-0.5 * tilt * tilt * inv_spec_width2)
+                    spec = refl * specular_amp * a * g * directivity
+                a *= 1.0 - refl * refl
+                prev = lab
+                z_prev = z_now
+            half = half_step[lab]
+            a_mid = a * half
+            gain = a_mid * g
+            s = zc * scale - d if zc < top else zc
+            px = fx + s * beam[0]
+            py = fy + s * beam[1]
+            pz = fz + s * beam[2]
+            bx[r] = (px if a0 == 0 else (py if a0 == 1 else pz)) * inv_cell[0] + _CELL_OFFSET
+            by[r] = (px if a1 == 0 else (py if a1 == 1 else pz)) * inv_cell[1] + _CELL_OFFSET
+            bz[r] = (px if a2 == 0 else (py if a2 == 1 else pz)) * inv_cell[2] + _CELL_OFFSET
+            q[r] = q16[lab]
+            scale_px[r] = amp[lab] * gain * _UNIFORM_SCALE * field_norm
+            spec_px[r] = spec
+            if scale_px[r] > 0.0:
+                if r < r_lo:
+                    r_lo = r
+                r_hi = r + 1
+            a = a_mid * half
+            if a < 1e-12:
+                a = 0.0
+        for r in range(n_rows):
+            out_iq[c, r, 0] = spec_px[r]
+            out_iq[c, r, 1] = 0.0
+        if r_hi > r_lo:
+            _field_block(
+                bx[r_lo:r_hi],
+                by[r_lo:r_hi],
+                bz[r_lo:r_hi],
+                q[r_lo:r_hi],
+                half_len,
+                rates[0],
+                rates[1],
+                rates[2],
+                n_cells,
+                seed,
+                acc_re[r_lo:r_hi],
+                acc_im[r_lo:r_hi],
+            )
+            for r in range(r_lo, r_hi):
+                out_iq[c, r, 0] += acc_re[r] * scale_px[r]
+                out_iq[c, r, 1] = acc_im[r] * scale_px[r]
+
+
+# log2(1 + x) on [0, 1) as a polynomial: the log compression runs on float bits, vectorised.
+_X = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 64))
+_LOG2_POLY = np.polyfit(_X, np.log2(1.0 + _X), 5)
+_P5, _P4, _P3, _P2, _P1, _P0 = (float(v) for v in _LOG2_POLY)
+_MANT = np.int32(0x7FFFFF)
+_INV_MANT = 1.0 / float(1 << 23)
+
+
+@njit(cache=True)
+def envelope(iq, noise, off_c, off_r, noise_amp, env, inten):
+    """Envelope and intensity (float32, beam-major) of the IQ field plus receiver noise."""
+    n_cols = iq.shape[0]
+    n_rows = iq.shape[1]
+    for c in range(n_cols):
+        for r in range(n_rows):
+            re = iq[c, r, 0] + noise_amp * noise[c + off_c, r + off_r, 0]
+            im = iq[c, r, 1] + noise_amp * noise[c + off_c, r + off_r, 1]
+            v = re * re + im * im
+            inten[c, r] = v
+            env[c, r] = np.sqrt(v)
+
+
+@njit(cache=True)
+def log_compress(bits, gain_db, dynamic_range_db, image):
+    """uint8 = 255 * clip((10 log10(I) + gain_db + DR) / DR, 0, 1) from float32 bits of I.
+
+    log2(I) = exponent + log2(1 + mantissa) with a fitted polynomial (error < 1e-4, far below
+    the 0.24 dB of one grey level at 60 dB).
+    """
+    scale = 255.0 / dynamic_range_db
+    offset = (gain_db + dynamic_range_db) * scale + 0.5
+    k = 10.0 * math.log10(2.0) * scale
+    n_cols = bits.shape[0]
+    n_rows = bits.shape[1]
+    for c in range(n_cols):
+        for r in range(n_rows):
+            b = bits[c, r]
+            e = np.float64((b >> 23) - 127)
+            x = np.float64(b & _MANT) * _INV_MANT
+            p = ((((_P5 * x + _P4) * x + _P3) * x + _P2) * x + _P1) * x + _P0
+            v = k * (e + p) + offset
+            v = min(max(v, 0.0), 255.0)
+            image[c, r] = np.uint8(v)
