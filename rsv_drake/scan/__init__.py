@@ -1,0 +1,1 @@
+"""The image-guided robotic scan: diagram, run, post-processing and the ``rsv scan`` command."""

@@ -1,0 +1,212 @@
+"""After the scan: per-lobe PLUS sweeps, pose interpolation, compounding, union of lobes, volume.
+
+The recording holds images on the scanner's clock and probe poses from the measured joints on the
+robot's clock. For each lobe the frames recorded between its two ends are paired with the probe
+pose interpolated at each image time (linear translation, slerp rotation; frames outside the
+tracked range dropped and counted), expressed in the phantom frame N (the paper unites the lobes
+"spatially correct" in one frame), and compounded: the B-mode images (nearest-neighbour paste,
+MEAN, pixel rejection keeping dark uncoupled columns out) and the thyroid masks (label compounding
+by majority vote, never blended). Both lobes' masks are united in one grid in N and counted:
+V = d1 d2 d3 N.
+
+Sweeps are written as PLUS sequence files (``ProbeToReference`` per frame, mm; Reference = N) with
+a PLUS XML configuration holding the Image-to-Probe calibration, so ``rsv compound`` and PLUS /
+3D Slicer reconstruct them the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rsv_drake.errors import RsvError
+from rsv_drake.imaging.probe import ProbeConfig
+from rsv_drake.recording.sweep_log import SweepLog
+
+LOBE_SIDES = {0: "right", 1: "left"}
+
+
+def image_to_probe_mm(config: ProbeConfig) -> np.ndarray:
+    """PLUS ImageToProbe: pixel (column u, row v, 0, 1) -> probe frame P (mm).
+
+    Pixel centres lie at P y = -width/2 + (u + 1/2) dy and P z = (v + 1/2) dz (x = 0, the image
+    plane); the third column (elevation, unused by 2D images) is P x in mm, keeping the matrix
+    invertible and right-handed.
+    """
+    dy, dz = config.dy * 1e3, config.dz * 1e3
+    M = np.zeros((4, 4))
+    M[1, 0] = dy
+    M[2, 1] = dz
+    M[0, 2] = 1.0
+    M[1, 3] = -0.5 * config.width_m * 1e3 + 0.5 * dy
+    M[2, 3] = 0.5 * dz
+    M[3, 3] = 1.0
+    return M
+
+
+@dataclass
+class LobeSweep:
+    """One lobe's recorded sweep: frames, masks and probe poses in N at the image times."""
+
+    lobe: int
+    side: str
+    times: np.ndarray  # (n,) image times (s)
+    images: np.ndarray  # (n, H, W) uint8
+    masks: np.ndarray  # (n, H, W) uint8 0/1
+    X_NP_mm: np.ndarray  # (n, 4, 4) probe pose in N, mm
+    dropped: dict[str, int] = field(default_factory=dict)
+
+
+def lobe_sweeps(log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0) -> list[LobeSweep]:
+    """Split a recording into lobe sweeps with probe poses interpolated at the image times."""
+    from rsv_drake.reconstruction import interpolate_poses
+
+    if log.pose_times.size < 2:
+        raise RsvError("the recording holds fewer than two probe poses: nothing to compound")
+    X_NW = np.linalg.inv(np.asarray(X_WN, float))
+    order = np.argsort(log.pose_times, kind="stable")
+    t_pose = log.pose_times[order]
+    keep = np.concatenate([[True], np.diff(t_pose) > 0])
+    t_pose = t_pose[keep]
+    X_NP = np.einsum("ij,njk->nik", X_NW, log.X_WP[order][keep])
+    X_NP[:, :3, 3] *= 1e3  # mm, as PLUS
+    out = []
+    for lobe in np.unique(log.frame_lobes):
+        idx = log.lobe_frames(int(lobe))
+        masks_ok = np.array([log.masks[i] is not None for i in idx], bool)
+        times = log.frame_times[idx]
+        poses, ok = interpolate_poses(t_pose, X_NP, times, offset_s)
+        use = ok & masks_ok
+        dropped = {
+            "outside tracked range": int((~ok).sum()),
+            "no mask": int((ok & ~masks_ok).sum()),
+        }
+        sel = idx[use]
+        out.append(
+            LobeSweep(
+                lobe=int(lobe),
+                side=LOBE_SIDES.get(int(lobe), f"lobe{int(lobe)}"),
+                times=times[use],
+                images=np.stack([log.images[i] for i in sel]) if sel.size else np.zeros((0, 1, 1)),
+                masks=np.stack([log.masks[i] for i in sel]).astype(np.uint8)
+                if sel.size
+                else np.zeros((0, 1, 1), np.uint8),
+                X_NP_mm=poses[use],
+                dropped=dropped,
+            )
+        )
+    return out
+
+
+def write_lobe_sweep(sweep: LobeSweep, config: ProbeConfig, directory: Path) -> dict[str, Path]:
+    """Write the lobe's B-mode and mask sweeps (PLUS .igs.mha) and a PLUS XML configuration."""
+    from rsv_drake.reconstruction import Sequence, write_sequence
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for kind, frames in (("bmode", sweep.images), ("mask", sweep.masks)):
+        seq = Sequence(
+            frames=frames,
+            timestamps=sweep.times,
+            transforms={"ProbeToReference": sweep.X_NP_mm},
+            orientation="MF",
+        )
+        paths[kind] = write_sequence(directory / f"{sweep.side}_{kind}.igs.mha", seq)
+    paths["config"] = write_plus_config(config, directory / f"{sweep.side}_config.xml")
+    return paths
+
+
+def write_plus_config(config: ProbeConfig, path: Path, spacing_mm: float = 0.3) -> Path:
+    """A minimal PLUS configuration: Image-to-Probe calibration and reconstruction settings."""
+    path = Path(path)
+    if path.exists():
+        raise RsvError(f"{path} exists; choose a new output directory")
+    m = " ".join(f"{v:.9g}" for v in image_to_probe_mm(config).ravel())
+    path.write_text(
+        f"""<PlusConfiguration version="2.1">
+  <DataCollection StartupDelaySec="1.0" />
+  <CoordinateDefinitions>
+    <Transform From="Image" To="Probe" Matrix="{m}" />
+  </CoordinateDefinitions>
+  <VolumeReconstruction OutputSpacing="{spacing_mm} {spacing_mm} {spacing_mm}"
+    ReferenceCoordinateFrame="Reference" ImageCoordinateFrame="Image"
+    Interpolation="NEAREST_NEIGHBOR" Optimization="NONE" CompoundingMode="MEAN"
+    PixelRejectionThreshold="4" FillHoles="OFF" />
+</PlusConfiguration>
+"""
+    )
+    return path
+
+
+@dataclass
+class ScanVolumes:
+    bmode: list  # per lobe: Volume (uint8 B-mode)
+    masks: list  # per lobe: Volume (0/1 thyroid)
+    union: object  # Volume: both lobes' masks in one grid in N
+    lobe_ml: list[float]
+    volume_ml: float
+
+
+def compound_lobes(
+    sweeps: list[LobeSweep],
+    config: ProbeConfig,
+    *,
+    spacing_mm: float = 0.3,
+    pixel_rejection: float = 4.0,
+    bmode: bool = True,
+    memory_budget_bytes: float | None = None,
+) -> ScanVolumes:
+    """Compound each lobe (B-mode and mask) and unite the lobes' masks in one grid in N."""
+    from rsv_drake.reconstruction import (
+        ReconstructionSettings,
+        auto_grid,
+        reconstruct,
+        reconstruct_labels,
+        union_volumes,
+        voxel_volume_ml,
+    )
+
+    calib = image_to_probe_mm(config)
+    settings = ReconstructionSettings(
+        spacing_mm=(spacing_mm,) * 3,
+        interpolation="NEAREST_NEIGHBOR",
+        compounding="MEAN",
+        optimization="NONE",
+        pixel_rejection_threshold=pixel_rejection,
+        reference_frame="N",
+    )
+    bmodes, masks, lobe_ml = [], [], []
+    for sw in sweeps:
+        if sw.images.shape[0] < 2:
+            raise RsvError(
+                f"the {sw.side} lobe has {sw.images.shape[0]} recorded frames: the sweep found "
+                "no lobe; check the placement and the segmenter"
+            )
+        mats = sw.X_NP_mm @ calib
+        grid = auto_grid(mats, np.ones(len(mats), bool), sw.images.shape[1:], settings, frame="N")
+        if bmode:
+            bmodes.append(
+                reconstruct(
+                    sw.images,
+                    mats,
+                    settings,
+                    grid=grid,
+                    memory_budget_bytes=memory_budget_bytes,
+                    frame="N",
+                )
+            )
+        vol = reconstruct_labels(
+            sw.masks,
+            mats,
+            grid,
+            settings,
+            method="majority",
+            memory_budget_bytes=memory_budget_bytes,
+        )
+        masks.append(vol)
+        lobe_ml.append(voxel_volume_ml(vol))
+    union = union_volumes(masks, memory_budget_bytes=memory_budget_bytes)
+    return ScanVolumes(bmodes, masks, union, lobe_ml, voxel_volume_ml(union))
