@@ -52,6 +52,7 @@ def build_contact_diagram(
     pose_knots: list[RigidTransform] | None = None,
     pose_ramp_s: float = 0.25,
     export_desired_pose: bool = False,
+    X_WP_init: RigidTransform | None = None,
 ) -> ContactDiagram:
     """Station + estimator + controller with the probe placed over the scenario's lobe.
 
@@ -62,6 +63,8 @@ def build_contact_diagram(
         pose_ramp_s: speed ramp time at both ends of each schedule segment (s).
         export_desired_pose: leave the controller's ``desired_pose`` as the diagram input
             ``desired_pose`` instead of adding a DesiredPoseSource.
+        X_WP_init: the initial placement (e.g. an operator's); default: the scenario's
+            placement over its lobe, on the undeformed skin.
 
     Returns:
         ContactDiagram. Call :func:`initialize_placement` on a fresh context before simulating.
@@ -78,7 +81,8 @@ def build_contact_diagram(
     )
     builder.AddNamedSystem("app_controller_plant_owner", SharedPointerSystem(controller_plant))
 
-    X_WP_init = skin_target_pose(scenario.neck, scenario.placement)
+    if X_WP_init is None:
+        X_WP_init = skin_target_pose(scenario.neck, scenario.placement)
     q_nominal = np.asarray(scenario.placement.q_nominal, dtype=float)
     q_init = solve_placement_ik(controller_plant, X_WP_init, q_nominal)
 
@@ -113,6 +117,7 @@ def build_contact_diagram(
         for name in ("desired_velocity", "desired_acceleration"):
             builder.Connect(source.GetOutputPort(name), ctrl.GetInputPort(name))
     builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
+    builder.ExportInput(ctrl.GetInputPort("force_control"), "force_control")
 
     for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
         builder.ExportOutput(station.GetOutputPort(name), name)
@@ -129,6 +134,12 @@ def build_contact_diagram(
             builder.ExportOutput(station.GetOutputPort(name), name)
         builder.ExportOutput(metrics.GetOutputPort("force"), "contact.force_true")
         builder.ExportOutput(metrics.GetOutputPort("face"), "contact.face")
+
+    # The ultrasound stream (us.image, us.image_time; sim-only us.label_truth, us.coupling).
+    for i in range(station.num_output_ports()):
+        name = station.get_output_port(i).get_name()
+        if name.startswith("us."):
+            builder.ExportOutput(station.get_output_port(i), name)
 
     for name in ("probe.pose", "probe.velocity", "probe.wrench", "probe.contact_force"):
         builder.ExportOutput(est.GetOutputPort(name), name)

@@ -27,8 +27,15 @@ def _plt():
 
 
 def probe_force_n(log: SweepLog) -> np.ndarray:
-    """Contact force along probe z (N) from the logged wrench estimate [tx ty tz fx fy fz]."""
-    return log.wrench[:, 5] if log.wrench.size else np.zeros(0)
+    """Contact force pressing along probe z (N), from the logged wrench estimate.
+
+    The wrench is the external wrench [M; F] on the probe at P, expressed in W; the probe presses
+    with minus its force along P's z.
+    """
+    if not log.wrench.size:
+        return np.zeros(0)
+    R = log.X_WP[:, :3, :3]
+    return -np.einsum("nij,ni->nj", R, log.wrench[:, 3:])[:, 2]
 
 
 def _recording_spans(log: SweepLog) -> list[tuple[float, float]]:

@@ -23,7 +23,7 @@ def _log(tmp_path):
         for i in range(400):
             X = np.eye(4)
             X[:3, 3] = [0.5 + i * 1e-4, -0.02 if i < 200 else 0.02, 0.1]
-            wrench = np.array([0, 0, 0, 0, 0, 5 + 0.1 * np.sin(i)])
+            wrench = np.array([0, 0, 0, 0, 0, -(5 + 0.1 * np.sin(i))])  # probe z = world z
             w.add_pose(i * 0.005, i // 200, X, np.zeros(7), wrench, 50 < i < 350)
         w.add_event(0.5, "rotation", lobe=0, detail="alpha=-5.0 deg")
         w.add_event(0.7, "centering", lobe=0, detail="right_only y_corr=3.2 mm")
@@ -51,6 +51,13 @@ def test_figures_render_and_are_not_blank(tmp_path):
     mask[10:20, 10:30, 5:15] = 1
     figs.append(plot_volume_slices(vol, mask, (0.3, 0.3, 0.3), tmp_path / "slices.png"))
     assert all(p.exists() and _nonblank(p) for p in figs)
+
+
+def test_probe_force_is_minus_wrench_along_probe_z(tmp_path):
+    from rsv_drake.report.scan_report import probe_force_n
+
+    f = probe_force_n(_log(tmp_path))
+    assert np.allclose(f[:3], 5 + 0.1 * np.sin(np.arange(3)))
 
 
 def test_correction_series_parses_events(tmp_path):
