@@ -80,6 +80,9 @@ class GuidanceParams:
     contact_force_fraction: float = 0.6  # of force_setpoint_n: contact detected on descent
     force_setpoint_n: float = 5.0  # the controller's setpoint, used to detect contact
     max_travel_m: float = 0.12  # safety: give up a sweep direction after this much travel
+    # Corrections are commanded as ramps, not steps, so the impedance does not jerk the contact.
+    alpha_rate_deg_s: float = 10.0
+    y_corr_rate_m_s: float = 0.01
 
     def validate(self) -> None:
         if self.corrections not in CORRECTION_CHOICES:
@@ -126,6 +129,9 @@ class ScanState:
     alpha_rad: float = 0.0
     y_corr_m: float = 0.0
     z_offset_m: float = 0.0
+    alpha_cmd_rad: float = 0.0  # the commanded rotation, ramping toward alpha_rad
+    y_cmd_m: float = 0.0  # the commanded lateral offset, ramping toward y_corr_m
+    last_t: float = 0.0
     transfer_from: np.ndarray | None = None  # (4, 4) pose at the start of a transfer
     recording: bool = False
     force_control: bool = True
@@ -177,6 +183,10 @@ class ScanLogic:
         s = copy.deepcopy(state)
         p = self.params
         t = obs.time
+        dt = max(0.0, t - s.last_t)
+        s.last_t = t
+        s.alpha_cmd_rad = _ramp(s.alpha_cmd_rad, s.alpha_rad, math.radians(p.alpha_rate_deg_s) * dt)
+        s.y_cmd_m = _ramp(s.y_cmd_m, s.y_corr_m, p.y_corr_rate_m_s * dt)
         if obs.mask is not None and s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
             s.window.add(obs.image_time, obs.thyroid_present)
 
@@ -197,6 +207,7 @@ class ScanLogic:
                     s.transfer_from = self.desired_pose(s, t).GetAsMatrix4()
                     s.lobe += 1
                     s.n_steps, s.alpha_rad, s.y_corr_m = 0.0, 0.0, 0.0
+                    s.alpha_cmd_rad, s.y_cmd_m = 0.0, 0.0
                     s.last_correction_t = -math.inf
                     self._enter(s, Mode.TRANSFER, t)
                 else:
@@ -230,7 +241,7 @@ class ScanLogic:
             q = start.rotation().ToQuaternion().slerp(frac, goal.rotation().ToQuaternion())
             pos = (1 - frac) * start.translation() + frac * goal.translation()
             return RigidTransform(RotationMatrix(q), pos)
-        return self._pose(s.lobe, s.n_steps, s.y_corr_m, s.alpha_rad, s.z_offset_m)
+        return self._pose(s.lobe, s.n_steps, s.y_cmd_m, s.alpha_cmd_rad, s.z_offset_m)
 
     def _pose(self, lobe, n_steps, y_corr, alpha, z_offset) -> RigidTransform:
         return probe_target_pose(
@@ -328,3 +339,8 @@ class ScanLogic:
                     self._event(s, t, "centering", f"{r.case.value} y_corr={new * 1e3:.1f} mm")
         if changed:
             s.last_correction_t = t
+
+
+def _ramp(current: float, target: float, max_step: float) -> float:
+    """Move ``current`` toward ``target`` by at most ``max_step``."""
+    return current + max(-max_step, min(max_step, target - current))

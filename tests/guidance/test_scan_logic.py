@@ -106,3 +106,20 @@ def test_update_does_not_mutate_input_state():
     s0 = logic.initial_state()
     logic.update(s0, Observation(5.0, None, 5.0, None, False, 5.0, DY))
     assert s0.mode is Mode.SETTLE and math.isclose(s0.mode_start_t, 0.0)
+
+
+def test_corrections_are_ramped_not_stepped():
+    p = GuidanceParams(corrections="centering", alpha_rate_deg_s=10.0, y_corr_rate_m_s=0.01)
+    logic = ScanLogic(p, [RigidTransform()])
+    s = logic.initial_state()
+    s.mode = Mode.SEEK_FIRST_END
+    s.last_t = 1.0
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:30, 150:250] = 1
+    s = logic.update(s, Observation(1.0, np.full((50, 250), 128, np.uint8), 1.0, mask, True, 5, DY))
+    target = s.y_corr_m
+    assert target > 0.005 and s.y_cmd_m == 0.0
+    s = logic.update(s, Observation(1.1, None, 1.1, None, True, 5, DY))
+    assert s.y_cmd_m == pytest.approx(0.001)  # 10 mm/s for 0.1 s
+    y = logic.desired_pose(s, 1.1).translation()[1]
+    assert y == pytest.approx(0.001)
