@@ -1,0 +1,86 @@
+"""``rsv scan``: the simulated (or hardware) robotic scan of both lobes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "scan", help="image-guided robotic scan of both lobes: volume, sweeps and report"
+    )
+    p.add_argument("--scenario", help="scenario YAML file (default: the shipped scenarios)")
+    p.add_argument("--scenario-name", help="named scenario in the file (default: Default)")
+    p.add_argument("--phantom", help="phantom name or YAML file (default: the scenario's)")
+    p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
+    p.add_argument("--corrections", choices=["both", "shadow", "centering", "none"], default="both")
+    p.add_argument("--seed", type=int, default=0, help="seeds the operator placement and speckle")
+    p.add_argument(
+        "--nominal-placement",
+        action="store_true",
+        help="place the probe exactly over each lobe centre instead of as an operator would",
+    )
+    p.add_argument("--out", default="out/scan", help="output directory (must not hold a scan)")
+    p.add_argument("--spacing-mm", type=float, default=0.3, help="compounding voxel size")
+    p.add_argument("--max-sim-time", type=float, default=240.0, help="give up after (s)")
+    p.add_argument("--dose-gy", type=float, help="target dose for the Marinelli activity")
+    p.add_argument("--uptake-percent", type=float, help="24 h iodine uptake (%%)")
+    p.add_argument("--teff-days", type=float, help="effective half-life (days)")
+    p.add_argument("--meshcat", action="store_true", help="visualize live in Meshcat")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures and report.md")
+    p.add_argument("--json", help="also copy report.json here")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from rsv_drake.errors import RsvError
+    from rsv_drake.scan.run import DoseParams, ScanOptions, run_scan
+
+    dose = None
+    dose_args = (args.dose_gy, args.uptake_percent, args.teff_days)
+    if any(a is not None for a in dose_args):
+        if not all(a is not None for a in dose_args):
+            raise RsvError("a dose needs all of --dose-gy, --uptake-percent and --teff-days")
+        dose = DoseParams(*dose_args)
+    options = ScanOptions(
+        out_dir=Path(args.out),
+        scenario_file=args.scenario,
+        scenario_name=args.scenario_name,
+        phantom=args.phantom,
+        segmenter=args.segmenter,
+        corrections=args.corrections,
+        seed=args.seed,
+        randomize_placement=not args.nominal_placement,
+        spacing_mm=args.spacing_mm,
+        max_sim_time_s=args.max_sim_time,
+        dose=dose,
+        meshcat=args.meshcat,
+        write_figures=not args.no_figures,
+    )
+    report = run_scan(options)
+    print(f"thyroid volume: {report['volume_ml']:.2f} ml")
+    for lobe in report["lobes"]:
+        print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
+    print(
+        f"ground truth {report['ground_truth_ml']:.2f} ml, error {report['error_percent']:+.2f} %"
+    )
+    f = report["force_n"]
+    if f["mean"] is not None:
+        print(
+            f"force while recording: mean {f['mean']:.2f} N, RMS error {f['rms_error']:.3f} N, "
+            f"max {f['max']:.2f} N ({report['force_source']})"
+        )
+    if report["activity_mbq"] is not None:
+        print(f"radioiodine activity: {report['activity_mbq']:.0f} MBq I-131 (Marinelli)")
+    print(
+        f"simulated {report['sim_time_s']:.1f} s in {report['wall_time_s']:.1f} s "
+        f"(real-time factor {report['real_time_factor']:.2f}); report: {args.out}/report.md"
+    )
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    if not report["completed"]:
+        print("warning: the scan did not complete both lobes", flush=True)
+        return 1
+    return 0
