@@ -78,7 +78,7 @@ def build_contact_diagram(
     )
     builder.AddNamedSystem("app_controller_plant_owner", SharedPointerSystem(controller_plant))
 
-    X_WP_init = skin_target_pose(scenario.neck, scenario.placement)
+    X_WP_init = skin_target_pose(scenario)
     q_nominal = np.asarray(scenario.placement.q_nominal, dtype=float)
     q_init = solve_placement_ik(controller_plant, X_WP_init, q_nominal)
 

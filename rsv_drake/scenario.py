@@ -3,12 +3,21 @@
 A scenario is made of Drake's own config structs (``MultibodyPlantConfig``, ``SimulatorConfig``,
 ``IiwaDriver``, ``VisualizationConfig``, ``schema.Transform``) and ours for the rest. The robot
 backend is a tagged union: ``robot: !SimIiwa {}`` simulates the arm; ``robot: !LcmIiwa {...}`` will
-talk to the real one. Named scenarios live in ``rsv_drake/scenarios.yaml``; every one of them
-starts from the ``Defaults`` entry (YAML merge keys ``<<: *defaults``).
+talk to the real one. The simulated ultrasound scanner is optional: ``ultrasound: {...}`` (a
+SimUltrasound mapping; untagged while it is the only scanner kind) adds the image synthesizer to
+the sim station, ``ultrasound: null`` (the default) leaves it out, so pure-contact runs cost
+nothing for imaging. Named scenarios live in
+``rsv_drake/scenarios.yaml``; every one of them starts from the ``Defaults`` entry (YAML merge keys
+``<<: *defaults``).
+
+The neck's geometry and contact properties come from the phantom definition named by
+``phantom`` (a name in ``phantom/`` or a YAML path; :mod:`rsv_drake.phantom`); the scenario's
+``neck`` only places it (``X_WN``) and sets its contact mesh resolution.
 """
 
 # No "from __future__ import annotations": Drake's typed YAML loader reads the field types.
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -70,34 +79,29 @@ class LcmIiwa:
 
 @dataclass
 class NeckConfig:
-    """The compliant neck: geometry (as NeckGeometry), contact parameters and placement."""
+    """Where the phantom's neck lies and how finely its contact mesh is cut.
 
-    semi_axis_y_m: float = 0.060  # half the left-right width
-    semi_axis_z_m: float = 0.050  # half the anterior-posterior depth
-    length_m: float = 0.16  # along the neck axis (N's x)
+    Its geometry (``NeckGeometry``) and contact properties (hydroelastic modulus, dissipation,
+    friction) come from the phantom definition (``Scenario.phantom``): see
+    :meth:`Scenario.neck_geometry` and ``phantom.contact``.
+    """
+
     mesh_segments: int = 64  # segments of the cross-section (5 mm facets; more cost more in SAP)
-    hydroelastic_modulus: float = 2.0e5  # Pa; gives about 4 mm indentation at 5 N
-    hunt_crossley_dissipation: float = 5.0  # s/m
-    mu: float = 0.2  # gel-lubricated skin (static = dynamic)
     X_WN: Transform = field(default_factory=_default_X_WN)  # neck frame N in the world
     table_height_m: float = 0.15  # table top (visual only) under the neck
-
-    def geometry(self) -> NeckGeometry:
-        """The neck's outer geometry (raises DefinitionError for impossible sizes)."""
-        return NeckGeometry(
-            semi_axis_y_m=self.semi_axis_y_m,
-            semi_axis_z_m=self.semi_axis_z_m,
-            length_m=self.length_m,
-        )
 
 
 @dataclass
 class PlacementConfig:
-    """Initial probe placement, as the operator does it: a skin point and an orientation."""
+    """Initial probe placement, as the operator does it: a skin point and an orientation.
+
+    The skin point lies above the phantom's lobe centre (``Phantom.lobe_centre_N(lobe)``) shifted
+    by ``x_m`` along the neck axis and ``y_offset_m`` across it.
+    """
 
     lobe: str = "right"  # "right" (patient right, -y in N) or "left"
-    lobe_offset_y_m: float = 0.022  # |y| of the lobe centre in N
-    x_m: float = 0.0  # position along the neck axis (N's x)
+    y_offset_m: float = 0.0  # lateral shift from the lobe centre (N's y)
+    x_m: float = 0.0  # shift from the lobe centre along the neck axis (N's x)
     tilt_deg: float = 0.0  # initial rotation about probe x, away from the skin normal
     q_nominal: list[float] = field(
         default_factory=lambda: [0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0]
@@ -130,6 +134,45 @@ class ControllerParams:
 
 
 @dataclass
+class SimUltrasound:
+    """The simulated scanner: the UltrasoundImageSynthesizer inside the sim station.
+
+    Frames come at ``rate_hz`` from the true probe pose and the contact surface
+    (:mod:`rsv_drake.imaging.synthesizer_system`); labels are looked up in the phantom's cached
+    label volume at ``voxel_mm``.
+    """
+
+    rate_hz: float = 30.0  # frame rate (the paper's scanner: 30 frames/s)
+    seed: int | None = None  # speckle seed; None: the scenario's random_seed
+    voxel_mm: float = 0.2  # label volume voxel size (rsv_drake.phantom.build_phantom)
+    # Overrides of rsv_drake.imaging.probe.ProbeConfig fields by name, e.g. {gain_db: -20}.
+    probe: dict[str, float] = field(default_factory=dict)
+    # Coupling of an element from its mean face pressure p: a smoothstep from 0 at
+    # coupling_threshold_pa to 1 at coupling_full_pa (the gel couples at light contact).
+    coupling_threshold_pa: float = 250.0
+    coupling_full_pa: float = 2000.0
+
+
+@lru_cache(maxsize=8)
+def _load_phantom_cached(path: str, mtime_ns: int):
+    from rsv_drake.phantom import load_phantom
+
+    return load_phantom(path)
+
+
+def load_scenario_phantom(name_or_path: str):
+    """The validated :class:`rsv_drake.phantom.Phantom` for a name or path, cached per file.
+
+    Raises:
+        DefinitionError: an unknown name, a missing file or an invalid definition.
+    """
+    from rsv_drake.phantom.definition import resolve_path
+
+    path = resolve_path(name_or_path)
+    return _load_phantom_cached(str(path), path.stat().st_mtime_ns)
+
+
+@dataclass
 class Scenario:
     """One run: plant, simulator, robot backend, probe, neck, controller and placement."""
 
@@ -146,15 +189,43 @@ class Scenario:
     # Probe mass in every model our software holds (controller plant, the robot's load data for
     # gravity compensation) relative to the true probe mass: 1.1 is a 10 % model error.
     probe_model_mass_scale: float = 1.0
+    phantom: str = "cirs074"  # phantom definition: a name in phantom/ or a YAML path
     neck: NeckConfig = field(default_factory=NeckConfig)
+    # The simulated scanner (sim station only); null: no imaging (pure-contact runs).
+    ultrasound: SimUltrasound | None = None
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     controller: ControllerParams = field(default_factory=ControllerParams)
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
 
+    def load_phantom(self):
+        """The phantom named by ``phantom`` (validated, cached: :func:`load_scenario_phantom`)."""
+        return load_scenario_phantom(self.phantom)
+
+    def neck_geometry(self) -> NeckGeometry:
+        """The neck's outer geometry, from the phantom definition."""
+        return self.load_phantom().neck
+
     def validate(self) -> None:
         """Raise DefinitionError naming the first impossible field."""
         self.probe.validate()
-        self.neck.geometry()
+        self.load_phantom()
+        if self.neck.mesh_segments < 8:
+            raise DefinitionError(
+                f"neck.mesh_segments must be at least 8, got {self.neck.mesh_segments}"
+            )
+        us = self.ultrasound
+        if us is not None:
+            if not 0 < us.rate_hz <= 1000:
+                raise DefinitionError(f"ultrasound.rate_hz must be in (0, 1000], got {us.rate_hz}")
+            if not 0 < us.voxel_mm <= 5:
+                raise DefinitionError(f"ultrasound.voxel_mm must be in (0, 5], got {us.voxel_mm}")
+            if not 0 <= us.coupling_threshold_pa < us.coupling_full_pa:
+                raise DefinitionError(
+                    "ultrasound: need 0 <= coupling_threshold_pa < coupling_full_pa"
+                )
+            from rsv_drake.imaging.probe import probe_config_from_overrides
+
+            probe_config_from_overrides(us.probe)
         if self.plant_config.time_step <= 0:
             raise DefinitionError("plant_config.time_step must be > 0 (a discrete SAP plant)")
         if self.plant_config.discrete_contact_approximation != "sap":

@@ -10,13 +10,8 @@ Defaults: &defaults
     driver:
       control_mode: torque_only
       ext_joint_filter_tau: 0.01
-  neck:
-    semi_axis_y_m: 0.060
-    semi_axis_z_m: 0.050
-    length_m: 0.16
-    hydroelastic_modulus: 2.0e+5
-    hunt_crossley_dissipation: 5.0
-    mu: 0.2
+  phantom: cirs074            # neck geometry and contact properties come from its definition
+  ultrasound: null            # no imaging: pure-contact runs
   controller:
     force_setpoint_n: 5.0
 
@@ -52,3 +47,9 @@ ProbeMassErrorRobotEstimate:
       control_mode: torque_only
       ext_joint_filter_tau: 0.01
     model_error_in_torque_external: true
+
+# The simulated scanner on: 30 Hz B-mode frames from the true pose and the contact surface.
+Imaging:
+  <<: *defaults
+  ultrasound:                 # SimUltrasound (untagged while it is the only scanner kind)
+    rate_hz: 30.0

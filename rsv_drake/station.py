@@ -7,7 +7,13 @@
   ``iiwa.torque_external`` (7, N m: external joint torques as the robot estimates them),
   ``iiwa.torque_commanded`` (7, N m);
 - simulation-only ground truth, never used by control: ``probe.pose_true`` (RigidTransform X_WP)
-  and ``contact_results`` (Drake ContactResults).
+  and ``contact_results`` (Drake ContactResults);
+- with ``ultrasound: !SimUltrasound {...}`` in the scenario, the simulated scanner
+  (:class:`rsv_drake.imaging.synthesizer_system.UltrasoundImageSynthesizer`): ``us.image`` (numpy
+  uint8, rows = depth) and ``us.image_time`` (1, s) as on hardware, and the sim-only ground
+  truth ``us.label_truth`` (numpy uint8 tissue ids per pixel) and ``us.coupling`` (per element).
+
+The neck's geometry and contact properties come from the scenario's phantom definition.
 
 The simulation backend is a MultibodyPlant (iiwa14 + probe + compliant neck) with SceneGraph,
 hydroelastic contact under SAP, and Drake's SimIiwaDriver in a torque mode. The plant and scene
@@ -23,64 +29,53 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (
-    AddCompliantHydroelasticProperties,
-    AddContactMaterial,
-    Box,
-    Convex,
-    Meshcat,
-    ProximityProperties,
-)
+from pydrake.geometry import Box, Meshcat
 from pydrake.manipulation import SimIiwaDriver
 from pydrake.math import RigidTransform
-from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import SharedPointerSystem
 
 from rsv_drake.errors import DefinitionError
-from rsv_drake.phantom.neck import extruded_ellipse_mesh, write_obj
+from rsv_drake.phantom.contact import register_neck
+from rsv_drake.phantom.neck import NeckGeometry, extruded_ellipse_mesh, write_obj
 from rsv_drake.robot.models import add_iiwa_with_probe, make_controller_plant, probe_face_frame
-from rsv_drake.scenario import LcmIiwa, NeckConfig, Scenario
+from rsv_drake.scenario import LcmIiwa, Scenario
 
 CACHE_DIR = Path(os.environ.get("RSV_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache"))
 NECK_GEOMETRY_NAME = "neck"
 
 
-def neck_mesh_path(neck: NeckConfig, cache_dir: Path = CACHE_DIR) -> Path:
+def neck_mesh_path(neck: NeckGeometry, segments: int = 64, cache_dir: Path = CACHE_DIR) -> Path:
     """Write (once) the neck's OBJ for this geometry into ``cache_dir`` and return its path."""
-    g = neck.geometry()
-    dims = f"{g.semi_axis_y_m:.5f}_{g.semi_axis_z_m:.5f}_{g.length_m:.5f}"
-    name = f"neck_{dims}_{neck.mesh_segments}.obj"
+    dims = f"{neck.semi_axis_y_m:.5f}_{neck.semi_axis_z_m:.5f}_{neck.length_m:.5f}"
+    name = f"neck_{dims}_{segments}.obj"
     path = Path(cache_dir) / name
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError:  # a read-only install: use the temporary directory
         path = Path(tempfile.gettempdir()) / "rsv_drake_cache" / name
     if not path.is_file():
-        v, t = extruded_ellipse_mesh(g, segments=neck.mesh_segments)
+        v, t = extruded_ellipse_mesh(neck, segments=segments)
         tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
         write_obj(tmp, v, t)
         tmp.replace(path)  # atomic: parallel test workers may write the same file
     return path
 
 
-def add_neck(plant: MultibodyPlant, neck: NeckConfig, *, cache_dir: Path = CACHE_DIR) -> None:
-    """Register the compliant-hydroelastic neck (a Convex elliptic cylinder) and a table."""
+def add_neck(plant: MultibodyPlant, scenario: Scenario, *, cache_dir: Path = CACHE_DIR) -> None:
+    """Register the phantom's compliant-hydroelastic neck (a Convex elliptic cylinder) and a table.
+
+    Geometry and contact properties come from the phantom definition (``scenario.phantom``); the
+    pose and mesh resolution from ``scenario.neck``.
+    """
+    phantom = scenario.load_phantom()
+    neck = scenario.neck
     X_WN = neck.X_WN.GetDeterministicValue()
-    mesh = Convex(str(neck_mesh_path(neck, cache_dir)))
-    props = ProximityProperties()
-    AddCompliantHydroelasticProperties(
-        resolution_hint=0.01, hydroelastic_modulus=neck.hydroelastic_modulus, properties=props
-    )
-    AddContactMaterial(
-        dissipation=neck.hunt_crossley_dissipation,
-        friction=CoulombFriction(neck.mu, neck.mu),
-        properties=props,
-    )
-    world = plant.world_body()
-    plant.RegisterCollisionGeometry(world, X_WN, mesh, NECK_GEOMETRY_NAME, props)
-    plant.RegisterVisualGeometry(world, X_WN, mesh, "neck_visual", np.array([0.93, 0.76, 0.65, 1]))
+    mesh_path = neck_mesh_path(phantom.neck, neck.mesh_segments, cache_dir)
+    register_neck(plant, phantom, mesh_path, X_WN, name=NECK_GEOMETRY_NAME)
     # The table: visual only (the neck is welded, so the table carries no load).
+    world = plant.world_body()
     top = neck.table_height_m
     X_WT = RigidTransform(np.array([*X_WN.translation()[:2], top - 0.02]))
     plant.RegisterVisualGeometry(
@@ -163,7 +158,7 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, _ = add_iiwa_with_probe(plant, probe=scenario.probe)
-    add_neck(plant, scenario.neck)
+    add_neck(plant, scenario)
     plant.Finalize()
 
     # The robot's own model for its gravity compensation carries the load data the operator
@@ -195,6 +190,13 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     builder.Connect(plant.get_body_poses_output_port(), pose.get_input_port())
     builder.ExportOutput(pose.get_output_port(), "probe.pose_true")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    add_sim_ultrasound(
+        builder,
+        plant,
+        scenario,
+        pose.get_output_port(),
+        plant.get_contact_results_output_port(),
+    )
 
     if meshcat is not None:
         from pydrake.visualization import ApplyVisualizationConfig
@@ -204,6 +206,33 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
+
+
+def add_sim_ultrasound(
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    scenario: Scenario,
+    pose_true_port,
+    contact_results_port,
+) -> None:
+    """Add the simulated scanner (``scenario.ultrasound: !SimUltrasound``) and export its ports.
+
+    Exports ``us.image`` and ``us.image_time`` (as the hardware station's frame grabber) and the
+    sim-only ground truth ``us.label_truth`` and ``us.coupling``. Does nothing when
+    ``scenario.ultrasound`` is null.
+    """
+    if scenario.ultrasound is None:
+        return
+    from rsv_drake.imaging.synthesizer_system import make_synthesizer
+    from rsv_drake.robot.models import probe_face_geometry_id
+
+    synth = builder.AddNamedSystem(
+        "ultrasound", make_synthesizer(scenario, probe_face_geometry_id(plant))
+    )
+    builder.Connect(pose_true_port, synth.GetInputPort("probe.pose_true"))
+    builder.Connect(contact_results_port, synth.GetInputPort("contact_results"))
+    for name in ("us.image", "us.image_time", "us.label_truth", "us.coupling"):
+        builder.ExportOutput(synth.GetOutputPort(name), name)
 
 
 def station_plant(station: Diagram) -> MultibodyPlant:

@@ -43,14 +43,19 @@ def test_station_ports():
 
 
 def test_yaml_overrides_and_errors(tmp_path):
-    s = load_scenario(data="robot: !LcmIiwa {}\nneck: {hydroelastic_modulus: 1.5e+5}")
-    assert isinstance(s.robot, LcmIiwa) and s.neck.hydroelastic_modulus == 1.5e5
+    s = load_scenario(data="robot: !LcmIiwa {}\nneck: {mesh_segments: 48}")
+    assert isinstance(s.robot, LcmIiwa) and s.neck.mesh_segments == 48
     with pytest.raises(DefinitionError, match="not implemented"):
         MakeStation(s)
     with pytest.raises(DefinitionError, match="nek"):
         load_scenario(data="nek: {}")
+    # The neck's geometry lives in the phantom definition, no longer in the scenario.
     with pytest.raises(DefinitionError, match="semi_axis_y_m"):
-        load_scenario(data="neck: {semi_axis_y_m: -0.1}")
+        load_scenario(data="neck: {semi_axis_y_m: 0.06}")
+    with pytest.raises(DefinitionError, match="unknown phantom 'nosuch'"):
+        load_scenario(data="phantom: nosuch")
+    with pytest.raises(DefinitionError, match="mesh_segments"):
+        load_scenario(data="neck: {mesh_segments: 4}")
     with pytest.raises(DefinitionError, match="sap"):
         load_scenario(data="plant_config: {discrete_contact_approximation: lagged}")
     with pytest.raises(DefinitionError, match="choose one of"):
@@ -66,22 +71,43 @@ def test_yaml_overrides_and_errors(tmp_path):
         build_contact_diagram(both)
 
 
+def test_neck_from_phantom_and_contact_properties():
+    s = load_scenario()
+    phantom = s.load_phantom()
+    assert s.phantom == "cirs074" and s.neck_geometry() == phantom.neck
+    station = MakeStation(s)
+    plant = station.GetSubsystemByName("plant")
+    inspector = station.GetSubsystemByName("scene_graph").model_inspector()
+    props = inspector.GetProximityProperties(neck_geometry_id(station))
+    assert props.GetProperty("hydroelastic", "hydroelastic_modulus") == pytest.approx(
+        phantom.contact.hydroelastic_modulus_pa
+    )
+    assert props.GetProperty("material", "coulomb_friction").static_friction() == pytest.approx(
+        phantom.contact.mu_static
+    )
+    assert plant.num_positions() == 7
+
+
 def test_neck_mesh_cached_and_placement_over_right_lobe(tmp_path):
     s = load_scenario()
-    path = neck_mesh_path(s.neck, tmp_path)
+    phantom = s.load_phantom()
+    path = neck_mesh_path(phantom.neck, s.neck.mesh_segments, tmp_path)
     assert path.is_file() and path.read_text().startswith("v ")
-    p_N, n_N = skin_point_N(s.neck, s.placement)
-    assert p_N[1] == pytest.approx(-0.022)  # patient right is -y in N
-    assert p_N[2] == pytest.approx(s.neck.geometry().skin_z(-0.022))
-    X_WP = skin_target_pose(s.neck, s.placement)
+    p_N, n_N = skin_point_N(phantom, s.placement)
+    y_lobe = phantom.lobe_centre_N("right")[1]
+    assert y_lobe < 0  # patient right is -y in N
+    assert p_N[:2] == pytest.approx(phantom.lobe_centre_N("right")[:2])
+    assert p_N[2] == pytest.approx(phantom.neck.skin_z(y_lobe))
+    X_WP = skin_target_pose(s)
     R_WN = s.neck.X_WN.GetDeterministicValue().rotation().matrix()
     assert R_WN[:, 2] == pytest.approx([0, 0, 1])  # N's z is world-up
     assert X_WP.rotation().matrix()[:, 2] == pytest.approx(-(R_WN @ n_N))  # probe z inward
     assert X_WP.rotation().matrix()[:, 0] == pytest.approx(R_WN[:, 0])  # probe x along the neck
-    left = load_scenario(data="placement: {lobe: left}")
-    assert skin_point_N(left.neck, left.placement)[0][1] == pytest.approx(0.022)
+    left = load_scenario(data="placement: {lobe: left, y_offset_m: 0.003}")
+    y_left = phantom.lobe_centre_N("left")[1] + 0.003
+    assert skin_point_N(phantom, left.placement)[0][1] == pytest.approx(y_left)
     with pytest.raises(RsvError, match="off the neck"):
-        skin_point_N(s.neck, load_scenario(data="placement: {x_m: 0.5}").placement)
+        skin_point_N(phantom, load_scenario(data="placement: {x_m: 0.5}").placement)
 
 
 def test_placement_ik_puts_probe_on_target():

@@ -109,9 +109,9 @@ def test_cli_writes_json(tmp_path, capsys):
 
 def test_cli_bad_scenario_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("neck: {semi_axis_y_m: -1}\n")
+    bad.write_text("phantom: no_such_phantom\n")
     assert main(["simulate", "--scenario", str(bad)]) == 2
-    assert "semi_axis_y_m" in capsys.readouterr().err
+    assert "no_such_phantom" in capsys.readouterr().err
 
 
 def test_load_data_error_biases_the_robots_force_estimate():
@@ -121,7 +121,7 @@ def test_load_data_error_biases_the_robots_force_estimate():
     s = load_scenario(scenario_name="ProbeMassErrorRobotEstimate")
     run = run_contact_experiment(s, settle_s=1.5, hold_s=0.5)
     late = run.t_force > 1.5
-    n = s.neck.geometry().skin_normal(-s.placement.lobe_offset_y_m)
+    n = s.neck_geometry().skin_normal(s.load_phantom().lobe_centre_N("right")[1])
     expected = 0.1 * s.probe.mass_kg * 9.81 * n[1]  # n[1]: the normal's vertical component
     shortfall = np.mean(run.force_measured[late] - run.force_true[late])
     assert shortfall == pytest.approx(expected, rel=0.05)

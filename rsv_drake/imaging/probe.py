@@ -308,3 +308,33 @@ def pixel_points_N(
         indentation_m,
         elevation_m,
     )
+
+
+def probe_config_from_overrides(overrides: dict | None = None) -> ProbeConfig:
+    """A ProbeConfig with some fields overridden by name (as a scenario's ``ultrasound.probe``).
+
+    Raises:
+        RsvError: an unknown field name, or a value that ProbeConfig rejects.
+    """
+    from dataclasses import fields
+
+    overrides = dict(overrides or {})
+    known = {f.name: f for f in fields(ProbeConfig)}
+    kwargs = {}
+    for name, value in overrides.items():
+        f = known.get(name)
+        if f is None or name == "scatterer_cell_m":
+            raise RsvError(
+                f"ultrasound.probe.{name} is not a scalar ProbeConfig field; use one of "
+                f"{sorted(n for n in known if n != 'scatterer_cell_m')}"
+            )
+        if f.type in ("int", int):
+            if float(value) != int(value):
+                raise RsvError(f"ultrasound.probe.{name} must be an integer, got {value}")
+            value = int(value)
+        elif f.type in ("bool", bool):
+            value = bool(value)
+        else:
+            value = float(value)
+        kwargs[name] = value
+    return ProbeConfig(**kwargs)

@@ -101,7 +101,7 @@ def run_contact_experiment(
     """
     if settle_s <= scenario.controller.force_ramp_s or hold_s < 0:
         raise RsvError("settle time must exceed the force ramp time and hold time be >= 0")
-    X_WP0 = skin_target_pose(scenario.neck, scenario.placement)
+    X_WP0 = skin_target_pose(scenario)
     times, poses, t_motion = motion_schedule(
         X_WP0,
         settle_s=settle_s,

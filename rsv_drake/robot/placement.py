@@ -1,8 +1,9 @@
 """Initial placement, as the operator does it: the probe on a skin point, then inverse kinematics.
 
-``skin_target_pose`` gives X_WP for a face centre on the undeformed skin over a lobe, the probe z
-axis along the inward skin normal and x along the neck axis (N's x), optionally tilted about the
-probe x. ``solve_placement_ik`` finds joint angles that put the probe there.
+``skin_target_pose`` gives X_WP for a face centre on the undeformed skin over the phantom's lobe
+centre (``Phantom.lobe_centre_N``), the probe z axis along the inward skin normal and x along the
+neck axis (N's x), optionally tilted about the probe x. ``solve_placement_ik`` finds joint
+angles that put the probe there.
 """
 
 from __future__ import annotations
@@ -14,41 +15,46 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.solvers import Solve
 
 from rsv_drake.errors import RsvError
+from rsv_drake.phantom.anatomy import Phantom
 from rsv_drake.robot.models import probe_face_frame
-from rsv_drake.scenario import NeckConfig, PlacementConfig
+from rsv_drake.scenario import PlacementConfig, Scenario
 
 
-def skin_point_N(neck: NeckConfig, placement: PlacementConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Skin point (3,) and outward unit normal (3,) in N for the placement's lobe."""
-    g = neck.geometry()
-    y = -placement.lobe_offset_y_m if placement.lobe == "right" else placement.lobe_offset_y_m
-    if abs(y) >= g.semi_axis_y_m or abs(placement.x_m) > g.length_m / 2:
+def skin_point_N(phantom: Phantom, placement: PlacementConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Skin point (3,) and outward unit normal (3,) in N above the placement's lobe centre.
+
+    The point is on the undeformed skin at N's (x, y) of ``phantom.lobe_centre_N(lobe)`` shifted
+    by ``placement.x_m`` along the neck axis and ``placement.y_offset_m`` across it.
+    """
+    g = phantom.neck
+    centre = phantom.lobe_centre_N(placement.lobe)
+    x = float(centre[0]) + placement.x_m
+    y = float(centre[1]) + placement.y_offset_m
+    if abs(y) >= g.semi_axis_y_m or abs(x) > g.length_m / 2:
         raise RsvError(
-            f"placement (x={placement.x_m}, y={y}) lies off the neck; choose a point on the skin"
+            f"placement (x={x:.4f}, y={y:.4f} m) lies off the neck; choose a point on the skin"
         )
     z = float(g.skin_z(y))
     ny, nz = g.skin_normal(y)
-    return np.array([placement.x_m, y, z]), np.array([0.0, float(ny), float(nz)])
+    return np.array([x, y, z]), np.array([0.0, float(ny), float(nz)])
 
 
-def skin_target_pose(
-    neck: NeckConfig, placement: PlacementConfig, *, tilt_deg: float | None = None
-) -> RigidTransform:
-    """X_WP with the face centre on the undeformed skin over the lobe.
+def skin_target_pose(scenario: Scenario, *, tilt_deg: float | None = None) -> RigidTransform:
+    """X_WP with the face centre on the undeformed skin over the scenario's lobe.
 
     Args:
-        neck: neck geometry and its pose X_WN.
-        placement: lobe and position along the neck.
+        scenario: its phantom (neck geometry, lobe centre), ``neck.X_WN`` and ``placement``.
         tilt_deg: rotation about the probe x (deg); default ``placement.tilt_deg``.
     """
-    p_N, n_N = skin_point_N(neck, placement)
+    placement = scenario.placement
+    p_N, n_N = skin_point_N(scenario.load_phantom(), placement)
     z = -n_N
     x = np.array([1.0, 0.0, 0.0])
     y = np.cross(z, x)
     R_NP = RotationMatrix(np.column_stack([x, y, z]))
     tilt = placement.tilt_deg if tilt_deg is None else tilt_deg
     R_NP = R_NP @ RotationMatrix.MakeXRotation(np.radians(tilt))
-    return neck.X_WN.GetDeterministicValue() @ RigidTransform(R_NP, p_N)
+    return scenario.neck.X_WN.GetDeterministicValue() @ RigidTransform(R_NP, p_N)
 
 
 def solve_placement_ik(

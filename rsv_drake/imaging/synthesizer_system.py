@@ -1,0 +1,215 @@
+"""``UltrasoundImageSynthesizer``: the simulated scanner inside the sim station.
+
+A periodic (30 Hz by default) producer of B-mode frames from ground truth that control never sees:
+the true probe pose and the hydroelastic contact surface. Per frame:
+
+1. X_NP = X_WN^-1 X_WP from ``probe.pose_true`` and the neck's pose.
+2. Per-element face pressure from ``contact_results``: the probe face's contact surface, only its
+   polygons on the face plane (the surface also covers the probe's side walls inside the tissue),
+   sampled over each element's strip of the face
+   (:func:`rsv_drake.imaging.contact_coupling.face_pressure_profile`, the compiled twin of
+   :func:`rsv_drake.robot.contact_analysis.face_pressure_profile`); coupling from pressure by the
+   smoothstep of :mod:`rsv_drake.imaging.contact_coupling`.
+3. Indentation per column against the undeformed neck (ray-ellipse intersection, same module).
+4. :func:`rsv_drake.imaging.bmode.synthesize_frame` through the phantom's cached label volume.
+
+The last frame and its time live in the Context's abstract state; outputs read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ContactResults
+from pydrake.systems.framework import LeafSystem
+
+from rsv_drake.errors import RsvError
+from rsv_drake.imaging.bmode import Frame
+from rsv_drake.imaging.contact_coupling import coupling_from_pressure, face_pressure_profile
+from rsv_drake.imaging.phantom_imager import PhantomImager
+from rsv_drake.robot.contact_analysis import patch_from_contact_results
+
+
+@dataclass(frozen=True)
+class _FrameState:
+    """The last frame (arrays are never modified after a frame is stored)."""
+
+    image: np.ndarray  # (rows, cols) uint8
+    labels: np.ndarray  # (rows, cols) uint8
+    coupling: np.ndarray  # (n_elements,) in [0, 1]
+    time: float  # s; -1 before the first frame
+
+
+class UltrasoundImageSynthesizer(LeafSystem):
+    """B-mode frames of the phantom from the true probe pose and the contact surface.
+
+    .. pydrake_system::
+
+        name: UltrasoundImageSynthesizer
+        input_ports:
+        - probe.pose_true
+        - contact_results
+        output_ports:
+        - us.image
+        - us.label_truth
+        - us.coupling
+        - us.image_time
+
+    ``probe.pose_true``: RigidTransform X_WP of the probe face frame. ``contact_results``: the
+    plant's ContactResults. ``us.image``: numpy uint8 (rows, cols), row 0 at the face, column 0 at
+    P's -y (as the frame grabber's). ``us.label_truth``: numpy uint8 (rows, cols), the tissue id
+    imaged at each pixel (``Frame.labels``; see :meth:`compute_frame`). ``us.coupling``
+    (n_elements,): coupling per transducer element in [0, 1]. ``us.image_time`` (1,): simulation
+    time of the frame (s), -1 before the first. All outputs hold the last frame (zeros before the
+    first), which a periodic unrestricted update at ``period_s`` (first at ``offset_s``) replaces.
+
+    Args:
+        imager: the phantom, its label sampler, the probe configuration, acoustics and seed.
+        X_WN: pose of the phantom frame N in the world.
+        probe_geometry_id: GeometryId of the probe face's collision geometry.
+        face_thickness_m: the face's extent along P's x (the elevational footprint).
+        period_s: frame period (s).
+        offset_s: time of the first frame (s).
+        coupling_threshold_pa, coupling_full_pa: the pressure-to-coupling map (Pa).
+    """
+
+    def __init__(
+        self,
+        imager: PhantomImager,
+        *,
+        X_WN: RigidTransform,
+        probe_geometry_id,
+        face_thickness_m: float,
+        period_s: float = 1.0 / 30.0,
+        offset_s: float = 0.0,
+        coupling_threshold_pa: float = 250.0,
+        coupling_full_pa: float = 2000.0,
+    ):
+        super().__init__()
+        if not (np.isfinite(period_s) and period_s > 0 and np.isfinite(offset_s) and offset_s >= 0):
+            raise RsvError(f"synthesizer period ({period_s}) must be > 0 s, offset >= 0 s")
+        if not (np.isfinite(face_thickness_m) and face_thickness_m > 0):
+            raise RsvError(f"face_thickness_m must be positive, got {face_thickness_m}")
+        coupling_from_pressure(np.zeros(1), coupling_threshold_pa, coupling_full_pa)  # validate
+        self._imager = imager
+        self._X_NW = X_WN.inverse().GetAsMatrix4()
+        self._gid = probe_geometry_id
+        self._thickness = float(face_thickness_m)
+        self._p0, self._p1 = float(coupling_threshold_pa), float(coupling_full_pa)
+        cfg = imager.config
+        blank = _FrameState(
+            np.zeros(cfg.shape, np.uint8),
+            np.zeros(cfg.shape, np.uint8),
+            np.zeros(cfg.n_elements),
+            -1.0,
+        )
+        self._pose = self.DeclareAbstractInputPort(
+            "probe.pose_true", AbstractValue.Make(RigidTransform())
+        )
+        self._results = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults())
+        )
+        self._state = self.DeclareAbstractState(AbstractValue.Make(blank))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
+        ticket = {self.abstract_state_ticket(self._state)}
+        self.DeclareAbstractOutputPort(
+            "us.image",
+            lambda: AbstractValue.Make(blank.image),
+            lambda c, out: out.set_value(self._last(c).image),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareAbstractOutputPort(
+            "us.label_truth",
+            lambda: AbstractValue.Make(blank.labels),
+            lambda c, out: out.set_value(self._last(c).labels),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "us.coupling",
+            cfg.n_elements,
+            lambda c, out: out.SetFromVector(self._last(c).coupling),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "us.image_time",
+            1,
+            lambda c, out: out.SetAtIndex(0, self._last(c).time),
+            prerequisites_of_calc=ticket,
+        )
+
+    @property
+    def imager(self) -> PhantomImager:
+        return self._imager
+
+    def _last(self, context) -> _FrameState:
+        return context.get_abstract_state(self._state).get_value()
+
+    def coupling_from_contact(self, X_WP: RigidTransform, results: ContactResults) -> np.ndarray:
+        """Per-element coupling (n_elements,) from the face pressure of the contact results."""
+        cfg = self._imager.config
+        patch = patch_from_contact_results(results, self._gid)
+        if patch.num_triangles == 0:
+            return np.zeros(cfg.n_elements)
+        pressure = face_pressure_profile(
+            patch,
+            X_WP,
+            face_width_m=cfg.width_m,
+            face_thickness_m=self._thickness,
+            n_elements=cfg.n_elements,
+        )
+        return coupling_from_pressure(pressure, self._p0, self._p1)
+
+    def compute_frame(
+        self, X_WP: RigidTransform, results: ContactResults
+    ) -> tuple[Frame, np.ndarray]:
+        """The frame (and the coupling per element) for a probe pose and contact results.
+
+        ``Frame.labels`` is the tissue id of the label-volume voxel imaged at each pixel: the
+        nearest voxel to the pixel's undeformed point (compression model, and with the probe's
+        ``model_speed_of_sound`` the depth remapping by the tissue's speed of sound). With
+        ``model_speed_of_sound`` off it equals ``LabelVolume.sample`` at
+        ``pixel_points_N(X_NP, config, indentation)``.
+        """
+        X_NP = self._X_NW @ X_WP.GetAsMatrix4()
+        coupling = self.coupling_from_contact(X_WP, results)
+        indentation = self._imager.indentation(X_NP)
+        return self._imager.frame(X_NP, coupling, indentation), coupling
+
+    def _update(self, context, state) -> None:
+        frame, coupling = self.compute_frame(self._pose.Eval(context), self._results.Eval(context))
+        state.get_mutable_abstract_state(self._state).set_value(
+            _FrameState(frame.image, frame.labels, coupling, float(context.get_time()))
+        )
+
+
+def make_synthesizer(scenario, probe_geometry_id) -> UltrasoundImageSynthesizer:
+    """The synthesizer for a scenario with ``ultrasound: !SimUltrasound {...}``.
+
+    Reads the phantom (``scenario.phantom``), its label volume at ``ultrasound.voxel_mm`` (built and
+    cached on first use), the probe overrides, the frame rate and the seed (``ultrasound.seed``,
+    else ``scenario.random_seed``).
+    """
+    from rsv_drake.imaging.probe import probe_config_from_overrides
+
+    us = scenario.ultrasound
+    if us is None:
+        raise RsvError("scenario.ultrasound is null: there is no simulated scanner to build")
+    seed = scenario.random_seed if us.seed is None else us.seed
+    imager = PhantomImager.make(
+        scenario.load_phantom(),
+        config=probe_config_from_overrides(us.probe),
+        seed=seed,
+        voxel_mm=us.voxel_mm,
+    )
+    return UltrasoundImageSynthesizer(
+        imager,
+        X_WN=scenario.neck.X_WN.GetDeterministicValue(),
+        probe_geometry_id=probe_geometry_id,
+        face_thickness_m=scenario.probe.face_thickness_m,
+        period_s=1.0 / us.rate_hz,
+        coupling_threshold_pa=us.coupling_threshold_pa,
+        coupling_full_pa=us.coupling_full_pa,
+    )
