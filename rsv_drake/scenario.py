@@ -223,9 +223,13 @@ class Scenario:
                 raise DefinitionError(
                     "ultrasound: need 0 <= coupling_threshold_pa < coupling_full_pa"
                 )
+            from rsv_drake.errors import RsvError
             from rsv_drake.imaging.probe import probe_config_from_overrides
 
-            probe_config_from_overrides(us.probe)
+            try:
+                probe_config_from_overrides(us.probe)
+            except RsvError as exc:
+                raise DefinitionError(str(exc)) from None
         if self.plant_config.time_step <= 0:
             raise DefinitionError("plant_config.time_step must be > 0 (a discrete SAP plant)")
         if self.plant_config.discrete_contact_approximation != "sap":

@@ -27,6 +27,16 @@ undeformed neck's elliptic section at f + s b; the entry root s_in <= 0 gives d 
 inside the neck, 0 when f is outside (a lifted face). This is exact for the rigid face sinking into
 the compliant hydroelastic neck (Drake's contact model does not deform the neck's geometry) and
 independent of the contact surface's triangulation.
+
+Label-volume surface margin. The label volume's skin is a voxel staircase: a point just under the
+continuous skin can have its nearest voxel centre outside the neck, and one such sample at the top
+of a beam images a spurious air gap (a dark column: air reflects everything). With
+``surface_margin_m`` = m > 0 a pressed column's beam starts m / max(cos theta, 0.5) deeper (its
+indentation is reduced by that much, to no less than 0: a face closer to the skin than that starts
+at the face), theta the angle between the beam and the skin normal at the entry point: every point
+deeper than half a voxel diagonal below a locally flat skin has its nearest voxel centre inside. The
+:class:`~rsv_drake.imaging.phantom_imager.PhantomImager` uses half the voxel diagonal (0.17 mm for
+0.2 mm voxels), so the image starts that far below the skin.
 """
 
 from __future__ import annotations
@@ -129,13 +139,17 @@ def coupling_from_pressure(
     return s * s * (3.0 - 2.0 * s)
 
 
-def column_indentation(X_NP: np.ndarray, neck: NeckGeometry, config: ProbeConfig) -> np.ndarray:
+def column_indentation(
+    X_NP: np.ndarray, neck: NeckGeometry, config: ProbeConfig, surface_margin_m: float = 0.0
+) -> np.ndarray:
     """Face depth below the undeformed skin along the beam, per image column (m).
 
     Args:
         X_NP: (4, 4) probe pose in the phantom frame N.
         neck: the undeformed neck.
         config: the probe (column positions along P's y).
+        surface_margin_m: subtracted (over the cosine of the beam's incidence, at most doubled)
+            from columns whose face point is inside the neck (module docstring); 0: the geometry.
 
     Returns:
         (cols,) float64, >= 0 (0 where the face point lies outside the neck).
@@ -156,4 +170,10 @@ def column_indentation(X_NP: np.ndarray, neck: NeckGeometry, config: ProbeConfig
     disc = np.maximum(half_b * half_b - a * c, 0.0)
     s_in = (-half_b - np.sqrt(disc)) / a
     out[inside] = -s_in[inside]
+    if surface_margin_m > 0 and inside.any():
+        entry = face[inside] + s_in[inside, None] * b[None, :]
+        normal = np.stack([entry[:, 1] * iy, entry[:, 2] * iz], axis=1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        cos = np.abs(normal @ b[1:]) / max(float(np.linalg.norm(b[1:])), 1e-12)
+        out[inside] -= surface_margin_m / np.maximum(cos, 0.5)
     return np.maximum(out, 0.0)

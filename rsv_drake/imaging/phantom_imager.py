@@ -99,9 +99,20 @@ class PhantomImager:
             X_NP, self.sampler, coupling, indentation_m, self.config, self.acoustics, self.seed
         )
 
+    @property
+    def surface_margin_m(self) -> float:
+        """Half the label volume's voxel diagonal (m): see ``contact_coupling``'s docstring."""
+        return 0.5 * float(np.linalg.norm(self.sampler.spacing))
+
     def indentation(self, X_NP: np.ndarray) -> np.ndarray:
-        """Per-column face depth below the undeformed skin (m), see ``column_indentation``."""
-        return column_indentation(X_NP, self.phantom.neck, self.config)
+        """Per-column face depth below the undeformed skin (m) less the voxel surface margin.
+
+        :func:`~rsv_drake.imaging.contact_coupling.column_indentation` with
+        ``surface_margin_m``; this is the indentation the synthesizer images with.
+        """
+        return column_indentation(
+            X_NP, self.phantom.neck, self.config, surface_margin_m=self.surface_margin_m
+        )
 
     def frame_on_skin(self, X_NP: np.ndarray) -> Frame:
         """A frame with full coupling and the indentation against the undeformed neck."""
