@@ -144,7 +144,11 @@ def optimize_for_cpu(
     if channels_last:
         m = m.to(memory_format=torch.channels_last)
     if script:
-        with torch.inference_mode(False), torch.no_grad():
+        import warnings
+
+        # torch 2.13 marks TorchScript deprecated; it is still the fastest CPU path we measured.
+        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+            warnings.simplefilter("ignore", DeprecationWarning)
             m = torch.jit.freeze(torch.jit.script(m))
             x = torch.zeros(1, model.in_channels, *input_size)
             if channels_last:

@@ -1,0 +1,190 @@
+"""Drake LeafSystems that segment the thyroid in the live ultrasound stream.
+
+:class:`Segmenter` runs QuickNAT (:class:`rsv_drake.segmentation.inference.ThyroidSegmenter`) on
+``us.image``; :class:`OracleSegmenter` thresholds the synthesizer's ground-truth ``us.label_truth``
+to thyroid tissue (simulation only, for ablations). Both have the same outputs, so the application
+wires either one without branching.
+
+Timing: both run a periodic unrestricted update (default period 1/30 s, i.e. every frame of the
+30 Hz ultrasound stream) that stores the latest mask in abstract state; the outputs read that state.
+Drake processes simultaneous events from the state before that instant's updates, so an update at
+the same instant as the frame producer's would see the previous frame; the default offset of 1 ms
+places each segmentation just after the frame it segments.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from rsv_drake.errors import RsvError
+from rsv_drake.phantom.labels import THYROID_IDS
+
+DEFAULT_PERIOD_S = 1.0 / 30.0
+DEFAULT_OFFSET_S = 1e-3
+DEFAULT_MIN_AREA_PX = 200  # about 3 mm^2 at 0.1 x 0.15 mm pixels
+DEFAULT_IMAGE_SHAPE = (450, 254)  # (depth, lateral) pixels of the simulated B-mode frame
+
+
+class _PeriodicMask(LeafSystem):
+    """Shared plumbing: one abstract input, a periodic mask update, mask and presence outputs."""
+
+    def __init__(
+        self,
+        input_name: str,
+        *,
+        period_s: float,
+        offset_s: float,
+        min_area_px: int,
+        image_shape: tuple[int, int],
+    ):
+        super().__init__()
+        if not (np.isfinite(period_s) and period_s > 0):
+            raise RsvError(f"segmenter period_s must be positive, got {period_s}")
+        if not (np.isfinite(offset_s) and offset_s >= 0):
+            raise RsvError(f"segmenter offset_s must be non-negative, got {offset_s}")
+        if int(min_area_px) < 1:
+            raise RsvError(f"min_area_px must be at least 1 pixel, got {min_area_px}")
+        self._min_area_px = int(min_area_px)
+        h, w = (int(v) for v in image_shape)
+        blank = np.zeros((h, w), dtype=np.uint8)
+        self._input = self.DeclareAbstractInputPort(input_name, AbstractValue.Make(blank))
+        self._mask_index = self.DeclareAbstractState(AbstractValue.Make(blank))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            period_sec=float(period_s), offset_sec=float(offset_s), update=self._update
+        )
+        self._mask_port = self.DeclareAbstractOutputPort(
+            "thyroid_mask",
+            lambda: AbstractValue.Make(blank),
+            self._calc_mask,
+            prerequisites_of_calc={self.abstract_state_ticket(self._mask_index)},
+        )
+        self._present_port = self.DeclareVectorOutputPort(
+            "thyroid_present",
+            1,
+            self._calc_present,
+            prerequisites_of_calc={self.abstract_state_ticket(self._mask_index)},
+        )
+
+    def _segment(self, frame: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _update(self, context, state) -> None:
+        frame = self._input.Eval(context)
+        mask = np.ascontiguousarray(self._segment(np.asarray(frame)), dtype=np.uint8)
+        state.get_mutable_abstract_state(self._mask_index).set_value(mask)
+
+    def _calc_mask(self, context, output) -> None:
+        output.set_value(context.get_abstract_state(self._mask_index).get_value())
+
+    def _calc_present(self, context, output: BasicVector) -> None:
+        mask = context.get_abstract_state(self._mask_index).get_value()
+        output.SetAtIndex(0, 1.0 if np.count_nonzero(mask) >= self._min_area_px else 0.0)
+
+    def get_mask_output_port(self):
+        return self._mask_port
+
+    def get_present_output_port(self):
+        return self._present_port
+
+
+class Segmenter(_PeriodicMask):
+    """Online QuickNAT thyroid segmentation of the live B-mode frame.
+
+    .. pydrake_system::
+
+        name: Segmenter
+        input_ports:
+        - us.image
+        output_ports:
+        - thyroid_mask
+        - thyroid_present
+
+    ``us.image``: abstract numpy uint8 (H, W) (depth x lateral). ``thyroid_mask``: abstract numpy
+    uint8 (H, W), 1 on thyroid, the same size as the last segmented frame (frames of any size are
+    resized to the network input and the mask back; blank or non-finite frames give an empty mask).
+    ``thyroid_present``: BasicVector of size 1, 1.0 when the mask has at least ``min_area_px``
+    pixels, else 0.0. Before the first update both report an empty (H, W) = ``image_shape`` mask.
+
+    Args:
+        segmenter: a ready :class:`ThyroidSegmenter`; default: one built from ``weights``.
+        weights: weights file for the default segmenter (default: the shipped weights).
+        period_s: segmentation period (s); the default 1/30 s segments every 30 Hz frame.
+        offset_s: time of the first update (s); see the module docstring.
+        min_area_px: presence rule, minimum mask area in pixels.
+        image_shape: (H, W) of the input port's model value and of the initial mask.
+        threads: torch threads for the default segmenter (None: torch's default).
+    """
+
+    def __init__(
+        self,
+        segmenter=None,
+        *,
+        weights: Path | str | None = None,
+        period_s: float = DEFAULT_PERIOD_S,
+        offset_s: float = DEFAULT_OFFSET_S,
+        min_area_px: int = DEFAULT_MIN_AREA_PX,
+        image_shape: tuple[int, int] = DEFAULT_IMAGE_SHAPE,
+        threads: int | None = None,
+    ):
+        super().__init__(
+            "us.image",
+            period_s=period_s,
+            offset_s=offset_s,
+            min_area_px=min_area_px,
+            image_shape=image_shape,
+        )
+        if segmenter is None:
+            from rsv_drake.segmentation.inference import ThyroidSegmenter
+
+            segmenter = ThyroidSegmenter(weights, threads=threads)
+        # The network is a fixed parameter of the system, like a model; all runtime state (the
+        # latest mask) lives in the Context.
+        self._segmenter = segmenter
+
+    def _segment(self, frame: np.ndarray) -> np.ndarray:
+        return self._segmenter.predict(frame)
+
+
+def oracle_mask(label_truth: np.ndarray) -> np.ndarray:
+    """Thyroid mask (uint8 0/1) of a tissue-id label slice: ids in ``THYROID_IDS``."""
+    return np.isin(np.asarray(label_truth), THYROID_IDS).astype(np.uint8)
+
+
+class OracleSegmenter(_PeriodicMask):
+    """Ground-truth "segmentation" for ablations: the label slice thresholded to thyroid tissue.
+
+    .. pydrake_system::
+
+        name: OracleSegmenter
+        input_ports:
+        - us.label_truth
+        output_ports:
+        - thyroid_mask
+        - thyroid_present
+
+    ``us.label_truth``: abstract numpy (H, W) of tissue ids (rsv_drake.phantom.labels); simulation
+    only. Outputs and timing as :class:`Segmenter`; thyroid = parenchyma, cyst and lesion ids.
+    """
+
+    def __init__(
+        self,
+        *,
+        period_s: float = DEFAULT_PERIOD_S,
+        offset_s: float = DEFAULT_OFFSET_S,
+        min_area_px: int = DEFAULT_MIN_AREA_PX,
+        image_shape: tuple[int, int] = DEFAULT_IMAGE_SHAPE,
+    ):
+        super().__init__(
+            "us.label_truth",
+            period_s=period_s,
+            offset_s=offset_s,
+            min_area_px=min_area_px,
+            image_shape=image_shape,
+        )
+
+    def _segment(self, frame: np.ndarray) -> np.ndarray:
+        return oracle_mask(frame)
