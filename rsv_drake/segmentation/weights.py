@@ -117,7 +117,9 @@ def read_weights(path: Path | str = DEFAULT_WEIGHTS, verify_checksum: bool = Tru
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
-        msg = str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+        lines = [ln for ln in str(exc).splitlines() if ln.strip()] or [type(exc).__name__]
+        # The safe unpickler's useful line names the refused global; else take the first line.
+        msg = next((ln for ln in lines if "Unsupported global" in ln), lines[0]).strip()[:160]
         raise FileFormatError(f"segmenter weights {path} cannot be read ({msg}): {fix}") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise FileFormatError(f"{path} is not an rsv_drake QuickNAT weights file: {fix}")
