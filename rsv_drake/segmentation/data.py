@@ -111,15 +111,24 @@ def column_indentation(
 ) -> np.ndarray:
     """Depth (m) of each image column's face point below the undeformed skin, along the beam.
 
-    Zero where the face point is outside the neck (in the air). The distance along the beam
-    (probe z) back to the skin is the vertical gap divided by the beam's vertical component.
+    For a face point q inside the neck's elliptic section and the beam direction b (probe z),
+    the distance t back along the beam to the skin solves |(q - t b) / (a_y, a_z)| = 1 (the
+    positive root: q is inside). Zero where the face point is in the air. The synthesizer looks
+    labels up at q - t b + (image depth) b, so an exact t keeps the first image row in the skin.
     """
     s = (np.arange(num_columns) + 0.5) / num_columns * face_width_m - face_width_m / 2
     pts = X_NP[:3, 3][None, :] + s[:, None] * X_NP[:3, 1][None, :]
-    gap = neck.skin_z(pts[:, 1]) - pts[:, 2]
-    up = max(1e-6, -float(X_NP[2, 2]))
-    depth = np.where(np.isfinite(gap), gap / up, 0.0)
-    return np.clip(depth, 0.0, None)
+    ay, az = neck.semi_axis_y_m, neck.semi_axis_z_m
+    by, bz = float(X_NP[1, 2]), float(X_NP[2, 2])
+    qy, qz = pts[:, 1], pts[:, 2]
+    a = (by / ay) ** 2 + (bz / az) ** 2
+    b = -2.0 * (qy * by / ay**2 + qz * bz / az**2)
+    c = (qy / ay) ** 2 + (qz / az) ** 2 - 1.0
+    inside = c < 0
+    disc = np.maximum(b * b - 4.0 * a * c, 0.0)
+    t = (-b + np.sqrt(disc)) / (2.0 * a)
+    # A hair less than the exact distance so rounding never puts the first row in the air.
+    return np.where(inside, np.maximum(t - 1e-6, 0.0), 0.0)
 
 
 def sample_probe_pose(

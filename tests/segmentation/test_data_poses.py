@@ -118,11 +118,22 @@ def test_column_indentation_follows_the_skin():
     X = skin_frame(NECK, 0.0, 0.0)
     X[:3, 3] += 0.003 * X[:3, 2]
     d = column_indentation(X, NECK, 0.038, 9)
-    assert np.isclose(d[4], 0.003)  # centre column: the push itself
+    assert np.isclose(d[4], 0.003, atol=2e-6)  # centre column: the push itself
     assert np.all(np.diff(d[:5]) > 0) and np.allclose(d, d[::-1])  # skin falls off sideways
     s = (np.arange(9) + 0.5) / 9 * 0.038 - 0.019
     expected = np.clip(0.003 - (0.05 - NECK.skin_z(s)), 0.0, None)  # vertical beam at the apex
-    assert np.allclose(d, expected)
+    assert np.allclose(d, expected, atol=2e-6)
+    # Tilted beam: walking back along the beam by d lands on the skin (first row stays inside).
+    Xt = X.copy()
+    Xt[:3, :3] = Xt[:3, :3] @ np.array(
+        [[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]]
+    )
+    dt = column_indentation(Xt, NECK, 0.038, 9)
+    sl = (np.arange(9) + 0.5) / 9 * 0.038 - 0.019
+    q = Xt[:3, 3][None] + sl[:, None] * Xt[:3, 1][None] - dt[:, None] * Xt[:3, 2][None]
+    on = dt > 0
+    r = (q[on, 1] / NECK.semi_axis_y_m) ** 2 + (q[on, 2] / NECK.semi_axis_z_m) ** 2
+    assert on.sum() >= 3 and np.all(r < 1) and np.allclose(r, 1, atol=1e-4)
     X[:3, 3] -= 0.0025 * X[:3, 2]  # only 0.5 mm in: the outer columns are in the air
     d = column_indentation(X, NECK, 0.038, 9)
-    assert d[0] == 0.0 and d[-1] == 0.0 and np.isclose(d[4], 0.0005)
+    assert d[0] == 0.0 and d[-1] == 0.0 and np.isclose(d[4], 0.0005, atol=2e-6)
