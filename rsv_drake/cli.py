@@ -15,6 +15,7 @@ import sys
 # Modules that provide ``register(subparsers)``; imported lazily so ``rsv --help`` stays fast.
 _COMMAND_MODULES = [
     "rsv_drake.demo_cli",
+    "rsv_drake.segmentation.cli",
 ]
 
 
