@@ -10,6 +10,11 @@ is initialised after ``torch.manual_seed(seed)``, and the validation frames come
 and configuration, and a resumed run repeats an uninterrupted one (the checkpoint holds model,
 optimizer, scheduler, torch RNG state, step and best-so-far weights).
 
+Frame pool: with ``pool_size > 0`` the training frames are synthesized once, in chunks of
+``pool_chunk`` drawn with ``default_rng([seed, POOL_STREAM, chunk])``, stored at the network input
+size under ``<checkpoint_dir>/pool/`` (so an interrupted run does not synthesize them again), and
+each step samples its batch from the pool; synthesis then costs once instead of every step.
+
 Checkpoints: ``<checkpoint_dir>/checkpoint.pt`` (written atomically every ``checkpoint_every``
 steps, at every validation and at the end; read back with ``torch.load(weights_only=True)``).
 Progress is one line per ``log_every`` steps on stderr.
@@ -42,6 +47,7 @@ from rsv_drake.segmentation.quicknat import QuickNAT
 CHECKPOINT_NAME = "checkpoint.pt"
 VAL_STREAM = 1_000_003  # rng stream id of the validation frames
 CLASS_FREQ_STREAM = 1_000_033  # rng stream id of the class-frequency estimate
+POOL_STREAM = 1_000_037  # rng stream id of the frame pool
 
 
 class FrameSource(Protocol):
@@ -86,6 +92,79 @@ def prepare_batch(
         torch.from_numpy(np.ascontiguousarray(x))[:, None],
         torch.from_numpy(np.ascontiguousarray(y)).long(),
     )
+
+
+class FramePool:
+    """Training frames synthesized once at the network input size, cached on disk in chunks.
+
+    Args:
+        source: the frame source to draw from.
+        size: number of frames.
+        input_size: network input (h, w); frames are stored preprocessed (float16 in [0, 1]) with
+            their nearest-neighbour resized masks.
+        seed: run seed; chunk k is drawn with ``default_rng([seed, POOL_STREAM, k])``.
+        cache_dir: folder for ``chunk_XXXX.npz`` files (None: keep in memory only).
+        chunk: frames per chunk.
+    """
+
+    def __init__(
+        self,
+        source: FrameSource,
+        size: int,
+        input_size: tuple[int, int],
+        seed: int,
+        cache_dir: Path | None = None,
+        chunk: int = 64,
+        log: Callable[[str], None] | None = None,
+    ):
+        h, w = input_size
+        self.x = np.empty((size, h, w), dtype=np.float16)
+        self.y = np.empty((size, h, w), dtype=np.uint8)
+        n_chunks = -(-size // chunk)
+        start = time.monotonic()
+        for k in range(n_chunks):
+            lo, hi = k * chunk, min(size, (k + 1) * chunk)
+            path = None if cache_dir is None else Path(cache_dir) / f"chunk_{k:04d}.npz"
+            if path is not None and path.exists():
+                with np.load(path) as z:
+                    xk, yk = z["x"], z["y"]
+                if xk.shape != (hi - lo, h, w):
+                    raise RsvError(
+                        f"cached pool chunk {path} has shape {xk.shape}, expected "
+                        f"{(hi - lo, h, w)}: delete {path.parent} or use another --out folder"
+                    )
+            else:
+                imgs, msks = source(np.random.default_rng([seed, POOL_STREAM, k]), hi - lo)
+                xt, yt = prepare_batch(imgs, msks, input_size)
+                xk, yk = xt[:, 0].numpy().astype(np.float16), yt.numpy().astype(np.uint8)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_name(path.stem + ".tmp.npz")
+                    np.savez(tmp, x=xk, y=yk)
+                    tmp.replace(path)
+            self.x[lo:hi], self.y[lo:hi] = xk, yk
+            if log is not None:
+                rate = (time.monotonic() - start) / (k + 1)
+                log(
+                    f"train-segmenter: frame pool {hi}/{size} "
+                    f"(eta {rate * (n_chunks - k - 1) / 60:.1f} min)"
+                )
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def batch(
+        self, idx: np.ndarray, flip: np.ndarray | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.x[idx].astype(np.float32)
+        y = self.y[idx].astype(np.int64)
+        if flip is not None:
+            x[flip] = x[flip][:, :, ::-1]
+            y[flip] = y[flip][:, :, ::-1]
+        return (
+            torch.from_numpy(np.ascontiguousarray(x))[:, None],
+            torch.from_numpy(np.ascontiguousarray(y)),
+        )
 
 
 def _atomic_save(obj: Any, path: Path) -> None:
@@ -207,6 +286,17 @@ def train(
     val_images, val_masks = val_source(
         np.random.default_rng([config.seed, VAL_STREAM]), config.val_frames
     )
+    pool = None
+    if config.pool_size > 0:
+        pool = FramePool(
+            train_source,
+            config.pool_size,
+            config.input_size,
+            config.seed,
+            ckpt_dir / "pool",
+            config.pool_chunk,
+            say,
+        )
 
     def save_checkpoint() -> None:
         _atomic_save(
@@ -257,9 +347,17 @@ def train(
     limit = config.steps if stop_after is None else min(config.steps, int(stop_after))
     while step < limit:
         rng = np.random.default_rng([config.seed, step])
-        imgs, msks = train_source(rng, config.batch_size)
-        flip = rng.random(config.batch_size) < 0.5 if config.flip else None
-        x, y = prepare_batch(imgs, msks, config.input_size, flip)
+        if pool is None:
+            imgs, msks = train_source(rng, config.batch_size)
+            flip = rng.random(config.batch_size) < 0.5 if config.flip else None
+            x, y = prepare_batch(imgs, msks, config.input_size, flip)
+        else:
+            idx = rng.integers(len(pool), size=config.batch_size)
+            flip = rng.random(config.batch_size) < 0.5 if config.flip else None
+            x, y = pool.batch(idx, flip)
+        if config.gain_jitter > 0:
+            g = rng.uniform(1 - config.gain_jitter, 1 + config.gain_jitter, config.batch_size)
+            x = (x * torch.from_numpy(g.astype(np.float32))[:, None, None, None]).clamp(0, 1)
         optimizer.zero_grad(set_to_none=True)
         loss, parts = quicknat_loss(model(x), y, class_weights, w0)
         loss.backward()

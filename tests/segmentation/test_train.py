@@ -96,3 +96,32 @@ def test_evaluate_frames_numbers():
     assert np.isclose(out["dice"], 20 / 30)
     assert np.isclose(out["presence_accuracy"], 2 / 3)
     assert dice_score(np.zeros(4), np.zeros(4)) == 1.0
+
+
+class _Counting:
+    def __init__(self, src):
+        self.src, self.frames = src, 0
+
+    def __call__(self, rng, n):
+        self.frames += n
+        return self.src(rng, n)
+
+
+def test_frame_pool_is_cached_and_resumes_exactly(tmp_path):
+    src = EllipseFrameSource((40, 40))
+    cfg = _config(steps=8, pool_size=12, pool_chunk=5, gain_jitter=0.2)
+    full = train(src, src, cfg, tmp_path / "a", log=None)
+    counting = _Counting(src)
+    part = train(counting, src, cfg, tmp_path / "b", stop_after=3, log=None)
+    assert sorted(p.name for p in (tmp_path / "b" / "pool").iterdir()) == [
+        "chunk_0000.npz",
+        "chunk_0001.npz",
+        "chunk_0002.npz",
+    ]
+    assert counting.frames == 16 + 12  # class-weight frames + the pool, nothing per step
+    counting.frames = 0
+    resumed = train(counting, src, cfg, tmp_path / "b", resume=True, log=None)
+    assert counting.frames == 0  # the pool came from its cache
+    assert part.step == 3 and resumed.step == 8
+    for k, v in full.model.state_dict().items():
+        assert torch.allclose(v.float(), resumed.model.state_dict()[k].float(), atol=1e-6), k
