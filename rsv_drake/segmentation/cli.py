@@ -51,6 +51,12 @@ def register(subparsers) -> None:
     p.add_argument("--val-frames", type=int, default=d.val_frames)
     p.add_argument("--patience", type=int, default=d.patience)
     p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument(
+        "--pool-size",
+        type=int,
+        default=d.pool_size,
+        help="frames synthesized once and reused (0: fresh frames every step)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--export", type=Path, default=None, help="weights file to write")
     p.add_argument("--install", action="store_true", help="write the package's shipped weights")
@@ -103,6 +109,7 @@ def _train(args) -> int:
         val_frames=args.val_frames,
         patience=args.patience,
         threads=args.threads,
+        pool_size=args.pool_size,
     )
     if args.source == "toy":
         from rsv_drake.segmentation.toy import EllipseFrameSource
