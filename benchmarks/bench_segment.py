@@ -15,8 +15,11 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the figures as JSON here")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument("--no-grid", action="store_true", help="skip the width x size grid")
+    parser.add_argument(
+        "--extra", action="store_true", help="also ONNX Runtime (if installed) and torch.compile"
+    )
     args = parser.parse_args()
-    run_bench_segment(args.json, threads=args.threads, grid=not args.no_grid)
+    run_bench_segment(args.json, threads=args.threads, grid=not args.no_grid, extra=args.extra)
 
 
 if __name__ == "__main__":

@@ -98,6 +98,63 @@ def network_latency(
     return _median_ms(call, budget_s, 5, max_runs)
 
 
+def onnxruntime_latency(
+    filters: int, input_size: tuple[int, int], threads: int, *, budget_s: float = 1.5
+) -> dict | None:
+    """Latency with ONNX Runtime (BN-folded model, torch.onnx dynamo export); None if absent."""
+    import tempfile
+    import warnings
+
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        return None
+    torch.manual_seed(0)
+    from rsv_drake.segmentation.inference import fold_batchnorm
+
+    model = fold_batchnorm(_bn_statistics(QuickNAT(filters=filters)))
+    x = torch.rand(1, 1, *input_size)
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        path = Path(tmp) / "quicknat.onnx"
+        try:
+            torch.onnx.export(model, (x,), dynamo=True, verbose=False).save(str(path))
+        except Exception as exc:  # noqa: BLE001 - report, do not fail the benchmark
+            return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:100]}"}
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        so.inter_op_num_threads = 1
+        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    name = sess.get_inputs()[0].name
+    xn = x.numpy()
+    return _median_ms(lambda: sess.run(None, {name: xn}), budget_s, 5, 50)
+
+
+def compile_latency(
+    filters: int, input_size: tuple[int, int], *, budget_s: float = 1.5
+) -> dict | None:
+    """Latency with torch.compile (inductor) of the BN-folded model; None if it fails."""
+    from rsv_drake.segmentation.inference import fold_batchnorm
+
+    torch.manual_seed(0)
+    model = fold_batchnorm(_bn_statistics(QuickNAT(filters=filters)))
+    x = torch.rand(1, 1, *input_size)
+    try:
+        net = torch.compile(model, dynamic=False)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            net(x)
+        compile_s = time.perf_counter() - t0
+    except Exception as exc:  # noqa: BLE001 - report, do not fail the benchmark
+        return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:100]}"}
+
+    def call():
+        with torch.inference_mode():
+            return net(x)
+
+    return _median_ms(call, budget_s, 5, 50) | {"compile_s": compile_s}
+
+
 def _frame_shape() -> tuple[int, int]:
     try:
         from rsv_drake.imaging.probe import ProbeConfig
@@ -128,6 +185,9 @@ def run_bench_segment(
     widths: tuple[int, ...] = WIDTHS,
     sizes: tuple[tuple[int, int], ...] = SIZES,
     grid: bool = True,
+    extra: bool = False,
+    deployed: tuple[int, tuple[int, int]] | None = None,
+    budget_s: float = 1.5,
     log=sys.stdout,
 ) -> dict:
     """Measure segmenter latency; print tables; return (and optionally write) the figures.
@@ -137,7 +197,10 @@ def run_bench_segment(
          "grid": [...], "machine": {...}}.
     """
     torch.set_num_threads(int(threads))
-    width, size, source = _deployed()
+    if deployed is None:
+        width, size, source = _deployed()
+    else:
+        width, size, source = int(deployed[0]), tuple(deployed[1]), "given"
     frame_shape = _frame_shape()
 
     def say(text: str = "") -> None:
@@ -149,12 +212,14 @@ def run_bench_segment(
         f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
     )
     say(f"deployed: QuickNAT width {width}, input {size[0]}x{size[1]} ({source})")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    say(f"load average at start: {load:.2f} (other processes on these cores inflate the figures)")
 
     torch.manual_seed(0)
     model = _bn_statistics(QuickNAT(filters=width))
     seg = ThyroidSegmenter(model=model, input_size=size)
     frame = np.random.default_rng(0).integers(0, 256, size=frame_shape, dtype=np.uint8)
-    e2e = _median_ms(lambda: seg.predict(frame), 3.0, 20, 100)
+    e2e = _median_ms(lambda: seg.predict(frame), 2 * budget_s, 20, 100)
     say(
         f"end to end (predict on a {frame_shape[0]}x{frame_shape[1]} frame, "
         f"{DEPLOYED_TECHNIQUE}): median {e2e['median_ms']:.1f} ms, p90 {e2e['p90_ms']:.1f} ms "
@@ -165,9 +230,24 @@ def run_bench_segment(
     say(f"  {'technique':<38} {'median ms':>10} {'p90 ms':>8}")
     techniques = []
     for name in TECHNIQUES:
-        r = network_latency(width, size, name)
+        r = network_latency(width, size, name, budget_s=budget_s)
         techniques.append({"technique": name} | r)
         say(f"  {name:<38} {r['median_ms']:>10.1f} {r['p90_ms']:>8.1f}")
+    if extra:
+        for name, r in (
+            (
+                "onnxruntime (bn_fold, dynamo export)",
+                onnxruntime_latency(width, size, threads, budget_s=budget_s),
+            ),
+            ("torch.compile (bn_fold, inductor)", compile_latency(width, size, budget_s=budget_s)),
+        ):
+            if r is None:
+                say(f"  {name:<38} {'not installed':>10}")
+            elif "error" in r:
+                say(f"  {name:<38} failed: {r['error']}")
+            else:
+                say(f"  {name:<38} {r['median_ms']:>10.1f} {r['p90_ms']:>8.1f}")
+            techniques.append({"technique": name} | (r or {"error": "not installed"}))
 
     rows = []
     if grid:
@@ -176,7 +256,7 @@ def run_bench_segment(
         for f in widths:
             cells = []
             for s in sizes:
-                budget = 1.0 if f < 64 else 0.5
+                budget = budget_s * (0.6 if f < 64 else 0.3)
                 r = network_latency(f, s, DEPLOYED_TECHNIQUE, budget_s=budget, max_runs=30)
                 rows.append({"width": f, "input_size": list(s)} | r)
                 cells.append(r["median_ms"])
@@ -199,6 +279,8 @@ def run_bench_segment(
             "cpu_count": os.cpu_count(),
             "processor": platform.processor() or platform.machine(),
             "torch": str(torch.__version__),
+            "load_average_start": load,
+            "load_average_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
         },
     }
     if json_out is not None:

@@ -122,7 +122,7 @@ class QuickNAT(nn.Module):
             "drop_rate": self.drop_rate,
         }
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _check_input(self, x: torch.Tensor) -> None:
         if x.dim() != 4 or x.shape[1] != self.in_channels:
             raise ValueError(
                 f"QuickNAT: expected input (N, {self.in_channels}, H, W), got {x.shape}"
@@ -133,6 +133,10 @@ class QuickNAT(nn.Module):
                 f"QuickNAT: input height and width must be multiples of {m}, got "
                 f"{x.shape[2:]}; resize the image to the network size first"
             )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not torch.jit.is_tracing():  # shape checks would freeze into a traced/ONNX graph
+            self._check_input(x)
         skips: list[torch.Tensor] = []
         indices: list[torch.Tensor] = []
         for encoder in self.encoders:
@@ -144,6 +148,7 @@ class QuickNAT(nn.Module):
         for i, decoder in enumerate(self.decoders):
             level = self.depth - 1 - i
             skip = skips[level]
-            x = F.max_unpool2d(x, indices[level], 2, 2, output_size=skip.shape[2:])
+            # Inputs are multiples of 2**depth, so unpooling doubles the size exactly.
+            x = F.max_unpool2d(x, indices[level], 2, 2)
             x = decoder(torch.cat([x, skip], dim=1))
         return self.classifier(x)
