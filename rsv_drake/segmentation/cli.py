@@ -78,7 +78,7 @@ def register(subparsers) -> None:
         "--random-variants",
         type=int,
         default=3,
-        help="held-out random variants (the validation phantoms of the training seed)",
+        help="random test phantoms (a seed stream that training and validation never use)",
     )
     e.add_argument("--seed", type=int, default=None, help="default: the weights' training seed")
     e.add_argument("--frames", type=int, default=200, help="frames per phantom")

@@ -466,8 +466,9 @@ def build_phantoms(
     return out
 
 
-TRAIN_VARIANT_STREAM = 11
-HELDOUT_VARIANT_STREAM = 12
+TRAIN_VARIANT_STREAM = 11  # random phantoms the network trains on
+HELDOUT_VARIANT_STREAM = 12  # random phantoms for validation during training (model selection)
+TEST_VARIANT_STREAM = 13  # random phantoms for rsv eval-segmenter, never seen in training
 
 
 def make_sources(
@@ -506,11 +507,11 @@ def make_eval_sources(
 ) -> dict[str, SynthesizedSweepSource]:
     """One source per held-out phantom, for the per-phantom table of ``rsv eval-segmenter``.
 
-    Random variants use the held-out stream of :func:`make_sources`, so with the training seed
-    they are exactly the validation phantoms of that run (never seen in training).
+    Random variants come from their own seed stream (:data:`TEST_VARIANT_STREAM`): neither
+    trained on nor used for model selection by a training run with the same seed.
     """
     out = {}
-    for ph in build_phantoms(seed, phantoms, random_variants, HELDOUT_VARIANT_STREAM, base_phantom):
+    for ph in build_phantoms(seed, phantoms, random_variants, TEST_VARIANT_STREAM, base_phantom):
         out[ph.name] = SynthesizedSweepSource([ph])
     if not out:
         raise RsvError("no phantoms to evaluate: give --phantoms or --random-variants")
