@@ -42,7 +42,7 @@ TECHNIQUES: dict[str, dict[str, bool]] = {
     "bn_fold+script+freeze": {"fold_bn": True, "channels_last": False, "script": True},
     "bn_fold+script+freeze+channels_last": {"fold_bn": True, "channels_last": True, "script": True},
 }
-DEPLOYED_TECHNIQUE = "bn_fold+script+freeze"
+DEPLOYED_TECHNIQUE = "bn_fold+script+freeze+channels_last"  # what ThyroidSegmenter uses
 
 
 def _median_ms(fn: Callable[[], object], budget_s: float, min_runs: int, max_runs: int) -> dict:

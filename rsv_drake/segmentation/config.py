@@ -13,18 +13,18 @@ class TrainConfig:
     """Training settings; everything that changes the result is here."""
 
     seed: int = 0  # the one seed all randomness flows from
-    steps: int = 4000  # optimizer steps (upper bound when early stopping)
+    steps: int = 6000  # optimizer steps (upper bound when early stopping)
     batch_size: int = 8  # frames per step
     filters: int = 16  # QuickNAT width (published: 64)
     kernel: int = 5  # QuickNAT dense-conv kernel (published: 5)
     drop_rate: float = 0.1  # channel dropout after each dense block
-    input_size: tuple[int, int] = (192, 112)  # network input (H, W), depth x lateral pixels
+    input_size: tuple[int, int] = (160, 96)  # network input (H, W), depth x lateral pixels
     lr: float = 2e-3  # Adam learning rate at the start
     lr_final_fraction: float = 0.05  # cosine decay to this fraction of lr at the last step
     weight_decay: float = 1e-5  # Adam L2 penalty
     flip: bool = True  # mirror frames left-right at random (left and right lobes mirror)
     gain_jitter: float = 0.1  # multiply each training frame by U(1 - j, 1 + j) (0: off)
-    pool_size: int = 0  # frames synthesized once and reused (0: fresh frames every step)
+    pool_size: int = 4000  # frames synthesized once and reused (0: fresh frames every step)
     pool_chunk: int = 64  # frames per cached pool chunk (resumable pool synthesis)
     class_weight_frames: int = 64  # frames drawn to estimate median-frequency class weights
     val_every: int = 250  # steps between validations (0: validate only at the end)

@@ -203,13 +203,15 @@ class DomainRandomization:
         }
     )
     backscatter_db: dict[str, tuple[float, float]] = dataclasses.field(
+        # Small per-tissue offsets: wider ones (+-4 dB) made soft tissue as bright as thyroid and
+        # the task ambiguous; a global brightness change is the gain's job.
         default_factory=lambda: {
-            "thyroid": (-3.0, 3.0),
-            "fat": (-4.0, 4.0),
-            "strap_muscle": (-4.0, 4.0),
-            "sternocleidomastoid": (-4.0, 4.0),
-            "soft_tissue": (-4.0, 4.0),
-            "lesion": (-3.0, 3.0),
+            "thyroid": (-1.5, 1.5),
+            "fat": (-2.0, 2.0),
+            "strap_muscle": (-1.5, 1.5),
+            "sternocleidomastoid": (-1.5, 1.5),
+            "soft_tissue": (-1.5, 1.5),
+            "lesion": (-1.5, 1.5),
         }
     )
 

@@ -14,8 +14,8 @@ as when the probe is in the air or the frame grabber delivers nothing) gives an 
 running the network.
 
 Speed-ups (each measured by ``benchmarks/bench_segment.py``): eval mode and
-``torch.inference_mode``; batch-norm folding (:func:`fold_batchnorm`); optional channels_last
-memory format; TorchScript with ``torch.jit.freeze``.
+``torch.inference_mode``; batch-norm folding (:func:`fold_batchnorm`); channels_last memory
+format; TorchScript with ``torch.jit.freeze``.
 """
 
 from __future__ import annotations
@@ -169,7 +169,8 @@ class ThyroidSegmenter:
         threads: torch intra-op threads to set (process-wide); None leaves torch's setting.
         model: an already built QuickNAT (then ``weights`` is ignored and ``input_size`` required).
         optimize: apply :func:`optimize_for_cpu` (BN folding + frozen TorchScript).
-        channels_last: use channels_last memory format (measured; off by default).
+        channels_last: channels_last memory format (with TorchScript it was the fastest CPU
+            path measured: benchmarks/bench_segment.py).
     """
 
     def __init__(
@@ -181,7 +182,7 @@ class ThyroidSegmenter:
         *,
         model: QuickNAT | None = None,
         optimize: bool = True,
-        channels_last: bool = False,
+        channels_last: bool = True,
     ):
         from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, load_model
 

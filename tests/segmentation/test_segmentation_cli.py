@@ -17,6 +17,7 @@ def test_train_then_eval_on_the_toy_source(tmp_path, capsys):
         "--val-frames", "4",
         "--val-every", "0",
         "--threads", "1",
+        "--pool-size", "0",
         "--export", str(weights),
         "--json", str(tmp_path / "train.json"),
     ]  # fmt: skip

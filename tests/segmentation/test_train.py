@@ -28,6 +28,7 @@ def _config(**kw):
         class_weight_frames=16,
         min_area_px=20,
         threads=None,
+        pool_size=0,
     )
     base.update(kw)
     return TrainConfig(**base)
