@@ -106,3 +106,30 @@ def test_oracle_thresholds_label_truth_to_thyroid():
 def test_bad_settings(kwargs, words):
     with pytest.raises(RsvError, match=words):
         OracleSegmenter(**kwargs)
+
+
+def test_segmenter_without_weights_names_the_command(tmp_path):
+    with pytest.raises(RsvError, match=r"not found.*rsv train-segmenter"):
+        Segmenter(weights=tmp_path / "missing.pt")
+
+
+def test_segmenter_with_a_real_network(tmp_path):
+    import torch
+
+    from rsv_drake.segmentation.quicknat import QuickNAT
+    from rsv_drake.segmentation.weights import save_weights
+
+    torch.manual_seed(0)
+    path = save_weights(tmp_path / "w.pt", QuickNAT(filters=4, kernel=3), (32, 16))
+    system = Segmenter(weights=path, image_shape=(45, 25), threads=1)
+    sim = Simulator(system)
+    ctx = sim.get_mutable_context()
+    frame = np.random.default_rng(0).integers(0, 255, size=(45, 25), dtype=np.uint8)
+    system.get_input_port(0).FixValue(ctx, frame)
+    sim.AdvanceTo(0.01)
+    mask = system.get_mask_output_port().Eval(ctx)
+    assert mask.shape == (45, 25) and mask.dtype == np.uint8
+    expected = system._segmenter.predict(frame)
+    assert np.array_equal(mask, expected)
+    present = system.get_present_output_port().Eval(ctx)[0]
+    assert present == float(expected.sum() >= 200)
