@@ -21,6 +21,7 @@ _COMMAND_MODULES = [
     "rsv_drake.phantom.cli",
     "rsv_drake.imaging.cli",
     "rsv_drake.scan.cli",
+    "rsv_drake.segmentation.cli",
 ]
 
 
