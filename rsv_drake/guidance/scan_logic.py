@@ -12,8 +12,11 @@ Sequence per lobe (Algorithm 2), with continuous motion between checks:
    presence (every frame of the last ``presence_window_s`` has thyroid). Absent: the first end is
    found; reverse, start recording.
 3. ``RECORD``: move along +x, recording. The first step after the reversal is taken unconditionally
-   ("move probe into thyroid again") and the presence window restarts there, so frames from beyond
-   the end do not stop the sweep at once. Absent again: the second end; stop recording.
+   ("move probe into thyroid again") and the presence window restarts there; the second end is
+   armed only once a check has found the thyroid present again, so frames from beyond the first
+   end (or from a tapered pole the probe is still leaving) do not stop the sweep at once. Absent
+   again after that: the second end; stop recording. Seeking is armed the same way, so a
+   placement just off the lobe does not count as an end.
 4. ``LIFT_OFF``: retract along the initial probe -z by ``lift_m`` (force control off).
 5. ``TRANSFER``: move, lifted, to above the next lobe's initial placement; ``DESCEND``: lower until
    the measured contact force reaches ``contact_force_fraction`` of the setpoint; then ``SETTLE``.
@@ -126,6 +129,7 @@ class ScanState:
     n_steps: float = 0.0
     last_check_index: int = 0
     checks_to_skip: int = 0
+    armed: bool = False  # a lobe end counts only after a check found the thyroid present
     alpha_rad: float = 0.0
     y_corr_m: float = 0.0
     z_offset_m: float = 0.0
@@ -195,6 +199,7 @@ class ScanLogic:
             if t - s.mode_start_t >= p.settle_s:
                 s.direction = -1
                 s.last_check_index = 0
+                s.armed = False
                 s.window.clear()
                 self._enter(s, Mode.SEEK_FIRST_END, t)
         elif s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
@@ -271,8 +276,10 @@ class ScanLogic:
                 s.window.clear()
             else:
                 present = s.window.present(obs.image_time)
-                if present is False or travelled >= p.max_travel_m:
-                    self._lobe_end(s, t, present is False)
+                if present:
+                    s.armed = True
+                if (present is False and s.armed) or travelled >= p.max_travel_m:
+                    self._lobe_end(s, t, present is False and s.armed)
                     return
         if t - s.last_correction_t >= p.correction_period_s and obs.image is not None:
             self._correct(s, obs)
@@ -286,6 +293,7 @@ class ScanLogic:
             s.direction = +1
             s.last_check_index = 0
             s.checks_to_skip = 1
+            s.armed = False
             s.window.clear()
             s.recording = True
             self._event(s, t, "recording_start")

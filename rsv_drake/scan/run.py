@@ -22,7 +22,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from rsv_drake.errors import RsvError
 from rsv_drake.guidance.placement import OperatorModel, nominal_placement
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
-from rsv_drake.imaging.probe import ProbeConfig
+from rsv_drake.imaging.probe import probe_config_from_overrides
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
 from rsv_drake.scan.diagram import build_scan_diagram
 from rsv_drake.scan.postprocess import compound_lobes, lobe_sweeps, write_lobe_sweep
@@ -106,7 +106,11 @@ def run_scan(options: ScanOptions) -> dict:
         scenario.phantom = options.phantom
     scenario.random_seed = options.seed
     phantom = load_phantom(scenario.phantom)
-    probe = scenario.ultrasound.probe_config() if scenario.ultrasound else ProbeConfig()
+    if scenario.ultrasound is None:  # a scan needs images: the simulated scanner by default
+        from rsv_drake.scenario import SimUltrasound
+
+        scenario.ultrasound = SimUltrasound()
+    probe = probe_config_from_overrides(scenario.ultrasound.probe)
     X_WN = scenario.neck.X_WN.GetDeterministicValue()
     placements = initial_placements(phantom, X_WN, options)
     options.guidance.corrections = options.corrections
@@ -142,7 +146,7 @@ def run_scan(options: ScanOptions) -> dict:
     ctx = simulator.get_mutable_context()
     from rsv_drake.application import initialize_placement
 
-    initialize_placement(sd.contact, sd.contact.diagram.GetMyMutableContextFromRoot(ctx))
+    initialize_placement(sd.contact, ctx)
     simulator.Initialize()
     g_ctx = sd.guidance.GetMyContextFromRoot(ctx)
     t = 0.0

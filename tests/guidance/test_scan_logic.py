@@ -123,3 +123,12 @@ def test_corrections_are_ramped_not_stepped():
     assert s.y_cmd_m == pytest.approx(0.001)  # 10 mm/s for 0.1 s
     y = logic.desired_pose(s, 1.1).translation()[1]
     assert y == pytest.approx(0.001)
+
+
+def test_ends_are_armed_only_after_the_thyroid_was_seen():
+    # Placement 1 cm beyond the lobe's +x pole: seeking along -x must not stop at once.
+    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform([0.5, 0, 0.1])])
+    s, trace = _run(logic, [(-0.05, -0.01)])
+    assert s.mode is Mode.DONE and s.ends_found == [2]
+    rec = [x for (t, m, x, r) in trace if r]
+    assert min(rec) < -0.05 and max(rec) > -0.01
