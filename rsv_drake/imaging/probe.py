@@ -50,7 +50,12 @@ class ProbeConfig:
     noise_floor_db: float = -40.0  # electronic noise rms re the speckle of 0 dB backscatter
     specular_db: float = 40.0  # echo of a perfect flat reflector re 0 dB diffuse backscatter
     specular_width_deg: float = 15.0  # angular width of specular echoes (~ receive aperture)
-    compression_depth_m: float = 0.025  # D_c of the compression model (module docstring)
+    # D_c of the compression model (module docstring): the superficial layers (skin, fat, strap
+    # muscles, about 10 mm over the gland) are several times more compliant than the thyroid
+    # (fat ~1-4 kPa vs gland ~10-30 kPa), so they take up the indentation. A deeper D_c squeezes
+    # the gland itself: with 25 mm the anterior lobe compresses by ~16 % at 5 N and the scanned
+    # volume of cirs074 falls by ~12 % (measured with the oracle segmenter).
+    compression_depth_m: float = 0.010
     coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
     # Scatterer lattice cell (elevational, lateral, axial), fixed in the phantom frame N. Each
     # size goes to the N axis most aligned with that probe axis (the elevational one first), so

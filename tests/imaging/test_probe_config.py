@@ -88,7 +88,8 @@ def test_pixels_to_N_with_pose_indentation_and_elevation():
     d = np.full(cfg.n_cols, 0.003)
     pts = pixel_points_N(X, cfg, d)
     # Row 0 of every column is at the undeformed skin (z = 0 in N), P z = -N z.
-    assert np.allclose(pts[0, :, 2], -cfg.dz / 2 * 0.025 / 0.022, atol=1e-9)
+    D_c = cfg.compression_depth_m
+    assert np.allclose(pts[0, :, 2], -cfg.dz / 2 * D_c / (D_c - 0.003), atol=1e-9)
     # Column 0 is at the most negative P y = most positive N y.
     assert pts[0, 0, 1] > pts[0, -1, 1]
     p = pixels_to_N(X, 10, 20, cfg, d, elevation_m=0.001)

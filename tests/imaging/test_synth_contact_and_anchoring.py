@@ -68,7 +68,8 @@ def test_indentation_compresses_tissue_without_gap_or_skipped_anatomy():
         assert T[tissue] in press  # nothing skipped
     # Superficial layers are squeezed by (D_c - d) / D_c.
     ratio = np.count_nonzero(press == T["fat"]) / np.count_nonzero(flat == T["fat"])
-    assert ratio == pytest.approx((0.025 - d) / 0.025, abs=0.03)
+    D_c = CFG.compression_depth_m
+    assert ratio == pytest.approx((D_c - d) / D_c, abs=0.03)
     # Deep tissue is not displaced: image depth z >= D_c - d shows undeformed depth z + d.
     k = int(0.030 / CFG.dz)
     shift = int(round(d / CFG.dz))
