@@ -32,8 +32,10 @@ def tilted():
 
 @pytest.fixture(scope="module")
 def slid():
+    # Held 0.8 s: 0.3 s after the motion left the probe 1.1 mm short over the cirs074 lobe centre
+    # (y = -21 mm; 0.9 mm short at the former hand-set -22 mm), still closing in on the target.
     return run_contact_experiment(
-        load_scenario(), settle_s=1.5, slide_m=0.05, slide_speed_m_s=0.01, hold_s=0.3
+        load_scenario(), settle_s=1.5, slide_m=0.05, slide_speed_m_s=0.01, hold_s=0.8
     )
 
 
