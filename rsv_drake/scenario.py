@@ -4,11 +4,11 @@ A scenario is made of Drake's own config structs (``MultibodyPlantConfig``, ``Si
 ``IiwaDriver``, ``VisualizationConfig``, ``schema.Transform``) and ours for the rest. The robot
 backend is a tagged union: ``robot: !SimIiwa {}`` simulates the arm; ``robot: !LcmIiwa {...}`` will
 talk to the real one. The simulated ultrasound scanner is optional: ``ultrasound: {...}`` (a
-SimUltrasound mapping; untagged while it is the only scanner kind) adds the image synthesizer to
-the sim station, ``ultrasound: null`` (the default) leaves it out, so pure-contact runs cost
-nothing for imaging. Named scenarios live in
-``rsv_drake/scenarios.yaml``; every one of them starts from the ``Defaults`` entry (YAML merge keys
-``<<: *defaults``).
+SimUltrasound mapping; Drake's loader rejects a tag on an optional non-union field, and an
+untagged mapping picks a union's first type, so it stays valid once ``!FrameGrabber`` joins) adds
+the image synthesizer to the sim station, ``ultrasound: null`` (the default) leaves it out, so
+pure-contact runs cost nothing for imaging. Named scenarios live in ``rsv_drake/scenarios.yaml``;
+every one of them starts from the ``Defaults`` entry (YAML merge keys ``<<: *defaults``).
 
 The neck's geometry and contact properties come from the phantom definition named by
 ``phantom`` (a name in ``phantom/`` or a YAML path; :mod:`rsv_drake.phantom`); the scenario's
