@@ -20,6 +20,8 @@ _COMMAND_MODULES = [
     "rsv_drake.bench_cli",
     "rsv_drake.phantom.cli",
     "rsv_drake.imaging.cli",
+    "rsv_drake.scan.cli",
+    "rsv_drake.segmentation.cli",
 ]
 
 
