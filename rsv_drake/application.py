@@ -25,6 +25,8 @@ from rsv_drake.robot.impedance import CartesianImpedanceController
 from rsv_drake.robot.models import make_controller_plant, probe_face_geometry_id
 from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
 from rsv_drake.robot.pose_source import DesiredPoseSource
+from rsv_drake.robot.safety_override import SafetyLayer, add_safety_layer
+from rsv_drake.robot.safety_rules import SafetyLimits
 from rsv_drake.scenario import Scenario
 from rsv_drake.station import MakeStation, station_plant
 
@@ -42,6 +44,7 @@ class ContactDiagram:
     controller_plant: MultibodyPlant
     q_init: np.ndarray  # joint angles (rad) of the initial placement
     X_WP_init: RigidTransform  # the placement pose (face on the undeformed skin)
+    safety: SafetyLayer | None = None  # supervisor + override, with safety_limits
 
 
 def build_contact_diagram(
@@ -52,6 +55,7 @@ def build_contact_diagram(
     pose_knots: list[RigidTransform] | None = None,
     pose_ramp_s: float = 0.25,
     export_desired_pose: bool = False,
+    safety_limits: SafetyLimits | None = None,
 ) -> ContactDiagram:
     """Station + estimator + controller with the probe placed over the scenario's lobe.
 
@@ -62,6 +66,11 @@ def build_contact_diagram(
         pose_ramp_s: speed ramp time at both ends of each schedule segment (s).
         export_desired_pose: leave the controller's ``desired_pose`` as the diagram input
             ``desired_pose`` instead of adding a DesiredPoseSource.
+        safety_limits: when given, a SafetySupervisor and SafetyOverride
+            (:func:`rsv_drake.robot.safety_override.add_safety_layer`) sit between the desired
+            pose and the controller; the diagram gains the inputs ``external_stop`` and (with
+            ``export_desired_pose``) ``force_control``, and the outputs ``safety.action`` and
+            ``safety.events``.
 
     Returns:
         ContactDiagram. Call :func:`initialize_placement` on a fresh context before simulating.
@@ -99,7 +108,34 @@ def build_contact_diagram(
     builder.Connect(ctrl.GetOutputPort("iiwa.torque"), station.GetInputPort("iiwa.torque"))
 
     source = None
-    if export_desired_pose:
+    safety = None
+    if safety_limits is not None:
+        planner = {}
+        if export_desired_pose:
+            for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
+                planner[name] = name
+            planner["force_control"] = "force_control"
+        else:
+            times = pose_times if pose_times is not None else [0.0]
+            knots = pose_knots if pose_knots is not None else [X_WP_init]
+            source = builder.AddNamedSystem(
+                "desired_pose", DesiredPoseSource(times, knots, ramp_s=pose_ramp_s)
+            )
+            for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
+                planner[name] = source.GetOutputPort(name)
+        safety = add_safety_layer(
+            builder,
+            limits=safety_limits,
+            station=station,
+            estimator=est,
+            controller=ctrl,
+            external_stop="external_stop",
+            period_s=scenario.controller.control_period_s,
+            **planner,
+        )
+        builder.ExportOutput(safety.supervisor.GetOutputPort("action"), "safety.action")
+        builder.ExportOutput(safety.supervisor.GetOutputPort("events"), "safety.events")
+    elif export_desired_pose:
         builder.ExportInput(ctrl.GetInputPort("desired_pose"), "desired_pose")
         builder.ExportInput(ctrl.GetInputPort("desired_velocity"), "desired_velocity")
         builder.ExportInput(ctrl.GetInputPort("desired_acceleration"), "desired_acceleration")
@@ -116,6 +152,9 @@ def build_contact_diagram(
 
     for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
         builder.ExportOutput(station.GetOutputPort(name), name)
+    for name in ("us.image", "us.image_time", "iiwa.status_time"):  # where the station has them
+        if station.HasOutputPort(name):
+            builder.ExportOutput(station.GetOutputPort(name), name)
 
     metrics = None
     if station.HasOutputPort("contact_results"):  # sim-only ground truth
@@ -138,7 +177,7 @@ def build_contact_diagram(
     diagram = builder.Build()
     diagram.set_name("rsv_contact")
     return ContactDiagram(
-        diagram, station, est, ctrl, source, metrics, controller_plant, q_init, X_WP_init
+        diagram, station, est, ctrl, source, metrics, controller_plant, q_init, X_WP_init, safety
     )
 
 
@@ -147,8 +186,11 @@ def initialize_placement(cd: ContactDiagram, context: Context) -> None:
 
     ``context`` is the root context of the diagram that holds ``cd.diagram`` (or of it).
 
-    On hardware the operator has already placed the probe; the station's state is the robot's.
+    On hardware the operator has already placed the probe; the station's state is the robot's
+    (this function then does nothing).
     """
+    if not cd.station.HasOutputPort("contact_results"):  # hardware: nothing to place
+        return
     plant = station_plant(cd.station)
     plant_context = plant.GetMyMutableContextFromRoot(context)
     iiwa = plant.GetModelInstanceByName("iiwa")

@@ -2,8 +2,8 @@
 
 A scenario is made of Drake's own config structs (``MultibodyPlantConfig``, ``SimulatorConfig``,
 ``IiwaDriver``, ``VisualizationConfig``, ``schema.Transform``) and ours for the rest. The robot
-backend is a tagged union: ``robot: !SimIiwa {}`` simulates the arm; ``robot: !LcmIiwa {...}`` will
-talk to the real one. Named scenarios live in ``rsv_drake/scenarios.yaml``; every one of them
+backend is a tagged union: ``robot: !SimIiwa {}`` simulates the arm; ``robot: !LcmIiwa {...}``
+talks to the real one (or to ``rsv robot-sim``) over LCM. Named scenarios live in ``rsv_drake/scenarios.yaml``; every one of them
 starts from the ``Defaults`` entry (YAML merge keys ``<<: *defaults``).
 """
 
@@ -20,6 +20,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.visualization import VisualizationConfig
 
 from rsv_drake.errors import DefinitionError
+from rsv_drake.imaging.frame_grabber import FrameGrabberConfig
 from rsv_drake.phantom.neck import NeckGeometry
 from rsv_drake.robot.probe_geometry import ProbeGeometry
 
@@ -62,10 +63,16 @@ class SimIiwa:
 
 @dataclass
 class LcmIiwa:
-    """Hardware backend (LCM iiwa driver); reserved for the hardware station, not built yet."""
+    """Hardware backend: a real iiwa (drake-iiwa-driver over FRI) or ``rsv robot-sim`` on LCM."""
 
     driver: IiwaDriver = field(default_factory=_default_driver)
     lcm_url: str = "udpm://239.241.129.92:20185?ttl=0"  # ttl=0: never leaves the host
+    # Where frames come from: "lcm" (channel US_IMAGE, lcmt_image: rsv robot-sim or a scanner
+    # bridge) or "frame_grabber" (an OpenCV capture configured by frame_grabber).
+    images: str = "lcm"
+    frame_grabber: FrameGrabberConfig = field(default_factory=FrameGrabberConfig)
+    # Simulator.Initialize() waits this long (wall clock, s) for the first IIWA_STATUS.
+    status_timeout_s: float = 10.0
 
 
 @dataclass
@@ -178,6 +185,13 @@ class Scenario:
             raise DefinitionError("controller.torque_limit_fraction must be in (0, 1]")
         if not 0.5 <= self.probe_model_mass_scale <= 2.0:
             raise DefinitionError("probe_model_mass_scale must be within [0.5, 2]")
+        if isinstance(self.robot, LcmIiwa):
+            if self.robot.images not in ("lcm", "frame_grabber"):
+                raise DefinitionError(
+                    f"robot.images must be lcm or frame_grabber, got {self.robot.images!r}"
+                )
+            if self.robot.status_timeout_s <= 0:
+                raise DefinitionError("robot.status_timeout_s must be > 0 s")
         if self.simulation_duration <= 0:
             raise DefinitionError("simulation_duration must be > 0 s")
 

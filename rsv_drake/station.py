@@ -137,7 +137,7 @@ class _LoadDataExternalTorque(LeafSystem):
 
 
 def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
-    """Build the station diagram for ``scenario`` (simulation backend).
+    """Build the station diagram for ``scenario``: simulation, or hardware for ``!LcmIiwa``.
 
     Args:
         scenario: a validated Scenario.
@@ -147,13 +147,11 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
         A Diagram named ``station`` with the ports listed in the module docstring.
 
     Raises:
-        DefinitionError: for the hardware backend (not built yet) or an impossible scenario.
+        DefinitionError: an impossible scenario.
     """
     scenario.validate()
     if isinstance(scenario.robot, LcmIiwa):
-        raise DefinitionError(
-            "robot: !LcmIiwa (the hardware station) is not implemented yet; use robot: !SimIiwa {}"
-        )
+        return _make_hardware_station(scenario)
     mode = scenario.robot.driver.control_mode
     if mode not in ("torque_only", "position_and_torque"):
         raise DefinitionError(
@@ -200,6 +198,122 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
         from pydrake.visualization import ApplyVisualizationConfig
 
         ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat)
+
+    diagram = builder.Build()
+    diagram.set_name("station")
+    return diagram
+
+
+# Outputs only the hardware station has: diagnostics of the links to the robot and the scanner.
+HARDWARE_ONLY_OUTPUTS = frozenset(
+    {
+        "iiwa.status_time",
+        "us.image_device_time",
+        "us.frames_received",
+        "us.dropped_frames",
+        "us.end_of_stream",
+    }
+)
+
+
+def _make_hardware_station(scenario: Scenario) -> Diagram:
+    """The hardware backend: the iiwa over LCM (a real arm behind drake-iiwa-driver, or
+    ``rsv robot-sim``), frames over LCM or from a frame grabber, behind the simulation
+    station's port names.
+
+    Status ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
+    subscriber makes ``Simulator.Initialize()`` wait up to ``robot.status_timeout_s`` for the
+    first message); commands ``lcmt_iiwa_command`` leave on ``IIWA_COMMAND`` every
+    ``kIiwaLcmStatusPeriod`` (IiwaCommandSender in the scenario's torque mode), 0.5 ms after the
+    controller's update so that each command carries the torque computed from the latest
+    status. Hardware-only outputs (HARDWARE_ONLY_OUTPUTS): ``iiwa.status_time``, the robot's
+    stamp of the last status (s), and the image link's counters. Run the diagram at real time
+    (``Simulator.set_target_realtime_rate(1.0)``) and call ``ResetStatistics()`` after
+    ``Initialize()``.
+    """
+    from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image
+    from pydrake.manipulation import (
+        IiwaCommandSender,
+        IiwaStatusReceiver,
+        ParseIiwaControlMode,
+        kIiwaLcmStatusPeriod,
+    )
+    from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+
+    from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
+    from rsv_drake.hardware.lcm_images import LcmImageDecoder
+    from rsv_drake.imaging.frame_grabber import FrameGrabberSource
+
+    robot = scenario.robot
+    mode = robot.driver.control_mode
+    if mode not in ("torque_only", "position_and_torque"):
+        raise DefinitionError(
+            "robot.driver.control_mode must be torque_only or position_and_torque "
+            f"(the impedance controller commands torques), got {mode!r}"
+        )
+    n = 7
+    builder = DiagramBuilder()
+    lcm = get_lcm(robot.lcm_url)
+    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    status_sub = builder.AddNamedSystem(
+        "iiwa.status_subscriber",
+        LcmSubscriberSystem.Make(
+            STATUS_CHANNEL,
+            lcmt_iiwa_status,
+            lcm,
+            use_cpp_serializer=True,
+            wait_for_message_on_initialization_timeout=robot.status_timeout_s,
+        ),
+    )
+    receiver = builder.AddNamedSystem("iiwa.status_receiver", IiwaStatusReceiver(n))
+    builder.Connect(status_sub.get_output_port(), receiver.get_input_port())
+    for name in ("position_measured", "velocity_estimated", "torque_external", "torque_commanded"):
+        builder.ExportOutput(receiver.GetOutputPort(name), f"iiwa.{name}")
+    builder.ExportOutput(receiver.GetOutputPort("time_measured"), "iiwa.status_time")
+
+    sender = builder.AddNamedSystem(
+        "iiwa.command_sender", IiwaCommandSender(n, ParseIiwaControlMode(mode))
+    )
+    builder.ExportInput(sender.GetInputPort("torque"), "iiwa.torque")
+    if sender.HasInputPort("position"):
+        builder.ExportInput(sender.GetInputPort("position"), "iiwa.position")
+    builder.Connect(receiver.GetOutputPort("time_measured"), sender.GetInputPort("time"))
+    command_pub = builder.AddNamedSystem(
+        "iiwa.command_publisher",
+        LcmPublisherSystem.Make(
+            COMMAND_CHANNEL,
+            lcmt_iiwa_command,
+            lcm,
+            publish_period=kIiwaLcmStatusPeriod,
+            publish_offset=0.0005,
+            use_cpp_serializer=True,
+        ),
+    )
+    builder.Connect(sender.get_output_port(), command_pub.get_input_port())
+
+    if robot.images == "lcm":
+        image_sub = builder.AddNamedSystem(
+            "us.image_subscriber", LcmSubscriberSystem.Make(IMAGE_CHANNEL, lcmt_image, lcm)
+        )
+        images = builder.AddNamedSystem(
+            "us.image_receiver",
+            LcmImageDecoder(poll_period_s=kIiwaLcmStatusPeriod),
+        )
+        builder.Connect(image_sub.get_output_port(), images.get_input_port())
+        names = (
+            "us.image",
+            "us.image_time",
+            "us.image_device_time",
+            "us.frames_received",
+            "us.dropped_frames",
+        )
+    else:
+        images = builder.AddNamedSystem(
+            "us.frame_grabber", FrameGrabberSource(robot.frame_grabber, clock=None)
+        )
+        names = ("us.image", "us.image_time", "us.dropped_frames", "us.end_of_stream")
+    for name in names:
+        builder.ExportOutput(images.GetOutputPort(name), name)
 
     diagram = builder.Build()
     diagram.set_name("station")

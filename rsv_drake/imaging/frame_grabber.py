@@ -8,7 +8,9 @@ calibration and pixel spacing come from the scenario, as a PLUS configuration ho
 Dropped frames: a capture that reports its frame rate (``CAP_PROP_FPS``) is checked against the
 arrival times; a gap longer than 1.5 frame periods counts the missing frames as dropped. A failed
 read counts as a lost frame and repeats the last image (its time does not advance, so downstream
-consumers see no new frame).
+consumers see no new frame). A video file that has played to its end is not losing frames: once
+the capture's position reaches its frame count, further reads set ``us.end_of_stream`` and count
+nothing.
 """
 
 from __future__ import annotations
@@ -73,10 +75,19 @@ class FrameGrabberSource(LeafSystem):
         - us.image
         - us.image_time
         - us.dropped_frames
+        - us.end_of_stream
 
     ``us.image`` is an abstract numpy uint8 array (rows = depth); ``us.image_time`` the host-clock
-    arrival time minus the latency (s, relative to the first frame's arrival unless
-    ``clock_origin`` is given); ``us.dropped_frames`` the count so far.
+    arrival time minus the latency (s, relative to the first frame's arrival, or the diagram time
+    with ``clock=None``); ``us.dropped_frames`` the count so far; ``us.end_of_stream`` 1
+    once a video file has no more frames.
+
+    Args:
+        config: source, crop, spacing, latency and polling period.
+        capture: an opened capture (anything with ``read()`` and ``get(prop)``); default: open
+            ``config.source``.
+        clock: host clock (s) for arrival times; None stamps arrivals with the diagram's time
+            instead (a hardware diagram paced at real time, whose robot status shares that clock).
     """
 
     def __init__(self, config: FrameGrabberConfig, *, capture=None, clock=time.monotonic):
@@ -89,7 +100,9 @@ class FrameGrabberSource(LeafSystem):
         self._clock_origin: float | None = None
         empty = np.zeros((1, 1), np.uint8)
         self._state = self.DeclareAbstractState(
-            AbstractValue.Make({"image": empty, "time": -np.inf, "dropped": 0, "frames": 0})
+            AbstractValue.Make(
+                {"image": empty, "time": -np.inf, "dropped": 0, "frames": 0, "ended": False}
+            )
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._grab)
         self.DeclareAbstractOutputPort(
@@ -110,19 +123,38 @@ class FrameGrabberSource(LeafSystem):
             lambda c, out: out.SetAtIndex(0, self._get(c)["dropped"]),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)},
         )
+        self.DeclareVectorOutputPort(
+            "us.end_of_stream",
+            1,
+            lambda c, out: out.SetAtIndex(0, float(self._get(c)["ended"])),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+
+    def _at_end_of_file(self) -> bool:
+        """True when a file capture's position has reached its frame count (live sources
+        report no frame count)."""
+        count = float(self._capture.get(7) or 0.0)  # cv2.CAP_PROP_FRAME_COUNT == 7
+        position = float(self._capture.get(1) or 0.0)  # cv2.CAP_PROP_POS_FRAMES == 1
+        return count > 0 and position >= count
 
     def _get(self, context) -> dict:
         return context.get_abstract_state(self._state).get_value()
 
     def _grab(self, context, state) -> None:
         s = dict(self._get(context))
+        if s["ended"]:
+            return
         ok, frame = self._capture.read()
-        arrival = self._clock()
+        arrival = self._clock() if self._clock is not None else context.get_time()
         if not ok or frame is None:
-            s["dropped"] += 1
+            if self._at_end_of_file():
+                s["ended"] = True
+            else:
+                s["dropped"] += 1
         else:
             if self._clock_origin is None:
-                self._clock_origin = arrival
+                # Host clock: relative to the first arrival; diagram time is already relative.
+                self._clock_origin = arrival if self._clock is not None else 0.0
             t = arrival - self._clock_origin - self._config.latency_s
             if self._nominal_period and np.isfinite(s["time"]):
                 gap = t - s["time"]

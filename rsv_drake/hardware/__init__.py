@@ -1,0 +1,1 @@
+"""Hardware side of the station: LCM buses, image transport and the ``rsv robot-sim`` process."""

@@ -1,0 +1,50 @@
+"""LCM buses and channel names shared by the hardware station and ``rsv robot-sim``.
+
+Everything we ship defaults to ``?ttl=0`` (multicast never leaves the host; DESIGN.md networking
+rule). ``memq://`` URLs are in-process queues: one :class:`DrakeLcm` per URL is shared through
+:func:`get_lcm`, so that a robot-sim diagram and a hardware station built in the same process (the
+in-process tests) talk over the same queue.
+"""
+
+from __future__ import annotations
+
+from pydrake.lcm import DrakeLcm
+
+from rsv_drake.errors import RsvError
+
+STATUS_CHANNEL = "IIWA_STATUS"
+COMMAND_CHANNEL = "IIWA_COMMAND"
+IMAGE_CHANNEL = "US_IMAGE"
+DEFAULT_LCM_URL = "udpm://239.241.129.92:20185?ttl=0"
+
+_MEMQ: dict[str, DrakeLcm] = {}
+
+
+def check_lcm_url(url: str) -> None:
+    """Refuse a UDP multicast URL whose TTL is not 0 (it would leave the host)."""
+    if url.startswith("udpm://"):
+        query = url.partition("?")[2]
+        params = dict(p.partition("=")[::2] for p in query.split("&") if p)
+        if params.get("ttl", "0") != "0":
+            raise RsvError(
+                f"LCM URL {url} has ttl={params['ttl']}: use ?ttl=0 (never leave the host) "
+                "unless you know the robot's network needs more"
+            )
+    elif not url.startswith("memq://"):
+        raise RsvError(f"LCM URL {url!r} is neither udpm://...?ttl=0 nor memq://")
+
+
+def get_lcm(url: str = DEFAULT_LCM_URL, *, allow_ttl: bool = False) -> DrakeLcm:
+    """A DrakeLcm for ``url``: shared per URL for ``memq://``, a new one for UDP.
+
+    Args:
+        url: the LCM URL (``udpm://...?ttl=0`` or ``memq://[name]``).
+        allow_ttl: accept a UDP TTL other than 0 (a real robot on its own network).
+    """
+    if not allow_ttl:
+        check_lcm_url(url)
+    if url.startswith("memq://"):
+        if url not in _MEMQ:
+            _MEMQ[url] = DrakeLcm(url)
+        return _MEMQ[url]
+    return DrakeLcm(url)

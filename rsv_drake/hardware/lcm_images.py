@@ -1,0 +1,180 @@
+"""Ultrasound frames over LCM: ``drake.lcmt_image`` on channel ``US_IMAGE``.
+
+One message per frame: raw 8-bit grey pixels (``PIXEL_FORMAT_GRAY``, ``CHANNEL_TYPE_UINT8``,
+not compressed), ``header.utime`` the sender's image time (microseconds), ``header.seq`` a frame
+counter (a gap at the receiver counts dropped frames), ``header.frame_name`` ``"us"``.
+
+- :class:`UsImageLcmPublisher` (``rsv robot-sim``) publishes each new frame of a station's
+  ``us.image`` / ``us.image_time``.
+- :class:`LcmImageDecoder` (the hardware station) turns the subscriber's last message back into
+  ``us.image`` / ``us.image_time``, stamped like a frame grabber: with the receiving host's clock
+  at arrival. The sender's time is kept as ``us.image_device_time`` (for the device offset).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from drake import lcmt_image
+from pydrake.common.value import AbstractValue
+from pydrake.lcm import DrakeLcmInterface
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from rsv_drake.errors import RsvError
+
+
+def encode_image(image: np.ndarray, time_s: float, seq: int) -> lcmt_image:
+    """An ``lcmt_image`` holding a 2-D uint8 image stamped ``time_s`` (s) with counter ``seq``."""
+    image = np.ascontiguousarray(image)
+    if image.ndim != 2 or image.dtype != np.uint8:
+        raise RsvError(f"US_IMAGE carries 2-D uint8 images, got {image.dtype} {image.shape}")
+    msg = lcmt_image()
+    msg.header.utime = int(round(time_s * 1e6))
+    msg.header.seq = int(seq)
+    msg.header.frame_name = "us"
+    msg.height, msg.width = image.shape
+    msg.row_stride = image.shape[1]
+    msg.data = image.tobytes()
+    msg.size = len(msg.data)
+    msg.bigendian = False
+    msg.pixel_format = lcmt_image.PIXEL_FORMAT_GRAY
+    msg.channel_type = lcmt_image.CHANNEL_TYPE_UINT8
+    msg.compression_method = lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED
+    return msg
+
+
+def decode_image(msg: lcmt_image) -> np.ndarray:
+    """The uint8 image of an uncompressed grey ``lcmt_image`` (raises RsvError otherwise)."""
+    if (
+        msg.pixel_format != lcmt_image.PIXEL_FORMAT_GRAY
+        or msg.channel_type != lcmt_image.CHANNEL_TYPE_UINT8
+        or msg.compression_method != lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED
+    ):
+        raise RsvError("US_IMAGE message is not uncompressed 8-bit grey: fix the image sender")
+    if msg.row_stride < msg.width or len(msg.data) < msg.row_stride * msg.height:
+        raise RsvError(
+            f"US_IMAGE message of {len(msg.data)} bytes cannot hold a {msg.width}x{msg.height} "
+            "image: fix the image sender"
+        )
+    rows = np.frombuffer(msg.data, np.uint8, count=msg.row_stride * msg.height)
+    return rows.reshape(msg.height, msg.row_stride)[:, : msg.width].copy()
+
+
+class UsImageLcmPublisher(LeafSystem):
+    """Publishes each new frame on an LCM channel.
+
+    .. pydrake_system::
+
+        name: UsImageLcmPublisher
+        input_ports:
+        - us.image
+        - us.image_time
+
+    Polls every ``poll_period_s`` and publishes when ``us.image_time`` (s) advanced; the counter
+    of sent frames lives in the Context.
+
+    Args:
+        lcm: the bus.
+        channel: the channel name.
+        poll_period_s: polling period (s); use at most half the frame period.
+    """
+
+    def __init__(self, lcm: DrakeLcmInterface, channel: str, *, poll_period_s: float = 0.005):
+        super().__init__()
+        self._lcm, self._channel = lcm, channel
+        empty = np.zeros((1, 1), np.uint8)
+        self._image = self.DeclareAbstractInputPort("us.image", AbstractValue.Make(empty))
+        self._time = self.DeclareVectorInputPort("us.image_time", 1)
+        # [time of the last frame sent, frames sent]
+        self._sent = self.DeclareDiscreteState(np.array([-np.inf, 0.0]))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
+
+    def _poll(self, context, state) -> EventStatus:
+        t = float(self._time.Eval(context)[0])
+        last, count = context.get_discrete_state(self._sent).value()
+        if not t > last:
+            return EventStatus.DidNothing()
+        image = self._image.Eval(context)
+        if image.size <= 1:
+            return EventStatus.DidNothing()
+        msg = encode_image(image, t, int(count))
+        self._lcm.Publish(self._channel, msg.encode(), context.get_time())
+        state.get_mutable_discrete_state(self._sent).set_value([t, count + 1])
+        return EventStatus.Succeeded()
+
+
+class LcmImageDecoder(LeafSystem):
+    """``us.image`` and ``us.image_time`` from the last ``lcmt_image`` an LCM subscriber holds.
+
+    .. pydrake_system::
+
+        name: LcmImageDecoder
+        input_ports:
+        - lcmt_image
+        output_ports:
+        - us.image
+        - us.image_time
+        - us.image_device_time
+        - us.frames_received
+        - us.dropped_frames
+
+    Checks for a new message (by ``header.seq`` and ``utime``) every ``poll_period_s``; a new
+    one is decoded and stamped with this diagram's time at that check minus ``latency_s``
+    (``us.image_time``, s), as a frame grabber stamps arrivals with the host clock. Before the
+    first frame ``us.image`` is a 1 x 1 black image and ``us.image_time`` is -1.
+    ``us.image_device_time`` is the sender's stamp (s); ``us.dropped_frames`` counts gaps in
+    ``header.seq``.
+    """
+
+    def __init__(self, *, poll_period_s: float = 0.005, latency_s: float = 0.0):
+        super().__init__()
+        self._latency = float(latency_s)
+        empty = np.zeros((1, 1), np.uint8)
+        self._msg = self.DeclareAbstractInputPort("lcmt_image", AbstractValue.Make(lcmt_image()))
+        self._state = self.DeclareAbstractState(
+            AbstractValue.Make(
+                {"image": empty, "time": -1.0, "device": -1.0, "seq": -1, "n": 0, "dropped": 0}
+            )
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
+        ticket = {self.abstract_state_ticket(self._state)}
+        self.DeclareAbstractOutputPort(
+            "us.image",
+            lambda: AbstractValue.Make(empty),
+            lambda c, out: out.set_value(self._get(c)["image"]),
+            prerequisites_of_calc=ticket,
+        )
+        for name, key in (
+            ("us.image_time", "time"),
+            ("us.image_device_time", "device"),
+            ("us.frames_received", "n"),
+            ("us.dropped_frames", "dropped"),
+        ):
+            self.DeclareVectorOutputPort(
+                name,
+                1,
+                lambda c, out, key=key: out.SetAtIndex(0, float(self._get(c)[key])),
+                prerequisites_of_calc=ticket,
+            )
+
+    def _get(self, context) -> dict:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _poll(self, context, state) -> EventStatus:
+        msg = self._msg.Eval(context)
+        s = self._get(context)
+        device = msg.header.utime * 1e-6
+        if msg.size == 0 or (msg.header.seq == s["seq"] and device == s["device"]):
+            return EventStatus.DidNothing()
+        new = dict(s)
+        if s["seq"] >= 0 and msg.header.seq > s["seq"] + 1:
+            new["dropped"] += msg.header.seq - s["seq"] - 1
+        t = context.get_time() - self._latency
+        new.update(
+            image=decode_image(msg),
+            time=max(t, np.nextafter(s["time"], np.inf)),  # strictly increasing
+            device=device,
+            seq=msg.header.seq,
+            n=s["n"] + 1,
+        )
+        state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()

@@ -1,0 +1,270 @@
+"""``rsv robot-sim``: a separate process that plays the robot and the scanner over LCM.
+
+As Drake's ``hardware_sim``: our simulation station (plant with the iiwa14, the probe and the
+compliant neck, Drake's simulated iiwa driver in the scenario's torque mode) behind the real
+robot's LCM interface. Commands ``lcmt_iiwa_command`` are read from ``IIWA_COMMAND``
+(IiwaCommandReceiver) and status ``lcmt_iiwa_status`` is published on ``IIWA_STATUS`` every
+``kIiwaLcmStatusPeriod`` (IiwaStatusSender, stamped with this process's simulation time).
+Ultrasound frames go out on ``US_IMAGE`` (``lcmt_image``, see :mod:`rsv_drake.hardware.lcm_images`):
+the station's own ``us.image`` when it has one, otherwise an
+:class:`~rsv_drake.hardware.analytic_frames.AnalyticNeckFrameSource` (integration point).
+
+The arm starts at rest in the scenario's placement configuration (the probe face on the
+undeformed skin over the lobe, as the operator places it), the same configuration that the
+application computes. The simulator paces at real time.
+"""
+
+from __future__ import annotations
+
+import copy
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.lcm import DrakeLcmInterface
+from pydrake.manipulation import (
+    IiwaCommandReceiver,
+    IiwaStatusSender,
+    ParseIiwaControlMode,
+    kIiwaLcmStatusPeriod,
+)
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+
+from rsv_drake.errors import RsvError
+from rsv_drake.hardware.analytic_frames import AnalyticNeckFrameSource
+from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
+from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
+from rsv_drake.robot.models import make_controller_plant
+from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
+from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa
+from rsv_drake.station import MakeStation, station_plant
+
+
+class _Clock(LeafSystem):
+    """Outputs the context time (s): the robot's clock for the status stamps."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("time", 1, lambda c, out: out.SetAtIndex(0, c.get_time()))
+
+
+class _InContact(LeafSystem):
+    """1 while the station reports any hydroelastic contact (the probe face on the neck)."""
+
+    def __init__(self, contact_results_model):
+        super().__init__()
+        self._in = self.DeclareAbstractInputPort("contact_results", contact_results_model)
+        self.DeclareVectorOutputPort("in_contact", 1, self._calc)
+
+    def _calc(self, context, out) -> None:
+        n = self._in.Eval(context).num_hydroelastic_contacts()
+        out.SetAtIndex(0, 1.0 if n > 0 else 0.0)
+
+
+@dataclass
+class RobotSim:
+    """The robot-sim diagram and its named parts."""
+
+    diagram: Diagram
+    station: Diagram
+    q_init: np.ndarray  # the placement configuration (rad) the arm starts in
+    image_source: str  # "station" (the station's synthesizer), "analytic" or "none"
+
+
+def sim_scenario_of(scenario: Scenario) -> Scenario:
+    """The simulation twin of a (hardware) scenario: the same plant with ``!SimIiwa``."""
+    sim = copy.deepcopy(scenario)
+    if isinstance(sim.robot, LcmIiwa):
+        sim.robot = SimIiwa(driver=copy.deepcopy(scenario.robot.driver))
+    return sim
+
+
+def build_robot_sim(
+    scenario: Scenario,
+    *,
+    lcm: DrakeLcmInterface,
+    image_rate_hz: float = 30.0,
+    add_lcm_interface: bool = True,
+) -> RobotSim:
+    """The robot-sim diagram for ``scenario`` (``!SimIiwa`` or ``!LcmIiwa``: the plant is the same).
+
+    Args:
+        scenario: the scenario; its driver's control mode is the one the robot accepts.
+        lcm: the bus (status and images out, commands in).
+        image_rate_hz: frame rate of the fallback image source (0: send no frames); the
+            station's own synthesizer keeps its rate.
+        add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
+            same process already services ``lcm``).
+    """
+    sim = sim_scenario_of(scenario)
+    mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
+    builder = DiagramBuilder()
+    if add_lcm_interface:
+        builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    station = builder.AddNamedSystem("station", MakeStation(sim))
+    n = 7
+
+    command_sub = builder.AddNamedSystem(
+        "iiwa.command_subscriber",
+        LcmSubscriberSystem.Make(COMMAND_CHANNEL, lcmt_iiwa_command, lcm, use_cpp_serializer=True),
+    )
+    receiver = builder.AddNamedSystem("iiwa.command_receiver", IiwaCommandReceiver(n, mode))
+    builder.Connect(command_sub.get_output_port(), receiver.GetInputPort("lcmt_iiwa_command"))
+    builder.Connect(
+        station.GetOutputPort("iiwa.position_measured"), receiver.GetInputPort("position_measured")
+    )
+    builder.Connect(receiver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
+    if station.HasInputPort("iiwa.position"):
+        builder.Connect(receiver.GetOutputPort("position"), station.GetInputPort("iiwa.position"))
+
+    status = builder.AddNamedSystem("iiwa.status_sender", IiwaStatusSender(n))
+    clock = builder.AddNamedSystem("clock", _Clock())
+    builder.Connect(clock.get_output_port(), status.GetInputPort("time_measured"))
+    commanded = (
+        receiver.GetOutputPort("position")
+        if receiver.HasOutputPort("position")
+        else station.GetOutputPort("iiwa.position_measured")
+    )
+    builder.Connect(commanded, status.GetInputPort("position_commanded"))
+    for name in ("position_measured", "velocity_estimated", "torque_commanded", "torque_external"):
+        builder.Connect(station.GetOutputPort(f"iiwa.{name}"), status.GetInputPort(name))
+    # Drake's simulated driver measures the torque it commands.
+    builder.Connect(
+        station.GetOutputPort("iiwa.torque_commanded"), status.GetInputPort("torque_measured")
+    )
+    status_pub = builder.AddNamedSystem(
+        "iiwa.status_publisher",
+        LcmPublisherSystem.Make(
+            STATUS_CHANNEL,
+            lcmt_iiwa_status,
+            lcm,
+            publish_period=kIiwaLcmStatusPeriod,
+            use_cpp_serializer=True,
+        ),
+    )
+    builder.Connect(status.get_output_port(), status_pub.get_input_port())
+
+    image_source = "none"
+    images = None
+    if station.HasOutputPort("us.image") and station.HasOutputPort("us.image_time"):
+        images, image_source = station, "station"
+    elif image_rate_hz > 0:
+        # INTEGRATION POINT: until the simulation station has its ultrasound synthesizer.
+        g = sim.neck.geometry()
+        X_WN = sim.neck.X_WN.GetDeterministicValue()
+        X_WS = X_WN @ RigidTransform([0.0, 0.0, g.semi_axis_z_m])  # top of the neck's skin
+        images = builder.AddNamedSystem(
+            "analytic_frames",
+            AnalyticNeckFrameSource(X_WS, period_s=1.0 / image_rate_hz, seed=sim.random_seed),
+        )
+        contact = builder.AddNamedSystem(
+            "in_contact",
+            _InContact(station.GetOutputPort("contact_results").Allocate()),
+        )
+        builder.Connect(station.GetOutputPort("contact_results"), contact.get_input_port())
+        builder.Connect(contact.get_output_port(), images.GetInputPort("probe.in_contact"))
+        builder.Connect(
+            station.GetOutputPort("probe.pose_true"), images.GetInputPort("probe.pose_true")
+        )
+        image_source = "analytic"
+    if images is not None:
+        pub = builder.AddNamedSystem(
+            "us.image_publisher",
+            UsImageLcmPublisher(lcm, IMAGE_CHANNEL, poll_period_s=kIiwaLcmStatusPeriod),
+        )
+        builder.Connect(images.GetOutputPort("us.image"), pub.GetInputPort("us.image"))
+        builder.Connect(images.GetOutputPort("us.image_time"), pub.GetInputPort("us.image_time"))
+
+    controller_plant = make_controller_plant(
+        probe=sim.probe, probe_mass_scale=sim.probe_model_mass_scale
+    )
+    q_init = solve_placement_ik(
+        controller_plant,
+        skin_target_pose(sim.neck, sim.placement),
+        np.asarray(sim.placement.q_nominal, dtype=float),
+    )
+    diagram = builder.Build()
+    diagram.set_name("robot_sim")
+    return RobotSim(diagram, station, q_init, image_source)
+
+
+def place_arm(rs: RobotSim, context) -> None:
+    """Put the simulated arm at rest in the placement configuration (``context``: root)."""
+    plant = station_plant(rs.station)
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    iiwa = plant.GetModelInstanceByName("iiwa")
+    plant.SetPositions(plant_context, iiwa, rs.q_init)
+    plant.SetVelocities(plant_context, iiwa, np.zeros(len(rs.q_init)))
+
+
+def run_robot_sim(
+    scenario: Scenario,
+    *,
+    lcm_url: str,
+    duration_s: float = float("inf"),
+    image_rate_hz: float = 30.0,
+    realtime_rate: float = 1.0,
+    progress: bool = True,
+) -> dict:
+    """Run robot-sim in this process until ``duration_s`` or SIGINT / SIGTERM.
+
+    Returns:
+        A summary: simulated time (s), wall time (s), status messages sent, image source.
+    """
+    if not realtime_rate > 0:
+        raise RsvError("--realtime-rate must be > 0")
+    lcm = get_lcm(lcm_url)
+    rs = build_robot_sim(scenario, lcm=lcm, image_rate_hz=image_rate_hz)
+    simulator = Simulator(rs.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.set_publish_every_time_step(False)
+    context = simulator.get_mutable_context()
+    place_arm(rs, context)
+    stop = {"now": False}
+
+    def _stop(signum, frame):
+        stop["now"] = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        simulator.Initialize()
+        simulator.ResetStatistics()
+        wall0 = time.perf_counter()
+        if progress:
+            print(
+                f"robot-sim: serving {STATUS_CHANNEL}/{COMMAND_CHANNEL}/{IMAGE_CHANNEL} on "
+                f"{lcm_url} (images: {rs.image_source})",
+                file=sys.stderr,
+                flush=True,
+            )
+        t_next_print = 0.0
+        while not stop["now"] and context.get_time() < duration_s:
+            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.1))
+            if progress and context.get_time() >= t_next_print:
+                rate = simulator.get_actual_realtime_rate()
+                print(
+                    f"\rrobot-sim: t = {context.get_time():7.2f} s  real-time rate {rate:4.2f}",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                t_next_print += 1.0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if progress:
+        print(file=sys.stderr)
+    wall = time.perf_counter() - wall0
+    return {
+        "sim_time_s": context.get_time(),
+        "wall_time_s": wall,
+        "realtime_rate": context.get_time() / wall if wall > 0 else None,
+        "image_source": rs.image_source,
+        "lcm_url": lcm_url,
+    }

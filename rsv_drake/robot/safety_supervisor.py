@@ -1,0 +1,252 @@
+"""``SafetySupervisor``: the safety rules of :mod:`rsv_drake.robot.safety_rules` in the diagram.
+
+Used in simulation and on hardware alike: it reads only what a real system measures (joints,
+the probe pose and force from the estimator, the robot's status stamps, image times, an external
+stop). Every ``period_s`` it evaluates the rules, latches RETRACT and STOP (they are never
+cleared by the rules going quiet), freezes the pose to hold at the onset of each hold, and
+appends an event at every rise of the action (and when a HOLD or PAUSE clears).
+
+Staleness is measured on this diagram's clock: the supervisor notes when ``iiwa.status_time``
+(the robot's stamp of its last status) or ``us.image_time`` last changed. Unconnected, they
+count as always fresh (a simulation without images).
+
+:func:`safety_limits_for` derives the default limits of a scenario (joint limits from the model,
+a workspace box around the neck); :class:`rsv_drake.robot.safety_override.SafetyOverride`
+applies the supervisor's action to a desired-pose stream, and
+:func:`rsv_drake.robot.safety_override.add_safety_layer` wires both between a planner and the
+controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import LeafSystem
+
+from rsv_drake.robot.safety_rules import (
+    Action,
+    SafetyInputs,
+    SafetyLimits,
+    SafetyVerdict,
+    evaluate_safety,
+)
+from rsv_drake.scenario import Scenario
+
+STALE_STATUS_CAUSE = "no robot status"  # the causes that make a STOP retract as well
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """One safety trip (or a hold clearing): the same fields as the guidance's events."""
+
+    time: float  # s, this diagram's clock
+    kind: str  # "safety_pause", "safety_hold", "safety_retract", "safety_stop", "safety_clear"
+    lobe: int  # -1: the supervisor does not know the lobe
+    detail: str  # the causes, most severe first
+    action: int  # the Action value after the event
+
+
+def safety_limits_for(
+    scenario: Scenario,
+    controller_plant: MultibodyPlant,
+    *,
+    lateral_margin_m: float = 0.08,
+    above_m: float = 0.20,
+) -> SafetyLimits:
+    """Default limits: joint position and velocity limits from ``controller_plant`` and a
+    workspace box around the neck (its bounding box in W grown by ``lateral_margin_m`` on
+    every side and by ``above_m`` above; the probe origin must stay inside)."""
+    g = scenario.neck.geometry()
+    X_WN = scenario.neck.X_WN.GetDeterministicValue()
+    half = np.array([g.length_m / 2, g.semi_axis_y_m, g.semi_axis_z_m])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    p_W = (X_WN.rotation().matrix() @ corners.T).T + X_WN.translation()
+    lo = p_W.min(axis=0) - lateral_margin_m
+    hi = p_W.max(axis=0) + lateral_margin_m
+    hi[2] = p_W[:, 2].max() + above_m
+    return SafetyLimits(
+        workspace_min_m=lo.tolist(),
+        workspace_max_m=hi.tolist(),
+        joint_lower_rad=controller_plant.GetPositionLowerLimits().tolist(),
+        joint_upper_rad=controller_plant.GetPositionUpperLimits().tolist(),
+        joint_velocity_limit_rad_s=controller_plant.GetVelocityUpperLimits().tolist(),
+        status_period_s=scenario.controller.control_period_s,
+    )
+
+
+def _mode(action: Action) -> str:
+    if action >= Action.RETRACT:
+        return "safe"
+    if action >= Action.PAUSE:
+        return "hold"
+    return "pass"
+
+
+class SafetySupervisor(LeafSystem):
+    """Evaluates the safety rules periodically and latches what must stay latched.
+
+    .. pydrake_system::
+
+        name: SafetySupervisor
+        input_ports:
+        - iiwa.position_measured
+        - iiwa.velocity_estimated
+        - probe.pose
+        - probe.contact_force
+        - desired_pose (optional)
+        - iiwa.status_time (optional)
+        - us.image_time (optional)
+        - external_stop (optional)
+        output_ports:
+        - action
+        - retract
+        - hold_pose
+        - hold_since
+        - events
+
+    ``action`` (1) is the current :class:`Action` value: the most severe of the latched one and
+    the rules' verdict now. ``retract`` (1) is 1 once the probe must lift off: a RETRACT, or a
+    STOP for stale robot status. ``hold_pose`` is the pose frozen at the onset of the current
+    hold (PAUSE or HOLD: ``desired_pose`` at that time, or the measured ``probe.pose`` when it
+    is unconnected) or of the retract / stop (the measured ``probe.pose``); ``hold_since`` (1)
+    that onset time (s). ``events`` is the list of :class:`SafetyEvent` so far.
+    ``external_stop`` (1): above 0.5 stops.
+
+    Args:
+        limits: the rules' limits (see :func:`safety_limits_for`).
+        period_s: evaluation period (s); the robot status period is a good choice.
+        num_joints: number of arm joints.
+    """
+
+    def __init__(self, limits: SafetyLimits, *, period_s: float = 0.005, num_joints: int = 7):
+        super().__init__()
+        self._limits = limits
+        n = num_joints
+        self._q = self.DeclareVectorInputPort("iiwa.position_measured", n)
+        self._v = self.DeclareVectorInputPort("iiwa.velocity_estimated", n)
+        self._X = self.DeclareAbstractInputPort("probe.pose", AbstractValue.Make(RigidTransform()))
+        self._f = self.DeclareVectorInputPort("probe.contact_force", 1)
+        self._X_d = self.DeclareAbstractInputPort(
+            "desired_pose", AbstractValue.Make(RigidTransform())
+        )
+        self._status = self.DeclareVectorInputPort("iiwa.status_time", 1)
+        self._image = self.DeclareVectorInputPort("us.image_time", 1)
+        self._stop = self.DeclareVectorInputPort("external_stop", 1)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(self._initial_state()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        ticket = {self.abstract_state_ticket(self._state)}
+        self.DeclareVectorOutputPort(
+            "action",
+            1,
+            lambda c, out: out.SetAtIndex(0, float(self._get(c)["action"])),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "retract",
+            1,
+            lambda c, out: out.SetAtIndex(0, float(self._get(c)["retract"])),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareAbstractOutputPort(
+            "hold_pose",
+            lambda: AbstractValue.Make(RigidTransform()),
+            lambda c, out: out.set_value(self._get(c)["hold_pose"]),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "hold_since",
+            1,
+            lambda c, out: out.SetAtIndex(0, self._get(c)["hold_since"]),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareAbstractOutputPort(
+            "events",
+            lambda: AbstractValue.Make([]),
+            lambda c, out: out.set_value(list(self._get(c)["events"])),
+            prerequisites_of_calc=ticket,
+        )
+
+    @staticmethod
+    def _initial_state() -> dict:
+        return {
+            "started": False,
+            "action": Action.NONE,
+            "latched": Action.NONE,
+            "retract": False,
+            "hold_pose": RigidTransform(),
+            "hold_since": 0.0,
+            "status_value": None,
+            "status_arrival": 0.0,
+            "image_value": None,
+            "image_arrival": 0.0,
+            "events": (),
+            "verdict": SafetyVerdict(Action.NONE, ()),
+        }
+
+    def _get(self, context) -> dict:
+        return context.get_abstract_state(self._state).get_value()
+
+    def events(self, context) -> list[SafetyEvent]:
+        """The events so far (``context``: this system's context)."""
+        return list(self._get(context)["events"])
+
+    def _update(self, context, state) -> None:
+        t = context.get_time()
+        s = dict(self._get(context))
+        if not s["started"]:  # the clocks of staleness start at the first evaluation
+            s.update(started=True, status_arrival=t, image_arrival=t)
+        if self._status.HasValue(context):
+            v = float(self._status.Eval(context)[0])
+            if v != s["status_value"]:
+                s["status_value"], s["status_arrival"] = v, t
+            last_status = s["status_arrival"]
+        else:
+            last_status = t
+        if self._image.HasValue(context):
+            v = float(self._image.Eval(context)[0])
+            if v >= 0 and v != s["image_value"]:
+                s["image_value"], s["image_arrival"] = v, t
+            last_image = s["image_arrival"]
+        else:
+            last_image = t
+        X_WP = self._X.Eval(context)
+        verdict = evaluate_safety(
+            SafetyInputs(
+                time_s=t,
+                force_n=float(self._f.Eval(context)[0]),
+                p_WP=X_WP.translation(),
+                q=self._q.Eval(context),
+                v=self._v.Eval(context),
+                last_status_time_s=last_status,
+                last_image_time_s=last_image,
+                external_stop=self._stop.HasValue(context) and self._stop.Eval(context)[0] > 0.5,
+            ),
+            self._limits,
+        )
+        if verdict.action >= Action.RETRACT:
+            s["latched"] = max(s["latched"], verdict.action)
+        if verdict.action == Action.RETRACT or (
+            verdict.action == Action.STOP
+            and any(c.startswith(STALE_STATUS_CAUSE) for c in verdict.causes)
+        ):
+            s["retract"] = True
+        previous = s["action"]
+        action = Action(max(s["latched"], verdict.action))
+        if _mode(action) != _mode(previous) and _mode(action) != "pass":
+            if _mode(action) == "hold":
+                held = self._X_d.Eval(context) if self._X_d.HasValue(context) else X_WP
+            else:
+                held = X_WP  # where the probe is, not where it was asked to go
+            s["hold_pose"], s["hold_since"] = RigidTransform(held), t
+        events = list(s["events"])
+        if action > previous:
+            detail = "; ".join(verdict.causes) or "latched"
+            events.append(SafetyEvent(t, f"safety_{action.name.lower()}", -1, detail, int(action)))
+        elif action == Action.NONE and previous != Action.NONE:
+            events.append(SafetyEvent(t, "safety_clear", -1, "all rules quiet", 0))
+        s.update(action=action, events=tuple(events), verdict=verdict)
+        state.get_mutable_abstract_state(self._state).set_value(s)
