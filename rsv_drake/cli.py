@@ -19,6 +19,7 @@ _COMMAND_MODULES = [
     "rsv_drake.reconstruction.cli",
     "rsv_drake.bench_cli",
     "rsv_drake.phantom.cli",
+    "rsv_drake.hardware.cli",
 ]
 
 

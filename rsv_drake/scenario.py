@@ -3,8 +3,9 @@
 A scenario is made of Drake's own config structs (``MultibodyPlantConfig``, ``SimulatorConfig``,
 ``IiwaDriver``, ``VisualizationConfig``, ``schema.Transform``) and ours for the rest. The robot
 backend is a tagged union: ``robot: !SimIiwa {}`` simulates the arm; ``robot: !LcmIiwa {...}``
-talks to the real one (or to ``rsv robot-sim``) over LCM. Named scenarios live in ``rsv_drake/scenarios.yaml``; every one of them
-starts from the ``Defaults`` entry (YAML merge keys ``<<: *defaults``).
+talks to the real one (or to ``rsv robot-sim``) over LCM. Named scenarios live in
+``rsv_drake/scenarios.yaml``; every one of them starts from the ``Defaults`` entry (YAML merge
+keys ``<<: *defaults``).
 """
 
 # No "from __future__ import annotations": Drake's typed YAML loader reads the field types.
@@ -66,10 +67,13 @@ class LcmIiwa:
     """Hardware backend: a real iiwa (drake-iiwa-driver over FRI) or ``rsv robot-sim`` on LCM."""
 
     driver: IiwaDriver = field(default_factory=_default_driver)
-    lcm_url: str = "udpm://239.241.129.92:20185?ttl=0"  # ttl=0: never leaves the host
+    # ttl=0: never leaves the host; a 2 MB receive buffer holds several ultrasound frames.
+    lcm_url: str = "udpm://239.241.129.92:20185?ttl=0&recv_buf_size=2097152"
     # Where frames come from: "lcm" (channel US_IMAGE, lcmt_image: rsv robot-sim or a scanner
     # bridge) or "frame_grabber" (an OpenCV capture configured by frame_grabber).
     images: str = "lcm"
+    # Frames have their own bus, so that 200-300 kB images never queue in front of the status.
+    image_lcm_url: str = "udpm://239.241.129.92:20186?ttl=0&recv_buf_size=4194304"
     frame_grabber: FrameGrabberConfig = field(default_factory=FrameGrabberConfig)
     # Simulator.Initialize() waits this long (wall clock, s) for the first IIWA_STATUS.
     status_timeout_s: float = 10.0

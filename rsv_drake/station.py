@@ -221,7 +221,8 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
     ``rsv robot-sim``), frames over LCM or from a frame grabber, behind the simulation
     station's port names.
 
-    Status ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
+    Frames arrive on ``US_IMAGE`` over their own bus (``robot.image_lcm_url``). Status
+    ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
     subscriber makes ``Simulator.Initialize()`` wait up to ``robot.status_timeout_s`` for the
     first message); commands ``lcmt_iiwa_command`` leave on ``IIWA_COMMAND`` every
     ``kIiwaLcmStatusPeriod`` (IiwaCommandSender in the scenario's torque mode), 0.5 ms after the
@@ -292,8 +293,11 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
     builder.Connect(sender.get_output_port(), command_pub.get_input_port())
 
     if robot.images == "lcm":
+        image_lcm = get_lcm(robot.image_lcm_url)
+        if image_lcm is not lcm:
+            builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
         image_sub = builder.AddNamedSystem(
-            "us.image_subscriber", LcmSubscriberSystem.Make(IMAGE_CHANNEL, lcmt_image, lcm)
+            "us.image_subscriber", LcmSubscriberSystem.Make(IMAGE_CHANNEL, lcmt_image, image_lcm)
         )
         images = builder.AddNamedSystem(
             "us.image_receiver",

@@ -15,7 +15,9 @@ from rsv_drake.errors import RsvError
 STATUS_CHANNEL = "IIWA_STATUS"
 COMMAND_CHANNEL = "IIWA_COMMAND"
 IMAGE_CHANNEL = "US_IMAGE"
-DEFAULT_LCM_URL = "udpm://239.241.129.92:20185?ttl=0"
+DEFAULT_LCM_URL = "udpm://239.241.129.92:20185?ttl=0&recv_buf_size=2097152"
+# Frames travel on their own bus: 200-300 kB images must never queue in front of the status.
+DEFAULT_IMAGE_LCM_URL = "udpm://239.241.129.92:20186?ttl=0&recv_buf_size=4194304"
 
 _MEMQ: dict[str, DrakeLcm] = {}
 

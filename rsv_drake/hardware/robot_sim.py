@@ -11,7 +11,8 @@ the station's own ``us.image`` when it has one, otherwise an
 
 The arm starts at rest in the scenario's placement configuration (the probe face on the
 undeformed skin over the lobe, as the operator places it), the same configuration that the
-application computes. The simulator paces at real time.
+application computes. The simulator paces at real time and slips after a stall instead of
+catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from rsv_drake.errors import RsvError
 from rsv_drake.hardware.analytic_frames import AnalyticNeckFrameSource
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
+from rsv_drake.hardware.pacing import SlippingPacer
 from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
 from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa
@@ -89,6 +91,7 @@ def build_robot_sim(
     scenario: Scenario,
     *,
     lcm: DrakeLcmInterface,
+    image_lcm: DrakeLcmInterface | None = None,
     image_rate_hz: float = 30.0,
     add_lcm_interface: bool = True,
 ) -> RobotSim:
@@ -96,7 +99,8 @@ def build_robot_sim(
 
     Args:
         scenario: the scenario; its driver's control mode is the one the robot accepts.
-        lcm: the bus (status and images out, commands in).
+        lcm: the robot's bus (status out, commands in).
+        image_lcm: the frames' bus (default: ``lcm``).
         image_rate_hz: frame rate of the fallback image source (0: send no frames); the
             station's own synthesizer keeps its rate.
         add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
@@ -105,8 +109,11 @@ def build_robot_sim(
     sim = sim_scenario_of(scenario)
     mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
     builder = DiagramBuilder()
+    image_lcm = lcm if image_lcm is None else image_lcm
     if add_lcm_interface:
         builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+        if image_lcm is not lcm:
+            builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
     station = builder.AddNamedSystem("station", MakeStation(sim))
     n = 7
 
@@ -176,7 +183,7 @@ def build_robot_sim(
     if images is not None:
         pub = builder.AddNamedSystem(
             "us.image_publisher",
-            UsImageLcmPublisher(lcm, IMAGE_CHANNEL, poll_period_s=kIiwaLcmStatusPeriod),
+            UsImageLcmPublisher(image_lcm, IMAGE_CHANNEL, poll_period_s=kIiwaLcmStatusPeriod),
         )
         builder.Connect(images.GetOutputPort("us.image"), pub.GetInputPort("us.image"))
         builder.Connect(images.GetOutputPort("us.image_time"), pub.GetInputPort("us.image_time"))
@@ -207,6 +214,7 @@ def run_robot_sim(
     scenario: Scenario,
     *,
     lcm_url: str,
+    image_lcm_url: str,
     duration_s: float = float("inf"),
     image_rate_hz: float = 30.0,
     realtime_rate: float = 1.0,
@@ -220,12 +228,21 @@ def run_robot_sim(
     if not realtime_rate > 0:
         raise RsvError("--realtime-rate must be > 0")
     lcm = get_lcm(lcm_url)
-    rs = build_robot_sim(scenario, lcm=lcm, image_rate_hz=image_rate_hz)
+    rs = build_robot_sim(
+        scenario, lcm=lcm, image_lcm=get_lcm(image_lcm_url), image_rate_hz=image_rate_hz
+    )
     simulator = Simulator(rs.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
-    simulator.set_publish_every_time_step(False)
     context = simulator.get_mutable_context()
     place_arm(rs, context)
+    if rs.image_source == "analytic":  # compile the image kernels before serving the bus
+        frames = rs.diagram.GetSubsystemByName("analytic_frames")
+        frames.frame_at(
+            rs.station.GetOutputPort("probe.pose_true").Eval(
+                rs.station.GetMyContextFromRoot(context)
+            ),
+            True,
+        )
     stop = {"now": False}
 
     def _stop(signum, frame):
@@ -234,7 +251,7 @@ def run_robot_sim(
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         simulator.Initialize()
-        simulator.ResetStatistics()
+        pacer = SlippingPacer(simulator)
         wall0 = time.perf_counter()
         if progress:
             print(
@@ -245,11 +262,11 @@ def run_robot_sim(
             )
         t_next_print = 0.0
         while not stop["now"] and context.get_time() < duration_s:
-            simulator.AdvanceTo(min(duration_s, context.get_time() + 0.1))
+            pacer.advance_to(min(duration_s, context.get_time() + 0.1))
             if progress and context.get_time() >= t_next_print:
-                rate = simulator.get_actual_realtime_rate()
                 print(
-                    f"\rrobot-sim: t = {context.get_time():7.2f} s  real-time rate {rate:4.2f}",
+                    f"\rrobot-sim: t = {context.get_time():7.2f} s  stalls {pacer.slips} "
+                    f"({pacer.slipped_s * 1e3:.0f} ms slipped)",
                     end="",
                     file=sys.stderr,
                     flush=True,
@@ -265,6 +282,9 @@ def run_robot_sim(
         "sim_time_s": context.get_time(),
         "wall_time_s": wall,
         "realtime_rate": context.get_time() / wall if wall > 0 else None,
+        "stalls": pacer.slips,
+        "slipped_s": pacer.slipped_s,
         "image_source": rs.image_source,
         "lcm_url": lcm_url,
+        "image_lcm_url": image_lcm_url,
     }

@@ -97,7 +97,7 @@ def evaluate_safety(inputs: SafetyInputs, limits: SafetyLimits) -> SafetyVerdict
     status_age = inputs.time_s - inputs.last_status_time_s
     if status_age >= limits.status_stop_s:
         causes.append((Action.STOP, f"no robot status for {status_age * 1e3:.0f} ms"))
-    elif status_age > limits.status_hold_periods * limits.status_period_s:
+    elif status_age > limits.status_hold_periods * limits.status_period_s + 1e-9:  # not at ==
         causes.append((Action.HOLD, f"robot status late by {status_age * 1e3:.0f} ms"))
     image_age = inputs.time_s - inputs.last_image_time_s
     if image_age >= limits.image_pause_s:

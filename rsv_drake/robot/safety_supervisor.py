@@ -7,8 +7,11 @@ cleared by the rules going quiet), freezes the pose to hold at the onset of each
 appends an event at every rise of the action (and when a HOLD or PAUSE clears).
 
 Staleness is measured on this diagram's clock: the supervisor notes when ``iiwa.status_time``
-(the robot's stamp of its last status) or ``us.image_time`` last changed. Unconnected, they
-count as always fresh (a simulation without images).
+(the robot's stamp of its last status, on the robot's clock) or ``us.image_time`` last changed.
+Arrival on our clock, not the robot's stamp, is what counts: a stall of this process must not
+make the robot look stale once the messages waiting for it are read (mapping stamps through a
+best-case clock offset would). Unconnected, both count as always fresh (a simulation without
+images).
 
 :func:`safety_limits_for` derives the default limits of a scenario (joint limits from the model,
 a workspace box around the neck); :class:`rsv_drake.robot.safety_override.SafetyOverride`
@@ -193,6 +196,10 @@ class SafetySupervisor(LeafSystem):
     def events(self, context) -> list[SafetyEvent]:
         """The events so far (``context``: this system's context)."""
         return list(self._get(context)["events"])
+
+    def last_status_arrival(self, context) -> float:
+        """This diagram's time (s) at which the last new robot status was seen."""
+        return float(self._get(context)["status_arrival"])
 
     def _update(self, context, state) -> None:
         t = context.get_time()

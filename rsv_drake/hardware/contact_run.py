@@ -1,0 +1,228 @@
+"""The contact application on the hardware station: place-and-settle over LCM, supervised.
+
+``run_hardware_contact(scenario)`` builds the same closed loop as ``rsv simulate``
+(:func:`rsv_drake.application.build_contact_diagram`) on the ``!LcmIiwa`` station with the
+:class:`~rsv_drake.robot.safety_supervisor.SafetySupervisor` in the loop, runs it at real time
+against whatever answers on the bus (a real iiwa behind drake-iiwa-driver, or ``rsv robot-sim``),
+optionally records frames, poses and safety events into a crash-safe scan directory, and
+summarizes the measured force (the estimator's, from ``torque_external``: on hardware there is no
+ground truth), torques and joint margins, and every safety event. The run ends at its duration, or
+shortly (``stop_grace_s``) after the supervisor latches a STOP.
+
+This is the hardware half of what ``rsv scan --hardware`` runs; the scan adds its guidance in
+place of the fixed desired pose.
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from rsv_drake.application import build_contact_diagram
+from rsv_drake.errors import RsvError
+from rsv_drake.hardware.lcm_bus import DEFAULT_LCM_URL
+from rsv_drake.hardware.pacing import SlippingPacer
+from rsv_drake.recording.recorder import Recorder
+from rsv_drake.recording.sweep_log import SweepLogWriter
+from rsv_drake.robot.models import make_controller_plant
+from rsv_drake.robot.safety_rules import Action
+from rsv_drake.robot.safety_supervisor import STALE_STATUS_CAUSE, safety_limits_for
+from rsv_drake.scenario import LcmIiwa, Scenario
+
+
+def hardware_scenario_of(scenario: Scenario, *, lcm_url: str = DEFAULT_LCM_URL) -> Scenario:
+    """The hardware twin of a scenario: ``!LcmIiwa`` on ``lcm_url`` with the same driver."""
+    hw = copy.deepcopy(scenario)
+    if not isinstance(hw.robot, LcmIiwa):
+        hw.robot = LcmIiwa(driver=copy.deepcopy(scenario.robot.driver), lcm_url=lcm_url)
+    else:
+        hw.robot.lcm_url = lcm_url
+    return hw
+
+
+def force_statistics(t: np.ndarray, f: np.ndarray, *, after_s: float, setpoint: float) -> dict:
+    """Mean, rms error, max |error| (after ``after_s``) and max (whole run) of a force (N)."""
+    w = t >= after_s
+    if not np.any(w):
+        return {
+            "setpoint": setpoint,
+            "mean": None,
+            "rms_error": None,
+            "max_abs_error": None,
+            "max": float(np.max(f)) if f.size else None,
+        }
+    err = f[w] - setpoint
+    return {
+        "setpoint": setpoint,
+        "mean": float(np.mean(f[w])),
+        "rms_error": float(np.sqrt(np.mean(err**2))),
+        "max_abs_error": float(np.max(np.abs(err))),
+        "max": float(np.max(f)),
+    }
+
+
+def run_hardware_contact(
+    scenario: Scenario,
+    *,
+    settle_s: float = 1.5,
+    hold_s: float = 1.0,
+    record_dir=None,
+    realtime_rate: float = 1.0,
+    stop_grace_s: float = 0.2,
+    progress: bool = False,
+) -> dict:
+    """Run the supervised contact loop on the hardware station (see the module docstring).
+
+    Args:
+        scenario: a ``!LcmIiwa`` scenario.
+        settle_s: time after which the force statistics start (s).
+        hold_s: time after ``settle_s`` until the end (s).
+        record_dir: a new directory for the recording (frames, poses, events), or None.
+        realtime_rate: pacing (1.0 on hardware).
+        stop_grace_s: time the loop keeps running after a latched STOP (s).
+        progress: print a progress line on stderr.
+
+    Returns:
+        The summary (JSON-ready).
+    """
+    if not isinstance(scenario.robot, LcmIiwa):
+        raise RsvError("run_hardware_contact needs robot: !LcmIiwa (use hardware_scenario_of)")
+    if settle_s <= 0 or hold_s < 0:
+        raise RsvError("settle time must be > 0 s and hold time >= 0 s")
+    t_end = settle_s + hold_s
+    model = make_controller_plant(
+        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
+    )
+    limits = safety_limits_for(scenario, model)
+    cd = build_contact_diagram(scenario, safety_limits=limits)
+    builder = DiagramBuilder()
+    loop = builder.AddSystem(cd.diagram)
+    period = scenario.controller.control_period_s
+    logs = {}
+    for name, size in (
+        ("probe.contact_force", 1),
+        ("iiwa.torque", 7),
+        ("iiwa.position_measured", 7),
+        ("safety.action", 1),
+    ):
+        logs[name] = builder.AddSystem(VectorLogSink(size, period))
+        builder.Connect(loop.GetOutputPort(name), logs[name].get_input_port())
+    writer = None
+    if record_dir is not None:
+        writer = SweepLogWriter(record_dir)
+        rec = builder.AddSystem(Recorder(writer, record_all_frames=True, pose_period_s=period))
+        for name in (
+            "us.image",
+            "us.image_time",
+            "probe.pose",
+            "iiwa.position_measured",
+            "probe.wrench",
+        ):
+            builder.Connect(loop.GetOutputPort(name), rec.GetInputPort(name))
+        builder.Connect(loop.GetOutputPort("safety.events"), rec.GetInputPort("events"))
+        one = builder.AddSystem(ConstantVectorSource([1.0]))
+        lobe = builder.AddSystem(ConstantVectorSource([0.0]))
+        builder.Connect(one.get_output_port(), rec.GetInputPort("recording"))
+        builder.Connect(lobe.get_output_port(), rec.GetInputPort("lobe"))
+    diagram = builder.Build()
+
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    wall_wait = time.perf_counter()
+    try:
+        simulator.Initialize()  # waits for the first IIWA_STATUS
+    except RuntimeError as exc:
+        if "Timed out" in str(exc):
+            raise RsvError(
+                f"no IIWA_STATUS on {scenario.robot.lcm_url} within "
+                f"{scenario.robot.status_timeout_s} s: start rsv robot-sim (or the robot's "
+                "driver) on the same LCM URL"
+            ) from None
+        raise
+    wait_s = time.perf_counter() - wall_wait
+    pacer = SlippingPacer(simulator)
+    supervisor = cd.safety.supervisor
+    sup_ctx = supervisor.GetMyContextFromRoot(context)
+    wall0 = time.perf_counter()
+    t_stop = None
+    try:
+        while context.get_time() < t_end - 1e-9:
+            pacer.advance_to(min(t_end, context.get_time() + 0.05))
+            action = Action(int(supervisor.GetOutputPort("action").Eval(sup_ctx)[0]))
+            if t_stop is None and action == Action.STOP:
+                t_stop = context.get_time()
+            if t_stop is not None and context.get_time() >= t_stop + stop_grace_s:
+                break
+            if progress:
+                f = loop.GetOutputPort("probe.contact_force").Eval(
+                    loop.GetMyContextFromRoot(context)
+                )[0]
+                print(
+                    f"\rhardware-contact: t = {context.get_time():5.2f} / {t_end:.2f} s  "
+                    f"force {f:5.2f} N  safety {action.name}",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    finally:
+        if writer is not None:
+            writer.close()
+    if progress:
+        print(file=sys.stderr)
+    wall = time.perf_counter() - wall0
+
+    data = {k: v.FindLog(context) for k, v in logs.items()}
+    t_f = data["probe.contact_force"].sample_times()
+    f = data["probe.contact_force"].data()[0]
+    tau = data["iiwa.torque"].data()
+    q = data["iiwa.position_measured"].data()
+    plant = cd.controller_plant
+    tau_lim = plant.GetEffortUpperLimits()
+    q_lo, q_hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    events = supervisor.events(sup_ctx)
+    sup_state = supervisor.GetMyContextFromRoot(context)
+    summary = {
+        "lcm_url": scenario.robot.lcm_url,
+        "duration_s": float(context.get_time()),
+        "wall_s": wall,
+        "realtime_rate": float(context.get_time() / wall) if wall > 0 else None,
+        "status_wait_s": wait_s,
+        "stalls": pacer.slips,
+        "slipped_s": pacer.slipped_s,
+        "force_measured_n": force_statistics(
+            t_f, f, after_s=settle_s, setpoint=scenario.controller.force_setpoint_n
+        ),
+        "torque_max_fraction_of_limit": float(np.max(np.abs(tau) / tau_lim[:, None])),
+        "joint_min_margin_rad": float(np.min(np.minimum(q - q_lo[:, None], q_hi[:, None] - q))),
+        "safety_events": [
+            {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
+        ],
+        "stopped_at_s": t_stop,
+    }
+    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
+    if stops:  # the robot went silent: how soon after their limits did the rules trip?
+        last = supervisor.last_status_arrival(sup_state)
+        hold_limit = limits.status_hold_periods * limits.status_period_s
+        first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
+        summary["stale_status"] = {
+            "last_status_arrival_s": last,
+            "hold_limit_s": hold_limit,
+            "stop_limit_s": limits.status_stop_s,
+            "hold_trip_latency_s": None
+            if first_hold is None
+            else first_hold.time - last - hold_limit,
+            "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
+        }
+    if writer is not None:
+        summary["recording"] = {
+            "directory": str(record_dir),
+            "frames_written": writer.frames_written,
+        }
+    return summary
