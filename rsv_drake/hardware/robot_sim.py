@@ -227,6 +227,9 @@ def run_robot_sim(
     """
     if not realtime_rate > 0:
         raise RsvError("--realtime-rate must be > 0")
+    import cv2
+
+    cv2.setNumThreads(1)  # the image filters must not take the plant's core
     lcm = get_lcm(lcm_url)
     rs = build_robot_sim(
         scenario, lcm=lcm, image_lcm=get_lcm(image_lcm_url), image_rate_hz=image_rate_hz
