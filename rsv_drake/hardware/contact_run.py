@@ -18,20 +18,22 @@ from __future__ import annotations
 import copy
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, VectorLogSink
 
-from rsv_drake.application import build_contact_diagram
+from rsv_drake.application import ContactDiagram, build_contact_diagram
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_LCM_URL
 from rsv_drake.hardware.pacing import SlippingPacer
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter
 from rsv_drake.robot.models import make_controller_plant
-from rsv_drake.robot.safety_rules import Action
+from rsv_drake.robot.safety_rules import Action, SafetyLimits
 from rsv_drake.robot.safety_supervisor import STALE_STATUS_CAUSE, safety_limits_for
 from rsv_drake.scenario import LcmIiwa, Scenario
 
@@ -46,9 +48,12 @@ def hardware_scenario_of(scenario: Scenario, *, lcm_url: str = DEFAULT_LCM_URL) 
     return hw
 
 
-def force_statistics(t: np.ndarray, f: np.ndarray, *, after_s: float, setpoint: float) -> dict:
-    """Mean, rms error, max |error| (after ``after_s``) and max (whole run) of a force (N)."""
-    w = t >= after_s
+def force_statistics(
+    t: np.ndarray, f: np.ndarray, *, after_s: float, setpoint: float, until_s: float = np.inf
+) -> dict:
+    """Mean, rms error and max |error| of a force (N) over [after_s, until_s), and its max
+    over the whole run (first contact included)."""
+    w = (t >= after_s) & (t < until_s)
     if not np.any(w):
         return {
             "setpoint": setpoint,
@@ -65,6 +70,107 @@ def force_statistics(t: np.ndarray, f: np.ndarray, *, after_s: float, setpoint: 
         "max_abs_error": float(np.max(np.abs(err))),
         "max": float(np.max(f)),
     }
+
+
+@dataclass
+class HardwareContact:
+    """The supervised contact loop with its loggers and (optional) recorder."""
+
+    diagram: Diagram  # the loop, the loggers and the recorder
+    loop: Diagram  # the ContactDiagram's diagram inside ``diagram``
+    cd: ContactDiagram
+    limits: SafetyLimits
+    logs: dict  # port name -> VectorLogSink
+    writer: SweepLogWriter | None
+
+
+def build_hardware_contact(scenario: Scenario, *, record_dir=None) -> HardwareContact:
+    """The contact application on the scenario's station (``!LcmIiwa``: hardware) with the
+    safety supervisor, loggers at the control period and, with ``record_dir``, a Recorder."""
+    model = make_controller_plant(
+        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
+    )
+    limits = safety_limits_for(scenario, model)
+    cd = build_contact_diagram(scenario, safety_limits=limits)
+    builder = DiagramBuilder()
+    loop = builder.AddSystem(cd.diagram)
+    period = scenario.controller.control_period_s
+    logs = {}
+    for name, size in (
+        ("probe.contact_force", 1),
+        ("iiwa.torque", 7),
+        ("iiwa.position_measured", 7),
+        ("safety.action", 1),
+    ):
+        logs[name] = builder.AddSystem(VectorLogSink(size, period))
+        builder.Connect(loop.GetOutputPort(name), logs[name].get_input_port())
+    writer = None
+    if record_dir is not None:
+        writer = SweepLogWriter(record_dir)
+        rec = builder.AddSystem(Recorder(writer, record_all_frames=True, pose_period_s=period))
+        names = ["probe.pose", "iiwa.position_measured", "probe.wrench"]
+        if loop.HasOutputPort("us.image"):
+            names += ["us.image", "us.image_time"]
+        for name in names:
+            builder.Connect(loop.GetOutputPort(name), rec.GetInputPort(name))
+        builder.Connect(loop.GetOutputPort("safety.events"), rec.GetInputPort("events"))
+        one = builder.AddSystem(ConstantVectorSource([1.0]))
+        lobe = builder.AddSystem(ConstantVectorSource([0.0]))
+        builder.Connect(one.get_output_port(), rec.GetInputPort("recording"))
+        builder.Connect(lobe.get_output_port(), rec.GetInputPort("lobe"))
+        if not loop.HasOutputPort("us.image"):  # a station without frames: record poses only
+            t0 = builder.AddSystem(ConstantVectorSource([-1.0]))
+            builder.Connect(t0.get_output_port(), rec.GetInputPort("us.image_time"))
+            blank = builder.AddSystem(
+                ConstantValueSource(AbstractValue.Make(np.zeros((1, 1), np.uint8)))
+            )
+            builder.Connect(blank.get_output_port(), rec.GetInputPort("us.image"))
+    return HardwareContact(builder.Build(), loop, cd, limits, logs, writer)
+
+
+def summarize_hardware_contact(
+    hc: HardwareContact, context, *, settle_s: float, setpoint_n: float, until_s: float = np.inf
+) -> dict:
+    """Force statistics (measured), torque and joint margins, safety events and, when the
+    robot went silent, the stale-status trip latencies (``context``: root context)."""
+    data = {k: v.FindLog(context) for k, v in hc.logs.items()}
+    t_f = data["probe.contact_force"].sample_times()
+    f = data["probe.contact_force"].data()[0]
+    tau = data["iiwa.torque"].data()
+    q = data["iiwa.position_measured"].data()
+    plant = hc.cd.controller_plant
+    tau_lim = plant.GetEffortUpperLimits()
+    q_lo, q_hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    supervisor = hc.cd.safety.supervisor
+    sup_ctx = supervisor.GetMyContextFromRoot(context)
+    events = supervisor.events(sup_ctx)
+    summary = {
+        "duration_s": float(context.get_time()),
+        "force_measured_n": force_statistics(
+            t_f, f, after_s=settle_s, setpoint=setpoint_n, until_s=until_s
+        ),
+        "torque_max_fraction_of_limit": float(np.max(np.abs(tau) / tau_lim[:, None])),
+        "joint_min_margin_rad": float(np.min(np.minimum(q - q_lo[:, None], q_hi[:, None] - q))),
+        "safety_events": [
+            {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
+        ],
+    }
+    limits = hc.limits
+    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
+    if stops:  # the robot went silent: how soon after their limits did the rules trip?
+        last = supervisor.last_status_arrival(sup_ctx)
+        hold_limit = limits.status_hold_periods * limits.status_period_s
+        first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
+        summary["stale_status"] = {
+            "last_status_arrival_s": last,
+            "hold_limit_s": hold_limit,
+            "stop_limit_s": limits.status_stop_s,
+            "hold_trip_latency_s": None
+            if first_hold is None
+            else first_hold.time - last - hold_limit,
+            "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
+        }
+    return summary
 
 
 def run_hardware_contact(
@@ -96,43 +202,8 @@ def run_hardware_contact(
     if settle_s <= 0 or hold_s < 0:
         raise RsvError("settle time must be > 0 s and hold time >= 0 s")
     t_end = settle_s + hold_s
-    model = make_controller_plant(
-        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
-    )
-    limits = safety_limits_for(scenario, model)
-    cd = build_contact_diagram(scenario, safety_limits=limits)
-    builder = DiagramBuilder()
-    loop = builder.AddSystem(cd.diagram)
-    period = scenario.controller.control_period_s
-    logs = {}
-    for name, size in (
-        ("probe.contact_force", 1),
-        ("iiwa.torque", 7),
-        ("iiwa.position_measured", 7),
-        ("safety.action", 1),
-    ):
-        logs[name] = builder.AddSystem(VectorLogSink(size, period))
-        builder.Connect(loop.GetOutputPort(name), logs[name].get_input_port())
-    writer = None
-    if record_dir is not None:
-        writer = SweepLogWriter(record_dir)
-        rec = builder.AddSystem(Recorder(writer, record_all_frames=True, pose_period_s=period))
-        for name in (
-            "us.image",
-            "us.image_time",
-            "probe.pose",
-            "iiwa.position_measured",
-            "probe.wrench",
-        ):
-            builder.Connect(loop.GetOutputPort(name), rec.GetInputPort(name))
-        builder.Connect(loop.GetOutputPort("safety.events"), rec.GetInputPort("events"))
-        one = builder.AddSystem(ConstantVectorSource([1.0]))
-        lobe = builder.AddSystem(ConstantVectorSource([0.0]))
-        builder.Connect(one.get_output_port(), rec.GetInputPort("recording"))
-        builder.Connect(lobe.get_output_port(), rec.GetInputPort("lobe"))
-    diagram = builder.Build()
-
-    simulator = Simulator(diagram)
+    hc = build_hardware_contact(scenario, record_dir=record_dir)
+    simulator = Simulator(hc.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     wall_wait = time.perf_counter()
@@ -140,6 +211,8 @@ def run_hardware_contact(
         simulator.Initialize()  # waits for the first IIWA_STATUS
     except RuntimeError as exc:
         if "Timed out" in str(exc):
+            if hc.writer is not None:
+                hc.writer.close()
             raise RsvError(
                 f"no IIWA_STATUS on {scenario.robot.lcm_url} within "
                 f"{scenario.robot.status_timeout_s} s: start rsv robot-sim (or the robot's "
@@ -148,8 +221,9 @@ def run_hardware_contact(
         raise
     wait_s = time.perf_counter() - wall_wait
     pacer = SlippingPacer(simulator)
-    supervisor = cd.safety.supervisor
+    supervisor = hc.cd.safety.supervisor
     sup_ctx = supervisor.GetMyContextFromRoot(context)
+    loop_ctx = hc.loop.GetMyContextFromRoot(context)
     wall0 = time.perf_counter()
     t_stop = None
     try:
@@ -161,9 +235,7 @@ def run_hardware_contact(
             if t_stop is not None and context.get_time() >= t_stop + stop_grace_s:
                 break
             if progress:
-                f = loop.GetOutputPort("probe.contact_force").Eval(
-                    loop.GetMyContextFromRoot(context)
-                )[0]
+                f = hc.loop.GetOutputPort("probe.contact_force").Eval(loop_ctx)[0]
                 print(
                     f"\rhardware-contact: t = {context.get_time():5.2f} / {t_end:.2f} s  "
                     f"force {f:5.2f} N  safety {action.name}",
@@ -172,57 +244,35 @@ def run_hardware_contact(
                     flush=True,
                 )
     finally:
-        if writer is not None:
-            writer.close()
+        if hc.writer is not None:
+            hc.writer.close()
     if progress:
         print(file=sys.stderr)
     wall = time.perf_counter() - wall0
-
-    data = {k: v.FindLog(context) for k, v in logs.items()}
-    t_f = data["probe.contact_force"].sample_times()
-    f = data["probe.contact_force"].data()[0]
-    tau = data["iiwa.torque"].data()
-    q = data["iiwa.position_measured"].data()
-    plant = cd.controller_plant
-    tau_lim = plant.GetEffortUpperLimits()
-    q_lo, q_hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
-    events = supervisor.events(sup_ctx)
-    sup_state = supervisor.GetMyContextFromRoot(context)
     summary = {
         "lcm_url": scenario.robot.lcm_url,
-        "duration_s": float(context.get_time()),
         "wall_s": wall,
         "realtime_rate": float(context.get_time() / wall) if wall > 0 else None,
         "status_wait_s": wait_s,
         "stalls": pacer.slips,
         "slipped_s": pacer.slipped_s,
-        "force_measured_n": force_statistics(
-            t_f, f, after_s=settle_s, setpoint=scenario.controller.force_setpoint_n
-        ),
-        "torque_max_fraction_of_limit": float(np.max(np.abs(tau) / tau_lim[:, None])),
-        "joint_min_margin_rad": float(np.min(np.minimum(q - q_lo[:, None], q_hi[:, None] - q))),
-        "safety_events": [
-            {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
-        ],
         "stopped_at_s": t_stop,
     }
-    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
-    if stops:  # the robot went silent: how soon after their limits did the rules trip?
-        last = supervisor.last_status_arrival(sup_state)
-        hold_limit = limits.status_hold_periods * limits.status_period_s
-        first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
-        summary["stale_status"] = {
-            "last_status_arrival_s": last,
-            "hold_limit_s": hold_limit,
-            "stop_limit_s": limits.status_stop_s,
-            "hold_trip_latency_s": None
-            if first_hold is None
-            else first_hold.time - last - hold_limit,
-            "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
+    summary.update(
+        summarize_hardware_contact(
+            hc, context, settle_s=settle_s, setpoint_n=scenario.controller.force_setpoint_n
+        )
+    )
+    station = hc.cd.station
+    st_ctx = station.GetMyContextFromRoot(context)
+    if station.HasOutputPort("us.frames_received"):
+        summary["images"] = {
+            "received": int(station.GetOutputPort("us.frames_received").Eval(st_ctx)[0]),
+            "dropped": int(station.GetOutputPort("us.dropped_frames").Eval(st_ctx)[0]),
         }
-    if writer is not None:
+    if hc.writer is not None:
         summary["recording"] = {
             "directory": str(record_dir),
-            "frames_written": writer.frames_written,
+            "frames_written": hc.writer.frames_written,
         }
     return summary

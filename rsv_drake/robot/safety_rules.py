@@ -95,7 +95,7 @@ def evaluate_safety(inputs: SafetyInputs, limits: SafetyLimits) -> SafetyVerdict
         if bad.size:
             causes.append((Action.STOP, f"joint {bad[0] + 1} speed above its limit"))
     status_age = inputs.time_s - inputs.last_status_time_s
-    if status_age >= limits.status_stop_s:
+    if status_age >= limits.status_stop_s - 1e-9:  # at the limit, not a rounding after it
         causes.append((Action.STOP, f"no robot status for {status_age * 1e3:.0f} ms"))
     elif status_age > limits.status_hold_periods * limits.status_period_s + 1e-9:  # not at ==
         causes.append((Action.HOLD, f"robot status late by {status_age * 1e3:.0f} ms"))
