@@ -6,11 +6,11 @@ with the host clock at arrival (minus the configured device latency). The Image-
 calibration and pixel spacing come from the scenario, as a PLUS configuration holds them.
 
 Dropped frames: a capture that reports its frame rate (``CAP_PROP_FPS``) is checked against the
-arrival times; a gap longer than 1.5 frame periods counts the missing frames as dropped. A failed
-read counts as a lost frame and repeats the last image (its time does not advance, so downstream
-consumers see no new frame). A video file that has played to its end is not losing frames: once
-the capture's position reaches its frame count, further reads set ``us.end_of_stream`` and count
-nothing.
+arrival times; a gap longer than 1.5 frame periods counts the missing frames as dropped (less the
+failed reads in that gap, already counted). A failed read counts as a lost frame and repeats the
+last image (its time does not advance, so downstream consumers see no new frame). A video file
+that has played to its end is not losing frames: once the capture's position reaches its frame
+count, further reads set ``us.end_of_stream`` and count nothing.
 """
 
 from __future__ import annotations
@@ -101,7 +101,14 @@ class FrameGrabberSource(LeafSystem):
         empty = np.zeros((1, 1), np.uint8)
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(
-                {"image": empty, "time": -np.inf, "dropped": 0, "frames": 0, "ended": False}
+                {
+                    "image": empty,
+                    "time": -np.inf,
+                    "dropped": 0,
+                    "frames": 0,
+                    "failed": 0,  # failed reads since the last frame
+                    "ended": False,
+                }
             )
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._grab)
@@ -151,6 +158,7 @@ class FrameGrabberSource(LeafSystem):
                 s["ended"] = True
             else:
                 s["dropped"] += 1
+                s["failed"] += 1  # this frame's gap is already counted
         else:
             if self._clock_origin is None:
                 # Host clock: relative to the first arrival; diagram time is already relative.
@@ -159,10 +167,12 @@ class FrameGrabberSource(LeafSystem):
             if self._nominal_period and np.isfinite(s["time"]):
                 gap = t - s["time"]
                 if gap > 1.5 * self._nominal_period:
-                    s["dropped"] += int(round(gap / self._nominal_period)) - 1
+                    missing = int(round(gap / self._nominal_period)) - 1
+                    s["dropped"] += max(0, missing - s["failed"])
             if t <= s["time"]:
                 t = np.nextafter(s["time"], np.inf)  # keep image times strictly increasing
             s["image"] = to_grey_crop(frame, self._config.crop)
             s["time"] = t
             s["frames"] += 1
+            s["failed"] = 0
         state.get_mutable_abstract_state(self._state).set_value(s)
