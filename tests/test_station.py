@@ -45,8 +45,8 @@ def test_station_ports():
 def test_yaml_overrides_and_errors(tmp_path):
     s = load_scenario(data="robot: !LcmIiwa {}\nneck: {hydroelastic_modulus: 1.5e+5}")
     assert isinstance(s.robot, LcmIiwa) and s.neck.hydroelastic_modulus == 1.5e5
-    with pytest.raises(DefinitionError, match="not implemented"):
-        MakeStation(s)
+    memq = "robot: !LcmIiwa {lcm_url: 'memq://', image_lcm_url: 'memq://'}"
+    assert MakeStation(load_scenario(data=memq)).HasOutputPort("iiwa.status_time")  # hardware
     with pytest.raises(DefinitionError, match="nek"):
         load_scenario(data="nek: {}")
     with pytest.raises(DefinitionError, match="semi_axis_y_m"):
