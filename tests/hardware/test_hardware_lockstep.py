@@ -40,8 +40,8 @@ def test_silent_robot_trips_stale_status_within_20_ms(lockstep):
     out, _ = lockstep
     st = out["stale_status"]
     assert KILL - 0.01 <= st["last_status_arrival_s"] <= KILL + 0.01
-    assert 0.0 <= st["hold_trip_latency_s"] <= 0.02
-    assert 0.0 <= st["stop_trip_latency_s"] <= 0.02
+    assert -1e-9 <= st["hold_trip_latency_s"] <= 0.02
+    assert -1e-9 <= st["stop_trip_latency_s"] <= 0.02  # at the limit or after it
     kinds = [e["kind"] for e in out["safety_events"]]
     assert kinds == ["safety_hold", "safety_stop"]
     assert out["action"][-1] == Action.STOP

@@ -70,8 +70,8 @@ def test_killing_robot_sim_trips_stale_status_and_keeps_the_recording(tmp_path):
     c = s["client"]
     assert s["killed"]["at_client_s"] is not None
     st = c["stale_status"]
-    assert 0.0 <= st["stop_trip_latency_s"] <= 0.02
-    assert st["hold_trip_latency_s"] is not None and 0.0 <= st["hold_trip_latency_s"] <= 0.02
+    assert -1e-9 <= st["stop_trip_latency_s"] <= 0.02  # at the limit or after it
+    assert st["hold_trip_latency_s"] is not None and -1e-9 <= st["hold_trip_latency_s"] <= 0.02
     assert c["stopped_at_s"] < 5.0  # the run ended on the stop, not its duration
     log = read_sweep_log(out / "recording")
     assert log.ignored_bytes == {"frames": 0, "poses": 0, "events": 0}
