@@ -173,6 +173,26 @@ def summarize_hardware_contact(
     return summary
 
 
+def start_hardware_simulator(simulator: Simulator, scenario: Scenario) -> SlippingPacer:
+    """``Initialize()`` a hardware diagram's simulator (it waits up to
+    ``robot.status_timeout_s`` for the first IIWA_STATUS) and return a pacer anchored now.
+
+    Raises:
+        RsvError: no status arrived (nothing answers on the scenario's LCM URL).
+    """
+    try:
+        simulator.Initialize()
+    except RuntimeError as exc:
+        if "Timed out" in str(exc):
+            raise RsvError(
+                f"no IIWA_STATUS on {scenario.robot.lcm_url} within "
+                f"{scenario.robot.status_timeout_s} s: start rsv robot-sim (or the robot's "
+                "driver) on the same LCM URL"
+            ) from None
+        raise
+    return SlippingPacer(simulator)
+
+
 def run_hardware_contact(
     scenario: Scenario,
     *,
@@ -208,19 +228,12 @@ def run_hardware_contact(
     context = simulator.get_mutable_context()
     wall_wait = time.perf_counter()
     try:
-        simulator.Initialize()  # waits for the first IIWA_STATUS
-    except RuntimeError as exc:
-        if "Timed out" in str(exc):
-            if hc.writer is not None:
-                hc.writer.close()
-            raise RsvError(
-                f"no IIWA_STATUS on {scenario.robot.lcm_url} within "
-                f"{scenario.robot.status_timeout_s} s: start rsv robot-sim (or the robot's "
-                "driver) on the same LCM URL"
-            ) from None
+        pacer = start_hardware_simulator(simulator, scenario)
+    except RsvError:
+        if hc.writer is not None:
+            hc.writer.close()
         raise
     wait_s = time.perf_counter() - wall_wait
-    pacer = SlippingPacer(simulator)
     supervisor = hc.cd.safety.supervisor
     sup_ctx = supervisor.GetMyContextFromRoot(context)
     loop_ctx = hc.loop.GetMyContextFromRoot(context)
