@@ -55,6 +55,7 @@ def build_contact_diagram(
     pose_knots: list[RigidTransform] | None = None,
     pose_ramp_s: float = 0.25,
     export_desired_pose: bool = False,
+    X_WP_init: RigidTransform | None = None,
     safety_limits: SafetyLimits | None = None,
 ) -> ContactDiagram:
     """Station + estimator + controller with the probe placed over the scenario's lobe.
@@ -66,11 +67,12 @@ def build_contact_diagram(
         pose_ramp_s: speed ramp time at both ends of each schedule segment (s).
         export_desired_pose: leave the controller's ``desired_pose`` as the diagram input
             ``desired_pose`` instead of adding a DesiredPoseSource.
+        X_WP_init: the initial placement (e.g. an operator's); default: the scenario's
+            placement over its lobe, on the undeformed skin.
         safety_limits: when given, a SafetySupervisor and SafetyOverride
             (:func:`rsv_drake.robot.safety_override.add_safety_layer`) sit between the desired
-            pose and the controller; the diagram gains the inputs ``external_stop`` and (with
-            ``export_desired_pose``) ``force_control``, and the outputs ``safety.action`` and
-            ``safety.events``.
+            pose and the controller; the diagram gains the input ``external_stop`` and the
+            outputs ``safety.action`` and ``safety.events``.
 
     Returns:
         ContactDiagram. Call :func:`initialize_placement` on a fresh context before simulating.
@@ -87,7 +89,8 @@ def build_contact_diagram(
     )
     builder.AddNamedSystem("app_controller_plant_owner", SharedPointerSystem(controller_plant))
 
-    X_WP_init = skin_target_pose(scenario.neck, scenario.placement)
+    if X_WP_init is None:
+        X_WP_init = skin_target_pose(scenario)
     q_nominal = np.asarray(scenario.placement.q_nominal, dtype=float)
     q_init = solve_placement_ik(controller_plant, X_WP_init, q_nominal)
 
@@ -110,11 +113,10 @@ def build_contact_diagram(
     source = None
     safety = None
     if safety_limits is not None:
-        planner = {}
+        planner = {"force_control": "force_control"}  # the diagram's input, as without safety
         if export_desired_pose:
             for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
                 planner[name] = name
-            planner["force_control"] = "force_control"
         else:
             times = pose_times if pose_times is not None else [0.0]
             knots = pose_knots if pose_knots is not None else [X_WP_init]
@@ -149,12 +151,13 @@ def build_contact_diagram(
         for name in ("desired_velocity", "desired_acceleration"):
             builder.Connect(source.GetOutputPort(name), ctrl.GetInputPort(name))
     builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
+    if safety is None:  # with safety, the override feeds it (from the same diagram input)
+        builder.ExportInput(ctrl.GetInputPort("force_control"), "force_control")
 
     for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
         builder.ExportOutput(station.GetOutputPort(name), name)
-    for name in ("us.image", "us.image_time", "iiwa.status_time"):  # where the station has them
-        if station.HasOutputPort(name):
-            builder.ExportOutput(station.GetOutputPort(name), name)
+    if station.HasOutputPort("iiwa.status_time"):  # hardware: the robot's status stamps
+        builder.ExportOutput(station.GetOutputPort("iiwa.status_time"), "iiwa.status_time")
 
     metrics = None
     if station.HasOutputPort("contact_results"):  # sim-only ground truth
@@ -168,6 +171,12 @@ def build_contact_diagram(
             builder.ExportOutput(station.GetOutputPort(name), name)
         builder.ExportOutput(metrics.GetOutputPort("force"), "contact.force_true")
         builder.ExportOutput(metrics.GetOutputPort("face"), "contact.face")
+
+    # The ultrasound stream (us.image, us.image_time; sim-only us.label_truth, us.coupling).
+    for i in range(station.num_output_ports()):
+        name = station.get_output_port(i).get_name()
+        if name.startswith("us."):
+            builder.ExportOutput(station.get_output_port(i), name)
 
     for name in ("probe.pose", "probe.velocity", "probe.wrench", "probe.contact_force"):
         builder.ExportOutput(est.GetOutputPort(name), name)

@@ -19,6 +19,9 @@ _COMMAND_MODULES = [
     "rsv_drake.reconstruction.cli",
     "rsv_drake.bench_cli",
     "rsv_drake.phantom.cli",
+    "rsv_drake.imaging.cli",
+    "rsv_drake.scan.cli",
+    "rsv_drake.segmentation.cli",
     "rsv_drake.hardware.cli",
 ]
 

@@ -5,9 +5,9 @@ compliant neck, Drake's simulated iiwa driver in the scenario's torque mode) beh
 robot's LCM interface. Commands ``lcmt_iiwa_command`` are read from ``IIWA_COMMAND``
 (IiwaCommandReceiver) and status ``lcmt_iiwa_status`` is published on ``IIWA_STATUS`` every
 ``kIiwaLcmStatusPeriod`` (IiwaStatusSender, stamped with this process's simulation time).
-Ultrasound frames go out on ``US_IMAGE`` (``lcmt_image``, see :mod:`rsv_drake.hardware.lcm_images`):
-the station's own ``us.image`` when it has one, otherwise an
-:class:`~rsv_drake.hardware.analytic_frames.AnalyticNeckFrameSource` (integration point).
+Ultrasound frames from the station's UltrasoundImageSynthesizer (the scenario's phantom, contact
+aware) go out on ``US_IMAGE`` (``lcmt_image``, see :mod:`rsv_drake.hardware.lcm_images`) on
+their own bus.
 
 The arm starts at rest in the scenario's placement configuration (the probe face on the
 undeformed skin over the lobe, as the operator places it), the same configuration that the
@@ -32,19 +32,17 @@ from pydrake.manipulation import (
     ParseIiwaControlMode,
     kIiwaLcmStatusPeriod,
 )
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
 from rsv_drake.errors import RsvError
-from rsv_drake.hardware.analytic_frames import AnalyticNeckFrameSource
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
 from rsv_drake.hardware.pacing import SlippingPacer
 from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
-from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa
+from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa, SimUltrasound
 from rsv_drake.station import MakeStation, station_plant
 
 
@@ -56,19 +54,6 @@ class _Clock(LeafSystem):
         self.DeclareVectorOutputPort("time", 1, lambda c, out: out.SetAtIndex(0, c.get_time()))
 
 
-class _InContact(LeafSystem):
-    """1 while the station reports any hydroelastic contact (the probe face on the neck)."""
-
-    def __init__(self, contact_results_model):
-        super().__init__()
-        self._in = self.DeclareAbstractInputPort("contact_results", contact_results_model)
-        self.DeclareVectorOutputPort("in_contact", 1, self._calc)
-
-    def _calc(self, context, out) -> None:
-        n = self._in.Eval(context).num_hydroelastic_contacts()
-        out.SetAtIndex(0, 1.0 if n > 0 else 0.0)
-
-
 @dataclass
 class RobotSim:
     """The robot-sim diagram and its named parts."""
@@ -76,7 +61,7 @@ class RobotSim:
     diagram: Diagram
     station: Diagram
     q_init: np.ndarray  # the placement configuration (rad) the arm starts in
-    image_source: str  # "station" (the station's synthesizer), "analytic" or "none"
+    image_source: str  # "station" (the station's ultrasound synthesizer) or "none"
 
 
 def sim_scenario_of(scenario: Scenario) -> Scenario:
@@ -101,12 +86,16 @@ def build_robot_sim(
         scenario: the scenario; its driver's control mode is the one the robot accepts.
         lcm: the robot's bus (status out, commands in).
         image_lcm: the frames' bus (default: ``lcm``).
-        image_rate_hz: frame rate of the fallback image source (0: send no frames); the
-            station's own synthesizer keeps its rate.
+        image_rate_hz: frame rate of the station's ultrasound synthesizer when the scenario
+            has no ``ultrasound`` of its own (which then keeps its rate); 0: send no frames.
         add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
             same process already services ``lcm``).
     """
     sim = sim_scenario_of(scenario)
+    if image_rate_hz > 0 and sim.ultrasound is None:
+        sim.ultrasound = SimUltrasound(rate_hz=image_rate_hz)
+    elif image_rate_hz <= 0:
+        sim.ultrasound = None
     mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
     builder = DiagramBuilder()
     image_lcm = lcm if image_lcm is None else image_lcm
@@ -158,42 +147,21 @@ def build_robot_sim(
     builder.Connect(status.get_output_port(), status_pub.get_input_port())
 
     image_source = "none"
-    images = None
     if station.HasOutputPort("us.image") and station.HasOutputPort("us.image_time"):
-        images, image_source = station, "station"
-    elif image_rate_hz > 0:
-        # INTEGRATION POINT: until the simulation station has its ultrasound synthesizer.
-        g = sim.neck.geometry()
-        X_WN = sim.neck.X_WN.GetDeterministicValue()
-        X_WS = X_WN @ RigidTransform([0.0, 0.0, g.semi_axis_z_m])  # top of the neck's skin
-        images = builder.AddNamedSystem(
-            "analytic_frames",
-            AnalyticNeckFrameSource(X_WS, period_s=1.0 / image_rate_hz, seed=sim.random_seed),
-        )
-        contact = builder.AddNamedSystem(
-            "in_contact",
-            _InContact(station.GetOutputPort("contact_results").Allocate()),
-        )
-        builder.Connect(station.GetOutputPort("contact_results"), contact.get_input_port())
-        builder.Connect(contact.get_output_port(), images.GetInputPort("probe.in_contact"))
-        builder.Connect(
-            station.GetOutputPort("probe.pose_true"), images.GetInputPort("probe.pose_true")
-        )
-        image_source = "analytic"
-    if images is not None:
+        image_source = "station"
         pub = builder.AddNamedSystem(
             "us.image_publisher",
             UsImageLcmPublisher(image_lcm, IMAGE_CHANNEL, poll_period_s=kIiwaLcmStatusPeriod),
         )
-        builder.Connect(images.GetOutputPort("us.image"), pub.GetInputPort("us.image"))
-        builder.Connect(images.GetOutputPort("us.image_time"), pub.GetInputPort("us.image_time"))
+        builder.Connect(station.GetOutputPort("us.image"), pub.GetInputPort("us.image"))
+        builder.Connect(station.GetOutputPort("us.image_time"), pub.GetInputPort("us.image_time"))
 
     controller_plant = make_controller_plant(
         probe=sim.probe, probe_mass_scale=sim.probe_model_mass_scale
     )
     q_init = solve_placement_ik(
         controller_plant,
-        skin_target_pose(sim.neck, sim.placement),
+        skin_target_pose(sim),
         np.asarray(sim.placement.q_nominal, dtype=float),
     )
     diagram = builder.Build()
@@ -238,13 +206,12 @@ def run_robot_sim(
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     place_arm(rs, context)
-    if rs.image_source == "analytic":  # compile the image kernels before serving the bus
-        frames = rs.diagram.GetSubsystemByName("analytic_frames")
-        frames.frame_at(
-            rs.station.GetOutputPort("probe.pose_true").Eval(
-                rs.station.GetMyContextFromRoot(context)
-            ),
-            True,
+    if rs.image_source == "station":  # compile the image kernels before serving the bus
+        synth = rs.station.GetSubsystemByName("ultrasound")
+        st_ctx = rs.station.GetMyContextFromRoot(context)
+        synth.compute_frame(
+            rs.station.GetOutputPort("probe.pose_true").Eval(st_ctx),
+            rs.station.GetOutputPort("contact_results").Eval(st_ctx),
         )
     stop = {"now": False}
 

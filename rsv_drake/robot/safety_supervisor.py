@@ -63,7 +63,7 @@ def safety_limits_for(
     """Default limits: joint position and velocity limits from ``controller_plant`` and a
     workspace box around the neck (its bounding box in W grown by ``lateral_margin_m`` on
     every side and by ``above_m`` above; the probe origin must stay inside)."""
-    g = scenario.neck.geometry()
+    g = scenario.neck_geometry()
     X_WN = scenario.neck.X_WN.GetDeterministicValue()
     half = np.array([g.length_m / 2, g.semi_axis_y_m, g.semi_axis_z_m])
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half

@@ -63,7 +63,7 @@ def test_recording_until_the_trip_is_intact(lockstep):
     assert np.all(np.diff(log.pose_times) > 0)
     assert [e["kind"] for e in log.events] == ["safety_hold", "safety_stop"]
     # frames from robot-sim (10 Hz) until it went silent, strictly increasing times
-    assert out["image_source"] in ("analytic", "station")
+    assert out["image_source"] == "station"  # the sim station's synthesizer
     assert len(log.images) >= 0.9 * 10 * KILL and np.all(np.diff(log.frame_times) > 0)
     assert log.frame_times.max() <= KILL + 0.01
     assert out["frames_dropped"] == 0

@@ -158,7 +158,7 @@ def test_limits_from_the_scenario_hold_the_placement():
     p_neck = scenario.neck.X_WN.GetDeterministicValue().translation()
     lo, hi = np.array(lim.workspace_min_m), np.array(lim.workspace_max_m)
     assert np.all(lo < p_neck) and np.all(p_neck < hi)
-    assert hi[2] == pytest.approx(p_neck[2] + scenario.neck.semi_axis_z_m + 0.2)
+    assert hi[2] == pytest.approx(p_neck[2] + scenario.neck_geometry().semi_axis_z_m + 0.2)
 
 
 def test_retract_profile_is_smooth_and_reaches_distance():
