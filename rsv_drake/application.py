@@ -25,6 +25,8 @@ from rsv_drake.robot.impedance import CartesianImpedanceController
 from rsv_drake.robot.models import make_controller_plant, probe_face_geometry_id
 from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
 from rsv_drake.robot.pose_source import DesiredPoseSource
+from rsv_drake.robot.safety_override import SafetyLayer, add_safety_layer
+from rsv_drake.robot.safety_rules import SafetyLimits
 from rsv_drake.scenario import Scenario
 from rsv_drake.station import MakeStation, station_plant
 
@@ -42,6 +44,7 @@ class ContactDiagram:
     controller_plant: MultibodyPlant
     q_init: np.ndarray  # joint angles (rad) of the initial placement
     X_WP_init: RigidTransform  # the placement pose (face on the undeformed skin)
+    safety: SafetyLayer | None = None  # supervisor + override, with safety_limits
 
 
 def build_contact_diagram(
@@ -53,6 +56,7 @@ def build_contact_diagram(
     pose_ramp_s: float = 0.25,
     export_desired_pose: bool = False,
     X_WP_init: RigidTransform | None = None,
+    safety_limits: SafetyLimits | None = None,
 ) -> ContactDiagram:
     """Station + estimator + controller with the probe placed over the scenario's lobe.
 
@@ -65,6 +69,10 @@ def build_contact_diagram(
             ``desired_pose`` instead of adding a DesiredPoseSource.
         X_WP_init: the initial placement (e.g. an operator's); default: the scenario's
             placement over its lobe, on the undeformed skin.
+        safety_limits: when given, a SafetySupervisor and SafetyOverride
+            (:func:`rsv_drake.robot.safety_override.add_safety_layer`) sit between the desired
+            pose and the controller; the diagram gains the input ``external_stop`` and the
+            outputs ``safety.action`` and ``safety.events``.
 
     Returns:
         ContactDiagram. Call :func:`initialize_placement` on a fresh context before simulating.
@@ -103,7 +111,33 @@ def build_contact_diagram(
     builder.Connect(ctrl.GetOutputPort("iiwa.torque"), station.GetInputPort("iiwa.torque"))
 
     source = None
-    if export_desired_pose:
+    safety = None
+    if safety_limits is not None:
+        planner = {"force_control": "force_control"}  # the diagram's input, as without safety
+        if export_desired_pose:
+            for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
+                planner[name] = name
+        else:
+            times = pose_times if pose_times is not None else [0.0]
+            knots = pose_knots if pose_knots is not None else [X_WP_init]
+            source = builder.AddNamedSystem(
+                "desired_pose", DesiredPoseSource(times, knots, ramp_s=pose_ramp_s)
+            )
+            for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
+                planner[name] = source.GetOutputPort(name)
+        safety = add_safety_layer(
+            builder,
+            limits=safety_limits,
+            station=station,
+            estimator=est,
+            controller=ctrl,
+            external_stop="external_stop",
+            period_s=scenario.controller.control_period_s,
+            **planner,
+        )
+        builder.ExportOutput(safety.supervisor.GetOutputPort("action"), "safety.action")
+        builder.ExportOutput(safety.supervisor.GetOutputPort("events"), "safety.events")
+    elif export_desired_pose:
         builder.ExportInput(ctrl.GetInputPort("desired_pose"), "desired_pose")
         builder.ExportInput(ctrl.GetInputPort("desired_velocity"), "desired_velocity")
         builder.ExportInput(ctrl.GetInputPort("desired_acceleration"), "desired_acceleration")
@@ -117,10 +151,13 @@ def build_contact_diagram(
         for name in ("desired_velocity", "desired_acceleration"):
             builder.Connect(source.GetOutputPort(name), ctrl.GetInputPort(name))
     builder.ExportInput(ctrl.GetInputPort("force_setpoint"), "force_setpoint")
-    builder.ExportInput(ctrl.GetInputPort("force_control"), "force_control")
+    if safety is None:  # with safety, the override feeds it (from the same diagram input)
+        builder.ExportInput(ctrl.GetInputPort("force_control"), "force_control")
 
     for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
         builder.ExportOutput(station.GetOutputPort(name), name)
+    if station.HasOutputPort("iiwa.status_time"):  # hardware: the robot's status stamps
+        builder.ExportOutput(station.GetOutputPort("iiwa.status_time"), "iiwa.status_time")
 
     metrics = None
     if station.HasOutputPort("contact_results"):  # sim-only ground truth
@@ -149,7 +186,7 @@ def build_contact_diagram(
     diagram = builder.Build()
     diagram.set_name("rsv_contact")
     return ContactDiagram(
-        diagram, station, est, ctrl, source, metrics, controller_plant, q_init, X_WP_init
+        diagram, station, est, ctrl, source, metrics, controller_plant, q_init, X_WP_init, safety
     )
 
 
@@ -158,8 +195,11 @@ def initialize_placement(cd: ContactDiagram, context: Context) -> None:
 
     ``context`` is the root context of the diagram that holds ``cd.diagram`` (or of it).
 
-    On hardware the operator has already placed the probe; the station's state is the robot's.
+    On hardware the operator has already placed the probe; the station's state is the robot's
+    (this function then does nothing).
     """
+    if not cd.station.HasOutputPort("contact_results"):  # hardware: nothing to place
+        return
     plant = station_plant(cd.station)
     plant_context = plant.GetMyMutableContextFromRoot(context)
     iiwa = plant.GetModelInstanceByName("iiwa")

@@ -22,6 +22,7 @@ _COMMAND_MODULES = [
     "rsv_drake.imaging.cli",
     "rsv_drake.scan.cli",
     "rsv_drake.segmentation.cli",
+    "rsv_drake.hardware.cli",
 ]
 
 
