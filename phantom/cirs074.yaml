@@ -18,6 +18,10 @@ neck:                        # outer elliptic cylinder (rsv_drake.phantom.neck.N
   semi_axis_z_mm: 50         # 10 cm deep
   length_mm: 160
 
+acoustics:                   # over rsv_drake/imaging/tissue.py's tissue defaults
+  all_tissues:               # Zerdine tissue-mimicking gel: 1540 m/s throughout (CIRS)
+    speed_of_sound_m_s: 1540
+
 layers:                      # follow the skin all around the neck
   skin_mm: 2.0
   fat_mm: 3.5

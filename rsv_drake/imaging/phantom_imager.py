@@ -82,7 +82,9 @@ class PhantomImager:
             phantom=phantom,
             sampler=phantom_label_sampler(phantom, voxel_mm, cache_dir),
             config=config if config is not None else ProbeConfig(),
-            acoustics=acoustics if acoustics is not None else TissueAcoustics(),
+            acoustics=acoustics
+            if acoustics is not None
+            else TissueAcoustics.with_overrides(phantom.definition.acoustics),
             seed=int(seed),
         )
 

@@ -50,7 +50,7 @@ import copy
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +209,9 @@ class PhantomDefinition:
     thyroid: ThyroidDef
     extras: tuple[ExtraDef, ...]
     contact: ContactDef
+    # Acoustic property overrides per tissue name (rsv_drake.imaging.tissue.TissueProperties
+    # fields), applied over the imaging defaults; ``all_tissues`` expands to every soft tissue.
+    acoustics: dict[str, dict[str, float]]
     source: str  # file the definition was read from
     resolved: dict[str, Any] = field(repr=False)  # merged YAML mapping (base applied)
 
@@ -499,6 +502,7 @@ def parse_definition(data: dict, *, source: str = "<mapping>") -> PhantomDefinit
         mu_dynamic=cs.number("mu_dynamic", 0.2, nonneg=True),
     )
     cs.finish()
+    acoustics = _acoustics(root.raw("acoustics", {}))
     if contact.mu_dynamic > contact.mu_static:
         raise DefinitionError(
             f"contact.mu_dynamic ({contact.mu_dynamic:g}) must not exceed contact.mu_static "
@@ -527,6 +531,7 @@ def parse_definition(data: dict, *, source: str = "<mapping>") -> PhantomDefinit
         thyroid=thyroid,
         extras=tuple(extras),
         contact=contact,
+        acoustics=acoustics,
         source=source,
         resolved=copy.deepcopy(data),
     )
@@ -677,3 +682,41 @@ __all__ = [
     "resolve_path",
     "TISSUE_IDS",
 ]
+
+
+# Tissues that ``acoustics.all_tissues`` covers: all but air, the outside and bone.
+_NOT_SOFT = ("outside", "trachea_air", "bone")
+
+
+def _acoustics(raw) -> dict[str, dict[str, float]]:
+    """Validate ``acoustics``: {tissue or all_tissues: {TissueProperties field: number}}."""
+    from rsv_drake.imaging.tissue import TissueProperties
+
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise DefinitionError(f"acoustics must be a mapping of tissue names, got {raw!r}")
+    known = {f.name for f in fields(TissueProperties)}
+    out: dict[str, dict[str, float]] = {}
+    expanded = []
+    for name, changes in raw.items():
+        if name == "all_tissues":
+            targets = [t for t in TISSUE_IDS if t not in _NOT_SOFT]
+        else:
+            tissue_id(str(name))
+            targets = [str(name)]
+        if not isinstance(changes, dict):
+            raise DefinitionError(f"acoustics.{name} must be a mapping of fields, got {changes!r}")
+        for key, value in changes.items():
+            if key not in known:
+                raise DefinitionError(
+                    f"unknown field acoustics.{name}.{key}: use one of {', '.join(sorted(known))}"
+                )
+            if not isinstance(value, (int, float)) or value != value:
+                raise DefinitionError(f"acoustics.{name}.{key} must be a number, got {value!r}")
+        expanded.append((name == "all_tissues", targets, changes))
+    # all_tissues first, so tissue-specific entries override it.
+    for _, targets, changes in sorted(expanded, key=lambda e: not e[0]):
+        for t in targets:
+            out.setdefault(t, {}).update({k: float(v) for k, v in changes.items()})
+    return out
