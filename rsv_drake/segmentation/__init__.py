@@ -4,5 +4,6 @@ Modules (import them directly; this package imports nothing heavy, torch loads w
 ``quicknat`` (the network), ``losses`` (weighted cross-entropy + Dice), ``weights`` (safe weight
 files with checksums), ``inference`` (``ThyroidSegmenter``: frame -> mask on the CPU), ``system``
 (``Segmenter`` and ``OracleSegmenter`` LeafSystems), ``config`` / ``train`` (training loop over a
-``FrameSource``), ``data`` (the synthesized-sweep source), ``evaluate``, ``toy``, ``bench``, ``cli``.
+``FrameSource``), ``data`` (the synthesized-sweep source), ``evaluate``, ``toy``, ``bench``,
+``cli``.
 """
