@@ -12,6 +12,7 @@ import importlib
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "compound": ("rsv_drake.reconstruction.cli", "configure_bench_compound"),
     "synth": ("rsv_drake.imaging.bench", "configure_bench_synth"),
+    "segment": ("rsv_drake.segmentation.cli", "configure_bench_segment"),
 }
 
 

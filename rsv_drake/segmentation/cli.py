@@ -210,3 +210,21 @@ def _eval(args) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0
+
+
+def configure_bench_segment(parser) -> None:
+    """Segmenter latency: per-frame inference time, batch 1, at the deployed size"""
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--no-grid", action="store_true", help="only the deployed network")
+    parser.add_argument("--extra", action="store_true", help="also ONNX Runtime / torch.compile")
+    parser.add_argument("--json", help="write {latency_ms, ...} as JSON")
+    parser.set_defaults(func=_bench_segment)
+
+
+def _bench_segment(args) -> int:
+    from rsv_drake.segmentation.bench import run_bench_segment
+
+    run_bench_segment(
+        json_out=args.json, threads=args.threads, grid=not args.no_grid, extra=args.extra
+    )
+    return 0
