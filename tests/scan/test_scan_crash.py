@@ -23,9 +23,9 @@ def test_killed_scan_keeps_its_recording(tmp_path):
     frames = out / "recording" / "frames.rec"
     deadline = time.monotonic() + 400
     try:
-        # Wait until the sweep has recorded a few seconds of frames (~230 KB each).
+        # Wait until the sweep has recorded a few seconds of frames (~257 KB each with mask).
         while time.monotonic() < deadline:
-            if frames.exists() and frames.stat().st_size > 60 * 230_000:
+            if frames.exists() and frames.stat().st_size > 80 * 260_000:
                 break
             assert proc.poll() is None, "the scan ended before it recorded anything"
             time.sleep(0.5)
