@@ -30,6 +30,7 @@ class ScanGuidance(LeafSystem):
         - thyroid_mask
         - thyroid_present
         - probe.contact_force
+        - safety.action (optional)
         output_ports:
         - probe.pose_desired
         - force_control
@@ -41,7 +42,8 @@ class ScanGuidance(LeafSystem):
 
     ``us.image`` and ``thyroid_mask`` are abstract numpy uint8 arrays (rows = depth);
     ``us.image_time``, ``thyroid_present`` and ``probe.contact_force`` (N, along probe z, positive
-    pushing into tissue) are 1-vectors. ``probe.pose_desired`` is an abstract RigidTransform (X_WP);
+    pushing into tissue) are 1-vectors; ``safety.action`` (1) the supervisor's Action value
+    (unconnected: NONE). ``probe.pose_desired`` is an abstract RigidTransform (X_WP);
     ``force_control``, ``recording``, ``lobe`` and ``mode`` (index into :class:`Mode`) are
     1-vectors; ``events`` is the abstract list of :class:`Event` so far; ``state`` the whole
     :class:`ScanState` (for notebooks and reports).
@@ -65,6 +67,7 @@ class ScanGuidance(LeafSystem):
         self.mask_port = self.DeclareAbstractInputPort("thyroid_mask", AbstractValue.Make(empty))
         self.present_port = self.DeclareVectorInputPort("thyroid_present", 1)
         self.force_port = self.DeclareVectorInputPort("probe.contact_force", 1)
+        self.safety_port = self.DeclareVectorInputPort("safety.action", 1)
         self._state_index = self.DeclareAbstractState(
             AbstractValue.Make(self.logic.initial_state(0.0))
         )
@@ -119,6 +122,9 @@ class ScanGuidance(LeafSystem):
             thyroid_present=bool(self.present_port.Eval(context)[0] > 0.5),
             contact_force_n=float(self.force_port.Eval(context)[0]),
             lateral_spacing_m=self._lateral_spacing_m,
+            safety_action=int(round(self.safety_port.Eval(context)[0]))
+            if self.safety_port.HasValue(context)
+            else 0,
         )
         if obs.image is not None and obs.image.size <= 1:
             obs.image, obs.mask = None, None  # no frame yet
@@ -128,4 +134,5 @@ class ScanGuidance(LeafSystem):
         output.set_value(self.logic.desired_pose(self._state(context), context.get_time()))
 
     def is_done(self, context) -> bool:
-        return self._state(context).mode is Mode.DONE
+        """True once the scan has finished: completed (DONE) or ended by safety (ABORTED)."""
+        return self._state(context).mode in (Mode.DONE, Mode.ABORTED)

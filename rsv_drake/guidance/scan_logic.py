@@ -22,6 +22,13 @@ Sequence per lobe (Algorithm 2), with continuous motion between checks:
    the measured contact force reaches ``contact_force_fraction`` of the setpoint; then ``SETTLE``.
 6. After the last lobe: ``DONE`` (lifted).
 
+Safety (``Observation.safety_action``, the SafetySupervisor's action): while it is PAUSE or HOLD
+the motion clock stands still (every mode's timers are shifted by the time spent paused, no
+presence checks, no corrections, no ramps), so when the hold clears the sweep resumes from the
+pose it held, without a jump (the SafetyOverride holds the pose meanwhile). RETRACT or STOP ends
+the scan: ``ABORTED``, recording off, force control off and no further motion (the override
+retracts or stops the arm); an ``aborted`` event says why.
+
 Pose corrections (Algorithm 1) run every ``correction_period_s`` while seeking and recording:
 shadow rotation first (5 degree steps toward the shadow, +/-30 degree clamp, no rotation and a
 warning when both sides are in shadow), then lobe centering (clamped at +/-8 cm), each applied only
@@ -54,6 +61,13 @@ class Mode(Enum):
     TRANSFER = "transfer"
     DESCEND = "descend"
     DONE = "done"
+    ABORTED = "aborted"  # ended by the safety supervisor (RETRACT or STOP)
+
+
+# The SafetySupervisor's actions (rsv_drake.robot.safety_rules.Action) that matter here.
+SAFETY_PAUSE = 1  # PAUSE and HOLD: stop advancing
+SAFETY_RETRACT = 3  # RETRACT and STOP: end the scan
+_SAFETY_NAMES = {1: "PAUSE", 2: "HOLD", 3: "RETRACT", 4: "STOP"}
 
 
 @dataclass
@@ -109,6 +123,7 @@ class Observation:
     thyroid_present: bool  # the segmenter's presence flag for that image
     contact_force_n: float  # measured force along probe z (positive pushing into tissue)
     lateral_spacing_m: float
+    safety_action: int = 0  # the SafetySupervisor's action (0 NONE ... 4 STOP)
 
 
 @dataclass
@@ -140,6 +155,8 @@ class ScanState:
     recording: bool = False
     force_control: bool = True
     last_correction_t: float = -math.inf
+    paused: bool = False  # the safety supervisor holds the motion (PAUSE or HOLD)
+    paused_s: float = 0.0  # total time spent paused (s)
     window: PresenceWindow = field(default_factory=PresenceWindow)
     events: list[Event] = field(default_factory=list)
     ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
@@ -189,6 +206,23 @@ class ScanLogic:
         t = obs.time
         dt = max(0.0, t - s.last_t)
         s.last_t = t
+        if s.mode in (Mode.DONE, Mode.ABORTED):
+            return s
+        if obs.safety_action >= SAFETY_RETRACT:
+            self._abort(s, t, obs.safety_action)
+            return s
+        pause_now = obs.safety_action >= SAFETY_PAUSE
+        if s.paused or pause_now:
+            # Stand still since the last update: shift every timer by the time paused.
+            s.mode_start_t += dt
+            s.last_correction_t += dt
+            s.paused_s += dt
+        if pause_now != s.paused:
+            s.paused = pause_now
+            name = _SAFETY_NAMES.get(obs.safety_action, "")
+            self._event(s, t, "paused" if pause_now else "resumed", f"safety {name}".strip())
+        if pause_now:
+            return s
         s.alpha_cmd_rad = _ramp(s.alpha_cmd_rad, s.alpha_rad, math.radians(p.alpha_rate_deg_s) * dt)
         s.y_cmd_m = _ramp(s.y_cmd_m, s.y_corr_m, p.y_corr_rate_m_s * dt)
         if obs.mask is not None and s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
@@ -235,10 +269,26 @@ class ScanLogic:
                 self._enter(s, Mode.SETTLE, t)
         return s
 
+    def _abort(self, s: ScanState, t: float, action: int) -> None:
+        if s.recording:
+            s.recording = False
+            self._event(s, t, "recording_stop")
+        s.force_control = False
+        name = _SAFETY_NAMES.get(action, str(action))
+        self._event(s, t, "aborted", f"safety {name}: scan ended in {s.mode.value}")
+        s.transfer_from = self.desired_pose(s, t).GetAsMatrix4()
+        s.paused = False
+        s.mode = Mode.ABORTED
+        s.mode_start_t = t
+
     def desired_pose(self, s: ScanState, t: float) -> RigidTransform:
         """The probe pose guidance asks for now (paper's pose formula, plus lift and transfer)."""
         p = self.params
+        if s.mode is Mode.ABORTED:  # no further motion: the pose at the abort
+            return RigidTransform(s.transfer_from)
         if s.mode is Mode.TRANSFER:
+            if s.paused:
+                t = s.last_t  # standing still (the override holds the pose meanwhile)
             start = RigidTransform(s.transfer_from)
             goal = self._pose(s.lobe, 0.0, 0.0, 0.0, -p.lift_m)
             duration = self._transfer_duration(start, goal)

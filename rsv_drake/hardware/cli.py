@@ -60,6 +60,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--image-rate", type=float, default=30.0, help="fallback frame rate (Hz; 0: no frames)"
     )
     p.add_argument("--realtime-rate", type=float, default=1.0, help="pacing (1 = real time)")
+    g = p.add_argument_group(
+        "start where rsv scan starts",
+        "With --seed the arm starts at the operator placement that `rsv scan --seed N` (with the "
+        "same --phantom, --lobes and --nominal-placement) starts from, and the scanner's speckle "
+        "uses that seed; without it, at the scenario's placement.",
+    )
+    g.add_argument("--seed", type=int, default=None, help="the scan's --seed")
+    g.add_argument("--phantom", help="the scan's --phantom (default: the scenario's)")
+    g.add_argument(
+        "--lobes", nargs="+", choices=["right", "left"], default=None, help="the scan's --lobes"
+    )
+    g.add_argument("--nominal-placement", action="store_true", help="the scan's option")
     p.set_defaults(func=run_robot_sim_cmd)
 
     p = subparsers.add_parser(
@@ -83,13 +95,30 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
 
     if args.image_rate < 0:
         raise RsvError("--image-rate must be >= 0 Hz")
+    scenario = _load(args)
+    if args.phantom:
+        scenario.phantom = args.phantom
+    X_WP_init = None
+    if args.seed is not None:
+        from rsv_drake.scan.run import SIDES, start_placement
+
+        scenario.random_seed = args.seed
+        X_WP_init = start_placement(
+            scenario,
+            seed=args.seed,
+            randomize_placement=not args.nominal_placement,
+            lobes=tuple(args.lobes or SIDES),
+        )
+    elif args.lobes or args.nominal_placement:
+        raise RsvError("--lobes and --nominal-placement describe a scan's start: give its --seed")
     summary = run_robot_sim(
-        _load(args),
+        scenario,
         lcm_url=args.lcm_url,
         image_lcm_url=args.image_lcm_url,
         duration_s=args.duration,
         image_rate_hz=args.image_rate,
         realtime_rate=args.realtime_rate,
+        X_WP_init=X_WP_init,
     )
     print(
         f"robot-sim: simulated {summary['sim_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "

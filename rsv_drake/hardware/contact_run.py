@@ -155,22 +155,29 @@ def summarize_hardware_contact(
             {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
         ],
     }
-    limits = hc.limits
-    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
-    if stops:  # the robot went silent: how soon after their limits did the rules trip?
-        last = supervisor.last_status_arrival(sup_ctx)
-        hold_limit = limits.status_hold_periods * limits.status_period_s
-        first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
-        summary["stale_status"] = {
-            "last_status_arrival_s": last,
-            "hold_limit_s": hold_limit,
-            "stop_limit_s": limits.status_stop_s,
-            "hold_trip_latency_s": None
-            if first_hold is None
-            else first_hold.time - last - hold_limit,
-            "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
-        }
+    stale = stale_status_latencies(events, supervisor.last_status_arrival(sup_ctx), hc.limits)
+    if stale is not None:  # the robot went silent: how soon after their limits did rules trip?
+        summary["stale_status"] = stale
     return summary
+
+
+def stale_status_latencies(events, last_status_arrival_s: float, limits: SafetyLimits):
+    """When a STOP for stale robot status is among the supervisor's ``events``: the time (s) of
+    the last status seen, the hold and stop limits (s) and how long after each limit the HOLD
+    and the STOP tripped (s); otherwise None."""
+    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
+    if not stops:
+        return None
+    last = last_status_arrival_s
+    hold_limit = limits.status_hold_periods * limits.status_period_s
+    first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
+    return {
+        "last_status_arrival_s": last,
+        "hold_limit_s": hold_limit,
+        "stop_limit_s": limits.status_stop_s,
+        "hold_trip_latency_s": None if first_hold is None else first_hold.time - last - hold_limit,
+        "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
+    }
 
 
 def start_hardware_simulator(simulator: Simulator, scenario: Scenario) -> SlippingPacer:

@@ -11,8 +11,10 @@ their own bus.
 
 The arm starts at rest in the scenario's placement configuration (the probe face on the
 undeformed skin over the lobe, as the operator places it), the same configuration that the
-application computes. The simulator paces at real time and slips after a stall instead of
-catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
+application computes; or, with ``X_WP_init`` (``rsv robot-sim --seed N``), at the placement
+``rsv scan --seed N`` starts from (:func:`rsv_drake.scan.run.start_placement`), as the operator
+would have left the probe for a hardware scan. The simulator paces at real time and slips after
+a stall instead of catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from pydrake.manipulation import (
     ParseIiwaControlMode,
     kIiwaLcmStatusPeriod,
 )
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
@@ -79,6 +82,7 @@ def build_robot_sim(
     image_lcm: DrakeLcmInterface | None = None,
     image_rate_hz: float = 30.0,
     add_lcm_interface: bool = True,
+    X_WP_init: RigidTransform | None = None,
 ) -> RobotSim:
     """The robot-sim diagram for ``scenario`` (``!SimIiwa`` or ``!LcmIiwa``: the plant is the same).
 
@@ -90,6 +94,7 @@ def build_robot_sim(
             has no ``ultrasound`` of its own (which then keeps its rate); 0: send no frames.
         add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
             same process already services ``lcm``).
+        X_WP_init: the probe pose the arm starts at (default: the scenario's placement).
     """
     sim = sim_scenario_of(scenario)
     if image_rate_hz > 0 and sim.ultrasound is None:
@@ -161,7 +166,7 @@ def build_robot_sim(
     )
     q_init = solve_placement_ik(
         controller_plant,
-        skin_target_pose(sim),
+        skin_target_pose(sim) if X_WP_init is None else X_WP_init,
         np.asarray(sim.placement.q_nominal, dtype=float),
     )
     diagram = builder.Build()
@@ -187,8 +192,11 @@ def run_robot_sim(
     image_rate_hz: float = 30.0,
     realtime_rate: float = 1.0,
     progress: bool = True,
+    X_WP_init: RigidTransform | None = None,
 ) -> dict:
     """Run robot-sim in this process until ``duration_s`` or SIGINT / SIGTERM.
+
+    ``X_WP_init``: where the arm starts (see :func:`build_robot_sim`).
 
     Returns:
         A summary: simulated time (s), wall time (s), status messages sent, image source.
@@ -200,7 +208,11 @@ def run_robot_sim(
     cv2.setNumThreads(1)  # the image filters must not take the plant's core
     lcm = get_lcm(lcm_url)
     rs = build_robot_sim(
-        scenario, lcm=lcm, image_lcm=get_lcm(image_lcm_url), image_rate_hz=image_rate_hz
+        scenario,
+        lcm=lcm,
+        image_lcm=get_lcm(image_lcm_url),
+        image_rate_hz=image_rate_hz,
+        X_WP_init=X_WP_init,
     )
     simulator = Simulator(rs.diagram)
     simulator.set_target_realtime_rate(realtime_rate)

@@ -5,7 +5,9 @@ on (or always, with ``record_all_frames``); probe poses from the measured joints
 positions, the wrench estimate and the recording flag at the robot rate; guidance events as they
 appear. Images and poses keep their own clocks, as on the real system: frames are stamped with
 ``us.image_time``, poses with the robot time, and the compounding interpolates poses to image
-times afterwards.
+times afterwards. Events come from two lists, merged into one file in time order per write: the
+guidance's (``events``) and the safety supervisor's (``safety.events``: every trip with its time
+and cause); either may be left unconnected.
 
 The writer's record of what it already wrote (last image time, number of events) belongs to the
 files it writes, like any sink's; the diagram's state stays in the Context.
@@ -36,13 +38,15 @@ class Recorder(LeafSystem):
         - probe.wrench
         - recording
         - lobe
-        - events
+        - events (optional)
+        - safety.events (optional)
 
     ``probe.pose`` is an abstract RigidTransform (X_WP from the measured joints); ``probe.wrench``
-    a 6-vector; ``recording`` and ``lobe`` 1-vectors; ``events`` the abstract list of guidance
-    events. The image is polled at ``frame_period_s`` with ``frame_offset_s`` (offset it from the
-    image producer's events: events at the same time see the state from before that step's
-    updates); duplicate image times are skipped.
+    a 6-vector; ``recording`` and ``lobe`` 1-vectors; ``events`` and ``safety.events`` abstract
+    lists of events (objects with ``time``, ``kind``, ``lobe``, ``detail``; the guidance's and the
+    SafetySupervisor's), each only ever growing. The image is polled at ``frame_period_s`` with
+    ``frame_offset_s`` (offset it from the image producer's events: events at the same time see
+    the state from before that step's updates); duplicate image times are skipped.
     """
 
     def __init__(
@@ -58,7 +62,7 @@ class Recorder(LeafSystem):
         super().__init__()
         self._writer = writer
         self._record_all = record_all_frames
-        self._events_written = 0
+        self._events_written = [0, 0]  # per events input
         empty = np.zeros((1, 1), np.uint8)
         self.image_port = self.DeclareAbstractInputPort("us.image", AbstractValue.Make(empty))
         self.image_time_port = self.DeclareVectorInputPort("us.image_time", 1)
@@ -71,6 +75,9 @@ class Recorder(LeafSystem):
         self.recording_port = self.DeclareVectorInputPort("recording", 1)
         self.lobe_port = self.DeclareVectorInputPort("lobe", 1)
         self.events_port = self.DeclareAbstractInputPort("events", AbstractValue.Make([]))
+        self.safety_events_port = self.DeclareAbstractInputPort(
+            "safety.events", AbstractValue.Make([])
+        )
         self.DeclarePeriodicPublishEvent(frame_period_s, frame_offset_s, self._write_frame)
         self.DeclarePeriodicPublishEvent(pose_period_s, 0.0, self._write_pose)
         self.DeclareForcedPublishEvent(self._write_pose)
@@ -102,10 +109,15 @@ class Recorder(LeafSystem):
             self.wrench_port.Eval(context),
             self._recording(context),
         )
-        events = self.events_port.Eval(context)
-        for event in events[self._events_written :]:
+        new = []
+        for i, port in enumerate((self.events_port, self.safety_events_port)):
+            if not port.HasValue(context):
+                continue
+            events = port.Eval(context)
+            new += events[self._events_written[i] :]
+            self._events_written[i] = len(events)
+        for event in sorted(new, key=lambda e: e.time):
             self._writer.add_event(
                 event.time, event.kind, lobe=int(event.lobe), detail=str(event.detail)
             )
-        self._events_written = len(events)
         return EventStatus.Succeeded()

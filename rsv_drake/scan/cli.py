@@ -1,9 +1,11 @@
-"""``rsv scan``: the simulated (or hardware) robotic scan of both lobes."""
+"""``rsv scan``: the simulated (or, with ``--hardware``, the real) robotic scan of both lobes."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
 
 def register(subparsers) -> None:
@@ -30,6 +32,44 @@ def register(subparsers) -> None:
     p.add_argument("--meshcat", action="store_true", help="visualize live in Meshcat")
     p.add_argument("--no-figures", action="store_true", help="skip the figures and report.md")
     p.add_argument("--json", help="also copy report.json here")
+    p.add_argument(
+        "--lobes",
+        nargs="+",
+        choices=["right", "left"],
+        default=["right", "left"],
+        help="the lobes to scan, in order (default: right left)",
+    )
+    p.add_argument("--weights", help="QuickNAT weights file (default: the shipped weights)")
+    p.add_argument(
+        "--no-safety", action="store_true", help="leave the safety supervisor out (ablations)"
+    )
+    hw = p.add_argument_group(
+        "hardware",
+        "--hardware runs the same scan on the !LcmIiwa station: a real iiwa behind "
+        "drake-iiwa-driver, or `rsv robot-sim --seed N` (same --seed, --phantom, --lobes) "
+        "which starts the arm at this scan's first placement. Frames come over LCM (US_IMAGE); "
+        "the segmenter must be quicknat.",
+    )
+    hw.add_argument("--hardware", action="store_true", help="scan on the robot over LCM")
+    hw.add_argument(
+        "--lcm-url",
+        default=DEFAULT_LCM_URL,
+        help=f"LCM URL of the robot (default {DEFAULT_LCM_URL}; ttl=0 keeps it on this host)",
+    )
+    hw.add_argument(
+        "--image-lcm-url",
+        default=DEFAULT_IMAGE_LCM_URL,
+        help=f"LCM URL of the frames (default {DEFAULT_IMAGE_LCM_URL})",
+    )
+    hw.add_argument(
+        "--status-timeout", type=float, default=10.0, help="wait for the first status (s)"
+    )
+    hw.add_argument(
+        "--realtime-rate",
+        type=float,
+        default=1.0,
+        help="pacing (1 on a robot; lower only against robot-sim with the same rate)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -57,9 +97,18 @@ def _run(args) -> int:
         dose=dose,
         meshcat=args.meshcat,
         write_figures=not args.no_figures,
+        lobes=tuple(args.lobes),
+        weights=args.weights,
+        safety=not args.no_safety,
+        hardware=args.hardware,
+        lcm_url=args.lcm_url,
+        image_lcm_url=args.image_lcm_url,
+        status_timeout_s=args.status_timeout,
+        realtime_rate=args.realtime_rate,
     )
     report = run_scan(options)
-    print(f"thyroid volume: {report['volume_ml']:.2f} ml")
+    what = "thyroid" if report["ground_truth_of"] == "thyroid" else report["ground_truth_of"]
+    print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     for lobe in report["lobes"]:
         print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
     print(
@@ -70,6 +119,12 @@ def _run(args) -> int:
         print(
             f"force while recording: mean {f['mean']:.2f} N, RMS error {f['rms_error']:.3f} N, "
             f"max {f['max']:.2f} N ({report['force_source']})"
+        )
+    trips = [e for e in report["safety"]["events"] if e["kind"] != "safety_clear"]
+    if trips:
+        print(
+            f"safety: {len(trips)} trips: "
+            + "; ".join(f"{e['kind']} at {e['t']:.2f} s" for e in trips[:5])
         )
     if report["activity_mbq"] is not None:
         print(f"radioiodine activity: {report['activity_mbq']:.0f} MBq I-131 (Marinelli)")

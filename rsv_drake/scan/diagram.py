@@ -1,12 +1,19 @@
 """The scan diagram: the contact application plus segmenter, guidance and recorder.
 
     station (sim or hardware) -> estimator -> controller -> station      (rsv_drake.application)
+                                     SafetySupervisor + SafetyOverride   (between guidance and
+                                          |  action, events                the controller)
     us.image --> Segmenter (QuickNAT)  --+--> ScanGuidance --> desired pose, force_control
-    us.label_truth --> OracleSegmenter --+        |                (to the controller)
-                                                  +--> Recorder (frames, masks, poses, events)
+    us.label_truth --> OracleSegmenter --+        |
+                                                  +--> Recorder (frames, masks, poses, guidance
+                                                       and safety events)
 
 Everything here reads station ports only (and, for the oracle, the sim-only ground truth), so the
-same builder serves simulation and hardware.
+same builder serves simulation and hardware. With safety (the default) the supervisor's
+``safety.action`` drives the guidance (PAUSE / HOLD stop its motion clock, RETRACT / STOP end the
+scan) and its ``safety.events`` go to the recorder next to the guidance's; the diagram has an
+``external_stop`` input (unconnected: no stop) and the outputs ``safety.action`` and
+``safety.events``.
 """
 
 from __future__ import annotations
@@ -26,9 +33,14 @@ from rsv_drake.guidance.scan_logic import GuidanceParams
 from rsv_drake.imaging.probe import ProbeConfig
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter
+from rsv_drake.robot.safety_rules import SafetyLimits
 from rsv_drake.scenario import Scenario
 
 SEGMENTERS = ("quicknat", "oracle")
+ORACLE_ON_HARDWARE = (
+    "the oracle segmenter reads the simulation's ground-truth labels (us.label_truth), which "
+    "hardware has not: use --segmenter quicknat"
+)
 FRAME_PERIOD_S = 1.0 / 30.0
 # Event offsets within a frame period: the image is produced at 0, then segmented, then guidance
 # reads image and mask, then the recorder writes them (each sees the previous one's result).
@@ -44,10 +56,15 @@ class ScanDiagram:
     guidance: ScanGuidance
     segmenter: object
     recorder: Recorder
+    safety_limits: SafetyLimits | None = None  # None: no safety layer
 
 
-def make_segmenter(kind: str, probe: ProbeConfig, *, weights=None, min_area_mm2: float = 3.0):
-    """The online segmenter: ``quicknat`` (shipped weights) or ``oracle`` (ground truth)."""
+def make_segmenter(
+    kind: str, probe: ProbeConfig, *, weights=None, network=None, min_area_mm2: float = 3.0
+):
+    """The online segmenter: ``quicknat`` (``network``, a ready
+    :class:`~rsv_drake.segmentation.inference.ThyroidSegmenter`, or one loaded from ``weights``,
+    default the shipped weights) or ``oracle`` (ground truth, simulation only)."""
     if kind not in SEGMENTERS:
         raise RsvError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got '{kind}'")
     from rsv_drake.segmentation.system import OracleSegmenter, Segmenter
@@ -61,7 +78,7 @@ def make_segmenter(kind: str, probe: ProbeConfig, *, weights=None, min_area_mm2:
     )
     if kind == "oracle":
         return OracleSegmenter(**common)
-    return Segmenter(weights=weights, **common)
+    return Segmenter(network, weights=weights, **common)
 
 
 def build_scan_diagram(
@@ -73,7 +90,10 @@ def build_scan_diagram(
     writer: SweepLogWriter,
     segmenter: str = "quicknat",
     weights=None,
+    network=None,
     meshcat: Meshcat | None = None,
+    safety: bool = True,
+    safety_limits: SafetyLimits | None = None,
 ) -> ScanDiagram:
     """Build the whole scan: contact loop + segmenter + guidance + recorder.
 
@@ -83,11 +103,27 @@ def build_scan_diagram(
         guidance: the guidance parameters (corrections, steps, speeds).
         probe: the ultrasound probe configuration (image geometry for the guidance).
         writer: where the recorder writes.
-        segmenter: ``quicknat`` or ``oracle``.
+        segmenter: ``quicknat`` or ``oracle`` (simulation only: it reads ``us.label_truth``).
+        weights, network: the QuickNAT's weights file or a ready ThyroidSegmenter.
+        safety: put the safety supervisor and override in the loop (see the module docstring).
+        safety_limits: its limits; default
+            :func:`~rsv_drake.robot.safety_supervisor.safety_limits_for` the scenario.
     """
     builder = DiagramBuilder()
+    if safety and safety_limits is None:
+        from rsv_drake.robot.models import make_controller_plant
+        from rsv_drake.robot.safety_supervisor import safety_limits_for
+
+        model = make_controller_plant(
+            probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
+        )
+        safety_limits = safety_limits_for(scenario, model)
     cd = build_contact_diagram(
-        scenario, meshcat=meshcat, export_desired_pose=True, X_WP_init=placements_W[0]
+        scenario,
+        meshcat=meshcat,
+        export_desired_pose=True,
+        X_WP_init=placements_W[0],
+        safety_limits=safety_limits if safety else None,
     )
     app = builder.AddNamedSystem("application", cd.diagram)
     for name in ("us.image", "us.image_time"):
@@ -95,10 +131,12 @@ def build_scan_diagram(
             raise RsvError(
                 f"the station has no '{name}' output: enable the ultrasound in the scenario"
             )
-    seg = builder.AddNamedSystem("segmenter", make_segmenter(segmenter, probe, weights=weights))
     seg_input = "us.label_truth" if segmenter == "oracle" else "us.image"
     if not app.HasOutputPort(seg_input):
-        raise RsvError(f"the oracle segmenter needs '{seg_input}', which only simulation has")
+        raise RsvError(ORACLE_ON_HARDWARE)
+    seg = builder.AddNamedSystem(
+        "segmenter", make_segmenter(segmenter, probe, weights=weights, network=network)
+    )
     builder.Connect(app.GetOutputPort(seg_input), seg.GetInputPort(seg_input))
 
     guidance.force_setpoint_n = scenario.controller.force_setpoint_n
@@ -145,9 +183,15 @@ def build_scan_diagram(
     builder.Connect(app.GetOutputPort("probe.wrench"), rec.GetInputPort("probe.wrench"))
     for name in ("recording", "lobe", "events"):
         builder.Connect(gsys.GetOutputPort(name), rec.GetInputPort(name))
+    if app.HasOutputPort("safety.action"):
+        builder.Connect(app.GetOutputPort("safety.action"), gsys.GetInputPort("safety.action"))
+        builder.Connect(app.GetOutputPort("safety.events"), rec.GetInputPort("safety.events"))
+        builder.ExportInput(app.GetInputPort("external_stop"), "external_stop")
+        for name in ("safety.action", "safety.events"):
+            builder.ExportOutput(app.GetOutputPort(name), name)
 
     # Pass through what reports and notebooks read.
-    for name in ("contact.force_true", "probe.pose_true", "us.coupling"):
+    for name in ("contact.force_true", "probe.pose_true", "us.coupling", "iiwa.status_time"):
         if app.HasOutputPort(name):
             builder.ExportOutput(app.GetOutputPort(name), name)
     builder.ExportOutput(app.GetOutputPort("probe.contact_force"), "probe.contact_force")
@@ -155,4 +199,4 @@ def build_scan_diagram(
     builder.ExportOutput(gsys.GetOutputPort("mode"), "guidance.mode")
     diagram = builder.Build()
     diagram.set_name("rsv_scan")
-    return ScanDiagram(diagram, cd, gsys, seg, rec)
+    return ScanDiagram(diagram, cd, gsys, seg, rec, safety_limits if safety else None)

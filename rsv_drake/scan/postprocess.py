@@ -59,8 +59,13 @@ class LobeSweep:
     dropped: dict[str, int] = field(default_factory=dict)
 
 
-def lobe_sweeps(log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0) -> list[LobeSweep]:
-    """Split a recording into lobe sweeps with probe poses interpolated at the image times."""
+def lobe_sweeps(
+    log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0, sides=None
+) -> list[LobeSweep]:
+    """Split a recording into lobe sweeps with probe poses interpolated at the image times.
+
+    ``sides``: the side of each lobe index in scan order (default right, then left)."""
+    names = dict(LOBE_SIDES) if sides is None else dict(enumerate(sides))
     from rsv_drake.reconstruction import interpolate_poses
 
     if log.pose_times.size < 2:
@@ -87,7 +92,7 @@ def lobe_sweeps(log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0) -> li
         out.append(
             LobeSweep(
                 lobe=int(lobe),
-                side=LOBE_SIDES.get(int(lobe), f"lobe{int(lobe)}"),
+                side=names.get(int(lobe), f"lobe{int(lobe)}"),
                 times=times[use],
                 images=np.stack([log.images[i] for i in sel]) if sel.size else np.zeros((0, 1, 1)),
                 masks=np.stack([log.masks[i] for i in sel]).astype(np.uint8)

@@ -5,6 +5,21 @@ lobe; build the scan diagram; simulate until the guidance reports done (progress
 the crash-safe recording back; split it into lobe sweeps with interpolated poses; write them as
 PLUS sweeps; compound images and masks; unite the lobes; count the volume; optionally compute the
 radioiodine activity; write ``report.json``, ``report.md`` and figures.
+
+The same diagram runs on the simulation station or, with ``hardware=True``, on the ``!LcmIiwa``
+station (a real iiwa behind drake-iiwa-driver, or ``rsv robot-sim``), frames from LCM by default.
+What differs is only what cannot exist on hardware: the oracle segmenter (it reads the simulated
+ground truth) is refused; the force in the report is the estimate from the measured joint torques;
+the arm is not placed (it is where the operator left it: start ``rsv robot-sim`` with the scan's
+``--seed``, ``--phantom`` and ``--lobes`` and it starts at the scan's first placement); the loop
+runs paced at real time (:class:`~rsv_drake.hardware.pacing.SlippingPacer`) after waiting up to
+``status_timeout_s`` for the first robot status.
+
+The safety supervisor is in the loop by default (both backends). When it ends the scan (RETRACT or
+STOP: a force, workspace or joint limit, the robot's status lost, an external stop) the arm gets
+``stop_grace_s`` to retract, the recording is closed (it loads with
+:func:`~rsv_drake.recording.sweep_log.read_sweep_log`), ``stopped.json`` holds the events and the
+stale-status trip latencies, and :class:`ScanStopped` names the cause in one line.
 """
 
 from __future__ import annotations
@@ -22,12 +37,18 @@ from pydrake.systems.primitives import LogVectorOutput
 from rsv_drake.errors import RsvError
 from rsv_drake.guidance.placement import OperatorModel, nominal_placement
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
+from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 from rsv_drake.imaging.probe import probe_config_from_overrides
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
-from rsv_drake.scan.diagram import build_scan_diagram
+from rsv_drake.robot.safety_rules import Action
+from rsv_drake.scan.diagram import ORACLE_ON_HARDWARE, build_scan_diagram
 from rsv_drake.scan.postprocess import compound_lobes, lobe_sweeps, write_lobe_sweep
 
 SIDES = ("right", "left")
+
+
+class ScanStopped(RsvError):
+    """The safety supervisor ended the scan; the message names the cause (one line)."""
 
 
 @dataclass
@@ -58,6 +79,15 @@ class ScanOptions:
     progress: bool = True
     write_figures: bool = True
     write_volumes: bool = True
+    lobes: tuple[str, ...] = SIDES  # the lobes to scan, in scan order
+    safety: bool = True  # the safety supervisor and override in the loop
+    weights: str | None = None  # QuickNAT weights file (default: the shipped weights)
+    hardware: bool = False  # the !LcmIiwa station: a robot (or rsv robot-sim) on lcm_url
+    lcm_url: str = DEFAULT_LCM_URL
+    image_lcm_url: str = DEFAULT_IMAGE_LCM_URL
+    status_timeout_s: float = 10.0  # wait for the first robot status (s, wall clock)
+    realtime_rate: float = 1.0  # hardware pacing (1.0 on a robot)
+    stop_grace_s: float = 1.0  # after a safety stop: time for the retract before closing (s)
 
 
 def _progress(enabled: bool, text: str) -> None:
@@ -65,18 +95,48 @@ def _progress(enabled: bool, text: str) -> None:
         print(f"\r{text}", end="", file=sys.stderr, flush=True)
 
 
+def check_lobes(lobes) -> tuple[str, ...]:
+    """``lobes`` as a tuple of distinct sides, or RsvError."""
+    lobes = tuple(lobes)
+    if not lobes or len(set(lobes)) != len(lobes) or not set(lobes) <= set(SIDES):
+        raise RsvError(f"lobes must be distinct sides among {', '.join(SIDES)}, got {lobes}")
+    return lobes
+
+
 def initial_placements(phantom, X_WN: RigidTransform, options: ScanOptions) -> list:
-    """The operator's initial probe pose X_WP per lobe (right first), seeded by ``options.seed``."""
+    """The operator's initial probe pose X_WP per scanned lobe (``options.lobes`` order), seeded
+    by ``options.seed``; each lobe's pose is the same whichever lobes are scanned."""
     rng = np.random.default_rng(options.seed)
-    out = []
-    for side in SIDES:
+    by_side = {}
+    for side in SIDES:  # always draw both, in a fixed order
         centre = phantom.lobe_centre_N(side)
         if options.randomize_placement:
             X_NP = options.operator.sample(phantom.neck, centre, rng)
         else:
             X_NP = nominal_placement(phantom.neck, centre[0], centre[1])
-        out.append(X_WN @ X_NP)
-    return out
+        by_side[side] = X_WN @ X_NP
+    return [by_side[side] for side in check_lobes(options.lobes)]
+
+
+def start_placement(
+    scenario,
+    *,
+    seed: int,
+    randomize_placement: bool = True,
+    lobes: tuple[str, ...] = SIDES,
+    phantom: str | None = None,
+) -> RigidTransform:
+    """Where ``rsv scan`` with these options starts: X_WP of its first lobe's placement.
+
+    ``rsv robot-sim --seed`` starts its arm here, as an operator would have placed the probe.
+    """
+    from rsv_drake.phantom import load_phantom
+
+    options = ScanOptions(
+        out_dir=Path("."), seed=seed, randomize_placement=randomize_placement, lobes=lobes
+    )
+    X_WN = scenario.neck.X_WN.GetDeterministicValue()
+    return initial_placements(load_phantom(phantom or scenario.phantom), X_WN, options)[0]
 
 
 def _force_stats(force: np.ndarray, setpoint: float) -> dict:
@@ -91,45 +151,105 @@ def _force_stats(force: np.ndarray, setpoint: float) -> dict:
     }
 
 
-def run_scan(options: ScanOptions) -> dict:
-    """Run one scan and write its outputs; returns the ``report.json`` content."""
-    from rsv_drake.phantom import load_phantom
-    from rsv_drake.scenario import load_scenario
+def _scan_scenario(options: ScanOptions):
+    """The scenario of the run: file, phantom and seed; the LCM station with ``hardware``."""
+    from rsv_drake.scenario import LcmIiwa, SimUltrasound, load_scenario
 
-    wall0 = time.monotonic()
-    out = Path(options.out_dir)
-    if (out / "report.json").exists():
-        raise RsvError(f"{out} already holds a scan report: choose a new --out directory")
-    out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(filename=options.scenario_file, scenario_name=options.scenario_name)
     if options.phantom:
         scenario.phantom = options.phantom
     scenario.random_seed = options.seed
-    phantom = load_phantom(scenario.phantom)
     if scenario.ultrasound is None:  # a scan needs images: the simulated scanner by default
-        from rsv_drake.scenario import SimUltrasound
+        scenario.ultrasound = SimUltrasound()  # on hardware: the probe geometry of the images
+    if options.hardware:
+        from rsv_drake.hardware.contact_run import hardware_scenario_of
+        from rsv_drake.hardware.lcm_bus import check_lcm_url
 
-        scenario.ultrasound = SimUltrasound()
+        check_lcm_url(options.lcm_url)
+        check_lcm_url(options.image_lcm_url)
+        if not options.status_timeout_s > 0:
+            raise RsvError("--status-timeout must be > 0 s")
+        if not options.realtime_rate > 0:
+            raise RsvError("--realtime-rate must be > 0")
+        scenario = hardware_scenario_of(scenario, lcm_url=options.lcm_url)
+        scenario.robot.image_lcm_url = options.image_lcm_url
+        scenario.robot.status_timeout_s = options.status_timeout_s
+    return scenario, isinstance(scenario.robot, LcmIiwa)
+
+
+def _safety_summary(sd, ctx) -> dict:
+    """The supervisor's events and, when the robot went silent, the stale-status trip latencies."""
+    from rsv_drake.hardware.contact_run import stale_status_latencies
+
+    if sd.contact.safety is None:
+        return {"enabled": False, "events": []}
+    sup = sd.contact.safety.supervisor
+    sup_ctx = sup.GetMyContextFromRoot(ctx)
+    events = sup.events(sup_ctx)
+    out = {
+        "enabled": True,
+        "events": [
+            {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
+        ],
+    }
+    stale = stale_status_latencies(events, sup.last_status_arrival(sup_ctx), sd.safety_limits)
+    if stale is not None:
+        out["stale_status"] = stale
+    return out
+
+
+def run_scan(options: ScanOptions) -> dict:
+    """Run one scan and write its outputs; returns the ``report.json`` content.
+
+    Raises:
+        ScanStopped: the safety supervisor ended the scan (the recording is kept).
+        RsvError: bad options, a missing robot (hardware), no lobe found.
+    """
+    from rsv_drake.application import initialize_placement
+    from rsv_drake.hardware.contact_run import start_hardware_simulator
+    from rsv_drake.phantom import load_phantom
+
+    wall0 = time.monotonic()
+    out = Path(options.out_dir)
+    lobes = check_lobes(options.lobes)
+    if (out / "report.json").exists():
+        raise RsvError(f"{out} already holds a scan report: choose a new --out directory")
+    scenario, hardware = _scan_scenario(options)
+    if hardware and options.segmenter == "oracle":
+        raise RsvError(ORACLE_ON_HARDWARE)
+    phantom = load_phantom(scenario.phantom)
     probe = probe_config_from_overrides(scenario.ultrasound.probe)
     X_WN = scenario.neck.X_WN.GetDeterministicValue()
     placements = initial_placements(phantom, X_WN, options)
     options.guidance.corrections = options.corrections
+    network = None
+    if options.segmenter == "quicknat":  # load (and check) the weights before any output
+        from rsv_drake.segmentation.inference import ThyroidSegmenter
+
+        network = ThyroidSegmenter(options.weights)
 
     meshcat = None
     if options.meshcat:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
+    out.mkdir(parents=True, exist_ok=True)
     writer = SweepLogWriter(out / "recording")
-    sd = build_scan_diagram(
-        scenario,
-        placements_W=placements,
-        guidance=options.guidance,
-        probe=probe,
-        writer=writer,
-        segmenter=options.segmenter,
-        meshcat=meshcat,
-    )
+    try:
+        sd = build_scan_diagram(
+            scenario,
+            placements_W=placements,
+            guidance=options.guidance,
+            probe=probe,
+            writer=writer,
+            segmenter=options.segmenter,
+            network=network,
+            meshcat=meshcat,
+            safety=options.safety,
+        )
+    except BaseException:
+        writer.close()
+        raise
     from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
@@ -144,32 +264,65 @@ def run_scan(options: ScanOptions) -> dict:
     root = builder.Build()
     simulator = Simulator(root)
     ctx = simulator.get_mutable_context()
-    from rsv_drake.application import initialize_placement
+    initialize_placement(sd.contact, ctx)  # hardware: nothing to do, the arm is where it is
+    pacer = None
+    if hardware:  # real time, after the robot's first status
+        simulator.set_target_realtime_rate(options.realtime_rate)
+        try:
+            pacer = start_hardware_simulator(simulator, scenario)
+        except BaseException:
+            writer.close()
+            if writer.frames_written == 0:  # nothing happened: leave no half-made recording
+                import shutil
 
-    initialize_placement(sd.contact, ctx)
-    simulator.Initialize()
+                shutil.rmtree(out / "recording", ignore_errors=True)
+            raise
+        advance, chunk = pacer.advance_to, 0.1
+    else:
+        simulator.Initialize()
+        advance, chunk = simulator.AdvanceTo, 0.5
     g_ctx = sd.guidance.GetMyContextFromRoot(ctx)
+    scan_ctx = sd.diagram.GetMyContextFromRoot(ctx)
+    has_safety = sd.diagram.HasOutputPort("safety.action")
     t = 0.0
+    t_abort = None
     try:
         while t < options.max_sim_time_s:
-            t = min(options.max_sim_time_s, t + 0.5)
-            simulator.AdvanceTo(t)
+            t = min(options.max_sim_time_s, ctx.get_time() + chunk)
+            advance(t)
             state = sd.guidance.GetOutputPort("state").Eval(g_ctx)
+            action = ""
+            if has_safety:
+                a = int(sd.diagram.GetOutputPort("safety.action").Eval(scan_ctx)[0])
+                action = f"  safety {Action(a).name}"
             _progress(
                 options.progress,
-                f"scan: t = {t:6.1f} s  lobe {SIDES[state.lobe]:5s}  {state.mode.value:15s} "
-                f"frames {writer.frames_written}",
+                f"scan: t = {t:6.1f} s  lobe {lobes[state.lobe]:5s}  {state.mode.value:15s} "
+                f"frames {writer.frames_written}{action}",
             )
             if state.mode is Mode.DONE:
                 break
+            if state.mode is Mode.ABORTED:  # give the override time to retract, then close
+                t_abort = t if t_abort is None else t_abort
+                if t >= t_abort + options.stop_grace_s:
+                    break
     finally:
         writer.close()
         _progress(options.progress, "\n")
     state = sd.guidance.GetOutputPort("state").Eval(g_ctx)
     sim_time = ctx.get_time()
+    safety = _safety_summary(sd, ctx)
+    guidance_events = [
+        {"t": e.time, "kind": e.kind, "lobe": e.lobe, "detail": e.detail} for e in state.events
+    ]
+    safety_events = [{**e, "lobe": -1} for e in safety["events"]]
+    events = sorted(guidance_events + safety_events, key=lambda e: e["t"])
+    link = _link_summary(sd, ctx, pacer, options) if hardware else None
+    if state.mode is Mode.ABORTED:
+        raise _stopped(out, state, safety, events, link, writer, sim_time)
 
     log = read_sweep_log(out / "recording")
-    sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4())
+    sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes)
     lobes_report = []
     for sw in sweeps:
         paths = write_lobe_sweep(sw, probe, out / "sweeps")
@@ -186,6 +339,11 @@ def run_scan(options: ScanOptions) -> dict:
     for entry, ml in zip(lobes_report, vols.lobe_ml, strict=True):
         entry["volume_ml"] = ml
     truth = phantom.ground_truth()
+    truth_ml = (
+        truth["thyroid_ml"]
+        if set(lobes) == set(SIDES)
+        else float(sum(truth["lobes_ml"][side] for side in lobes))
+    )
     volume = vols.volume_ml
     recording = rec_log.FindLog(ctx).data()[0] > 0.5
     force = force_log.FindLog(ctx).data()[0]
@@ -199,14 +357,18 @@ def run_scan(options: ScanOptions) -> dict:
         )
     report = {
         "volume_ml": volume,
-        "ground_truth_ml": truth["thyroid_ml"],
-        "error_percent": 100.0 * (volume / truth["thyroid_ml"] - 1.0),
+        "ground_truth_ml": truth_ml,
+        "ground_truth_of": "thyroid" if set(lobes) == set(SIDES) else f"{'+'.join(lobes)} lobe",
+        "error_percent": 100.0 * (volume / truth_ml - 1.0),
         "lobes": lobes_report,
         "ground_truth_lobes_ml": truth["lobes_ml"],
         "force_n": _force_stats(force[recording], scenario.controller.force_setpoint_n),
         "force_n_estimated": _force_stats(est[recording], scenario.controller.force_setpoint_n),
         "force_n_max_whole_scan": float(force.max()) if force.size else None,
-        "force_source": "simulated contact (ground truth)" if force_name else "joint torques",
+        "force_source": "simulated contact (ground truth)"
+        if force_name
+        else "estimated from the measured joint torques (hardware has no ground truth)",
+        "backend": f"hardware ({scenario.robot.lcm_url})" if hardware else "simulation",
         "corrections": options.corrections,
         "segmenter": options.segmenter,
         "seed": options.seed,
@@ -214,36 +376,85 @@ def run_scan(options: ScanOptions) -> dict:
         "activity_mbq": activity,
         "ends_found": list(state.ends_found),
         "completed": state.mode is Mode.DONE,
-        "events": [
-            {"t": e.time, "kind": e.kind, "lobe": e.lobe, "detail": e.detail} for e in state.events
-        ],
+        "events": events,
+        "safety": safety,
         "placements_W": [X.GetAsMatrix4().tolist() for X in placements],
         "sim_time_s": sim_time,
         "wall_time_s": time.monotonic() - wall0,
     }
+    if link is not None:
+        report["link"] = link
     report["real_time_factor"] = sim_time / max(report["wall_time_s"], 1e-9)
     from rsv_drake.report.scan_report import write_json
 
     if options.write_volumes:
-        _write_volumes(vols, out / "volumes")
+        _write_volumes(vols, lobes, out / "volumes")
         report["volumes"] = {"bmode": "volumes/", "thyroid_union": "volumes/thyroid_union.nrrd"}
     if options.write_figures:
-        report["report"] = str(_write_figures(log, vols, report, scenario, out))
+        report["report"] = str(_write_figures(log, vols, lobes, report, scenario, out))
     write_json(report, out / "report.json")
     return report
 
 
-def _write_volumes(vols, directory: Path) -> None:
+def _link_summary(sd, ctx, pacer, options: ScanOptions) -> dict:
+    """Hardware: the LCM URL, the pacing's stalls and the image link's counters."""
+    station = sd.contact.station
+    st_ctx = station.GetMyContextFromRoot(ctx)
+    link = {
+        "lcm_url": options.lcm_url,
+        "image_lcm_url": options.image_lcm_url,
+        "realtime_rate": options.realtime_rate,
+        "stalls": pacer.slips,
+        "slipped_s": pacer.slipped_s,
+    }
+    for name in ("us.frames_received", "us.dropped_frames"):
+        if station.HasOutputPort(name):
+            link[name.split(".")[1]] = int(station.GetOutputPort(name).Eval(st_ctx)[0])
+    return link
+
+
+def _stopped(out: Path, state, safety: dict, events, link, writer, sim_time) -> ScanStopped:
+    """Write ``stopped.json`` and return the one-line error naming the cause."""
+    from rsv_drake.report.scan_report import write_json
+
+    trips = [e for e in safety["events"] if e["action"] >= Action.RETRACT]
+    cause = f"{trips[0]['kind']}: {trips[0]['detail']}" if trips else "safety"
+    t_stop = trips[0]["t"] if trips else sim_time
+    write_json(
+        {
+            "completed": False,
+            "stopped_at_s": t_stop,
+            "cause": cause,
+            "mode_at_stop": next(
+                (e["detail"] for e in reversed(events) if e["kind"] == "aborted"), None
+            ),
+            "ends_found": list(state.ends_found),
+            "frames_recorded": writer.frames_written,
+            "recording": "recording/",
+            "events": events,
+            "safety": safety,
+            "link": link,
+            "sim_time_s": sim_time,
+        },
+        out / "stopped.json",
+    )
+    return ScanStopped(
+        f"scan stopped by the safety supervisor at t = {t_stop:.3f} s ({cause}); "
+        f"{writer.frames_written} frames recorded until then are in {out / 'recording'}"
+    )
+
+
+def _write_volumes(vols, sides, directory: Path) -> None:
     from rsv_drake.reconstruction import write_volume
 
     directory.mkdir(parents=True, exist_ok=True)
-    for side, bm, mk in zip(SIDES, vols.bmode, vols.masks, strict=False):
+    for side, bm, mk in zip(sides, vols.bmode, vols.masks, strict=False):
         write_volume(directory / f"{side}_bmode.nrrd", bm)
         write_volume(directory / f"{side}_thyroid.nrrd", mk)
     write_volume(directory / "thyroid_union.nrrd", vols.union)
 
 
-def _write_figures(log, vols, report, scenario, out: Path) -> Path:
+def _write_figures(log, vols, sides, report, scenario, out: Path) -> Path:
     from rsv_drake.report import scan_report as sr
 
     figdir = out / "figures"
@@ -256,7 +467,7 @@ def _write_figures(log, vols, report, scenario, out: Path) -> Path:
         "Corrections": sr.plot_corrections(log.events, figdir / "corrections.png"),
         "Frames at key events": sr.plot_key_frames(log, figdir / "frames.png"),
     }
-    for side, bm, mk in zip(SIDES, vols.bmode, vols.masks, strict=False):
+    for side, bm, mk in zip(sides, vols.bmode, vols.masks, strict=False):
         img = np.transpose(bm.data, (2, 1, 0))  # [z, y, x] -> [x, y, z]
         mask = np.transpose(mk.data, (2, 1, 0))
         figs[f"Compounded {side} lobe"] = sr.plot_volume_slices(
