@@ -243,7 +243,9 @@ def test_killing_robot_sim_mid_sweep_stops_rsv_scan_with_one_line(tmp_path):
     out = tmp_path / "kill"
     weights = _tiny_weights(tmp_path / "w.pt")
     s = _two_process(
-        out, "--lobes", "right", "--kill-at", "2.5", "--weights", str(weights), "--no-in-process"
+        out,
+        *("--lobes", "right", "--kill-at", "2.5", "--weights", str(weights), "--no-in-process"),
+        *("--realtime-rate", "0.5"),
     )
     r = s["two_process"]
     assert r["killed"]["at_scan_s"] is not None
@@ -253,7 +255,7 @@ def test_killing_robot_sim_mid_sweep_stops_rsv_scan_with_one_line(tmp_path):
     st = r["stopped"]["safety"]["stale_status"]
     assert -1e-9 <= st["stop_trip_latency_s"] <= 0.02
     assert st["hold_trip_latency_s"] is not None and -1e-9 <= st["hold_trip_latency_s"] <= 0.02
-    log = read_sweep_log(out / "scan" / "recording")
+    log = read_sweep_log(out / "two_process" / "scan" / "recording")
     assert log.ignored_bytes == {"frames": 0, "poses": 0, "events": 0}
     assert log.pose_times.max() >= r["stopped"]["stopped_at_s"]
     kinds = [e["kind"] for e in log.events]
