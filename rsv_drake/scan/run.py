@@ -82,6 +82,9 @@ class ScanOptions:
     lobes: tuple[str, ...] = SIDES  # the lobes to scan, in scan order
     safety: bool = True  # the safety supervisor and override in the loop
     weights: str | None = None  # QuickNAT weights file (default: the shipped weights)
+    # torch threads of the QuickNAT; one leaves a core to the control loop (on 2 busy cores, 2
+    # threads took 440 ms a frame, 1 thread 33 ms)
+    segmenter_threads: int | None = 1
     hardware: bool = False  # the !LcmIiwa station: a robot (or rsv robot-sim) on lcm_url
     lcm_url: str = DEFAULT_LCM_URL
     image_lcm_url: str = DEFAULT_IMAGE_LCM_URL
@@ -226,7 +229,7 @@ def run_scan(options: ScanOptions) -> dict:
     if options.segmenter == "quicknat":  # load (and check) the weights before any output
         from rsv_drake.segmentation.inference import ThyroidSegmenter
 
-        network = ThyroidSegmenter(options.weights)
+        network = ThyroidSegmenter(options.weights, threads=options.segmenter_threads)
 
     meshcat = None
     if options.meshcat:
