@@ -24,6 +24,8 @@ def main() -> int:
     ap.add_argument("out", type=Path)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--lobes", nargs="+", default=["right", "left"])
+    ap.add_argument("--nominal-placement", action="store_true")
+    ap.add_argument("--corrections", default="both")
     ap.add_argument("--kill-at", type=float, default=None)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--realtime-rate", type=float, default=1.0)
@@ -42,12 +44,14 @@ def main() -> int:
         args.out / "two_process",
         seed=args.seed,
         lobes=lobes,
+        nominal_placement=args.nominal_placement,
+        corrections=args.corrections,
         kill_at_s=args.kill_at,
         weights=args.weights,
         realtime_rate=args.realtime_rate,
         max_sim_time_s=args.max_sim_time,
     )
-    summary = {"two_process": r, "seed": args.seed, "lobes": lobes}
+    summary = {"two_process": r, "seed": args.seed, "lobes": lobes, "args": vars(args)}
     print(f"two processes: rsv scan --hardware exit {r['returncode']} after {r['wall_s']:.0f} s")
     if r["report"] is not None:
         rep = r["report"]
@@ -92,6 +96,8 @@ def main() -> int:
                 out_dir=args.out / "in_process",
                 seed=args.seed,
                 lobes=lobes,
+                randomize_placement=not args.nominal_placement,
+                corrections=args.corrections,
                 weights=args.weights,
                 max_sim_time_s=args.max_sim_time,
                 write_figures=False,
@@ -107,7 +113,7 @@ def main() -> int:
         print(f"two processes vs in process: {diff:+.2f} % volume")
         summary["in_process"] = ref
         summary["volume_difference_percent"] = diff
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return 0
 
 

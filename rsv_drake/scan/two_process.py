@@ -32,6 +32,8 @@ def run_two_process_scan(
     *,
     seed: int = 0,
     lobes: tuple[str, ...] = ("right", "left"),
+    nominal_placement: bool = False,
+    corrections: str = "both",
     kill_at_s: float | None = None,
     weights: str | Path | None = None,
     realtime_rate: float = 1.0,
@@ -44,7 +46,9 @@ def run_two_process_scan(
 
     Args:
         out_dir: a new or empty directory: ``scan/`` (the scan's output), logs and JSON files.
-        seed, lobes: the scan's ``--seed`` and ``--lobes`` (robot-sim gets the same).
+        seed, lobes, nominal_placement: the scan's ``--seed``, ``--lobes`` and
+            ``--nominal-placement`` (robot-sim gets the same: it starts where the scan starts).
+        corrections: the scan's ``--corrections``.
         kill_at_s: scan time (s) at which robot-sim is killed (SIGKILL); None: not killed.
         weights: the scan's ``--weights`` (default: the shipped weights).
         realtime_rate: both processes' pacing.
@@ -69,6 +73,8 @@ def run_two_process_scan(
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     rsv = [sys.executable, "-m", "rsv_drake.cli"]
     common = ["--seed", str(seed), "--lobes", *lobes, "--realtime-rate", str(realtime_rate)]
+    if nominal_placement:
+        common.append("--nominal-placement")
     rs_log = open(out / "robot_sim.log", "w")  # noqa: SIM115 - closed below
     robot_sim = subprocess.Popen(
         [
@@ -95,6 +101,8 @@ def run_two_process_scan(
         str(max_sim_time_s),
         "--status-timeout",
         str(status_timeout_s),
+        "--corrections",
+        corrections,
         *scan_args,
     ]
     if weights is not None:
