@@ -96,8 +96,10 @@ def run_two_process(
     if record:
         client_cmd += ["--record", str(out / "recording")]
     t_start = time.perf_counter()
+    client_out = open(out / "client.stdout", "w")  # noqa: SIM115 - closed below
+    # stderr is read by the watcher only: a second reader (communicate) would steal characters.
     client = subprocess.Popen(
-        client_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True
+        client_cmd, stdout=client_out, stderr=subprocess.PIPE, env=env, text=True
     )
     killed = {"at_client_s": None, "wall": None}
     lines: list[str] = []
@@ -126,12 +128,13 @@ def run_two_process(
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     try:
-        stdout, _ = client.communicate(timeout=timeout_s)
+        client.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         client.kill()
         raise
     finally:
         watcher.join(timeout=5.0)
+        client_out.close()
         if robot_sim.poll() is None:
             robot_sim.send_signal(signal.SIGTERM)
             try:
@@ -139,6 +142,7 @@ def run_two_process(
             except subprocess.TimeoutExpired:
                 robot_sim.kill()
         rs_log.close()
+    stdout = (out / "client.stdout").read_text()
     (out / "client.log").write_text(stdout + "".join(lines))
     if client.returncode != 0:
         raise RuntimeError(f"hardware-contact exited {client.returncode}: {''.join(lines)[-600:]}")

@@ -108,9 +108,9 @@ def run_two_process_scan(
     if weights is not None:
         scan_cmd += ["--weights", str(weights)]
     t_start = time.perf_counter()
-    scan = subprocess.Popen(
-        scan_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True
-    )
+    scan_out = open(out / "scan.stdout", "w")  # noqa: SIM115 - closed below
+    # stderr is read here only (by the watcher): a second reader would steal characters.
+    scan = subprocess.Popen(scan_cmd, stdout=scan_out, stderr=subprocess.PIPE, env=env, text=True)
     killed = {"at_scan_s": None, "wall_s": None}
     lines: list[str] = []
 
@@ -137,12 +137,13 @@ def run_two_process_scan(
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     try:
-        stdout, _ = scan.communicate(timeout=timeout_s)
+        scan.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         scan.kill()
         raise
     finally:
         watcher.join(timeout=5.0)
+        scan_out.close()
         if robot_sim.poll() is None:
             robot_sim.send_signal(signal.SIGTERM)
             try:
@@ -150,6 +151,7 @@ def run_two_process_scan(
             except subprocess.TimeoutExpired:
                 robot_sim.kill()
         rs_log.close()
+    stdout = (out / "scan.stdout").read_text()
     (out / "scan.log").write_text(stdout + "\n".join(lines) + "\n")
     result = {
         "returncode": scan.returncode,

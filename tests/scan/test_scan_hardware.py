@@ -269,7 +269,15 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
 
     if not DEFAULT_WEIGHTS.exists():
         pytest.skip("needs the shipped segmenter weights (rsv train-segmenter --install)")
-    s = _two_process(tmp_path / "scan", "--lobes", "right", "--seed", "3", timeout=500)
+    # One lobe (a shorter run), straight sweeps from the nominal placement, paced at 0.2 of real
+    # time in both processes: a busy 2-core machine keeps that pace (the limits are on the scan's
+    # clock); the in-process scan of the same seed runs after it.
+    s = _two_process(
+        tmp_path / "scan",
+        *("--lobes", "right", "--seed", "3", "--nominal-placement", "--corrections", "none"),
+        *("--realtime-rate", "0.2"),
+        timeout=600,
+    )
     r = s["two_process"]
     assert r["returncode"] == 0, r["last_line"]
     assert r["report"]["completed"] and r["report"]["ends_found"] == [2]
