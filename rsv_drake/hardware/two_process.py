@@ -101,7 +101,47 @@ def run_two_process(
     client = subprocess.Popen(
         client_cmd, stdout=client_out, stderr=subprocess.PIPE, env=env, text=True
     )
-    killed = {"at_client_s": None, "wall": None}
+    lines, kill = supervise_client(
+        client,
+        robot_sim,
+        progress=re.compile(r"t = +([0-9.]+) /"),
+        kill_at_s=kill_at_s,
+        timeout_s=timeout_s,
+        t_start=t_start,
+        close=(client_out, rs_log),
+    )
+    killed = {"at_client_s": kill["at_s"], "wall": kill["wall_s"]}
+    stdout = (out / "client.stdout").read_text()
+    (out / "client.log").write_text(stdout + "".join(lines))
+    if client.returncode != 0:
+        raise RuntimeError(f"hardware-contact exited {client.returncode}: {''.join(lines)[-600:]}")
+    result = {"client": json.loads((out / "client.json").read_text()), "killed": killed}
+    rs_json = out / "robot_sim.json"
+    result["robot_sim"] = json.loads(rs_json.read_text()) if rs_json.exists() else None
+    return result
+
+
+def supervise_client(
+    client: subprocess.Popen,
+    robot_sim: subprocess.Popen,
+    *,
+    progress: re.Pattern,
+    kill_at_s: float | None,
+    timeout_s: float,
+    t_start: float,
+    close=(),
+) -> tuple[list[str], dict]:
+    """Wait for ``client`` against ``robot_sim``; SIGKILL robot-sim once the client's progress
+    time (``progress`` group 1 on its stderr) reaches ``kill_at_s``; then stop robot-sim.
+
+    The client's stderr is read here only: a second reader (``communicate``) would steal
+    characters. ``close`` lists files to close afterwards.
+
+    Returns:
+        The client's stderr lines (with their terminators; a trailing partial line last) and
+        ``{"at_s", "wall_s"}`` of the kill (None when not killed).
+    """
+    killed = {"at_s": None, "wall_s": None}
     lines: list[str] = []
 
     def watch() -> None:
@@ -113,17 +153,15 @@ def run_two_process(
             buf += ch
             if ch in "\r\n":
                 lines.append(buf)
-                m = re.search(r"t = +([0-9.]+) /", buf)
-                if (
-                    m
-                    and kill_at_s is not None
-                    and killed["at_client_s"] is None
-                    and float(m.group(1)) >= kill_at_s
-                ):
-                    robot_sim.send_signal(signal.SIGKILL)
-                    killed["at_client_s"] = float(m.group(1))
-                    killed["wall"] = time.perf_counter() - t_start
+                m = progress.search(buf)
+                if m and kill_at_s is not None and killed["at_s"] is None:
+                    if float(m.group(1)) >= kill_at_s:
+                        robot_sim.send_signal(signal.SIGKILL)
+                        killed["at_s"] = float(m.group(1))
+                        killed["wall_s"] = time.perf_counter() - t_start
                 buf = ""
+        if buf:
+            lines.append(buf)
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
@@ -134,19 +172,12 @@ def run_two_process(
         raise
     finally:
         watcher.join(timeout=5.0)
-        client_out.close()
         if robot_sim.poll() is None:
             robot_sim.send_signal(signal.SIGTERM)
             try:
                 robot_sim.wait(timeout=10.0)
             except subprocess.TimeoutExpired:
                 robot_sim.kill()
-        rs_log.close()
-    stdout = (out / "client.stdout").read_text()
-    (out / "client.log").write_text(stdout + "".join(lines))
-    if client.returncode != 0:
-        raise RuntimeError(f"hardware-contact exited {client.returncode}: {''.join(lines)[-600:]}")
-    result = {"client": json.loads((out / "client.json").read_text()), "killed": killed}
-    rs_json = out / "robot_sim.json"
-    result["robot_sim"] = json.loads(rs_json.read_text()) if rs_json.exists() else None
-    return result
+        for f in close:
+            f.close()
+    return lines, killed

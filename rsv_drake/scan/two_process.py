@@ -14,15 +14,17 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 from rsv_drake.errors import RsvError
-from rsv_drake.hardware.two_process import in_namespace_command, only_loopback
+from rsv_drake.hardware.two_process import (
+    in_namespace_command,
+    only_loopback,
+    supervise_client,
+)
 
 _T = re.compile(r"scan: t = +([0-9.]+) s")
 
@@ -111,46 +113,17 @@ def run_two_process_scan(
     scan_out = open(out / "scan.stdout", "w")  # noqa: SIM115 - closed below
     # stderr is read here only (by the watcher): a second reader would steal characters.
     scan = subprocess.Popen(scan_cmd, stdout=scan_out, stderr=subprocess.PIPE, env=env, text=True)
-    killed = {"at_scan_s": None, "wall_s": None}
-    lines: list[str] = []
-
-    def watch() -> None:
-        buf = ""
-        while True:
-            ch = scan.stderr.read(1)
-            if not ch:
-                break
-            buf += ch
-            if ch in "\r\n":
-                if buf.strip():
-                    lines.append(buf.strip())
-                m = _T.search(buf)
-                if m and kill_at_s is not None and killed["at_scan_s"] is None:
-                    if float(m.group(1)) >= kill_at_s:
-                        robot_sim.send_signal(signal.SIGKILL)
-                        killed["at_scan_s"] = float(m.group(1))
-                        killed["wall_s"] = time.perf_counter() - t_start
-                buf = ""
-        if buf.strip():
-            lines.append(buf.strip())
-
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
-    try:
-        scan.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        scan.kill()
-        raise
-    finally:
-        watcher.join(timeout=5.0)
-        scan_out.close()
-        if robot_sim.poll() is None:
-            robot_sim.send_signal(signal.SIGTERM)
-            try:
-                robot_sim.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                robot_sim.kill()
-        rs_log.close()
+    raw, kill = supervise_client(
+        scan,
+        robot_sim,
+        progress=_T,
+        kill_at_s=kill_at_s,
+        timeout_s=timeout_s,
+        t_start=t_start,
+        close=(scan_out, rs_log),
+    )
+    lines = [line.strip() for line in raw if line.strip()]
+    killed = {"at_scan_s": kill["at_s"], "wall_s": kill["wall_s"]}
     stdout = (out / "scan.stdout").read_text()
     (out / "scan.log").write_text(stdout + "\n".join(lines) + "\n")
     result = {
