@@ -24,7 +24,7 @@ class TrainConfig:
     weight_decay: float = 1e-5  # Adam L2 penalty
     flip: bool = True  # mirror frames left-right at random (left and right lobes mirror)
     gain_jitter: float = 0.1  # multiply each training frame by U(1 - j, 1 + j) (0: off)
-    pool_size: int = 4000  # frames synthesized once and reused (0: fresh frames every step)
+    pool_size: int = 6000  # frames synthesized once and reused (0: fresh frames every step)
     pool_chunk: int = 64  # frames per cached pool chunk (resumable pool synthesis)
     class_weight_frames: int = 64  # frames drawn to estimate median-frequency class weights
     val_every: int = 250  # steps between validations (0: validate only at the end)

@@ -187,19 +187,28 @@ def target_mask(label_slice: np.ndarray, coupling: np.ndarray | None) -> np.ndar
 class DomainRandomization:
     """Ranges drawn per frame: imaging settings and tissue brightness.
 
-    ``imaging`` maps fields of the synthesizer's ``ProbeConfig`` to (low, high), drawn uniformly
-    (fields absent from the config are skipped). ``backscatter_db`` maps tissue names to a
-    (low, high) offset in dB added to that tissue's default backscatter (contrast variation
-    between phantoms and patients). The speckle seed is drawn for every frame.
+    ``imaging`` maps fields of the synthesizer's ``ProbeConfig`` to (low, high) *offsets* added to
+    the config's own value, drawn uniformly (fields absent from the config are skipped). Offsets,
+    not absolute values, so the training distribution stays centred on the preset the scan
+    images with (an absolute gain range once sat 3 dB below the preset). ``backscatter_db`` maps
+    tissue names to a (low, high) offset in dB added to that tissue's default backscatter
+    (contrast variation between phantoms and patients). The speckle seed is drawn for every frame.
+
+    Why the ranges are this narrow: soft tissue is 4 dB below thyroid parenchyma, so a frame past
+    a lobe pole (soft tissue only) differs from one inside the lobe mainly in brightness. With a
+    +-6 dB gain range (and +-0.15 dB/cm/MHz of TGC, +-4.5 dB at 3 cm) the network could not tell
+    them apart and marked thyroid on 14 of 62 frames without it (pilot, presence 0.83). A scan
+    runs at one fixed preset, as a clinical scan does, so +-3 dB of gain around it covers what
+    the product sees; within a frame the contrast ranges stay as they were.
     """
 
     imaging: dict[str, tuple[float, float]] = dataclasses.field(
         default_factory=lambda: {
-            "gain_db": (-34.0, -22.0),  # default -28 dB
-            "dynamic_range_db": (45.0, 72.0),  # default 60 dB
-            "depth_m": (0.035, 0.055),  # default 45 mm
-            "noise_floor_db": (-48.0, -30.0),  # default -40 dB
-            "tgc_db_cm_mhz": (0.35, 0.65),  # default 0.5
+            "gain_db": (-3.0, 3.0),
+            "dynamic_range_db": (-6.0, 6.0),
+            "depth_m": (-0.008, 0.010),  # 37-55 mm around the 45 mm preset
+            "noise_floor_db": (-6.0, 6.0),
+            "tgc_db_cm_mhz": (-0.06, 0.06),
         }
     )
     backscatter_db: dict[str, tuple[float, float]] = dataclasses.field(
@@ -217,7 +226,7 @@ class DomainRandomization:
 
 
 def randomize_config(config: Any, rng: np.random.Generator, dr: DomainRandomization) -> Any:
-    """A copy of a dataclass imaging config with the ranged fields drawn at random.
+    """A copy of a dataclass imaging config with the ranged fields offset at random.
 
     Raises:
         RsvError: when none of the ranged fields exist on the config (the names no longer match
@@ -226,7 +235,11 @@ def randomize_config(config: Any, rng: np.random.Generator, dr: DomainRandomizat
     if not dataclasses.is_dataclass(config):
         raise RsvError(f"imaging config must be a dataclass, got {type(config).__name__}")
     names = {f.name for f in dataclasses.fields(config)}
-    changes = {k: float(rng.uniform(*r)) for k, r in dr.imaging.items() if k in names}
+    changes = {
+        k: float(getattr(config, k)) + float(rng.uniform(*r))
+        for k, r in dr.imaging.items()
+        if k in names
+    }
     if dr.imaging and not changes:
         raise RsvError(
             f"none of the randomized settings {sorted(dr.imaging)} exist on "

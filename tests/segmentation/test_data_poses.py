@@ -95,7 +95,10 @@ def test_randomize_config_touches_only_known_fields():
         other: int = 3
 
     out = randomize_config(Cfg(), np.random.default_rng(0), DomainRandomization())
-    assert -34 <= out.gain_db <= -22 and 0.035 <= out.depth_m <= 0.055 and out.other == 3
+    assert -3 <= out.gain_db <= 3 and 0.037 <= out.depth_m <= 0.055 and out.other == 3
+    # offsets from the config's own preset, not absolute values
+    shifted = randomize_config(Cfg(gain_db=-25.0), np.random.default_rng(0), DomainRandomization())
+    assert shifted.gain_db == pytest.approx(out.gain_db - 25.0)
 
     @dataclass
     class Unrelated:
