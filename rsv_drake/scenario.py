@@ -52,11 +52,16 @@ def _default_driver() -> IiwaDriver:
 
 
 def _default_X_WN() -> Transform:
-    # The neck lies on a table in front of the robot, its axis along world y (the sweep
-    # direction), anterior skin up: N's z is world-up.
+    # The neck lies on a table in front of the robot, anterior skin up (N's z is world-up), its
+    # axis radial from the base (the sweep direction, world -x: caudal toward the robot). A neck
+    # across the robot's front (axis along world y, at 0.60 m) put the rocking corrections
+    # toward and away from the base; with the skin's own slope over the lobes they drove joint 6
+    # to its 120 degree limit on the left lobe (safety stops). Radial, every placement, +-30 deg
+    # correction and lift-off over both lobes keeps 33 degrees from every joint limit (IK study
+    # over lobe ends, corrections and lift-off; joint 4 is the nearest).
     X = Transform()
-    X.translation = np.array([0.60, 0.0, 0.20])
-    X.rotation = Rotation.Rpy(deg=[0.0, 0.0, 90.0])
+    X.translation = np.array([0.62, 0.0, 0.20])
+    X.rotation = Rotation.Rpy(deg=[0.0, 0.0, 180.0])
     return X
 
 
