@@ -184,9 +184,9 @@ def plot_volume_slices(
     return path
 
 
-def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
-    """Write the human report: the headline numbers, a per-lobe table, events and figures."""
-    lines = ["# Robotic thyroid scan", ""]
+def summary_lines(report: dict) -> list[str]:
+    """The report's headline numbers as Markdown bullets (``- ...``)."""
+    lines = []
     vol, gt = report.get("volume_ml"), report.get("ground_truth_ml")
     lines.append(f"- Thyroid volume: **{vol:.2f} ml**" if vol is not None else "- Volume: n/a")
     if gt is not None:
@@ -207,6 +207,12 @@ def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
         f"- Simulated time {report.get('sim_time_s', 0):.1f} s, wall time "
         f"{report.get('wall_time_s', 0):.1f} s"
     )
+    return lines
+
+
+def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
+    """Write the human report: the headline numbers, a per-lobe table, events and figures."""
+    lines = ["# Robotic thyroid scan", "", *summary_lines(report)]
     lines += ["", "| lobe | volume (ml) | frames | sweep file |", "|---|---|---|---|"]
     for lobe in report.get("lobes", []):
         lines.append(
@@ -227,4 +233,61 @@ def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
 
 def write_json(report: dict, path: Path) -> Path:
     path.write_text(json.dumps(report, indent=2, default=float) + "\n")
+    return path
+
+
+def _html_rows(cells: list[list[str]], header: list[str]) -> str:
+    from html import escape
+
+    head = "".join(f"<th>{escape(h)}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{escape(str(c))}</td>" for c in row) + "</tr>" for row in cells
+    )
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_html(report: dict, figures: dict[str, str], path: Path) -> Path:
+    """Write the report of :func:`write_markdown` as one self-contained HTML page.
+
+    ``figures`` maps titles to PNG paths relative to ``path``'s folder; they are embedded (base64)
+    so the page opens anywhere, offline.
+    """
+    import base64
+    from html import escape
+
+    bold = re.compile(r"\*\*(.+?)\*\*")
+    bullets = [bold.sub(r"<b>\1</b>", escape(line[2:])) for line in summary_lines(report)]
+    items = "".join(f"<li>{b}</li>" for b in bullets)
+    lobes = _html_rows(
+        [
+            [lobe["side"], f"{lobe['volume_ml']:.2f}", lobe["frames"], lobe["sweep_file"]]
+            for lobe in report.get("lobes", [])
+        ],
+        ["lobe", "volume (ml)", "frames", "sweep file"],
+    )
+    figs = []
+    for title, rel in figures.items():
+        data = base64.b64encode((path.parent / rel).read_bytes()).decode("ascii")
+        figs.append(
+            f"<h3>{escape(title)}</h3><img alt='{escape(title)}' "
+            f"src='data:image/png;base64,{data}'>"
+        )
+    events = _html_rows(
+        [
+            [f"{e['t']:.2f}", e.get("lobe", ""), e["kind"], e.get("detail", "")]
+            for e in report.get("events", [])
+        ],
+        ["time (s)", "lobe", "event", "detail"],
+    )
+    style = (
+        "body{font-family:sans-serif;margin:2em;max-width:72em}"
+        "table{border-collapse:collapse}td,th{border:1px solid #bbb;padding:2px 8px}"
+        "img{max-width:100%}"
+    )
+    page = (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>Robotic thyroid scan</title>"
+        f"<style>{style}</style></head><body><h1>Robotic thyroid scan</h1><ul>{items}</ul>"
+        f"{lobes}<h2>Figures</h2>{''.join(figs)}<h2>Events</h2>{events}</body></html>\n"
+    )
+    path.write_text(page)
     return path

@@ -30,6 +30,11 @@ def register(subparsers) -> None:
     p.add_argument("--uptake-percent", type=float, help="24 h iodine uptake (%%)")
     p.add_argument("--teff-days", type=float, help="effective half-life (days)")
     p.add_argument("--meshcat", action="store_true", help="visualize live in Meshcat")
+    p.add_argument(
+        "--meshcat-html",
+        metavar="FILE",
+        help="write a self-contained Meshcat replay of the scan (opens in a browser offline)",
+    )
     p.add_argument("--no-figures", action="store_true", help="skip the figures and report.md")
     p.add_argument("--json", help="also copy report.json here")
     p.add_argument(
@@ -96,6 +101,7 @@ def _run(args) -> int:
         max_sim_time_s=args.max_sim_time,
         dose=dose,
         meshcat=args.meshcat,
+        meshcat_html=Path(args.meshcat_html) if args.meshcat_html else None,
         write_figures=not args.no_figures,
         lobes=tuple(args.lobes),
         weights=args.weights,

@@ -76,6 +76,7 @@ class ScanOptions:
     max_sim_time_s: float = 240.0
     dose: DoseParams | None = None
     meshcat: bool = False
+    meshcat_html: Path | None = None  # write a self-contained Meshcat replay of the scan here
     progress: bool = True
     write_figures: bool = True
     write_volumes: bool = True
@@ -232,10 +233,18 @@ def run_scan(options: ScanOptions) -> dict:
         network = ThyroidSegmenter(options.weights, threads=options.segmenter_threads)
 
     meshcat = None
+    if options.meshcat_html is not None and hardware:
+        raise RsvError(
+            "--meshcat-html replays the simulated station; the hardware station draws nothing"
+        )
     if options.meshcat:
         from pydrake.geometry import StartMeshcat
 
         meshcat = StartMeshcat()
+    elif options.meshcat_html is not None:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()  # localhost only; nobody watches, only the replay page is wanted
     out.mkdir(parents=True, exist_ok=True)
     writer = SweepLogWriter(out / "recording")
     try:
@@ -268,6 +277,10 @@ def run_scan(options: ScanOptions) -> dict:
     simulator = Simulator(root)
     ctx = simulator.get_mutable_context()
     initialize_placement(sd.contact, ctx)  # hardware: nothing to do, the arm is where it is
+    if options.meshcat_html is not None:
+        from rsv_drake.scan.replay import start_replay
+
+        start_replay(meshcat, live=options.meshcat)
     pacer = None
     if hardware:  # real time, after the robot's first status
         simulator.set_target_realtime_rate(options.realtime_rate)
@@ -322,9 +335,20 @@ def run_scan(options: ScanOptions) -> dict:
     events = sorted(guidance_events + safety_events, key=lambda e: e["t"])
     link = _link_summary(sd, ctx, pacer, options) if hardware else None
     if state.mode is Mode.ABORTED:
+        if options.meshcat_html is not None:
+            from rsv_drake.scan.replay import finish_replay
+
+            finish_replay(meshcat, options.meshcat_html)
         raise _stopped(out, state, safety, events, link, writer, sim_time)
 
     log = read_sweep_log(out / "recording")
+    if options.meshcat_html is not None:
+        from rsv_drake.scan.replay import finish_replay
+
+        paths_W = [
+            log.X_WP[(log.pose_lobes == i) & log.pose_recording, :3, 3] for i in range(len(lobes))
+        ]
+        finish_replay(meshcat, options.meshcat_html, probe_paths_W=paths_W)
     sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes)
     lobes_report = []
     for sw in sweeps:
@@ -387,6 +411,8 @@ def run_scan(options: ScanOptions) -> dict:
     }
     if link is not None:
         report["link"] = link
+    if options.meshcat_html is not None:
+        report["meshcat_html"] = str(options.meshcat_html)
     report["real_time_factor"] = sim_time / max(report["wall_time_s"], 1e-9)
     from rsv_drake.report.scan_report import write_json
 
@@ -477,4 +503,5 @@ def _write_figures(log, vols, sides, report, scenario, out: Path) -> Path:
             img, mask, bm.grid.spacing_mm, figdir / f"{side}_slices.png"
         )
     rel = {k: str(v.relative_to(out)) for k, v in figs.items()}
+    sr.write_html(report, rel, out / "report.html")
     return sr.write_markdown(report, rel, out / "report.md").relative_to(out)

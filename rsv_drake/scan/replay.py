@@ -1,0 +1,69 @@
+"""A self-contained Meshcat replay of a scan: the page ``rsv scan --meshcat-html FILE`` writes.
+
+Drake's :class:`~pydrake.geometry.Meshcat` records every transform the station's
+MeshcatVisualizer sends while a recording is open (:func:`start_replay`); after the scan the
+recording is published as an animation, the probe's recorded path is drawn as a line, and
+``Meshcat.StaticHtml()`` gives one HTML page holding the scene, the animation and the viewer's
+JavaScript, which opens in a browser without the Meshcat server (and without any network).
+
+Meshcat itself serves on localhost only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat, Rgba
+
+from rsv_drake.errors import RsvError
+
+REPLAY_FPS = 20.0  # frames per second of the recorded animation (a 4-minute scan: 4800 frames)
+PATH_PREFIX = "/scan/probe_path"
+
+
+def start_replay(meshcat: Meshcat, *, live: bool = True, fps: float = REPLAY_FPS) -> None:
+    """Open a recording on ``meshcat``; transforms sent from now on join its animation.
+
+    Args:
+        live: also update the live view while recording (False saves the per-step traffic when
+            nobody watches: only the HTML is wanted).
+        fps: frames per second of the animation.
+    """
+    if not fps > 0:
+        raise RsvError(f"replay frames per second must be > 0, got {fps}")
+    meshcat.DeleteRecording()
+    meshcat.StartRecording(frames_per_second=fps, set_visualizations_while_recording=live)
+
+
+def draw_probe_path(
+    meshcat: Meshcat, p_WP: np.ndarray, *, name: str = "path", rgba: Rgba | None = None
+) -> None:
+    """Draw a probe path (n, 3) in W (m) as a line under ``/scan/probe_path/<name>``."""
+    p = np.asarray(p_WP, float)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2 or not np.all(np.isfinite(p)):
+        raise RsvError(f"a probe path needs (n >= 2, 3) finite points in m, got shape {p.shape}")
+    meshcat.SetLine(
+        f"{PATH_PREFIX}/{name}", p.T.copy(), line_width=2.0, rgba=rgba or Rgba(0.1, 0.8, 0.2, 1)
+    )
+
+
+def finish_replay(meshcat: Meshcat, path: str | Path, *, probe_paths_W=()) -> Path:
+    """Close the recording, publish it, draw the probe paths and write the static page.
+
+    Args:
+        path: the HTML file to write (its folder is made).
+        probe_paths_W: (n, 3) arrays of probe positions in W (m), one per lobe, drawn as lines.
+
+    Returns:
+        The path written.
+    """
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    for i, p in enumerate(probe_paths_W):
+        if len(p) >= 2:
+            draw_probe_path(meshcat, p, name=f"lobe{i}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(meshcat.StaticHtml())
+    return path
