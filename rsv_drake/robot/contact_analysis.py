@@ -159,6 +159,18 @@ def face_triangle_mask(
     return on_plane & (cos >= np.cos(np.radians(max_normal_angle_deg)))
 
 
+def face_patch_in_probe_frame(patch: ContactPatch, X_WP) -> ContactPatch:
+    """The face part of a contact patch (triangles on the face plane) with vertices in P (m).
+
+    Side-wall triangles inside the gel are dropped; vertices and pressures are kept whole (the
+    triangles index them).
+    """
+    mask = face_triangle_mask(patch, X_WP)
+    if not mask.any():
+        return ContactPatch.empty()
+    return ContactPatch(_to_P(patch, X_WP), patch.pressures, patch.triangles[mask])
+
+
 def face_contact(
     patch: ContactPatch,
     X_WP,

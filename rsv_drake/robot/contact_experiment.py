@@ -22,7 +22,11 @@ from pydrake.systems.primitives import VectorLogSink
 
 from rsv_drake.application import build_contact_diagram, initialize_placement
 from rsv_drake.errors import RsvError
-from rsv_drake.robot.contact_analysis import face_pressure_profile, patch_from_contact_results
+from rsv_drake.robot.contact_analysis import (
+    ContactPatch,
+    face_pressure_profile,
+    patch_from_contact_results,
+)
 from rsv_drake.robot.models import probe_face_geometry_id
 from rsv_drake.robot.placement import skin_target_pose
 from rsv_drake.scenario import Scenario
@@ -42,6 +46,8 @@ class ContactRun:
     t_face: np.ndarray  # (m,) s
     face: np.ndarray  # (5, m) area m^2, fraction, face force N, centroid x, y in P (m)
     profile_pa: np.ndarray  # (128,) face pressure per element along P's y at the end (Pa)
+    patch: ContactPatch | None = None  # the hydroelastic contact surface at the end (in W)
+    X_WP_end: RigidTransform | None = None  # the true probe pose at the end
 
 
 def motion_schedule(
@@ -213,4 +219,6 @@ def run_contact_experiment(
         "cpu_real_time_factor": float(t_end / cpu),
     }
     summary["contact"]["coupled_elements"] = int(np.count_nonzero(profile > 0))
-    return ContactRun(summary, t_f, f_true, f_meas, lface.sample_times(), face, profile)
+    return ContactRun(
+        summary, t_f, f_true, f_meas, lface.sample_times(), face, profile, patch, X_WP_end
+    )
