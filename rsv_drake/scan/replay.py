@@ -20,6 +20,10 @@ from rsv_drake.errors import RsvError
 
 REPLAY_FPS = 20.0  # frames per second of the recorded animation (a 4-minute scan: 4800 frames)
 PATH_PREFIX = "/scan/probe_path"
+# The replay's camera, from the neck origin (W, m): in front of and above the neck, looking at
+# the point between the robot base and the neck so arm and neck both fill the view.
+CAMERA_FROM_NECK_W = np.array([0.45, -1.0, 0.65])
+TARGET_FROM_NECK_W = np.array([-0.15, 0.0, 0.1])
 
 
 def start_replay(meshcat: Meshcat, *, live: bool = True, fps: float = REPLAY_FPS) -> None:
@@ -48,12 +52,15 @@ def draw_probe_path(
     )
 
 
-def finish_replay(meshcat: Meshcat, path: str | Path, *, probe_paths_W=()) -> Path:
+def finish_replay(
+    meshcat: Meshcat, path: str | Path, *, probe_paths_W=(), neck_W: np.ndarray | None = None
+) -> Path:
     """Close the recording, publish it, draw the probe paths and write the static page.
 
     Args:
         path: the HTML file to write (its folder is made).
         probe_paths_W: (n, 3) arrays of probe positions in W (m), one per lobe, drawn as lines.
+        neck_W: the neck frame's origin in W (m): the camera looks at arm and neck from there.
 
     Returns:
         The path written.
@@ -63,6 +70,9 @@ def finish_replay(meshcat: Meshcat, path: str | Path, *, probe_paths_W=()) -> Pa
     for i, p in enumerate(probe_paths_W):
         if len(p) >= 2:
             draw_probe_path(meshcat, p, name=f"lobe{i}")
+    if neck_W is not None:
+        neck = np.asarray(neck_W, float).reshape(3)
+        meshcat.SetCameraPose(neck + CAMERA_FROM_NECK_W, neck + TARGET_FROM_NECK_W)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())

@@ -338,7 +338,7 @@ def run_scan(options: ScanOptions) -> dict:
         if options.meshcat_html is not None:
             from rsv_drake.scan.replay import finish_replay
 
-            finish_replay(meshcat, options.meshcat_html)
+            finish_replay(meshcat, options.meshcat_html, neck_W=X_WN.translation())
         raise _stopped(out, state, safety, events, link, writer, sim_time)
 
     log = read_sweep_log(out / "recording")
@@ -348,7 +348,9 @@ def run_scan(options: ScanOptions) -> dict:
         paths_W = [
             log.X_WP[(log.pose_lobes == i) & log.pose_recording, :3, 3] for i in range(len(lobes))
         ]
-        finish_replay(meshcat, options.meshcat_html, probe_paths_W=paths_W)
+        finish_replay(
+            meshcat, options.meshcat_html, probe_paths_W=paths_W, neck_W=X_WN.translation()
+        )
     sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes)
     lobes_report = []
     for sw in sweeps:
