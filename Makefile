@@ -12,6 +12,7 @@ $(PY):
 
 $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m ipykernel install --sys-prefix --name rsv_drake --display-name "Python (rsv_drake)"
 	touch $(STAMP)
 
 install: $(STAMP)
