@@ -38,6 +38,7 @@ def _kernel_name() -> str:
 
 def _execute(name: str, tmp_path: Path, monkeypatch, **env) -> tuple[str, int]:
     """Run a notebook in quick mode; returns its printed text and the number of images."""
+    from jupyter_client.manager import KernelManager
     from nbclient import NotebookClient
 
     monkeypatch.setenv("RSV_NOTEBOOK_QUICK", "1")
@@ -46,9 +47,9 @@ def _execute(name: str, tmp_path: Path, monkeypatch, **env) -> tuple[str, int]:
     for key, value in env.items():
         monkeypatch.setenv(key, str(value))
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
-    client = NotebookClient(
-        nb, timeout=300, kernel_name=_kernel_name(), resources={"metadata": {"path": tmp_path}}
-    )
+    # IPC sockets in tmp_path: the kernel opens no TCP port.
+    km = KernelManager(kernel_name=_kernel_name(), transport="ipc", ip=str(tmp_path / "kernel"))
+    client = NotebookClient(nb, km=km, timeout=300, resources={"metadata": {"path": tmp_path}})
     client.execute()  # raises CellExecutionError naming the failing cell
     text, images = [], 0
     for cell in nb.cells:
@@ -60,7 +61,7 @@ def _execute(name: str, tmp_path: Path, monkeypatch, **env) -> tuple[str, int]:
 
 
 def _floats(pattern: str, text: str) -> list[tuple]:
-    return [tuple(float(g) for g in m) for m in re.findall(pattern, text)]
+    return [tuple(float(g) for g in m.groups()) for m in re.finditer(pattern, text)]
 
 
 @pytest.mark.slow
