@@ -221,6 +221,10 @@ def run_scan(options: ScanOptions) -> dict:
     scenario, hardware = _scan_scenario(options)
     if hardware and options.segmenter == "oracle":
         raise RsvError(ORACLE_ON_HARDWARE)
+    if hardware and options.meshcat_html is not None:
+        raise RsvError(
+            "--meshcat-html replays the simulated station; the hardware station draws nothing"
+        )
     phantom = load_phantom(scenario.phantom)
     probe = probe_config_from_overrides(scenario.ultrasound.probe)
     X_WN = scenario.neck.X_WN.GetDeterministicValue()
@@ -233,10 +237,6 @@ def run_scan(options: ScanOptions) -> dict:
         network = ThyroidSegmenter(options.weights, threads=options.segmenter_threads)
 
     meshcat = None
-    if options.meshcat_html is not None and hardware:
-        raise RsvError(
-            "--meshcat-html replays the simulated station; the hardware station draws nothing"
-        )
     if options.meshcat:
         from pydrake.geometry import StartMeshcat
 

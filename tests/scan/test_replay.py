@@ -55,3 +55,27 @@ def test_recorded_motion_makes_the_page_grow_with_its_frames(meshcat, tmp_path):
         sizes.append(len(commands))
     # 198 more frames of one transform (7 numbers each, encoded) make the page larger.
     assert sizes[1] - sizes[0] > 198 * 7 * 4
+
+
+def test_rsv_scan_has_the_option_and_refuses_it_on_hardware(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = {"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}
+    cli = [sys.executable, "-m", "rsv_drake.cli", "scan"]
+    r = subprocess.run([*cli, "--help"], capture_output=True, text=True, cwd=root, env=env)
+    assert r.returncode == 0 and "--meshcat-html FILE" in r.stdout
+    out = tmp_path / "scan"
+    r = subprocess.run(
+        [*cli, "--hardware", "--lcm-url", "memq://r", "--image-lcm-url", "memq://r"]
+        + ["--meshcat-html", str(tmp_path / "r.html"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env=env,
+    )
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0
+    assert "replays the simulated station" in r.stderr
+    assert not out.exists() and not (tmp_path / "r.html").exists()
