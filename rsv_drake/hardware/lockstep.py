@@ -31,6 +31,31 @@ def lockstep_scenario(url: str, *, status_timeout_s: float = 0.5):
     )
 
 
+def start_lockstep(rs, client_diagram) -> tuple[Simulator, Simulator]:
+    """Simulators of robot-sim (arm placed, its first status published) and of the client."""
+    sim_rs = Simulator(rs.diagram)
+    place_arm(rs, sim_rs.get_mutable_context())
+    sim_rs.Initialize()
+    sim_rs.AdvanceTo(PERIOD_S)  # the robot's first status is on the queue
+    sim_c = Simulator(client_diagram)
+    sim_c.Initialize()
+    return sim_rs, sim_c
+
+
+def advance_lockstep(
+    sim_rs: Simulator, sim_c: Simulator, t_end_s: float, robot_stops_at_s: float = np.inf
+) -> None:
+    """Advance both period by period to ``t_end_s``; robot-sim one period ahead of the client,
+    and silent (no longer advanced) after ``robot_stops_at_s``."""
+    k = int(round(sim_c.get_context().get_time() / PERIOD_S))
+    while k * PERIOD_S < t_end_s - 1e-9:
+        k += 1
+        t = k * PERIOD_S
+        if t <= robot_stops_at_s + 1e-9:
+            sim_rs.AdvanceTo(t + PERIOD_S)
+        sim_c.AdvanceTo(t)
+
+
 def run_contact_lockstep(
     url: str = "memq://rsv_lockstep",
     *,
@@ -38,6 +63,7 @@ def run_contact_lockstep(
     robot_stops_at_s: float = np.inf,
     settle_s: float = 1.5,
     image_rate_hz: float = 10.0,
+    record_dir=None,
 ) -> dict:
     """Run robot-sim and the hardware contact loop period by period until ``t_end_s``.
 
@@ -48,6 +74,7 @@ def run_contact_lockstep(
             must notice the stale status.
         settle_s: force statistics start here (s).
         image_rate_hz: robot-sim's frame rate (0: no frames).
+        record_dir: the client records there (closed at the end, also on an error).
 
     Returns:
         :func:`~rsv_drake.hardware.contact_run.summarize_hardware_contact`'s summary plus
@@ -60,20 +87,13 @@ def run_contact_lockstep(
     hw = lockstep_scenario(url)
     lcm = get_lcm(url)
     rs = build_robot_sim(hw, lcm=lcm, image_rate_hz=image_rate_hz)
-    hc = build_hardware_contact(hw)
-    sim_rs = Simulator(rs.diagram)
-    place_arm(rs, sim_rs.get_mutable_context())
-    sim_rs.Initialize()
-    sim_rs.AdvanceTo(PERIOD_S)  # the robot's first status is on the queue
-    sim_c = Simulator(hc.diagram)
-    sim_c.Initialize()
-    k = 0
-    while k * PERIOD_S < t_end_s - 1e-9:
-        k += 1
-        t = k * PERIOD_S
-        if t <= robot_stops_at_s + 1e-9:
-            sim_rs.AdvanceTo(t + PERIOD_S)
-        sim_c.AdvanceTo(t)
+    hc = build_hardware_contact(hw, record_dir=record_dir)
+    try:
+        sim_rs, sim_c = start_lockstep(rs, hc.diagram)
+        advance_lockstep(sim_rs, sim_c, t_end_s, robot_stops_at_s)
+    finally:
+        if hc.writer is not None:
+            hc.writer.close()
     ctx = sim_c.get_context()
     setpoint = hw.controller.force_setpoint_n
     out = summarize_hardware_contact(

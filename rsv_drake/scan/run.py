@@ -28,6 +28,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -181,6 +182,35 @@ def _scan_scenario(options: ScanOptions):
     return scenario, isinstance(scenario.robot, LcmIiwa)
 
 
+@dataclass
+class ScanSetup:
+    """What a scan is built from: its scenario, phantom, probe and the operator's placements."""
+
+    scenario: Any
+    hardware: bool  # the !LcmIiwa station
+    phantom: Any
+    probe: Any  # the synthesizer's (or the frame source's) ProbeConfig
+    X_WN: RigidTransform
+    placements_W: list  # initial X_WP per scanned lobe, in scan order
+
+
+def prepare_scan(options: ScanOptions) -> ScanSetup:
+    """The scenario of ``options`` (file, phantom, seed, backend) and the placements it gives."""
+    from rsv_drake.phantom import load_phantom
+
+    scenario, hardware = _scan_scenario(options)
+    phantom = load_phantom(scenario.phantom)
+    X_WN = scenario.neck.X_WN.GetDeterministicValue()
+    return ScanSetup(
+        scenario=scenario,
+        hardware=hardware,
+        phantom=phantom,
+        probe=probe_config_from_overrides(scenario.ultrasound.probe),
+        X_WN=X_WN,
+        placements_W=initial_placements(phantom, X_WN, options),
+    )
+
+
 def _safety_summary(sd, ctx) -> dict:
     """The supervisor's events and, when the robot went silent, the stale-status trip latencies."""
     from rsv_drake.hardware.contact_run import stale_status_latencies
@@ -211,24 +241,21 @@ def run_scan(options: ScanOptions) -> dict:
     """
     from rsv_drake.application import initialize_placement
     from rsv_drake.hardware.contact_run import start_hardware_simulator
-    from rsv_drake.phantom import load_phantom
 
     wall0 = time.monotonic()
     out = Path(options.out_dir)
     lobes = check_lobes(options.lobes)
     if (out / "report.json").exists():
         raise RsvError(f"{out} already holds a scan report: choose a new --out directory")
-    scenario, hardware = _scan_scenario(options)
+    setup = prepare_scan(options)
+    scenario, hardware, phantom = setup.scenario, setup.hardware, setup.phantom
+    probe, X_WN, placements = setup.probe, setup.X_WN, setup.placements_W
     if hardware and options.segmenter == "oracle":
         raise RsvError(ORACLE_ON_HARDWARE)
     if hardware and options.meshcat_html is not None:
         raise RsvError(
             "--meshcat-html replays the simulated station; the hardware station draws nothing"
         )
-    phantom = load_phantom(scenario.phantom)
-    probe = probe_config_from_overrides(scenario.ultrasound.probe)
-    X_WN = scenario.neck.X_WN.GetDeterministicValue()
-    placements = initial_placements(phantom, X_WN, options)
     options.guidance.corrections = options.corrections
     network = None
     if options.segmenter == "quicknat":  # load (and check) the weights before any output

@@ -18,7 +18,6 @@ from pydrake.systems.analysis import Simulator
 
 from rsv_drake.errors import RsvError
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
-from rsv_drake.imaging.probe import probe_config_from_overrides
 from rsv_drake.recording.sweep_log import SweepLogWriter
 
 
@@ -82,9 +81,8 @@ class ScanStepper:
         segmenter: str = "oracle",
     ):
         from rsv_drake.application import initialize_placement
-        from rsv_drake.phantom import load_phantom
         from rsv_drake.scan.diagram import build_scan_diagram
-        from rsv_drake.scan.run import ScanOptions, _scan_scenario, check_lobes, initial_placements
+        from rsv_drake.scan.run import ScanOptions, check_lobes, prepare_scan
 
         self.out_dir = Path(out_dir)
         if (self.out_dir / "recording").exists():
@@ -98,12 +96,11 @@ class ScanStepper:
             lobes=self.lobes,
             segmenter=segmenter,
         )
-        self.scenario, hardware = _scan_scenario(options)
-        assert not hardware
-        self.phantom = load_phantom(self.scenario.phantom)
-        self.probe = probe_config_from_overrides(self.scenario.ultrasound.probe)
-        self.X_WN = self.scenario.neck.X_WN.GetDeterministicValue()
-        self.placements_W = initial_placements(self.phantom, self.X_WN, options)
+        setup = prepare_scan(options)
+        if setup.hardware:
+            raise RsvError("ScanStepper steps the simulated station; the scenario is hardware")
+        self.scenario, self.phantom, self.probe = setup.scenario, setup.phantom, setup.probe
+        self.X_WN, self.placements_W = setup.X_WN, setup.placements_W
         self.guidance_params = guidance if guidance is not None else GuidanceParams()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.writer = SweepLogWriter(self.out_dir / "recording")

@@ -4,9 +4,9 @@ torques and joints stay within their limits; the recording made until then loads
 
 import numpy as np
 import pytest
-from hw_lockstep import run_lockstep
 
 from rsv_drake.hardware.contact_run import force_statistics
+from rsv_drake.hardware.lockstep import run_contact_lockstep
 from rsv_drake.recording.sweep_log import read_sweep_log
 from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.robot.safety_rules import Action
@@ -18,7 +18,9 @@ SETTLE, KILL, END = 1.5, 2.2, 2.5
 @pytest.fixture(scope="module")
 def lockstep(tmp_path_factory):
     rec = tmp_path_factory.mktemp("hw") / "recording"
-    out = run_lockstep("memq://lockstep", t_end=END, robot_stops_at=KILL, record_dir=rec)
+    out = run_contact_lockstep(
+        "memq://lockstep", t_end_s=END, robot_stops_at_s=KILL, record_dir=rec
+    )
     return out, rec
 
 

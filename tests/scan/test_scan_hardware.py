@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
 
 from rsv_drake.errors import RsvError
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
@@ -125,7 +124,8 @@ def test_lockstep_hardware_scan_stops_on_stale_status_and_keeps_its_recording(tm
     after 100 ms, the guidance ends the scan, every event is in the recording."""
     from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
     from rsv_drake.hardware.lcm_bus import get_lcm
-    from rsv_drake.hardware.robot_sim import build_robot_sim, place_arm
+    from rsv_drake.hardware.lockstep import advance_lockstep, start_lockstep
+    from rsv_drake.hardware.robot_sim import build_robot_sim
     from rsv_drake.imaging.probe import probe_config_from_overrides
     from rsv_drake.phantom import load_phantom
     from rsv_drake.robot.safety_rules import Action
@@ -155,21 +155,10 @@ def test_lockstep_hardware_scan_stops_on_stale_status_and_keeps_its_recording(tm
         network=ThyroidSegmenter(_tiny_weights(tmp_path / "w.pt")),
     )
     assert not sd.diagram.HasOutputPort("contact.force_true")  # no ground truth on hardware
-    sim_rs = Simulator(rs.diagram)
-    place_arm(rs, sim_rs.get_mutable_context())
-    sim_rs.Initialize()
-    sim_rs.AdvanceTo(PERIOD)  # the robot's first status is on the queue
-    sim_c = Simulator(sd.diagram)
-    sim_c.Initialize()
+    sim_rs, sim_c = start_lockstep(rs, sd.diagram)
     stops_at = 2.0
-    k = 0
     try:
-        while k * PERIOD < stops_at + 0.5 - 1e-9:
-            k += 1
-            t = k * PERIOD
-            if t <= stops_at + 1e-9:
-                sim_rs.AdvanceTo(t + PERIOD)
-            sim_c.AdvanceTo(t)
+        advance_lockstep(sim_rs, sim_c, stops_at + 0.5, stops_at)
     finally:
         writer.close()
     ctx = sim_c.get_context()
