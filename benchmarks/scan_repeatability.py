@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.errors import RsvError
 from rsv_drake.scan.run import ScanOptions, run_scan
 
 
@@ -32,23 +33,39 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     out = Path(args.out)
-    rows = []
+    rows, failed = [], []
     for seed in range(args.first_seed, args.first_seed + args.runs):
         d = out / f"seed_{seed}"
         if (d / "report.json").exists():
             r = json.loads((d / "report.json").read_text())
-        else:
-            r = run_scan(
-                ScanOptions(
-                    out_dir=d,
-                    segmenter=args.segmenter,
-                    corrections=args.corrections,
-                    phantom=args.phantom,
-                    seed=seed,
-                    progress=False,
-                    write_figures=False,
-                )
+        elif (d / "stopped.json").exists() or (d / "failed.txt").exists():
+            why = (
+                (d / "failed.txt").read_text().strip()
+                if (d / "failed.txt").exists()
+                else (json.loads((d / "stopped.json").read_text())["cause"])
             )
+            failed.append({"seed": seed, "error": why})
+            print(f"seed {seed:3d}: FAILED ({why})", flush=True)
+            continue
+        else:
+            try:
+                r = run_scan(
+                    ScanOptions(
+                        out_dir=d,
+                        segmenter=args.segmenter,
+                        corrections=args.corrections,
+                        phantom=args.phantom,
+                        seed=seed,
+                        progress=False,
+                        write_figures=False,
+                    )
+                )
+            except RsvError as exc:  # a safety stop or a lobe never found: a result too
+                d.mkdir(parents=True, exist_ok=True)
+                (d / "failed.txt").write_text(str(exc) + "\n")
+                failed.append({"seed": seed, "error": str(exc)})
+                print(f"seed {seed:3d}: FAILED ({exc})", flush=True)
+                continue
         rows.append(r)
         f = r["force_n"]
         print(
@@ -57,13 +74,18 @@ def main() -> None:
             f"rtf {r['sim_time_s'] / r['wall_time_s']:.2f}",
             flush=True,
         )
+    if not rows:
+        print(json.dumps({"runs": 0, "failed": failed}, indent=2))
+        return
     vol = np.array([r["volume_ml"] for r in rows])
     err = np.array([r["error_percent"] for r in rows])
     summary = {
         "phantom": rows[0]["phantom"],
         "segmenter": args.segmenter,
         "corrections": args.corrections,
-        "runs": len(rows),
+        "runs": len(rows) + len(failed),
+        "completed": len(rows),
+        "failed": failed,
         "ground_truth_ml": rows[0]["ground_truth_ml"],
         "mean_ml": float(vol.mean()),
         "sd_ml": float(vol.std(ddof=1)) if len(vol) > 1 else 0.0,
@@ -71,7 +93,7 @@ def main() -> None:
         "sd_error_percent": float(err.std(ddof=1)) if len(err) > 1 else 0.0,
         "max_force_rms_error_n": max(r["force_n"]["rms_error"] for r in rows),
         "max_force_n": max(r["force_n"]["max"] for r in rows),
-        "all_ends_found": all(r["ends_found"] == [2, 2] for r in rows),
+        "all_ends_found": not failed and all(r["ends_found"] == [2, 2] for r in rows),
         "median_real_time_factor": float(
             np.median([r["sim_time_s"] / r["wall_time_s"] for r in rows])
         ),
