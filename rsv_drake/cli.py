@@ -23,6 +23,7 @@ _COMMAND_MODULES = [
     "rsv_drake.scan.cli",
     "rsv_drake.segmentation.cli",
     "rsv_drake.hardware.cli",
+    "rsv_drake.studies.cli",
 ]
 
 

@@ -1,0 +1,213 @@
+"""Executors: run study jobs in parallel, locally or on a Ray cluster, with the same results.
+
+An executor takes a job function (:func:`rsv_drake.studies.jobs.run_job`) and a list of jobs and
+calls ``on_done(job, result, files)`` in the calling process as each job finishes (in completion
+order). Jobs are deterministic for their parameters, so the executor changes only the wall time.
+
+- :class:`LocalPoolExecutor`: a ``concurrent.futures`` process pool (spawned workers; default one
+  per core), each worker with one thread for torch, numba and BLAS, so N workers use N cores.
+  ``max_workers=1`` runs the jobs in this process (no pool).
+- :class:`RayExecutor`: the same function as Ray tasks (``num_cpus=1`` each).
+  ``address=None`` starts a private local Ray (``num_cpus`` CPUs, no dashboard, usage statistics
+  off); an address (``auto``, ``ray://host:10001``, ``host:6379``) joins an existing cluster,
+  whose workers must have rsv_drake installed. Files come back through Ray, so workers need no
+  shared filesystem.
+
+Interrupting (Ctrl-C) stops the submission; results already delivered are kept by the caller.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+
+from rsv_drake.errors import RsvError
+
+OnDone = Callable[[dict, dict, dict], None]
+JobFn = Callable[[dict], tuple]
+
+_SINGLE_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+}
+
+
+def single_thread_worker() -> None:
+    """Worker initializer: one thread for BLAS, numba and torch (one core per worker)."""
+    os.environ.update(_SINGLE_THREAD_ENV)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+class JobError(RuntimeError):
+    """A job raised an unexpected exception (a bug): its id and the original error."""
+
+
+class Executor(ABC):
+    """Runs jobs and reports each result as it arrives."""
+
+    name = "executor"
+
+    @abstractmethod
+    def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
+        """Run ``fn(job)`` for every job; ``on_done(job, result, files)`` per finished job.
+
+        Returns the jobs that raised (job, error text); the others are all delivered.
+        """
+
+    def close(self) -> None:  # noqa: B027 - most executors hold nothing to release
+        """Release the workers (idempotent)."""
+
+
+class LocalPoolExecutor(Executor):
+    """A local process pool (module docstring)."""
+
+    name = "local"
+
+    def __init__(self, max_workers: int | None = None):
+        n = (os.cpu_count() or 1) if max_workers is None else int(max_workers)
+        if n < 1:
+            raise RsvError(f"--workers must be at least 1, got {n}")
+        self.max_workers = n
+
+    def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
+        errors: list[tuple[dict, str]] = []
+        if not jobs:
+            return errors
+        if self.max_workers == 1:
+            for job in jobs:
+                try:
+                    result, files = fn(job)
+                except RsvError:
+                    raise
+                except Exception as exc:  # a bug in one job: report it, run the others
+                    errors.append((job, f"{type(exc).__name__}: {exc}"))
+                    continue
+                on_done(job, result, files)
+            return errors
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        # spawn, not fork: the parent may hold Drake, torch and numba threads
+        pool = ProcessPoolExecutor(
+            max_workers=min(self.max_workers, len(jobs)),
+            mp_context=mp.get_context("spawn"),
+            initializer=single_thread_worker,
+        )
+        try:
+            pending = {pool.submit(fn, job): job for job in jobs}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    job = pending.pop(fut)
+                    try:
+                        result, files = fut.result()
+                    except RsvError:
+                        raise
+                    except Exception as exc:
+                        errors.append((job, f"{type(exc).__name__}: {exc}"))
+                        continue
+                    on_done(job, result, files)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+        return errors
+
+
+class RayExecutor(Executor):
+    """Ray tasks on a local or remote cluster (module docstring)."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None):
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        try:
+            import ray
+        except ImportError:
+            raise RsvError("--executor ray needs Ray: pip install 'ray==2.60.0'") from None
+        self._ray = ray
+        self._started = False
+        if not ray.is_initialized():
+            kwargs = {
+                "include_dashboard": False,
+                "log_to_driver": False,
+                "configure_logging": False,
+            }
+            if address:
+                kwargs["address"] = address
+            else:
+                kwargs["num_cpus"] = num_cpus or os.cpu_count() or 1
+                # local workers import rsv_drake the way this process does
+                kwargs["runtime_env"] = {"env_vars": _worker_env()}
+            try:
+                ray.init(**kwargs)
+            except ConnectionError as exc:
+                raise RsvError(f"cannot reach the Ray cluster at {address!r} ({exc})") from None
+            self._started = True
+
+    def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
+        ray = self._ray
+        errors: list[tuple[dict, str]] = []
+        if not jobs:
+            return errors
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        pending = {remote.remote(fn, job): job for job in jobs}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    job = pending.pop(ref)
+                    try:
+                        result, files = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+                        if isinstance(cause, RsvError):
+                            raise RsvError(str(cause)) from None
+                        errors.append((job, f"{type(cause).__name__}: {cause}"))
+                        continue
+                    on_done(job, result, files)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+        return errors
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+def _ray_task(fn: JobFn, job: dict):
+    single_thread_worker()
+    return fn(job)
+
+
+def _worker_env() -> dict:
+    env = dict(_SINGLE_THREAD_ENV)
+    for name in ("PYTHONPATH", "RSV_CACHE_DIR"):
+        if os.environ.get(name):
+            env[name] = os.environ[name]
+    return env
+
+
+def make_executor(
+    kind: str = "local", *, workers: int | None = None, address: str | None = None
+) -> Executor:
+    """``local`` (a process pool of ``workers``, default all cores) or ``ray`` (at ``address``,
+    or a private local Ray with ``workers`` CPUs)."""
+    if kind == "local":
+        if address:
+            raise RsvError("--address is for --executor ray")
+        return LocalPoolExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(address=address, num_cpus=workers)
+    raise RsvError(f"unknown executor {kind!r}: use local or ray")

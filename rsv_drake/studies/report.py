@@ -1,0 +1,137 @@
+"""Study reports: tables (Markdown or HTML) next to the paper's, box plots (PNG), JSON and CSV.
+
+A report is a list of blocks: ``("h", text)`` headings, ``("p", text)`` paragraphs,
+``("table", header, rows)`` and ``("img", caption, path)``; :func:`write_report` renders them as
+Markdown (``.md``) or HTML (``.html``). Plots use matplotlib's Agg backend.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def fmt(value, digits: int = 2) -> str:
+    """A number for a table (``-`` for missing)."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        if not np.isfinite(value):
+            return "-"
+        if value != 0 and abs(value) < 10 ** (-digits):
+            return f"{value:.2e}"
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _md(blocks: list) -> str:
+    out = []
+    for b in blocks:
+        if b[0] == "h":
+            out.append(f"{'#' * b[2] if len(b) > 2 else '##'} {b[1]}\n")
+        elif b[0] == "p":
+            out.append(f"{b[1]}\n")
+        elif b[0] == "table":
+            header, rows = b[1], b[2]
+            out.append("| " + " | ".join(header) + " |")
+            out.append("|" + "|".join("---" for _ in header) + "|")
+            out.extend("| " + " | ".join(fmt(c) for c in r) + " |" for r in rows)
+            out.append("")
+        elif b[0] == "img":
+            out.append(f"![{b[1]}]({b[2]})\n")
+    return "\n".join(out) + "\n"
+
+
+def _html(blocks: list, title: str) -> str:
+    out = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+        "</title><style>table{border-collapse:collapse}td,th{border:1px solid #999;"
+        "padding:2px 6px}</style></head><body>"
+    ]
+    for b in blocks:
+        if b[0] == "h":
+            lvl = b[2] if len(b) > 2 else 2
+            out.append(f"<h{lvl}>{html.escape(b[1])}</h{lvl}>")
+        elif b[0] == "p":
+            out.append(f"<p>{html.escape(b[1])}</p>")
+        elif b[0] == "table":
+            out.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in b[1]))
+            for r in b[2]:
+                out.append("<tr>" + "".join(f"<td>{html.escape(fmt(c))}</td>" for c in r))
+            out.append("</table>")
+        elif b[0] == "img":
+            out.append(
+                f"<figure><img src='{html.escape(b[2])}'><figcaption>"
+                f"{html.escape(b[1])}</figcaption></figure>"
+            )
+    return "\n".join(out) + "</body></html>\n"
+
+
+def write_report(blocks: list, path: Path, title: str) -> Path:
+    """Markdown for ``.md``, HTML for ``.html``."""
+    path = Path(path)
+    text = _html(blocks, title) if path.suffix == ".html" else _md(blocks)
+    path.write_text(text)
+    return path
+
+
+def write_json(data: dict, path: Path) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    return path
+
+
+def write_csv(rows: list[dict], path: Path) -> Path:
+    """One row per measurement; columns are the union of the rows' keys (in first-seen order)."""
+    path = Path(path)
+    keys: list[str] = []
+    for r in rows:
+        keys.extend(k for k in r if k not in keys)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def box_plot(
+    groups: dict[str, list],
+    path: Path,
+    *,
+    ylabel: str,
+    title: str,
+    truth: float | None = None,
+    truth_label: str = "ground truth",
+) -> Path:
+    """Box plot of each group's values (points overlaid), optional horizontal truth line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(groups)
+    data = [[v for v in groups[n] if v is not None] for n in names]
+    fig, ax = plt.subplots(figsize=(1.6 + 1.5 * len(names), 4.0))
+    ax.boxplot([d if d else [np.nan] for d in data], showmeans=True)
+    ax.set_xticks(range(1, len(names) + 1), names)
+    rng = np.random.default_rng(0)
+    for i, d in enumerate(data, start=1):
+        ax.plot(i + rng.uniform(-0.12, 0.12, len(d)), d, "o", ms=3, alpha=0.6, color="k")
+    if truth is not None:
+        ax.axhline(truth, color="tab:red", ls="--", lw=1, label=truth_label)
+        ax.legend(loc="best", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
