@@ -1,0 +1,168 @@
+"""Ablation and study: job lists, aggregation of stored results, reports, CLI errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rsv_drake.cli import main
+from rsv_drake.errors import RsvError
+from rsv_drake.studies import ablation as ab
+from rsv_drake.studies import study as st
+from rsv_drake.studies.jobs import ResultStore, job_id
+
+
+def test_ablation_jobs_share_placements_across_settings(tmp_path):
+    scans, unions = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path))
+    assert len(scans) == 296 and len(unions) == 148  # the paper's 296 scans, 148 thyroids
+    assert len({job_id(j) for j in scans}) == 296
+    seeds = {}
+    for j in scans:
+        seeds.setdefault(j["tags"]["placement"], set()).add(j["seed"])
+    assert all(len(s) == 1 for s in seeds.values())  # one seed per placement: all settings
+    assert len({next(iter(s)) for s in seeds.values()}) == 37
+    assert {j["corrections"] for j in scans} == set(ab.SETTINGS)
+
+
+def test_same_seed_same_placement_whatever_the_corrections():
+    from pydrake.math import RigidTransform
+
+    from rsv_drake.phantom import load_phantom
+    from rsv_drake.scan.run import ScanOptions, initial_placements
+
+    ph = load_phantom("cirs074")
+    seed = ab.placement_seed(0, 5)
+    a = initial_placements(
+        ph, RigidTransform(), ScanOptions(out_dir=".", seed=seed, corrections="none")
+    )
+    b = initial_placements(
+        ph,
+        RigidTransform(),
+        ScanOptions(out_dir=".", seed=seed, corrections="both", lobes=("left",)),
+    )
+    assert np.allclose(a[1].GetAsMatrix4(), b[0].GetAsMatrix4())
+
+
+def _fake_ablation(tmp_path, volumes):
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=3, segmenter="oracle", phantom="cirs074")
+    scans, unions = ab.ablation_jobs(opts)
+    store = ResultStore(tmp_path)
+    for j in scans:
+        store.save(
+            job_id(j),
+            j,
+            {"status": "ok", "volume_ml": 15.0, "completed": True, "timing": {"wall_time_s": 30.0}},
+            {},
+        )
+    for u in unions:
+        v = volumes[u["tags"]["corrections"]][u["tags"]["placement"]]
+        store.save(job_id(u), u, {"status": "ok" if v else "failed", "volume_ml": v}, {})
+    return opts, scans, unions
+
+
+def test_ablation_summary_report_and_findings(tmp_path):
+    vols = {
+        "none": [26.0, 30.0, 34.0],
+        "shadow": [29.0, 31.0, 33.0],
+        "centering": [24.0, 30.0, 36.0],
+        "both": [29.5, 30.0, None],
+    }
+    opts, scans, unions = _fake_ablation(tmp_path, vols)
+    data = ab.collect(opts, scans, unions)
+    s = data["summary"]
+    assert s["none"]["mean_ml"] == pytest.approx(30.0) and s["none"]["sd_ml"] == pytest.approx(4)
+    assert s["both"]["n"] == 2 and s["both"]["n_failed"] == 1
+    truth = data["ground_truth_ml"]
+    assert s["shadow"]["mean_abs_error_percent"] == pytest.approx(
+        np.mean([abs(v / truth - 1) * 100 for v in vols["shadow"]])
+    )
+    f = data["findings"]
+    assert f["both_lowest_sd"] and f["centering_worse_than_none_sd"]
+    assert f["shadow_better_than_none_sd"] and f["both_better_than_shadow_sd"]
+    assert data["tests"]["paired_abs_errors_vs_reference"]["none"]["n_pairs"] == 2
+    paths = ab.write_outputs(data, tmp_path, "html")
+    html = paths["report"].read_text()
+    assert "29.30" in html and "3.63" in html and "<table>" in html  # the paper's Table I
+    assert json.loads(paths["json"].read_text())["summary"]["none"]["n"] == 3
+    assert len(paths["csv"].read_text().splitlines()) == 1 + 12
+    assert paths["volumes_png"].stat().st_size > 1000
+
+
+def test_study_jobs_and_improvement(tmp_path):
+    opts = st.StudyOptions(out_dir=tmp_path, segmenter="oracle")
+    jobs, unions = st.study_jobs(opts, "cirs074")
+    conv = [j for j in jobs if j["kind"] == "conventional"]
+    scans = [j for j in jobs if j["kind"] == "scan"]
+    assert len(conv) == 72 and len(scans) == 72 and len(unions) == 36  # 12 x 3 x 2 lobes
+    pairs = {}
+    for j in scans:
+        pairs.setdefault((j["tags"]["operator"], j["tags"]["repetition"]), set()).add(j["seed"])
+    assert all(len(s) == 1 for s in pairs.values()) and len(pairs) == 36
+    assert scans[0]["operator"]["offset_sd_mm"] < scans[-1]["operator"]["offset_sd_mm"]
+    store = ResultStore(tmp_path)
+    for j in conv:  # experts 12 + 12 = 24 ml, non-experts 9 + 9 = 18 ml
+        v = 12.0 if j["tags"]["group"] == "experts" else 9.0
+        store.save(
+            job_id(j),
+            j,
+            {
+                "status": "ok",
+                "volume_ml": v,
+                "length_mm": 50.0,
+                "width_mm": 25.0,
+                "depth_mm": 20.0,
+                "length_truncated": True,
+            },
+            {},
+        )
+    for u in unions:
+        store.save(
+            job_id(u), u, {"status": "ok", "volume_ml": 31.0, "lobe_volumes_ml": [15.5, 15.5]}, {}
+        )
+    data = st.collect(opts, jobs, unions, 30.0, "cirs074")
+    s = data["summary"]
+    assert s["experts"]["conventional"]["mean_ml"] == pytest.approx(24.0)
+    assert s["non_experts"]["robotic"]["n"] == 21
+    assert data["improvement_percent"]["experts"] == pytest.approx(100 * (20 - 10 / 3) / 20)
+    f = data["findings"]
+    assert f["robot_beats_conventional_experts"] and f["robot_beats_conventional_non_experts"]
+    assert f["expert_gap_ml"]["conventional"] == pytest.approx(6.0)
+    assert f["robot_removes_expert_gap"]
+    paths = st.write_outputs(data, tmp_path)
+    md = paths["report"].read_text()
+    assert "23.75 +/- 4.83" in md and "24.00 +/- 0.00" in md and "caliper_bias_mm" in md
+
+
+def test_cli_errors_are_one_line(capsys, tmp_path):
+    assert main(["ablation", "--placements", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--placements must be at least 1" in capsys.readouterr().err
+    assert main(["study", "--repetitions", "0", "--out", str(tmp_path / "s")]) == 2
+    missing = str(tmp_path / "none.safetensors")
+    assert main(["ablation", "--weights", missing, "--out", str(tmp_path / "b")]) == 2
+    assert "weights not found" in capsys.readouterr().err
+    with pytest.raises(RsvError):
+        ab.check_weights("magic", None)
+
+
+@pytest.mark.slow
+def test_conventional_study_end_to_end(tmp_path):
+    opts = st.StudyOptions(
+        out_dir=tmp_path,
+        group_sizes={"experts": 1, "non_experts": 1},
+        repetitions=2,
+        methods=("conventional",),
+        workers=1,
+        progress=False,
+    )
+    data = st.run_study(opts)
+    s = data["summary"]
+    assert s["experts"]["conventional"]["n"] == 2 and s["non_experts"]["conventional"]["n"] == 2
+    assert (
+        s["experts"]["conventional"]["mean_abs_error_percent"]
+        < s["non_experts"]["conventional"]["mean_abs_error_percent"]
+    )
+    assert len(list((tmp_path / "scans").glob("conventional-*.json"))) == 8
+    again = st.run_study(opts)
+    assert again["run"]["jobs_run"] == 0 and again["summary"] == data["summary"]

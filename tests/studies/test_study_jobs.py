@@ -1,0 +1,93 @@
+"""Jobs, their ids and seeds, the resumable result store, the union job and the local pool."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rsv_drake.errors import RsvError
+from rsv_drake.reconstruction import Grid, Volume, write_volume
+from rsv_drake.studies.executors import LocalPoolExecutor, make_executor
+from rsv_drake.studies.jobs import (
+    ResultStore,
+    comparable,
+    derive_seed,
+    job_id,
+    run_job,
+    scan_job,
+    union_job,
+)
+
+
+def test_seeds_and_ids():
+    assert derive_seed(0, "a", 1) == derive_seed(0, "a", 1)
+    assert len({derive_seed(0, "a", i) for i in range(100)}) == 100
+    assert derive_seed(0, "a", 1) != derive_seed(1, "a", 1)
+    assert 0 <= derive_seed(7, "x") < 2**31
+    j = scan_job(name="p000-right-both", side="right", corrections="both", seed=3)
+    assert job_id(j) == job_id(dict(j)) and job_id(j).startswith("scan-p000-right-both-")
+    assert job_id(j) != job_id({**j, "seed": 4})
+    assert comparable({"a": 1, "timing": {"wall_time_s": 3}}) == {"a": 1}
+
+
+def test_store_saves_atomically_and_names_a_corrupt_result(tmp_path):
+    store = ResultStore(tmp_path)
+    job = {"kind": "union", "name": "x"}
+    assert not store.done("x") and store.result("x") is None
+    store.save("x", job, {"status": "ok", "volume_ml": 1.5}, {"mask.nrrd": b"abc"})
+    assert store.done("x") and store.result("x")["volume_ml"] == 1.5
+    assert store.file("x", "mask.nrrd").read_bytes() == b"abc"
+    assert not list(store.scans.glob(".*"))  # no temporary files left
+    store.path("y").write_text("{truncated")
+    with pytest.raises(RsvError, match="corrupt"):
+        store.load("y")
+    with pytest.raises(RsvError, match="unknown job kind"):
+        run_job({"kind": "nope"})
+
+
+def _mask_store(tmp_path) -> tuple[ResultStore, list[str]]:
+    """Two lobe 'scans' with overlapping masks on shifted grids (frame N)."""
+    store = ResultStore(tmp_path)
+    ids = []
+    for k, (ox, n_on) in enumerate(((0.0, 10), (3.0, 10))):
+        data = np.zeros((4, 4, 20), np.uint8)
+        data[:, :, :n_on] = 1  # x index 0..9: 10 voxels of 1 mm
+        vol = Volume(data=data, grid=Grid((20, 4, 4), (1.0, 1.0, 1.0), (ox, 0.0, 0.0), frame="N"))
+        write_volume(tmp_path / f"m{k}.nrrd", vol)
+        jid = f"scan-{k}"
+        store.save(
+            jid,
+            {"kind": "scan"},
+            {"status": "ok", "volume_ml": 0.16},
+            {"mask.nrrd": (tmp_path / f"m{k}.nrrd").read_bytes()},
+        )
+        ids.append(jid)
+    return store, ids
+
+
+def test_union_job_unites_lobe_masks(tmp_path):
+    store, ids = _mask_store(tmp_path)
+    result, files = run_job(union_job(name="u", scans=ids, directory=str(tmp_path)))
+    assert files == {}
+    # x in [0, 9] and [3, 12] mm: 13 columns of 4 x 4 voxels of 1 mm^3 = 0.208 ml
+    assert result["volume_ml"] == pytest.approx(13 * 16 / 1000.0)
+    assert result["sum_of_lobes_ml"] == pytest.approx(0.32)
+    store.save("scan-1", {"kind": "scan"}, {"status": "failed", "error": "x"}, {})
+    failed, _ = run_job(union_job(name="u", scans=ids, directory=str(tmp_path)))
+    assert failed["status"] == "failed" and failed["volume_ml"] is None
+
+
+def test_local_pool_gives_the_in_process_results(tmp_path):
+    _, ids = _mask_store(tmp_path)
+    jobs = [union_job(name=f"u{i}", scans=ids[: i + 1], directory=str(tmp_path)) for i in range(2)]
+    seen = {}
+    errors = LocalPoolExecutor(2).run(run_job, jobs, lambda j, r, f: seen.update({j["name"]: r}))
+    assert errors == []
+    assert seen == {j["name"]: run_job(j)[0] for j in jobs}
+    with pytest.raises(RsvError, match="--address"):
+        make_executor("local", address="auto")
+    with pytest.raises(RsvError, match="unknown executor"):
+        make_executor("slurm")
+    json.dumps(seen)  # results are plain JSON
