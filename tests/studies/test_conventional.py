@@ -41,7 +41,7 @@ def test_longest_line_and_extent_of_a_rectangle():
     assert length == pytest.approx(np.hypot(10.05, 30.0), abs=0.01)
     assert extent_across(m, PX, np.array([0.0, 1.0])) == pytest.approx(10.05, abs=1e-9)
     across = extent_across(m, PX, direction)
-    assert across < 10.05  # across the diagonal: 2 * 10.05 * 30 / 31.64
+    # across the diagonal the caliper span is the projection of the corners: 2 w h / d
     assert across == pytest.approx(2 * 10.05 * 30.0 / np.hypot(10.05, 30.0), abs=0.01)
     assert touches_edges(m) == (False, False)
     m[50, 0] = True
