@@ -138,6 +138,8 @@ def execute(scans, unions, out_dir, *, executor, workers, address, progress, lab
     finally:
         ex.close()
     n_union = min(workers or 2, 2) if executor == "local" else None
+    # a union whose lobe scans raised (a bug, not stored) waits for a rerun
+    unions = [u for u in unions if all(store.done(s) for s in u["scans"])]
     s2 = run_jobs(
         unions, store, LocalPoolExecutor(n_union), label="thyroid unions", progress=progress
     )
