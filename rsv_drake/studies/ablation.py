@@ -397,6 +397,17 @@ def report_blocks(data: dict, paths: dict) -> list:
         ("h", "The paper's findings here", 2),
         ("table", ["finding", "holds"], [[k, v] for k, v in data["findings"].items()]),
     ]
+    if data["segmenter"] == "oracle":
+        blocks.append(
+            (
+                "p",
+                "Note: the oracle segments the synthesizer's ground-truth labels "
+                "(us.label_truth), which show the gland also where the image is shadowed or "
+                "uncoupled; with it, a correction can change the volume only through how much of "
+                "the lobe the sweep's field of view covers. Shadow effects on the volume need an "
+                "image-based segmenter (QuickNAT).",
+            )
+        )
     if "run" in data:
         r = data["run"]
         blocks.append(
