@@ -116,7 +116,11 @@ class LocalPoolExecutor(Executor):
                         continue
                     on_done(job, result, files)
         except BaseException:
+            # Ctrl-C or a setup error: stop now; a scan in Drake's C++ loop would finish first
+            workers = list(getattr(pool, "_processes", {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
+            for proc in workers:
+                proc.terminate()
             raise
         pool.shutdown(wait=True)
         return errors
