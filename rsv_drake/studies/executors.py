@@ -151,10 +151,18 @@ class RayExecutor(Executor):
                 kwargs["num_cpus"] = num_cpus or os.cpu_count() or 1
                 # local workers import rsv_drake the way this process does
                 kwargs["runtime_env"] = {"env_vars": _worker_env()}
-            try:
-                ray.init(**kwargs)
-            except ConnectionError as exc:
-                raise RsvError(f"cannot reach the Ray cluster at {address!r} ({exc})") from None
+            for attempt in range(3):
+                try:
+                    ray.init(**kwargs)
+                    break
+                except ConnectionError as exc:
+                    raise RsvError(f"cannot reach the Ray cluster at {address!r} ({exc})") from None
+                except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception here
+                    # a local raylet has 30 s (fixed in Ray) to register: on a loaded machine
+                    # it can miss that; start afresh
+                    ray.shutdown()
+                    if address or "timed out during startup" not in str(exc) or attempt == 2:
+                        raise
             self._started = True
 
     def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
