@@ -388,7 +388,7 @@ def report_blocks(data: dict, paths: dict) -> list:
                 "failed",
                 "paper mean (ml)",
                 "paper SD (ml)",
-                "paper mean error (%)",
+                "paper |mean - truth| (%)",
             ],
             rows,
         ),
