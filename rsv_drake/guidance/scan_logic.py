@@ -85,6 +85,14 @@ class GuidanceParams:
     y_corr_max_m: float = 0.08
     centering_band_fraction: float = 0.04
     centering_target_fraction: float = 0.06
+    # Guards on the paper's centering (ours; the paper gives none). Near a lobe pole the mask is
+    # a sliver whose position says little, and "thyroid in one band only" then asks for a shift of
+    # nearly the whole image width: with QuickNAT one such correction (31 mm) put the probe between
+    # the lobes and the sweep went on to the other lobe. Centering therefore waits for a
+    # cross-section of at least this fraction of the image, and moves at most this far per
+    # correction iteration (the next iterations continue if the lobe is still off-centre).
+    centering_min_area_fraction: float = 0.05
+    centering_max_step_m: float = 0.005
     shadow_margin_fraction: float = 0.05
     shadow_segments: int = 8
     shadow_dark_fraction: float = 0.9
@@ -389,8 +397,10 @@ class ScanLogic:
                 band_fraction=p.centering_band_fraction,
                 target_fraction=p.centering_target_fraction,
             )
-            if r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
-                new = clamp(s.y_corr_m + r.shift_m, p.y_corr_max_m)
+            big_enough = np.count_nonzero(obs.mask) >= p.centering_min_area_fraction * obs.mask.size
+            if big_enough and r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
+                step = clamp(r.shift_m, p.centering_max_step_m)
+                new = clamp(s.y_corr_m + step, p.y_corr_max_m)
                 if new != s.y_corr_m:
                     s.y_corr_m = new
                     changed = True

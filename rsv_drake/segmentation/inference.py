@@ -158,6 +158,27 @@ def optimize_for_cpu(
     return m, channels_last
 
 
+DEFAULT_MIN_COMPONENT_PX = 200  # the presence rule's area (segmentation.system): 3 mm^2
+
+
+def remove_small_components(mask: np.ndarray, min_px: int) -> np.ndarray:
+    """``mask`` (uint8 0/1) without its 8-connected components of fewer than ``min_px`` pixels.
+
+    The network leaves speckle-sized false positives (tens of pixels, often at the tracheal
+    wall); the guidance's centering reads the mask's extent, so a stray blob at the medial border
+    pulls the probe toward the midline and, past it, onto the other lobe (measured: QuickNAT
+    scans of cirs074 that swept the left lobe twice). Components below the presence rule's area
+    are what ``thyroid_present`` would ignore anyway.
+    """
+    mask = np.asarray(mask, dtype=np.uint8)
+    if min_px <= 1 or not mask.any():
+        return mask
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = np.zeros(n, dtype=np.uint8)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_px
+    return keep[labels]
+
+
 class ThyroidSegmenter:
     """Segment thyroid in single B-mode frames with a trained QuickNAT.
 
@@ -171,6 +192,8 @@ class ThyroidSegmenter:
         optimize: apply :func:`optimize_for_cpu` (BN folding + frozen TorchScript).
         channels_last: channels_last memory format (with TorchScript it was the fastest CPU
             path measured: benchmarks/bench_segment.py).
+        min_component_px: connected components of the predicted mask smaller than this are
+            removed (:func:`remove_small_components`; 0 keeps the raw mask).
     """
 
     def __init__(
@@ -183,6 +206,7 @@ class ThyroidSegmenter:
         model: QuickNAT | None = None,
         optimize: bool = True,
         channels_last: bool = True,
+        min_component_px: int = DEFAULT_MIN_COMPONENT_PX,
     ):
         from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, load_model
 
@@ -207,6 +231,7 @@ class ThyroidSegmenter:
                 f"choose e.g. {(max(mult, h // mult * mult), max(mult, w // mult * mult))}"
             )
         self.input_size = (h, w)
+        self.min_component_px = int(min_component_px)
         self.device = torch.device(device)
         self.num_classes = model.num_classes
         self.model = model.eval().to(self.device)
@@ -238,6 +263,7 @@ class ThyroidSegmenter:
             d = s[THYROID_CLASS] - s[0]
             if d.shape != (out_h, out_w):
                 d = cv2.resize(d, (out_w, out_h), interpolation=cv2.INTER_LINEAR)
-            return (d > 0).astype(np.uint8)
+            return remove_small_components((d > 0).astype(np.uint8), self.min_component_px)
         up = np.stack([cv2.resize(c, (out_w, out_h), interpolation=cv2.INTER_LINEAR) for c in s])
-        return (np.argmax(up, axis=0) == THYROID_CLASS).astype(np.uint8)
+        mask = (np.argmax(up, axis=0) == THYROID_CLASS).astype(np.uint8)
+        return remove_small_components(mask, self.min_component_px)

@@ -109,7 +109,12 @@ def test_update_does_not_mutate_input_state():
 
 
 def test_corrections_are_ramped_not_stepped():
-    p = GuidanceParams(corrections="centering", alpha_rate_deg_s=10.0, y_corr_rate_m_s=0.01)
+    p = GuidanceParams(
+        corrections="centering",
+        alpha_rate_deg_s=10.0,
+        y_corr_rate_m_s=0.01,
+        centering_max_step_m=0.05,
+    )
     logic = ScanLogic(p, [RigidTransform()])
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
@@ -132,3 +137,26 @@ def test_ends_are_armed_only_after_the_thyroid_was_seen():
     assert s.mode is Mode.DONE and s.ends_found == [2]
     rec = [x for (t, m, x, r) in trace if r]
     assert min(rec) < -0.05 and max(rec) > -0.01
+
+
+def _centering_after_one_check(mask, **params):
+    p = GuidanceParams(corrections="centering", **params)
+    logic = ScanLogic(p, [RigidTransform()])
+    s = logic.initial_state()
+    s.mode = Mode.SEEK_FIRST_END
+    s.last_t = 1.0
+    img = np.full(mask.shape, 128, np.uint8)
+    return logic.update(s, Observation(1.0, img, 1.0, mask, True, 5, DY)).y_corr_m
+
+
+def test_centering_ignores_slivers_and_limits_each_step():
+    # A lobe touching the right border only: its outer (left) edge goes to 6 % of the width.
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:30, 150:250] = 1  # 16 % of the image
+    free = _centering_after_one_check(mask, centering_max_step_m=1.0)
+    assert free > 0.005  # what the paper's rule asks for in one go
+    assert _centering_after_one_check(mask) == pytest.approx(0.005)  # at most 5 mm per check
+    sliver = np.zeros((50, 250), np.uint8)
+    sliver[10:20, 240:250] = 1  # 0.8 % of the image: a pole's tip or a false positive
+    assert _centering_after_one_check(sliver) == 0.0
+    assert _centering_after_one_check(sliver, centering_min_area_fraction=0.0) != 0.0
