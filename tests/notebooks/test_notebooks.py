@@ -89,7 +89,15 @@ def test_imaging_and_segmentation_notebook(tmp_path, monkeypatch):
     assert int(m.group(1)) < int(m.group(2))
     assert (m.group(3) == "True") != (m.group(4) == "True")  # a shadow on exactly one side
     assert images >= 3
-    assert "QuickNAT" in text or "no QuickNAT weights" in text
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+    if DEFAULT_WEIGHTS.exists():  # the shipped network finds the lobe in the frames shown
+        m = re.search(r"QuickNAT Dice against the label slice: ([\d., ]+)", text)
+        assert m, text[-1000:]
+        dices = [float(v) for v in m.group(1).split(",")]
+        assert len(dices) >= 2 and min(dices) > 0.8, dices
+    else:
+        assert "no QuickNAT weights" in text
 
 
 @pytest.mark.slow
