@@ -36,6 +36,23 @@ def only_loopback() -> bool:
     return [name for _, name in socket.if_nameindex()] == ["lo"]
 
 
+def prepare_processes(caller: str, out_dir) -> tuple[Path, dict, list[str]]:
+    """Checks and settings shared by the two-process runners: the private-namespace check, the
+    output folder (made), the child environment (this checkout first on PYTHONPATH) and the
+    ``rsv`` command line of this interpreter."""
+    if not only_loopback():
+        raise RsvError(
+            f"{caller} sends UDP multicast: run it in a private network namespace "
+            f"({' '.join(in_namespace_command('...'))})"
+        )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return out, env, [sys.executable, "-m", "rsv_drake.cli"]
+
+
 def run_two_process(
     out_dir: str | Path,
     *,
@@ -56,17 +73,7 @@ def run_two_process(
         record: record frames, poses and events in ``out_dir/recording``.
         timeout_s: wall-clock limit for the whole run (s).
     """
-    if not only_loopback():
-        raise RsvError(
-            "run_two_process sends UDP multicast: run it in a private network namespace "
-            f"({' '.join(in_namespace_command('...'))})"
-        )
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    rsv = [sys.executable, "-m", "rsv_drake.cli"]
+    out, env, rsv = prepare_processes("run_two_process", out_dir)
     rs_log = open(out / "robot_sim.log", "w")  # noqa: SIM115 - closed below
     robot_sim = subprocess.Popen(
         [

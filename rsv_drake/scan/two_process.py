@@ -12,19 +12,12 @@ run unless loopback is the only network interface: run it inside
 from __future__ import annotations
 
 import json
-import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from rsv_drake.errors import RsvError
-from rsv_drake.hardware.two_process import (
-    in_namespace_command,
-    only_loopback,
-    supervise_client,
-)
+from rsv_drake.hardware.two_process import prepare_processes, supervise_client
 
 _T = re.compile(r"scan: t = +([0-9.]+) s")
 
@@ -63,17 +56,7 @@ def run_two_process_scan(
         ``returncode``, ``last_line`` (the scan's last stderr line), ``report`` or ``stopped``
         (None when absent), ``killed`` (scan time and wall time of the kill), ``robot_sim``.
     """
-    if not only_loopback():
-        raise RsvError(
-            "run_two_process_scan sends UDP multicast: run it in a private network namespace "
-            f"({' '.join(in_namespace_command('...'))})"
-        )
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    rsv = [sys.executable, "-m", "rsv_drake.cli"]
+    out, env, rsv = prepare_processes("run_two_process_scan", out_dir)
     common = ["--seed", str(seed), "--lobes", *lobes, "--realtime-rate", str(realtime_rate)]
     if nominal_placement:
         common.append("--nominal-placement")
