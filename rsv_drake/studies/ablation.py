@@ -177,16 +177,22 @@ def run_ablation(options: AblationOptions) -> dict:
         label="ablation lobe scans",
     )
     data = collect(options, scans, unions)
-    data["run"] = {
+    data["run"] = run_record(options, t0, s1, s2, "scans")
+    write_outputs(data, out, options.report_format)
+    return data
+
+
+def run_record(options, t0: float, first, second, noun: str) -> dict:
+    """The ``run`` entry of a study's JSON: executor, wall time, and the first stage's jobs run
+    and resumed (``<noun>_run``, ``<noun>_resumed``), with both stages' job errors."""
+    return {
         "executor": options.executor,
         "workers": options.workers,
         "wall_time_s": time.monotonic() - t0,
-        "scans_run": s1.ran,
-        "scans_resumed": s1.skipped,
-        "job_errors": s1.errors + s2.errors,
+        f"{noun}_run": first.ran,
+        f"{noun}_resumed": first.skipped,
+        "job_errors": first.errors + second.errors,
     }
-    write_outputs(data, out, options.report_format)
-    return data
 
 
 def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> dict:

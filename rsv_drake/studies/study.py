@@ -26,7 +26,7 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.studies import report as rp
-from rsv_drake.studies.ablation import check_weights, execute, truth_ml
+from rsv_drake.studies.ablation import check_weights, execute, run_record, truth_ml
 from rsv_drake.studies.jobs import (
     ResultStore,
     conventional_job,
@@ -184,14 +184,7 @@ def run_study(options: StudyOptions) -> dict:
         label="study lobe jobs",
     )
     data = collect(options, jobs, unions, truth, phantom)
-    data["run"] = {
-        "executor": options.executor,
-        "workers": options.workers,
-        "wall_time_s": time.monotonic() - t0,
-        "jobs_run": s1.ran,
-        "jobs_resumed": s1.skipped,
-        "job_errors": s1.errors + s2.errors,
-    }
+    data["run"] = run_record(options, t0, s1, s2, "jobs")
     write_outputs(data, out, options.report_format)
     return data
 
