@@ -56,10 +56,7 @@ def neck_mesh_path(neck: NeckGeometry, segments: int = 64, cache_dir: Path = CAC
     except OSError:  # a read-only install: use the temporary directory
         path = Path(tempfile.gettempdir()) / "rsv_drake_cache" / name
     if not path.is_file():
-        v, t = extruded_ellipse_mesh(neck, segments=segments)
-        tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
-        write_obj(tmp, v, t)
-        tmp.replace(path)  # atomic: parallel test workers may write the same file
+        write_obj(path, *extruded_ellipse_mesh(neck, segments=segments))  # atomic (write_obj)
     return path
 
 

@@ -13,6 +13,7 @@ import json
 import os
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -108,24 +109,62 @@ def build_phantom(
         "thyroid": folder / THYROID_MESH,
         "summary": folder / SUMMARY,
     }
-    if not force and all(p.is_file() for p in paths.values()):
-        try:
-            summary = json.loads(paths["summary"].read_text())
-        except json.JSONDecodeError:
-            summary = None
-        if summary and summary.get("definition_hash") == phantom.definition_hash:
-            return BuildResult(
-                phantom,
-                folder,
-                paths["labels"],
-                paths["neck"],
-                paths["thyroid"],
-                paths["summary"],
-                summary,
-                cached=True,
-            )
-
+    if not force and (cached := _read_cached(phantom, folder, paths)) is not None:
+        return cached
     folder.mkdir(parents=True, exist_ok=True)
+    # Parallel workers (a study's process pool, pytest-xdist) may ask for the same build at
+    # once: one builds under the lock, the others wait and read its files.
+    with _build_lock(folder):
+        if not force and (cached := _read_cached(phantom, folder, paths)) is not None:
+            return cached
+        return _build(phantom, voxel_mm, folder, paths, mesh_step_mm, progress)
+
+
+def _read_cached(phantom: Phantom, folder: Path, paths: dict) -> BuildResult | None:
+    if not all(p.is_file() for p in paths.values()):
+        return None
+    try:
+        summary = json.loads(paths["summary"].read_text())
+    except json.JSONDecodeError:
+        return None
+    if not (summary and summary.get("definition_hash") == phantom.definition_hash):
+        return None
+    return BuildResult(
+        phantom,
+        folder,
+        paths["labels"],
+        paths["neck"],
+        paths["thyroid"],
+        paths["summary"],
+        summary,
+        cached=True,
+    )
+
+
+@contextmanager
+def _build_lock(folder: Path):
+    """An exclusive lock on ``folder/.lock`` (POSIX ``flock``; no lock where fcntl is absent)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows: builds are not shared between processes
+        yield
+        return
+    with open(folder / ".lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _build(
+    phantom: Phantom,
+    voxel_mm: float,
+    folder: Path,
+    paths: dict,
+    mesh_step_mm: float,
+    progress: bool,
+) -> BuildResult:
     t0 = time.perf_counter()
     gt = phantom.ground_truth()
     t_gt = time.perf_counter() - t0

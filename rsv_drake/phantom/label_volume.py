@@ -11,6 +11,7 @@ transposed, indexed (k, j, i).
 from __future__ import annotations
 
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,7 +111,7 @@ class LabelVolume:
             # Detached header: the header names its data file, so write in place.
             sitk.WriteImage(image, str(path), useCompression=compress)
         else:
-            tmp = path.with_name(f".{path.name}.part{_suffix(path)}")
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.part{_suffix(path)}")
             sitk.WriteImage(image, str(tmp), useCompression=compress)
             tmp.replace(path)
         return path

@@ -104,3 +104,24 @@ def test_default_cache_dir_follows_rsv_cache_dir(monkeypatch, tmp_path):
     assert default_cache_dir() == tmp_path / "phantoms"
     monkeypatch.delenv("RSV_CACHE_DIR")
     assert default_cache_dir().parts[-2:] == (".cache", "phantoms")
+
+
+def _build_in_worker(cache_dir: str) -> str:
+    r = build_phantom("normal_small", voxel_mm=0.5, cache_dir=cache_dir)
+    return f"{r.label_volume.count(THYROID_IDS)} {r.cached}"
+
+
+def test_parallel_workers_share_one_build(tmp_path):
+    """Two processes asking for the same uncached build at once both get the whole build.
+
+    A study's process pool does this on a fresh cache; with a shared temporary file name one
+    worker's rename used to remove the other's (FileNotFoundError in a scan job)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(2) as pool:
+        results = pool.map(_build_in_worker, [str(tmp_path)] * 2)
+    counts = {r.split()[0] for r in results}
+    assert len(counts) == 1 and int(counts.pop()) > 0
+    # one process built, the other waited on the lock and read the cache
+    assert sorted(r.split()[1] for r in results) == ["False", "True"]
+    assert not list(tmp_path.rglob("*.part*"))

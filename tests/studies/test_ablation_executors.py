@@ -40,6 +40,8 @@ def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("ablation")
     local = run_ablation(_options(base / "local", "local"))
     ray = run_ablation(_options(base / "ray", "ray"))
+    for name, data in (("local", local), ("ray", ray)):
+        assert data["run"]["job_errors"] == [], f"{name} executor: {data['run']['job_errors']}"
     return base, local, ray
 
 
