@@ -81,6 +81,9 @@ class ScanOptions:
     progress: bool = True
     write_figures: bool = True
     write_volumes: bool = True
+    # the PLUS sweep files and the compounded B-mode volumes; False (the studies, which need the
+    # volume only) skips them and compounds the masks alone: about 5 s less a lobe
+    bmode_outputs: bool = True
     lobes: tuple[str, ...] = SIDES  # the lobes to scan, in scan order
     safety: bool = True  # the safety supervisor and override in the loop
     weights: str | None = None  # QuickNAT weights file (default: the shipped weights)
@@ -381,17 +384,16 @@ def run_scan(options: ScanOptions) -> dict:
     sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes)
     lobes_report = []
     for sw in sweeps:
-        paths = write_lobe_sweep(sw, probe, out / "sweeps")
-        lobes_report.append(
-            {
-                "side": sw.side,
-                "frames": int(len(sw.times)),
-                "sweep_file": str(paths["bmode"].relative_to(out)),
-                "mask_sweep_file": str(paths["mask"].relative_to(out)),
-                "dropped_frames": sw.dropped,
-            }
-        )
-    vols = compound_lobes(sweeps, probe, spacing_mm=options.spacing_mm)
+        entry = {"side": sw.side, "frames": int(len(sw.times)), "sweep_file": None}
+        if options.bmode_outputs:
+            paths = write_lobe_sweep(sw, probe, out / "sweeps")
+            entry["sweep_file"] = str(paths["bmode"].relative_to(out))
+            entry["mask_sweep_file"] = str(paths["mask"].relative_to(out))
+        entry["dropped_frames"] = sw.dropped
+        lobes_report.append(entry)
+    vols = compound_lobes(
+        sweeps, probe, spacing_mm=options.spacing_mm, bmode=options.bmode_outputs
+    )
     for entry, ml in zip(lobes_report, vols.lobe_ml, strict=True):
         entry["volume_ml"] = ml
     truth = phantom.ground_truth()
@@ -449,6 +451,8 @@ def run_scan(options: ScanOptions) -> dict:
         _write_volumes(vols, lobes, out / "volumes")
         report["volumes"] = {"bmode": "volumes/", "thyroid_union": "volumes/thyroid_union.nrrd"}
     if options.write_figures:
+        if not options.bmode_outputs:
+            raise RsvError("the scan report's figures need the B-mode volumes: keep bmode_outputs")
         report["report"] = str(_write_figures(log, vols, lobes, report, scenario, out))
     write_json(report, out / "report.json")
     return report
@@ -506,8 +510,9 @@ def _write_volumes(vols, sides, directory: Path) -> None:
     from rsv_drake.reconstruction import write_volume
 
     directory.mkdir(parents=True, exist_ok=True)
-    for side, bm, mk in zip(sides, vols.bmode, vols.masks, strict=False):
+    for side, bm in zip(sides, vols.bmode, strict=False):  # none without bmode_outputs
         write_volume(directory / f"{side}_bmode.nrrd", bm)
+    for side, mk in zip(sides, vols.masks, strict=True):
         write_volume(directory / f"{side}_thyroid.nrrd", mk)
     write_volume(directory / "thyroid_union.nrrd", vols.union)
 

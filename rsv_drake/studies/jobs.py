@@ -15,8 +15,8 @@ Job kinds:
 
 - ``scan``: :func:`rsv_drake.scan.run.run_scan` of one lobe (``lobes=(side,)``) with the
   operator placement drawn from ``seed`` (both lobes' placements come from the same seed, so a
-  placement index gives the same pair of poses for every correction setting), figures and
-  progress off; the lobe's compounded mask (NRRD, frame N) comes back as a file. A scan the
+  placement index gives the same pair of poses for every correction setting), figures,
+  progress, sweep files and B-mode volumes off; the lobe's compounded mask (NRRD, frame N) comes back as a file. A scan the
   system itself ends (a safety stop, no lobe found: :class:`~rsv_drake.errors.RsvError`) is a
   result with ``status`` ``failed``, kept like any other (rerunning would give the same).
 - ``conventional``: :func:`rsv_drake.studies.conventional.measure_lobe` of one lobe.
@@ -118,6 +118,7 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
             progress=False,
             write_figures=False,
             write_volumes=True,
+            bmode_outputs=False,
             lobes=(job["side"],),
             weights=job["weights"],
         )
