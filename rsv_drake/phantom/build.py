@@ -129,6 +129,10 @@ def _read_cached(phantom: Phantom, folder: Path, paths: dict) -> BuildResult | N
         return None
     if not (summary and summary.get("definition_hash") == phantom.definition_hash):
         return None
+    return _result(phantom, folder, paths, summary, cached=True)
+
+
+def _result(phantom, folder, paths, summary, *, cached, volume=None) -> BuildResult:
     return BuildResult(
         phantom,
         folder,
@@ -137,7 +141,8 @@ def _read_cached(phantom: Phantom, folder: Path, paths: dict) -> BuildResult | N
         paths["thyroid"],
         paths["summary"],
         summary,
-        cached=True,
+        cached=cached,
+        _volume=volume,
     )
 
 
@@ -228,14 +233,4 @@ def _build(
             f"built {phantom.name} in {folder} (labels {t_labels:.1f} s, write {t_write:.1f} s)",
             file=sys.stderr,
         )
-    return BuildResult(
-        phantom,
-        folder,
-        paths["labels"],
-        paths["neck"],
-        paths["thyroid"],
-        paths["summary"],
-        summary,
-        cached=False,
-        _volume=volume,
-    )
+    return _result(phantom, folder, paths, summary, cached=False, volume=volume)

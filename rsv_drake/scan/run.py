@@ -391,9 +391,7 @@ def run_scan(options: ScanOptions) -> dict:
             entry["mask_sweep_file"] = str(paths["mask"].relative_to(out))
         entry["dropped_frames"] = sw.dropped
         lobes_report.append(entry)
-    vols = compound_lobes(
-        sweeps, probe, spacing_mm=options.spacing_mm, bmode=options.bmode_outputs
-    )
+    vols = compound_lobes(sweeps, probe, spacing_mm=options.spacing_mm, bmode=options.bmode_outputs)
     for entry, ml in zip(lobes_report, vols.lobe_ml, strict=True):
         entry["volume_ml"] = ml
     truth = phantom.ground_truth()

@@ -126,24 +126,34 @@ def ablation_jobs(options: AblationOptions) -> tuple[list[dict], list[dict]]:
     return scans, unions
 
 
-def execute(scans, unions, out_dir, *, executor, workers, address, progress, label):
-    """Run the jobs (scans on the chosen executor, unions on a local pool); returns stats."""
+def execute(options, scans, unions, *, label: str, noun: str) -> dict:
+    """Run the jobs (scans on the options' executor, unions on a local pool); returns the JSON's
+    ``run`` entry: executor, wall time, the first stage's jobs run and resumed (``<noun>_run``,
+    ``<noun>_resumed``), both stages' job errors."""
     from rsv_drake.studies.executors import LocalPoolExecutor, make_executor
     from rsv_drake.studies.runner import run_jobs
 
-    store = ResultStore(out_dir)
-    ex = make_executor(executor, workers=workers, address=address)
+    t0 = time.monotonic()
+    store = ResultStore(options.out_dir)
+    ex = make_executor(options.executor, workers=options.workers, address=options.address)
     try:
-        s1 = run_jobs(scans, store, ex, label=label, progress=progress)
+        s1 = run_jobs(scans, store, ex, label=label, progress=options.progress)
     finally:
         ex.close()
-    n_union = min(workers or 2, 2) if executor == "local" else None
+    n_union = min(options.workers or 2, 2) if options.executor == "local" else None
     # a union whose lobe scans raised (a bug, not stored) waits for a rerun
     unions = [u for u in unions if all(store.done(s) for s in u["scans"])]
     s2 = run_jobs(
-        unions, store, LocalPoolExecutor(n_union), label="thyroid unions", progress=progress
+        unions, store, LocalPoolExecutor(n_union), label="thyroid unions", progress=options.progress
     )
-    return s1, s2
+    return {
+        "executor": options.executor,
+        "workers": options.workers,
+        "wall_time_s": time.monotonic() - t0,
+        f"{noun}_run": s1.ran,
+        f"{noun}_resumed": s1.skipped,
+        "job_errors": s1.errors + s2.errors,
+    }
 
 
 def truth_ml(phantom_name: str | None, lobes) -> tuple[float, str]:
@@ -164,35 +174,12 @@ def run_ablation(options: AblationOptions) -> dict:
     check_weights(options.segmenter, options.weights)
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
     scans, unions = ablation_jobs(options)
-    s1, s2 = execute(
-        scans,
-        unions,
-        out,
-        executor=options.executor,
-        workers=options.workers,
-        address=options.address,
-        progress=options.progress,
-        label="ablation lobe scans",
-    )
+    run = execute(options, scans, unions, label="ablation lobe scans", noun="scans")
     data = collect(options, scans, unions)
-    data["run"] = run_record(options, t0, s1, s2, "scans")
+    data["run"] = run
     write_outputs(data, out, options.report_format)
     return data
-
-
-def run_record(options, t0: float, first, second, noun: str) -> dict:
-    """The ``run`` entry of a study's JSON: executor, wall time, and the first stage's jobs run
-    and resumed (``<noun>_run``, ``<noun>_resumed``), with both stages' job errors."""
-    return {
-        "executor": options.executor,
-        "workers": options.workers,
-        "wall_time_s": time.monotonic() - t0,
-        f"{noun}_run": first.ran,
-        f"{noun}_resumed": first.skipped,
-        "job_errors": first.errors + second.errors,
-    }
 
 
 def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> dict:

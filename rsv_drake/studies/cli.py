@@ -35,6 +35,23 @@ def _common(p, default_out: str) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
 
+def _shared_options(args) -> dict:
+    """The options both studies take from the arguments of :func:`_common`."""
+    return {
+        "out_dir": Path(args.out),
+        "segmenter": args.segmenter,
+        "phantom": args.phantom,
+        "seed": args.seed,
+        "max_sim_time_s": args.max_sim_time,
+        "weights": args.weights,
+        "executor": args.executor,
+        "workers": args.workers,
+        "address": args.address,
+        "report_format": args.format,
+        "progress": not args.no_progress,
+    }
+
+
 def register(subparsers) -> None:
     a = subparsers.add_parser(
         "ablation",
@@ -94,20 +111,10 @@ def _ablation(args) -> int:
 
     data = run_ablation(
         AblationOptions(
-            out_dir=Path(args.out),
             placements=args.placements,
-            segmenter=args.segmenter,
-            phantom=args.phantom,
-            seed=args.seed,
             settings=tuple(args.corrections),
             lobes=tuple(args.lobes),
-            max_sim_time_s=args.max_sim_time,
-            weights=args.weights,
-            executor=args.executor,
-            workers=args.workers,
-            address=args.address,
-            report_format=args.format,
-            progress=not args.no_progress,
+            **_shared_options(args),
         )
     )
     print(f"ground truth {data['ground_truth_ml']:.2f} ml ({data['phantom']}, {data['segmenter']})")
@@ -130,20 +137,10 @@ def _study(args) -> int:
 
     data = run_study(
         StudyOptions(
-            out_dir=Path(args.out),
-            segmenter=args.segmenter,
-            phantom=args.phantom,
-            seed=args.seed,
             group_sizes={"experts": args.experts, "non_experts": args.non_experts},
             repetitions=args.repetitions,
             methods=tuple(args.methods),
-            max_sim_time_s=args.max_sim_time,
-            weights=args.weights,
-            executor=args.executor,
-            workers=args.workers,
-            address=args.address,
-            report_format=args.format,
-            progress=not args.no_progress,
+            **_shared_options(args),
         )
     )
     print(f"ground truth {data['ground_truth_ml']:.2f} ml ({data['phantom']})")

@@ -16,9 +16,10 @@ Job kinds:
 - ``scan``: :func:`rsv_drake.scan.run.run_scan` of one lobe (``lobes=(side,)``) with the
   operator placement drawn from ``seed`` (both lobes' placements come from the same seed, so a
   placement index gives the same pair of poses for every correction setting), figures,
-  progress, sweep files and B-mode volumes off; the lobe's compounded mask (NRRD, frame N) comes back as a file. A scan the
-  system itself ends (a safety stop, no lobe found: :class:`~rsv_drake.errors.RsvError`) is a
-  result with ``status`` ``failed``, kept like any other (rerunning would give the same).
+  progress, sweep files and B-mode volumes off; the lobe's compounded mask (NRRD, frame N) comes
+  back as a file. A scan the system itself ends (a safety stop, no lobe found:
+  :class:`~rsv_drake.errors.RsvError`) is a result with ``status`` ``failed``, kept like
+  any other (rerunning would give the same).
 - ``conventional``: :func:`rsv_drake.studies.conventional.measure_lobe` of one lobe.
 - ``union``: the thyroid volume of two scan jobs' lobe masks united in one grid (the paper:
   "all scans and segmentation masks were compounded and the volume was calculated per thyroid").

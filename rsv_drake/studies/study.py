@@ -18,7 +18,6 @@ measurements; ``study.csv``; ``study.md`` (or ``.html``) with Table II next to o
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.studies import report as rp
-from rsv_drake.studies.ablation import check_weights, execute, run_record, truth_ml
+from rsv_drake.studies.ablation import check_weights, execute, truth_ml
 from rsv_drake.studies.jobs import (
     ResultStore,
     conventional_job,
@@ -170,21 +169,11 @@ def run_study(options: StudyOptions) -> dict:
         check_weights(options.segmenter, options.weights)
     out = Path(options.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
     truth, phantom = truth_ml(options.phantom, ("right", "left"))
     jobs, unions = study_jobs(options, phantom)
-    s1, s2 = execute(
-        jobs,
-        unions,
-        out,
-        executor=options.executor,
-        workers=options.workers,
-        address=options.address,
-        progress=options.progress,
-        label="study lobe jobs",
-    )
+    run = execute(options, jobs, unions, label="study lobe jobs", noun="jobs")
     data = collect(options, jobs, unions, truth, phantom)
-    data["run"] = run_record(options, t0, s1, s2, "jobs")
+    data["run"] = run
     write_outputs(data, out, options.report_format)
     return data
 
