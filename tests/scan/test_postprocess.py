@@ -95,3 +95,17 @@ def test_written_sweeps_reload_and_recompound(recording, tmp_path):
     vol = reconstruct_labels(seq.frames, mats, grid, cfg.settings, valid=ok)
     truth = 4 / 3 * np.pi * np.prod(AXES) * 1e6
     assert voxel_volume_ml(vol) == pytest.approx(truth, rel=0.01)
+
+
+def test_mask_only_volumes_are_written_without_bmode(recording, tmp_path):
+    """Study scans (ScanOptions.bmode_outputs=False) compound masks only; the masks still land."""
+    from rsv_drake.reconstruction import read_volume, voxel_volume_ml
+    from rsv_drake.scan.run import _write_volumes
+
+    vols = compound_lobes(lobe_sweeps(recording, X_WN), CFG, spacing_mm=0.3, bmode=False)
+    assert vols.bmode == []
+    _write_volumes(vols, ("right", "left"), tmp_path)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["left_thyroid.nrrd", "right_thyroid.nrrd", "thyroid_union.nrrd"]
+    back = read_volume(tmp_path / "right_thyroid.nrrd", frame="N")
+    assert voxel_volume_ml(back) == pytest.approx(vols.lobe_ml[0], rel=1e-6)
