@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.atomic_files import write_text_atomic
 from rsv_drake.errors import RsvError
 from rsv_drake.phantom.anatomy import Phantom, load_phantom
 from rsv_drake.phantom.label_volume import LabelVolume, build_label_volume, read_label_volume
@@ -225,9 +226,7 @@ def _build(
             "mesh": t_mesh,
         },
     }
-    tmp = paths["summary"].with_name(f".{SUMMARY}.{os.getpid()}.part")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(paths["summary"])
+    write_text_atomic(paths["summary"], json.dumps(summary, indent=2) + "\n")
     if progress:
         print(
             f"built {phantom.name} in {folder} (labels {t_labels:.1f} s, write {t_write:.1f} s)",

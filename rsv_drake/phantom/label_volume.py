@@ -11,13 +11,13 @@ transposed, indexed (k, j, i).
 from __future__ import annotations
 
 import math
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.atomic_files import replaced_on_success
 from rsv_drake.errors import FileFormatError, RsvError
 
 SUFFIXES = (".nrrd", ".nhdr", ".mha", ".mhd", ".nii", ".nii.gz")
@@ -111,9 +111,8 @@ class LabelVolume:
             # Detached header: the header names its data file, so write in place.
             sitk.WriteImage(image, str(path), useCompression=compress)
         else:
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.part{_suffix(path)}")
-            sitk.WriteImage(image, str(tmp), useCompression=compress)
-            tmp.replace(path)
+            with replaced_on_success(path, suffix=_suffix(path)) as tmp:
+                sitk.WriteImage(image, str(tmp), useCompression=compress)
         return path
 
 

@@ -9,12 +9,12 @@ apex is at (x, 0, a_z).
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.atomic_files import write_text_atomic
 from rsv_drake.errors import DefinitionError
 
 
@@ -88,14 +88,9 @@ def extruded_ellipse_mesh(
 def write_obj(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> Path:
     """Write a Wavefront OBJ (1-based indices) and return its path.
 
-    The file is written under a per-process temporary name and renamed into place, so a reader
-    (another worker sharing the cache) sees either no file or the whole file.
+    The file is renamed into place (:mod:`rsv_drake.atomic_files`), so a reader (another worker
+    sharing the cache) sees either no file or the whole file.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in triangles]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(path, "\n".join(lines) + "\n")

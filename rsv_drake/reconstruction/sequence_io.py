@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.atomic_files import replaced_on_success
 from rsv_drake.errors import FileFormatError
 
 _MET_TYPES = {
@@ -456,11 +457,9 @@ def write_sequence(path: str | Path, seq: Sequence, compress: bool = True) -> Pa
         lines.append(f"{p}ImageStatus = {'OK' if seq.image_status[i] else 'INVALID'}")
     lines.append("ElementDataFile = LOCAL")
     head = ("\n".join(lines) + "\n").encode("latin-1")
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as fh:
+    with replaced_on_success(path) as tmp, open(tmp, "wb") as fh:
         fh.write(head)
         fh.write(data)
-    tmp.rename(path)
     return path
 
 

@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.atomic_files import write_bytes_atomic, write_text_atomic
 from rsv_drake.errors import RsvError
 
 
@@ -291,19 +291,6 @@ class ResultStore:
         """Write the files, then the JSON (atomically: a crash leaves no half-written result)."""
         self.scans.mkdir(parents=True, exist_ok=True)
         for name, data in files.items():
-            _atomic_write(self.file(jid, name), data)
+            write_bytes_atomic(self.file(jid, name), data, fsync=True)
         text = json.dumps({"id": jid, "job": job, "result": result}, indent=1, default=float)
-        _atomic_write(self.path(jid), (text + "\n").encode())
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        write_text_atomic(self.path(jid), text + "\n", fsync=True)
