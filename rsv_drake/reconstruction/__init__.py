@@ -7,8 +7,9 @@ Public API (import from here):
 - :func:`interpolate_poses`: linear translation + slerp rotation at image timestamps.
 - :func:`reconstruct`, :func:`reconstruct_labels`, :func:`compound_sweep`: compounding.
 - :class:`Grid`, :class:`Volume`: voxel grids (data indexed ``[z, y, x]``; geometry ``(x, y, z)``).
-- :func:`union_volumes`, :func:`voxel_volume_ml`, :func:`ellipsoid_volume_ml`,
-  :func:`label_extents_mm`: volumetry; :func:`marinelli_activity_mbq`: radioiodine activity.
+- :func:`union_volumes`, :func:`largest_component`, :func:`voxel_volume_ml`,
+  :func:`ellipsoid_volume_ml`, :func:`label_extents_mm`: volumetry;
+  :func:`marinelli_activity_mbq`: radioiodine activity.
 - :func:`write_volume`, :func:`read_volume`: NRRD / NIfTI / MetaImage via SimpleITK.
 
 Submodules import lazily so that importing this package does not compile the numba kernels.
@@ -38,6 +39,7 @@ _EXPORTS = {
     "sweep_poses": "sweep",
     "union_volumes": "volumetry",
     "union_grid": "volumetry",
+    "largest_component": "volumetry",
     "resample_labels": "volumetry",
     "voxel_volume_ml": "volumetry",
     "ellipsoid_volume_ml": "volumetry",

@@ -1,4 +1,5 @@
-"""Volumetry: voxel-count volume, union of lobes, ellipsoid method, label extents.
+"""Volumetry: voxel-count volume, largest connected body, union of lobes, ellipsoid method,
+label extents.
 
 The paper compounds each lobe's masks, unites both lobes in one grid in the phantom frame, and
 counts voxels: ``V = d1 d2 d3 N``. The ellipsoid method (``V = c L W D``, c = 0.48 as in the paper;
@@ -71,6 +72,32 @@ def union_grid(volumes: list[Volume], spacing_mm=None) -> Grid:
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     shape = tuple(int(np.ceil((hi[a] - lo[a]) / sp[a] - 1e-9)) + 1 for a in range(3))
     return Grid(shape, tuple(sp.tolist()), tuple(lo.tolist()), frame=volumes[0].grid.frame)
+
+
+def largest_component(volume: Volume) -> tuple[Volume, float]:
+    """Keep the largest 26-connected body of labelled voxels; return it and the ml dropped.
+
+    A thyroid lobe is one connected organ, so a compounded lobe mask that falls apart holds the
+    lobe plus structures the segmenter mistook for it. Two robotic study scans, after many shadow
+    rotations, compounded a 3.8-3.9 ml body at the carotid and the deep soft tissue, apart from the
+    lobe (+25 % on that lobe); dropping every body but the largest removes it. The dropped volume
+    is reported so that a scan whose lobe broke into two real halves (a long gap in the sweep)
+    shows up instead of passing silently.
+    """
+    from scipy import ndimage
+
+    labelled = volume.data != 0
+    parts, n = ndimage.label(labelled, structure=np.ones((3, 3, 3), dtype=bool))
+    if n <= 1:
+        return volume, 0.0
+    sizes = np.bincount(parts.ravel())
+    sizes[0] = 0
+    keep = parts == int(np.argmax(sizes))
+    dropped = int(labelled.sum() - keep.sum())
+    data = np.where(keep, volume.data, 0).astype(volume.data.dtype)
+    info = {**volume.info, "dropped_components": n - 1, "dropped_voxels": dropped}
+    kept = Volume(data=data, grid=volume.grid, info=info)
+    return kept, dropped * volume.grid.voxel_volume_mm3 / 1000.0
 
 
 def union_volumes(

@@ -210,15 +210,30 @@ def summary_lines(report: dict) -> list[str]:
     return lines
 
 
+LOBE_COLUMNS = ("lobe", "volume (ml)", "dropped apart from the lobe (ml)", "frames", "sweep file")
+
+
+def _lobe_rows(report: dict) -> list[list]:
+    """Per-lobe table cells: volume, the detached bodies cut from its mask, frames, sweep."""
+    return [
+        [
+            lobe["side"],
+            f"{lobe['volume_ml']:.2f}",
+            f"{lobe.get('dropped_ml', 0.0):.2f}",
+            lobe["frames"],
+            lobe["sweep_file"],
+        ]
+        for lobe in report.get("lobes", [])
+    ]
+
+
 def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
     """Write the human report: the headline numbers, a per-lobe table, events and figures."""
     lines = ["# Robotic thyroid scan", "", *summary_lines(report)]
-    lines += ["", "| lobe | volume (ml) | frames | sweep file |", "|---|---|---|---|"]
-    for lobe in report.get("lobes", []):
-        lines.append(
-            f"| {lobe['side']} | {lobe['volume_ml']:.2f} | {lobe['frames']} | "
-            f"`{lobe['sweep_file']}` |"
-        )
+    lines += ["", "| " + " | ".join(LOBE_COLUMNS) + " |", "|---" * len(LOBE_COLUMNS) + "|"]
+    for row in _lobe_rows(report):
+        row[-1] = f"`{row[-1]}`"
+        lines.append("| " + " | ".join(str(c) for c in row) + " |")
     lines += ["", "## Figures", ""]
     for title, fig in figures.items():
         lines += [f"### {title}", "", f"![{title}]({fig})", ""]
@@ -258,13 +273,7 @@ def write_html(report: dict, figures: dict[str, str], path: Path) -> Path:
     bold = re.compile(r"\*\*(.+?)\*\*")
     bullets = [bold.sub(r"<b>\1</b>", escape(line[2:])) for line in summary_lines(report)]
     items = "".join(f"<li>{b}</li>" for b in bullets)
-    lobes = _html_rows(
-        [
-            [lobe["side"], f"{lobe['volume_ml']:.2f}", lobe["frames"], lobe["sweep_file"]]
-            for lobe in report.get("lobes", [])
-        ],
-        ["lobe", "volume (ml)", "frames", "sweep file"],
-    )
+    lobes = _html_rows(_lobe_rows(report), list(LOBE_COLUMNS))
     figs = []
     for title, rel in figures.items():
         data = base64.b64encode((path.parent / rel).read_bytes()).decode("ascii")

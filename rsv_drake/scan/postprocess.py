@@ -153,6 +153,7 @@ class ScanVolumes:
     union: object  # Volume: both lobes' masks in one grid in N
     lobe_ml: list[float]
     volume_ml: float
+    dropped_ml: list[float] = field(default_factory=list)  # per lobe: bodies apart from the lobe
 
 
 def compound_lobes(
@@ -162,12 +163,19 @@ def compound_lobes(
     spacing_mm: float = 0.3,
     pixel_rejection: float = 4.0,
     bmode: bool = True,
+    keep_largest_component: bool = True,
     memory_budget_bytes: float | None = None,
 ) -> ScanVolumes:
-    """Compound each lobe (B-mode and mask) and unite the lobes' masks in one grid in N."""
+    """Compound each lobe (B-mode and mask) and unite the lobes' masks in one grid in N.
+
+    ``keep_largest_component``: keep only each lobe mask's largest connected body
+    (:func:`~rsv_drake.reconstruction.largest_component`); the volume dropped is in
+    ``dropped_ml``.
+    """
     from rsv_drake.reconstruction import (
         ReconstructionSettings,
         auto_grid,
+        largest_component,
         reconstruct,
         reconstruct_labels,
         union_volumes,
@@ -183,7 +191,7 @@ def compound_lobes(
         pixel_rejection_threshold=pixel_rejection,
         reference_frame="N",
     )
-    bmodes, masks, lobe_ml = [], [], []
+    bmodes, masks, lobe_ml, dropped_ml = [], [], [], []
     for sw in sweeps:
         if sw.images.shape[0] < 2:
             raise RsvError(
@@ -211,7 +219,11 @@ def compound_lobes(
             method="majority",
             memory_budget_bytes=memory_budget_bytes,
         )
+        dropped = 0.0
+        if keep_largest_component:
+            vol, dropped = largest_component(vol)
         masks.append(vol)
         lobe_ml.append(voxel_volume_ml(vol))
+        dropped_ml.append(dropped)
     union = union_volumes(masks, memory_budget_bytes=memory_budget_bytes)
-    return ScanVolumes(bmodes, masks, union, lobe_ml, voxel_volume_ml(union))
+    return ScanVolumes(bmodes, masks, union, lobe_ml, voxel_volume_ml(union), dropped_ml)

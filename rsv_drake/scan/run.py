@@ -84,6 +84,9 @@ class ScanOptions:
     # the PLUS sweep files and the compounded B-mode volumes; False (the studies, which need the
     # volume only) skips them and compounds the masks alone: about 5 s less a lobe
     bmode_outputs: bool = True
+    # keep each lobe mask's largest connected body (a lobe is one organ; bodies apart from it are
+    # structures mistaken for thyroid); the volume dropped is reported per lobe
+    keep_largest_component: bool = True
     lobes: tuple[str, ...] = SIDES  # the lobes to scan, in scan order
     safety: bool = True  # the safety supervisor and override in the loop
     weights: str | None = None  # QuickNAT weights file (default: the shipped weights)
@@ -391,9 +394,16 @@ def run_scan(options: ScanOptions) -> dict:
             entry["mask_sweep_file"] = str(paths["mask"].relative_to(out))
         entry["dropped_frames"] = sw.dropped
         lobes_report.append(entry)
-    vols = compound_lobes(sweeps, probe, spacing_mm=options.spacing_mm, bmode=options.bmode_outputs)
-    for entry, ml in zip(lobes_report, vols.lobe_ml, strict=True):
+    vols = compound_lobes(
+        sweeps,
+        probe,
+        spacing_mm=options.spacing_mm,
+        bmode=options.bmode_outputs,
+        keep_largest_component=options.keep_largest_component,
+    )
+    for entry, ml, dropped in zip(lobes_report, vols.lobe_ml, vols.dropped_ml, strict=True):
         entry["volume_ml"] = ml
+        entry["dropped_ml"] = dropped
     truth = phantom.ground_truth()
     truth_ml = (
         truth["thyroid_ml"]

@@ -213,19 +213,37 @@ def _run_conventional_job(job: dict) -> tuple[dict, dict]:
 # -- union --------------------------------------------------------------------------------------
 
 
-def union_job(*, name: str, scans: list[str], directory: str, tags: dict | None = None) -> dict:
-    """The thyroid volume of the lobe masks of the scan jobs ``scans`` (ids) in ``directory``."""
+def union_job(
+    *,
+    name: str,
+    scans: list[str],
+    directory: str,
+    keep_largest_component: bool = True,
+    tags: dict | None = None,
+) -> dict:
+    """The thyroid volume of the lobe masks of the scan jobs ``scans`` (ids) in ``directory``.
+
+    ``keep_largest_component``: each stored lobe mask is cut to its largest connected body first
+    (:func:`~rsv_drake.reconstruction.largest_component`), as a scan does; stored masks from
+    before that step get it here.
+    """
     return {
         "kind": "union",
         "name": name,
         "scans": list(scans),
         "directory": str(directory),
+        "keep_largest_component": bool(keep_largest_component),
         "tags": dict(tags or {}),
     }
 
 
 def _run_union_job(job: dict) -> tuple[dict, dict]:
-    from rsv_drake.reconstruction import read_volume, union_volumes, voxel_volume_ml
+    from rsv_drake.reconstruction import (
+        largest_component,
+        read_volume,
+        union_volumes,
+        voxel_volume_ml,
+    )
 
     store = ResultStore(job["directory"])
     results = [store.result(s) for s in job["scans"]]
@@ -235,12 +253,18 @@ def _run_union_job(job: dict) -> tuple[dict, dict]:
     if failed:
         return {"status": "failed", "error": f"lobe scans failed: {failed}", "volume_ml": None}, {}
     vols = [read_volume(store.file(s, "mask.nrrd"), frame="N") for s in job["scans"]]
+    dropped = [0.0] * len(vols)
+    if job.get("keep_largest_component", False):
+        cut = [largest_component(v) for v in vols]
+        vols, dropped = [v for v, _ in cut], [d for _, d in cut]
     union = union_volumes(vols)
+    lobes = [voxel_volume_ml(v) for v in vols]
     return {
         "status": "ok",
         "volume_ml": voxel_volume_ml(union),
-        "lobe_volumes_ml": [r["volume_ml"] for r in results],
-        "sum_of_lobes_ml": float(sum(r["volume_ml"] for r in results)),
+        "lobe_volumes_ml": lobes,
+        "sum_of_lobes_ml": float(sum(lobes)),
+        "dropped_ml": dropped,
     }, {}
 
 

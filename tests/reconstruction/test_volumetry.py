@@ -7,6 +7,7 @@ from rsv_drake.reconstruction import (
     ellipsoid_volume_ml,
     grid_from_extent,
     label_extents_mm,
+    largest_component,
     reconstruct_labels,
     union_volumes,
     voxel_volume_ml,
@@ -56,6 +57,25 @@ def test_union_of_lobes_in_one_grid():
     assert voxel_volume_ml(u) == pytest.approx(voxel_volume_ml(left) + voxel_volume_ml(right))
     overlap = union_volumes([left, left])
     assert voxel_volume_ml(overlap) == pytest.approx(voxel_volume_ml(left))
+
+
+def test_largest_component_drops_bodies_apart_from_the_lobe():
+    lobe = _box((2.0, 2.0, 2.0), (12.0, 8.0, 6.0))  # 10 x 6 x 4 mm = 0.24 ml
+    stray = _box((14.0, 2.0, 2.0), (17.0, 5.0, 4.0), label=7)  # 3 x 3 x 2 mm, 2 mm away
+    both = Volume(data=np.maximum(lobe.data, stray.data), grid=lobe.grid)
+    kept, dropped = largest_component(both)
+    assert voxel_volume_ml(kept) == pytest.approx(0.24)
+    assert dropped == pytest.approx(0.018)
+    assert kept.info["dropped_components"] == 1
+    assert set(np.unique(kept.data)) == {0, 1}  # the lobe's labels kept as they were
+    # a body touching the lobe only at a corner is part of it (26-connectivity)
+    corner = _box((12.0, 8.0, 6.0), (13.0, 9.0, 7.0))
+    touching = Volume(data=np.maximum(lobe.data, corner.data), grid=lobe.grid)
+    kept, dropped = largest_component(touching)
+    assert dropped == 0.0 and voxel_volume_ml(kept) == pytest.approx(voxel_volume_ml(touching))
+    # nothing labelled: nothing dropped
+    empty = Volume(data=np.zeros_like(lobe.data), grid=lobe.grid)
+    assert largest_component(empty)[1] == 0.0
 
 
 def test_ellipsoid_formula():

@@ -71,9 +71,21 @@ def test_markdown_has_headline_numbers(tmp_path):
         "ground_truth_ml": 30.0,
         "error_percent": -0.67,
         "force_n": {"setpoint": 5.0, "mean": 5.01, "rms_error": 0.08, "max": 6.1},
-        "lobes": [{"side": "right", "volume_ml": 14.9, "frames": 300, "sweep_file": "r.igs.mha"}],
+        "lobes": [
+            {
+                "side": "right",
+                "volume_ml": 14.9,
+                "frames": 300,
+                "dropped_ml": 0.25,
+                "sweep_file": "r.igs.mha",
+            }
+        ],
         "events": [{"t": 1.0, "kind": "first_end", "lobe": 0}],
         "activity_mbq": None,
     }
     text = write_markdown(report, {"Force": "force.png"}, tmp_path / "r.md").read_text()
-    assert "**29.80 ml**" in text and "error -0.67 %" in text and "| right | 14.90 | 300 |" in text
+    assert (
+        "**29.80 ml**" in text
+        and "error -0.67 %" in text
+        and "| right | 14.90 | 0.25 | 300 |" in text
+    )

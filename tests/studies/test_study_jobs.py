@@ -47,13 +47,16 @@ def test_store_saves_atomically_and_names_a_corrupt_result(tmp_path):
         run_job({"kind": "nope"})
 
 
-def _mask_store(tmp_path) -> tuple[ResultStore, list[str]]:
-    """Two lobe 'scans' with overlapping masks on shifted grids (frame N)."""
+def _mask_store(tmp_path, stray: bool = False) -> tuple[ResultStore, list[str]]:
+    """Two lobe 'scans' with overlapping masks on shifted grids (frame N); ``stray``: the second
+    also holds a 2-voxel body apart from its lobe."""
     store = ResultStore(tmp_path)
     ids = []
     for k, (ox, n_on) in enumerate(((0.0, 10), (3.0, 10))):
         data = np.zeros((4, 4, 20), np.uint8)
         data[:, :, :n_on] = 1  # x index 0..9: 10 voxels of 1 mm
+        if stray and k == 1:
+            data[0, 0, 17:19] = 1
         vol = Volume(data=data, grid=Grid((20, 4, 4), (1.0, 1.0, 1.0), (ox, 0.0, 0.0), frame="N"))
         write_volume(tmp_path / f"m{k}.nrrd", vol)
         jid = f"scan-{k}"
@@ -77,6 +80,18 @@ def test_union_job_unites_lobe_masks(tmp_path):
     store.save("scan-1", {"kind": "scan"}, {"status": "failed", "error": "x"}, {})
     failed, _ = run_job(union_job(name="u", scans=ids, directory=str(tmp_path)))
     assert failed["status"] == "failed" and failed["volume_ml"] is None
+
+
+def test_union_job_cuts_each_lobe_to_its_largest_body(tmp_path):
+    store, ids = _mask_store(tmp_path, stray=True)
+    cut, _ = run_job(union_job(name="u", scans=ids, directory=str(tmp_path)))
+    assert cut["volume_ml"] == pytest.approx(0.208)
+    assert cut["lobe_volumes_ml"] == pytest.approx([0.16, 0.16])
+    assert cut["dropped_ml"] == pytest.approx([0.0, 0.002])
+    raw = union_job(name="u", scans=ids, directory=str(tmp_path), keep_largest_component=False)
+    assert job_id(raw) != job_id(union_job(name="u", scans=ids, directory=str(tmp_path)))
+    kept, _ = run_job(raw)
+    assert kept["volume_ml"] == pytest.approx(0.210)
 
 
 def test_local_pool_gives_the_in_process_results(tmp_path):
