@@ -24,6 +24,22 @@ SUFFIXES = (".nrrd", ".nhdr", ".mha", ".mhd", ".nii", ".nii.gz")
 MM = 1e-3
 
 
+def reversed_axes(array: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``array`` (3D) with its axes reversed: ``out[i, j, k] = a[k, j, i]``.
+
+    Image files hold ``(k, j, i)`` arrays and the label volume is indexed ``(i, j, k)``; numpy's
+    copy of the transposed view walks memory with a large stride and took 3-5 s for a cirs074
+    label volume (242 M voxels), once per scan. This copies 32^3 blocks (0.5 s).
+    """
+    from rsv_drake.phantom._kernels import reverse_axes_into
+
+    if array.ndim != 3:
+        raise ValueError(f"reversed_axes needs a 3D array, got {array.ndim}D")
+    out = np.empty(array.shape[::-1], dtype=array.dtype)
+    reverse_axes_into(array, out)
+    return out
+
+
 def _suffix(path: Path) -> str:
     name = path.name.lower()
     return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
@@ -103,7 +119,7 @@ class LabelVolume:
             )
         path.parent.mkdir(parents=True, exist_ok=True)
         # A contiguous (k, j, i) copy: SimpleITK is very slow on a transposed view.
-        image = sitk.GetImageFromArray(np.ascontiguousarray(np.transpose(self.data, (2, 1, 0))))
+        image = sitk.GetImageFromArray(reversed_axes(self.data))
         image.SetSpacing(tuple(float(v) / MM for v in self.spacing_m))
         image.SetOrigin(tuple(float(v) / MM for v in self.origin_m))
         image.SetDirection((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
@@ -141,7 +157,7 @@ def read_label_volume(path: str | Path) -> LabelVolume:
             raise FileFormatError(f"{path} does not hold uint8 tissue ids (dtype {arr.dtype})")
         arr = arr.astype(np.uint8)
     return LabelVolume(
-        data=np.ascontiguousarray(np.transpose(arr, (2, 1, 0))),
+        data=reversed_axes(arr),
         spacing_m=np.array(image.GetSpacing()) * MM,
         origin_m=np.array(image.GetOrigin()) * MM,
     )

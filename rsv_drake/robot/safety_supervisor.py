@@ -81,6 +81,18 @@ def safety_limits_for(
     )
 
 
+class _UpdateState(dict):
+    """The supervisor's abstract state. Each update builds a new one and none is changed after
+    it is stored, so the copies Drake makes of the state on every unrestricted update (a deep copy
+    of a Python value, at the robot rate) can share it: copying returns the same object."""
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 def _mode(action: Action) -> str:
     if action >= Action.RETRACT:
         return "safe"
@@ -175,20 +187,22 @@ class SafetySupervisor(LeafSystem):
 
     @staticmethod
     def _initial_state() -> dict:
-        return {
-            "started": False,
-            "action": Action.NONE,
-            "latched": Action.NONE,
-            "retract": False,
-            "hold_pose": RigidTransform(),
-            "hold_since": 0.0,
-            "status_value": None,
-            "status_arrival": 0.0,
-            "image_value": None,
-            "image_arrival": 0.0,
-            "events": (),
-            "verdict": SafetyVerdict(Action.NONE, ()),
-        }
+        return _UpdateState(
+            {
+                "started": False,
+                "action": Action.NONE,
+                "latched": Action.NONE,
+                "retract": False,
+                "hold_pose": RigidTransform(),
+                "hold_since": 0.0,
+                "status_value": None,
+                "status_arrival": 0.0,
+                "image_value": None,
+                "image_arrival": 0.0,
+                "events": (),
+                "verdict": SafetyVerdict(Action.NONE, ()),
+            }
+        )
 
     def _get(self, context) -> dict:
         return context.get_abstract_state(self._state).get_value()
@@ -256,4 +270,4 @@ class SafetySupervisor(LeafSystem):
         elif action == Action.NONE and previous != Action.NONE:
             events.append(SafetyEvent(t, "safety_clear", -1, "all rules quiet", 0))
         s.update(action=action, events=tuple(events), verdict=verdict)
-        state.get_mutable_abstract_state(self._state).set_value(s)
+        state.get_mutable_abstract_state(self._state).set_value(_UpdateState(s))

@@ -77,3 +77,15 @@ def test_bad_files_and_arguments(tmp_path):
         LabelVolume(np.zeros((2, 2, 2), np.uint8), [0, 1, 1], [0, 0, 0])
     with pytest.raises(RsvError, match="voxel size"):
         build_label_volume(load_phantom("cirs074"), voxel_mm=-1)
+
+
+def test_reversed_axes_is_the_contiguous_transpose():
+    from rsv_drake.phantom.label_volume import reversed_axes
+
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 14, size=(37, 70, 33), dtype=np.uint8)  # not multiples of the block
+    view = a[:, ::-1, :]  # strided, read-only-like input as SimpleITK views are
+    view.flags.writeable = False
+    out = reversed_axes(view)
+    assert out.flags.c_contiguous and out.shape == (33, 70, 37)
+    assert np.array_equal(out, np.transpose(view, (2, 1, 0)))
