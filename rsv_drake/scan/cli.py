@@ -48,6 +48,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--no-safety", action="store_true", help="leave the safety supervisor out (ablations)"
     )
+    p.add_argument(
+        "--keep-all-components",
+        action="store_true",
+        help="keep every connected body of a lobe mask (default: the largest, the lobe, only)",
+    )
     hw = p.add_argument_group(
         "hardware",
         "--hardware runs the same scan on the !LcmIiwa station: a real iiwa behind "
@@ -106,6 +111,7 @@ def _run(args) -> int:
         lobes=tuple(args.lobes),
         weights=args.weights,
         safety=not args.no_safety,
+        keep_largest_component=not args.keep_all_components,
         hardware=args.hardware,
         lcm_url=args.lcm_url,
         image_lcm_url=args.image_lcm_url,
@@ -117,6 +123,12 @@ def _run(args) -> int:
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     for lobe in report["lobes"]:
         print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
+        if lobe.get("dropped_ml", 0.0) >= 0.5:
+            print(
+                f"  warning: {lobe['dropped_ml']:.2f} ml apart from the {lobe['side']} lobe left "
+                "out (a structure segmented as thyroid, or a lobe split by a gap in the sweep: "
+                "check the volumes in 3D Slicer)"
+            )
     print(
         f"ground truth {report['ground_truth_ml']:.2f} ml, error {report['error_percent']:+.2f} %"
     )
