@@ -58,19 +58,30 @@ def safety_limits_for(
     controller_plant: MultibodyPlant,
     *,
     lateral_margin_m: float = 0.08,
+    end_margin_m: float = 0.0,
     above_m: float = 0.20,
 ) -> SafetyLimits:
     """Default limits: joint position and velocity limits from ``controller_plant`` and a
-    workspace box around the neck (its bounding box in W grown by ``lateral_margin_m`` on
-    every side and by ``above_m`` above; the probe origin must stay inside)."""
+    workspace box over the neck, which the probe origin (the centre of its face) must stay in.
+
+    The box, in N: along the neck axis its length plus ``end_margin_m`` at each end; sideways
+    its width plus ``lateral_margin_m`` on each side (centering may move the probe past the
+    lobes); from the neck's mid-height (no scan pose puts the probe face below the widest part of
+    the neck) up to ``above_m`` over its top. It is then bounded in W (axis-aligned). A probe
+    that runs off an end of the neck, pressed along its axis with nothing under it, stops at the
+    edge instead of sliding down past the end until something pushes back (a non-expert study
+    placement did: 21.7 N, then 29.2 N, before the force rules stopped it).
+    """
     g = scenario.neck_geometry()
     X_WN = scenario.neck.X_WN.GetDeterministicValue()
-    half = np.array([g.length_m / 2, g.semi_axis_y_m, g.semi_axis_z_m])
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    lo_N = np.array([-g.length_m / 2 - end_margin_m, -g.semi_axis_y_m - lateral_margin_m, 0.0])
+    hi_N = np.array([g.length_m / 2 + end_margin_m, g.semi_axis_y_m + lateral_margin_m, 0.0])
+    hi_N[2] = g.semi_axis_z_m + above_m
+    corners = np.array(
+        [[x, y, z] for x in (lo_N[0], hi_N[0]) for y in (lo_N[1], hi_N[1]) for z in (0.0, hi_N[2])]
+    )
     p_W = (X_WN.rotation().matrix() @ corners.T).T + X_WN.translation()
-    lo = p_W.min(axis=0) - lateral_margin_m
-    hi = p_W.max(axis=0) + lateral_margin_m
-    hi[2] = p_W[:, 2].max() + above_m
+    lo, hi = p_W.min(axis=0), p_W.max(axis=0)
     return SafetyLimits(
         workspace_min_m=lo.tolist(),
         workspace_max_m=hi.tolist(),

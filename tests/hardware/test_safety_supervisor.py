@@ -158,7 +158,12 @@ def test_limits_from_the_scenario_hold_the_placement():
     p_neck = scenario.neck.X_WN.GetDeterministicValue().translation()
     lo, hi = np.array(lim.workspace_min_m), np.array(lim.workspace_max_m)
     assert np.all(lo < p_neck) and np.all(p_neck < hi)
-    assert hi[2] == pytest.approx(p_neck[2] + scenario.neck_geometry().semi_axis_z_m + 0.2)
+    g = scenario.neck_geometry()
+    assert hi[2] == pytest.approx(p_neck[2] + g.semi_axis_z_m + 0.2)
+    # over the neck: not past its ends (the neck axis is world x), not below its mid-height
+    assert hi[0] - lo[0] == pytest.approx(g.length_m)
+    assert lo[2] == pytest.approx(p_neck[2])
+    assert hi[1] - lo[1] == pytest.approx(2 * (g.semi_axis_y_m + 0.08))
 
 
 def test_retract_profile_is_smooth_and_reaches_distance():
