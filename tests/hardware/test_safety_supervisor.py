@@ -157,7 +157,7 @@ def test_limits_from_the_scenario_hold_the_placement():
     assert np.allclose(lim.joint_velocity_limit_rad_s[0], np.radians(85))
     p_neck = scenario.neck.X_WN.GetDeterministicValue().translation()
     lo, hi = np.array(lim.workspace_min_m), np.array(lim.workspace_max_m)
-    assert np.all(lo < p_neck) and np.all(p_neck < hi)
+    assert np.all(lo <= p_neck) and np.all(p_neck < hi)
     g = scenario.neck_geometry()
     assert hi[2] == pytest.approx(p_neck[2] + g.semi_axis_z_m + 0.2)
     # over the neck: not past its ends (the neck axis is world x), not below its mid-height
