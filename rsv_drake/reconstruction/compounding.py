@@ -232,6 +232,49 @@ def _hf_kernel(e) -> np.ndarray:
     return (np.exp(-d2 / div) / term).astype(np.float32).astype(float)
 
 
+def fill_label_holes(out: np.ndarray, hit: np.ndarray, radius_voxels: float) -> int:
+    """Give each voxel no pixel hit the label of its nearest hit voxel within ``radius_voxels``
+    (in place); return how many voxels got a label this way.
+
+    Only labels other than 0 need filling (an unfilled voxel is 0), so the distance transform
+    runs on the box around the nonzero labels grown by twice the radius, not on the whole grid
+    (most of a sweep's grid is background): every hit voxel within the radius of a voxel that can
+    take a nonzero label lies inside that box, so the result equals the whole-grid transform's.
+    The count is of the voxels filled inside the box.
+    """
+    if radius_voxels <= 0 or hit.all():
+        return 0
+    labelled = hit & (out != 0)
+    if not labelled.any():
+        return 0
+    from scipy import ndimage
+
+    margin = 2 * int(np.ceil(radius_voxels)) + 1
+    box = []
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        present = np.flatnonzero(labelled.any(axis=other))
+        box.append(slice(max(0, present[0] - margin), present[-1] + 1 + margin))
+    box = tuple(box)
+    sub_hit, sub_out = hit[box], out[box]
+    if sub_hit.all():
+        return 0
+    dist, (ki, ji, ii) = ndimage.distance_transform_edt(~sub_hit, return_indices=True)
+    holes = (~sub_hit) & (dist <= radius_voxels)
+    sub_out[holes] = sub_out[ki[holes], ji[holes], ii[holes]]
+    return int(holes.sum())
+
+
+def _label_ids(labels: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of non-negative integer label images (``np.unique``'s answer,
+    from one counting pass instead of a sort or hash of every pixel)."""
+    if labels.size == 0:
+        return np.zeros(0, dtype=labels.dtype)
+    counts = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+    kernels.count_values(np.ascontiguousarray(labels).reshape(-1), counts)
+    return np.flatnonzero(counts).astype(labels.dtype)
+
+
 def reconstruct_labels(
     labels: np.ndarray,
     image_to_reference: np.ndarray,
@@ -265,7 +308,7 @@ def reconstruct_labels(
     fan, fan_on = _fan_params(settings)
     clip = _clip_bounds(settings, w, h)
     nx, ny, nz = grid.shape_xyz
-    ids = np.unique(labels)
+    ids = _label_ids(labels)
     out_dtype = np.uint8 if ids.max(initial=0) < 256 else np.uint16
     if method == "nearest":
         check_memory(grid, 3.0, memory_budget_bytes)
@@ -291,12 +334,24 @@ def reconstruct_labels(
         )
         hit = acc > 0
     elif method == "majority":
-        check_memory(grid, 2.0 * len(ids) + 3.0, memory_budget_bytes)
+        check_memory(grid, 2.0 * len(ids) + 5.0, memory_budget_bytes)
         lut = np.full(int(ids.max(initial=0)) + 1, -1, dtype=np.int64)
         lut[ids] = np.arange(len(ids))
         counts = np.zeros((len(ids), grid.n_voxels), dtype=np.uint16)
+        latest = np.zeros(grid.n_voxels, dtype=np.uint16)
         kernels.vote_frames(
-            np.ascontiguousarray(labels), lut, mats, ok, clip, fan, fan_on, counts, nx, ny, nz
+            np.ascontiguousarray(labels),
+            lut,
+            mats,
+            ok,
+            clip,
+            fan,
+            fan_on,
+            counts,
+            latest,
+            nx,
+            ny,
+            nz,
         )
         best = np.argmax(counts, axis=0)
         top = counts.max(axis=0)
@@ -305,43 +360,19 @@ def reconstruct_labels(
         out[~hit] = 0
         if len(ids) > 1:
             # a tie takes the latest pixel's label: breaking ties by label id would bias volumes
-            second = np.partition(counts, len(ids) - 2, axis=0)[len(ids) - 2]
+            if len(ids) == 2:
+                second = counts.min(axis=0)
+            else:
+                second = np.partition(counts, len(ids) - 2, axis=0)[len(ids) - 2]
             tie = hit & (second == top)
             if tie.any():
-                latest = np.zeros(grid.n_voxels, dtype=np.uint16)
-                scratch = np.zeros(grid.n_voxels, dtype=np.uint16)
-                kernels.paste_frames(
-                    np.ascontiguousarray(labels.astype(np.uint16)),
-                    mats,
-                    ok,
-                    False,
-                    kernels.MODE_LATEST,
-                    False,
-                    clip,
-                    fan,
-                    fan_on,
-                    False,
-                    0.0,
-                    latest,
-                    scratch,
-                    nx,
-                    ny,
-                    nz,
-                )
                 out[tie] = latest[tie]
-        del counts
+        del counts, latest
     else:
         raise RsvError(f"label compounding method {method!r}: use majority or nearest")
     out = out.reshape(nz, ny, nx)
     hit = hit.reshape(nz, ny, nx)
-    filled = 0
-    if fill_radius_voxels > 0 and hit.any() and not hit.all():
-        from scipy import ndimage
-
-        dist, (ki, ji, ii) = ndimage.distance_transform_edt(~hit, return_indices=True)
-        holes = (~hit) & (dist <= fill_radius_voxels)
-        out[holes] = out[ki[holes], ji[holes], ii[holes]]
-        filled = int(holes.sum())
+    filled = fill_label_holes(out, hit, fill_radius_voxels)
     info = {
         "frames_used": int(ok.sum()),
         "frames_skipped": int(n - ok.sum()),

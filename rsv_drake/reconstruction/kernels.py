@@ -304,10 +304,19 @@ def paste_frames(
 
 
 @njit(cache=True)
-def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, nx, ny, nz):
+def count_values(values, counts):
+    """``counts[v] += 1`` for every value of the flat non-negative integer array ``values``."""
+    for i in range(values.shape[0]):
+        counts[values[i]] += 1
+
+
+@njit(cache=True)
+def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, latest, nx, ny, nz):
     """Nearest-neighbour label votes: ``counts[lut[label], voxel] += 1`` per pixel.
 
     ``lut`` maps a label value to its row in ``counts`` (-1: not voted). Counts saturate at 65535.
+    ``latest[voxel]`` is set to the label of the last pixel voted into it (frame order, then
+    pixel order: what :func:`paste_frames` leaves in MODE_LATEST), for breaking ties.
     """
     n, h, w = frames.shape
     nxy = nx * ny
@@ -332,6 +341,7 @@ def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, nx, ny, nz):
                 idx = k * nxy + j * nx + i
                 if counts[row, idx] < 65535:
                     counts[row, idx] += 1
+                latest[idx] = frames[f, y, x]
                 inserted += 1
     return inserted
 

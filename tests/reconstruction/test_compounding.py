@@ -155,3 +155,26 @@ def test_majority_vote_picks_the_most_frequent_label():
     assert set(np.unique(vol.data[:, :, 0])) == {5}
     near = reconstruct_labels(labels, mats, _grid(), method="nearest", fill_radius_voxels=0)
     assert set(np.unique(near.data[:, :, 0])) == {9}
+
+
+def test_label_hole_filling_in_the_box_equals_the_whole_grid_transform():
+    from scipy import ndimage
+
+    from rsv_drake.reconstruction.compounding import _label_ids, fill_label_holes
+
+    rng = np.random.default_rng(5)
+    shape = (40, 60, 50)
+    hit = rng.random(shape) > 0.3  # a sparse sweep: many holes everywhere
+    hit[:, :, 40:] = False  # and a region no frame reached
+    zz, yy, xx = np.indices(shape)
+    lobe = ((zz - 20) / 8.0) ** 2 + ((yy - 25) / 12.0) ** 2 + ((xx - 20) / 9.0) ** 2 < 1
+    out = np.where(hit & lobe, rng.integers(1, 3, shape), 0).astype(np.uint16)
+    ref = out.copy()
+    dist, (ki, ji, ii) = ndimage.distance_transform_edt(~hit, return_indices=True)
+    holes = (~hit) & (dist <= 2.0)
+    ref[holes] = ref[ki[holes], ji[holes], ii[holes]]
+    filled = fill_label_holes(out, hit, 2.0)
+    assert np.array_equal(out, ref)
+    assert 0 < filled < int(holes.sum())  # counted near the labels only
+    assert np.array_equal(_label_ids(ref), np.unique(ref))
+    assert fill_label_holes(np.zeros(shape, np.uint16), hit, 2.0) == 0
