@@ -1,9 +1,10 @@
 """Real-time factor of the closed contact loop (station + estimator + controller).
 
-Runs the settled-contact experiment of ``rsv simulate`` (probe over the right lobe, 5 N) at plant
-steps of 1 ms and 2 ms and prints the median real-time factor of several runs, the run's force
-RMS error (which includes the end of the settling).
-Usage: ``python benchmarks/bench_station.py [--repeats N]``.
+Runs the contact experiments of ``rsv simulate`` (probe over the right lobe, 5 N: settled hold,
+a 20 degree tilt, a 50 mm slide) at plant steps of 1, 2, 4 and 5 ms and prints, per step, the
+median real-time factor of the hold runs and each experiment's force RMS error (which includes
+the end of the settling) and peak force, so a plant step is chosen from the forces it gives.
+Usage: ``python benchmarks/bench_station.py [--repeats N] [--steps-ms 1 2 4 5]``.
 """
 
 from __future__ import annotations
@@ -23,12 +24,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--hold", type=float, default=2.0, help="settled hold time (s)")
+    parser.add_argument("--steps-ms", type=float, nargs="+", default=[1.0, 2.0, 4.0, 5.0])
     args = parser.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"load average {os.getloadavg()[0]:.2f}, python {platform.python_version()}"
     )
-    for h in (0.002, 0.001):
+    for h in (ms / 1000.0 for ms in args.steps_ms):
         scenario = load_scenario()
         scenario.plant_config.time_step = h
         rtfs, cpu_rtfs, rms = [], [], []
@@ -44,6 +46,17 @@ def main() -> None:
             f"{statistics.median(cpu_rtfs):.2f}; "
             f"force rms error {np.median(rms):.3f} N"
         )
+        for label, kwargs in (
+            ("tilt 20 deg", {"tilt_deg": 20.0}),
+            ("slide 50 mm", {"slide_m": 0.05, "slide_speed_m_s": 0.0075}),
+        ):
+            scenario = load_scenario()
+            scenario.plant_config.time_step = h
+            f = run_contact_experiment(scenario, settle_s=1.0, hold_s=1.0, **kwargs).summary
+            print(
+                f"  {label}: force rms error {f['force_n']['rms_error']:.3f} N, "
+                f"max {f['force_n']['max']:.2f} N"
+            )
 
 
 if __name__ == "__main__":

@@ -3,7 +3,9 @@
 Defaults: &defaults
   simulation_duration: 3.0
   plant_config:
-    time_step: 0.002
+    # The robot's 5 ms control period. Forces of the contact experiments (hold, 20 degree tilt,
+    # 50 mm slide) are the same as at 1 and 2 ms to 0.01 N rms (benchmarks/bench_station.py).
+    time_step: 0.005
     discrete_contact_approximation: sap
     contact_model: hydroelastic_with_fallback
   robot: !SimIiwa
