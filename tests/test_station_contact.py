@@ -128,3 +128,17 @@ def test_load_data_error_biases_the_robots_force_estimate():
     shortfall = np.mean(run.force_measured[late] - run.force_true[late])
     assert shortfall == pytest.approx(expected, rel=0.05)
     assert abs(np.mean(run.force_measured[late]) - 5.0) < 0.02
+
+
+def test_default_plant_step_gives_the_forces_of_a_1ms_step(tilted):
+    """The 5 ms default step (the robot's control period) is a speed choice: a 20 degree tilt
+    at 1 ms gives the same force trace statistics and the same indentation."""
+    fine = load_scenario(scenario_name="FineStep")
+    assert fine.plant_config.time_step == pytest.approx(0.001)
+    assert load_scenario().plant_config.time_step > 2 * fine.plant_config.time_step
+    ref = run_contact_experiment(fine, settle_s=1.5, tilt_deg=20.0, hold_s=1.5).summary
+    got = tilted.summary
+    for key in ("mean", "rms_error", "max"):
+        assert got["force_n"][key] == pytest.approx(ref["force_n"][key], abs=0.05), key
+    sink = got["probe_motion_true"]["sink_z_mm"]
+    assert sink == pytest.approx(ref["probe_motion_true"]["sink_z_mm"], abs=0.1)
