@@ -137,6 +137,8 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
         result = {
             **base,
             "volume_ml": float(lobe["volume_ml"]),
+            # left out of the lobe by the largest-body cut (ScanOptions.keep_largest_component)
+            "dropped_ml": float(lobe.get("dropped_ml", 0.0)),
             "ground_truth_ml": float(report["ground_truth_ml"]),
             "error_percent": float(report["error_percent"]),
             "completed": bool(report["completed"]),

@@ -72,6 +72,7 @@ def test_placements_differ_and_volumes_near_truth(runs):
     for r in by.values():
         assert r["completed"]
         assert abs(r["volume_ml"] / truth - 1.0) < 0.25
+        assert 0.0 <= r["dropped_ml"] < r["volume_ml"]
     s = local["summary"]["both"]
     assert s["n"] == 2 and set(s) >= {"mean_ml", "sd_ml", "mean_abs_error_percent", "n"}
     data = json.loads((base / "local" / "ablation.json").read_text())
