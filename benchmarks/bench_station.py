@@ -20,6 +20,13 @@ from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.scenario import load_scenario
 
 
+def _scenario_at(step_s: float):
+    """The default scenario with the plant step ``step_s``."""
+    scenario = load_scenario()
+    scenario.plant_config.time_step = step_s
+    return scenario
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -31,8 +38,7 @@ def main() -> None:
         f"load average {os.getloadavg()[0]:.2f}, python {platform.python_version()}"
     )
     for h in (ms / 1000.0 for ms in args.steps_ms):
-        scenario = load_scenario()
-        scenario.plant_config.time_step = h
+        scenario = _scenario_at(h)
         rtfs, cpu_rtfs, rms = [], [], []
         for _ in range(args.repeats):
             r = run_contact_experiment(scenario, settle_s=1.0, hold_s=args.hold)
@@ -50,9 +56,7 @@ def main() -> None:
             ("tilt 20 deg", {"tilt_deg": 20.0}),
             ("slide 50 mm", {"slide_m": 0.05, "slide_speed_m_s": 0.0075}),
         ):
-            scenario = load_scenario()
-            scenario.plant_config.time_step = h
-            f = run_contact_experiment(scenario, settle_s=1.0, hold_s=1.0, **kwargs).summary
+            f = run_contact_experiment(_scenario_at(h), settle_s=1.0, hold_s=1.0, **kwargs).summary
             print(
                 f"  {label}: force rms error {f['force_n']['rms_error']:.3f} N, "
                 f"max {f['force_n']['max']:.2f} N"

@@ -39,7 +39,7 @@ SCENARIOS_YAML = Path(__file__).resolve().parent / "scenarios.yaml"
 
 def _default_plant_config() -> MultibodyPlantConfig:
     return MultibodyPlantConfig(
-        time_step=0.005,  # the robot's control period; forces as at 1-2 ms (bench_station)
+        time_step=0.005,  # the robot's control period (why: scenarios.yaml Defaults)
         discrete_contact_approximation="sap",  # drake 1.51 defaults to lagged
         contact_model="hydroelastic_with_fallback",  # arm links against the neck use points
         contact_surface_representation="polygon",

@@ -123,7 +123,7 @@ def _run(args) -> int:
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     for lobe in report["lobes"]:
         print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
-        if lobe.get("dropped_ml", 0.0) >= 0.5:
+        if lobe["dropped_ml"] >= 0.5:
             print(
                 f"  warning: {lobe['dropped_ml']:.2f} ml apart from the {lobe['side']} lobe left "
                 "out (a structure segmented as thyroid, or a lobe split by a gap in the sweep: "

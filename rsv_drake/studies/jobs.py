@@ -138,7 +138,7 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
             **base,
             "volume_ml": float(lobe["volume_ml"]),
             # left out of the lobe by the largest-body cut (ScanOptions.keep_largest_component)
-            "dropped_ml": float(lobe.get("dropped_ml", 0.0)),
+            "dropped_ml": float(lobe["dropped_ml"]),
             "ground_truth_ml": float(report["ground_truth_ml"]),
             "error_percent": float(report["error_percent"]),
             "completed": bool(report["completed"]),
