@@ -38,6 +38,20 @@ def _segments(strip: np.ndarray, segments: int, dark_fraction: float, brightness
     return tuple(out)
 
 
+def shadow_margin_width(n_cols: int, margin_fraction: float = 0.05) -> int:
+    """Columns in each side's margin strip of an image ``n_cols`` wide (at least one)."""
+    return max(1, math.floor(margin_fraction * n_cols + 1e-9))
+
+
+def shadow_margin_columns(n_cols: int, margin_fraction: float = 0.05) -> np.ndarray:
+    """(n_cols,) bool: the columns :func:`detect_shadow` reads (both margin strips)."""
+    width = shadow_margin_width(n_cols, margin_fraction)
+    cols = np.zeros(n_cols, dtype=bool)
+    cols[:width] = True
+    cols[n_cols - width :] = True
+    return cols
+
+
 def detect_shadow(
     image: np.ndarray,
     margin_fraction: float = 0.05,
@@ -69,7 +83,7 @@ def detect_shadow(
         )
     if not (0.0 < dark_fraction <= 1.0):
         raise RsvError(f"shadow dark_fraction must be in (0, 1], got {dark_fraction}")
-    width = max(1, math.floor(margin_fraction * img.shape[1] + 1e-9))
+    width = shadow_margin_width(img.shape[1], margin_fraction)
     left = _segments(img[:, :width], int(segments), dark_fraction, brightness)
     right = _segments(img[:, img.shape[1] - width :], int(segments), dark_fraction, brightness)
     return ShadowResult(left=all(left), right=all(right), left_segments=left, right_segments=right)

@@ -109,6 +109,10 @@ class GuidanceParams:
     alpha_rate_deg_s: float = 10.0
     y_corr_rate_m_s: float = 0.01
 
+    def uses(self, which: str) -> bool:
+        """Whether ``corrections`` turns on ``which`` ("shadow" or "centering")."""
+        return self.corrections in (which, "both")
+
     def validate(self) -> None:
         if self.corrections not in CORRECTION_CHOICES:
             raise RsvError(
@@ -204,7 +208,7 @@ class ScanLogic:
         s.events.append(Event(t, kind, s.lobe, detail))
 
     def _uses(self, which: str) -> bool:
-        return self.params.corrections in (which, "both")
+        return self.params.uses(which)
 
     # -- the update ------------------------------------------------------------------------------
     def update(self, state: ScanState, obs: Observation) -> ScanState:

@@ -204,6 +204,7 @@ def reflectivity(
     dy,
     slope_cols,
     inv_spec_width2,
+    field_cols,
     out_iq,
     out_labels,
 ):
@@ -224,6 +225,8 @@ def reflectivity(
         col_gain: (cols,) two-way coupling amplitude per column.
         dy: lateral pixel size (m); slope_cols: lateral half-baseline (columns) of the interface
             slope estimate; inv_spec_width2: 1 / (angular width of specular echoes in rad)^2.
+        field_cols: (cols,) uint8, the columns whose echo is computed; in the others only
+            ``out_labels`` is written (``out_iq`` is left as it was).
         out_iq: (cols, rows, 2) float32 written; out_labels: (cols, rows) uint8 written.
     """
     n_cols = face.shape[0]
@@ -253,6 +256,13 @@ def reflectivity(
         for i in range(rows1):
             t_edge[i + 1] = t_edge[i] + dz * inv_ratio[labels1[c, i]]
         i = 0
+        if field_cols[c] == 0:  # the labels only: the same walk as below
+            for r in range(n_rows):
+                z_disp = (r + 0.5) * dz
+                while i < rows1 - 1 and t_edge[i + 1] <= z_disp:
+                    i += 1
+                out_labels[c, r] = labels1[c, i]
+            continue
         a = 1.0  # two-way amplitude after losses and TGC at the upper edge of the pixel
         prev = -1
         z_prev = lens_impedance

@@ -239,6 +239,37 @@ def column_gain(coupling: np.ndarray, config: ProbeConfig) -> np.ndarray:
     return cols * cols
 
 
+def _wanted_columns(columns, cols: int) -> np.ndarray:
+    if columns is None:
+        return np.ones(cols, dtype=bool)
+    wanted = np.asarray(columns)
+    if wanted.shape != (cols,) or wanted.dtype != bool:
+        raise RsvError(
+            f"columns must be a bool array with one value per image column ({cols}), got "
+            f"{wanted.dtype} {wanted.shape}"
+        )
+    return wanted
+
+
+def _dilate_columns(wanted: np.ndarray, halo: int) -> np.ndarray:
+    """``wanted`` grown by ``halo`` columns on each side (bool, same shape)."""
+    if wanted.all() or halo <= 0:
+        return wanted.copy()
+    idx = np.flatnonzero(wanted)
+    out = np.zeros_like(wanted)
+    for k in range(-halo, halo + 1):
+        j = idx + k
+        out[j[(j >= 0) & (j < len(wanted))]] = True
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges [a, b) of the True runs of a 1-D bool array."""
+    edges = np.diff(np.concatenate([[0], mask.view(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()
+    return list(zip(starts, ends, strict=True))
+
+
 def synthesize_frame(
     X_NP: np.ndarray,
     label_sampler: LabelSampler,
@@ -247,6 +278,7 @@ def synthesize_frame(
     config: ProbeConfig,
     acoustics: TissueAcoustics,
     seed: int,
+    columns: np.ndarray | None = None,
 ) -> Frame:
     """Synthesize one B-mode frame.
 
@@ -261,6 +293,13 @@ def synthesize_frame(
         config: the probe and scanner settings.
         acoustics: tissue properties per label.
         seed: scatterer-field seed; the same seed and pose give the identical frame.
+        columns: optional (cols,) bool, the image columns wanted (None: all). Only these columns
+            of ``image`` and ``envelope`` are computed, with the values a full frame has there
+            (bit for bit: the scatterer field, PSF and noise of a pixel do not depend on the
+            others beyond the lateral PSF half-width, which is computed too); the other columns
+            are 0. ``labels`` and ``column_gain`` are always whole. For consumers that read part
+            of the image (the shadow detector's margin strips): the diffuse echo, most of a
+            frame's cost, is computed only where it is needed.
 
     Returns:
         A :class:`Frame`.
@@ -270,6 +309,9 @@ def synthesize_frame(
     gain_col = column_gain(coupling, config)
     prep = _prepare(config, acoustics)
     rows, cols = config.shape
+    wanted = _wanted_columns(columns, cols)
+    halo = len(prep.kernel_lateral) // 2
+    field = _dilate_columns(wanted, halo)
     R = X[:3, :3]
     beam = np.ascontiguousarray(R[:, 2])
     lattice = _lattice(config, R[:, 0], R[:, 2], prep.half_len)
@@ -328,28 +370,40 @@ def synthesize_frame(
         config.dy,
         prep.slope_cols,
         prep.inv_spec_width2,
+        field.view(np.uint8),
         iq,
         labels_beam,
     )
-    # Beam-major array: OpenCV's x axis is depth, its y axis is lateral.
+    # Beam-major array: OpenCV's x axis is depth, its y axis is lateral. Each run of computed
+    # columns is filtered alone: its wanted columns lie a PSF half-width inside it (or at the
+    # image edge), so the border rule at a run's inner edge never reaches them.
     iq_psf = work["iq_psf"]
-    cv2.sepFilter2D(
-        iq,
-        -1,
-        prep.kernel_axial,
-        prep.kernel_lateral,
-        dst=iq_psf,
-        borderType=cv2.BORDER_REFLECT_101,
-    )
+    for a, b in _runs(field):
+        cv2.sepFilter2D(
+            iq[a:b],
+            -1,
+            prep.kernel_axial,
+            prep.kernel_lateral,
+            dst=iq_psf[a:b],
+            borderType=cv2.BORDER_REFLECT_101,
+        )
     noise = _noise_bank(seed, cols, rows)
     pose_hash = zlib.crc32(X.tobytes()) ^ (int(seed) & 0xFFFFFFFF)
     off_c = int(pose_hash % _NOISE_PAD)
     off_r = int((pose_hash // _NOISE_PAD) % _NOISE_PAD)
     env_beam = work["env"]
     inten = work["intensity"]
-    _kernels.envelope(iq_psf, noise, off_c, off_r, prep.noise_amp, env_beam, inten)
     image_beam = work["image"]
-    _kernels.log_compress(inten.view(np.int32), config.gain_db, config.dynamic_range_db, image_beam)
+    if not wanted.all():
+        env_beam[:] = 0.0
+        image_beam[:] = 0
+    for a, b in _runs(wanted):
+        _kernels.envelope(
+            iq_psf[a:b], noise, off_c + a, off_r, prep.noise_amp, env_beam[a:b], inten[a:b]
+        )
+        _kernels.log_compress(
+            inten[a:b].view(np.int32), config.gain_db, config.dynamic_range_db, image_beam[a:b]
+        )
     return Frame(
         image=cv2.transpose(image_beam),
         labels=cv2.transpose(labels_beam),

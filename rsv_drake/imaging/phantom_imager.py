@@ -93,12 +93,21 @@ class PhantomImager:
         X_NP: np.ndarray,
         coupling: np.ndarray | None = None,
         indentation_m: np.ndarray | None = None,
+        columns: np.ndarray | None = None,
     ) -> Frame:
-        """One frame at pose X_NP (4x4, m); coupling None means all elements coupled."""
+        """One frame at pose X_NP (4x4, m); coupling None means all elements coupled; columns
+        (optional (cols,) bool) the image columns wanted (see ``synthesize_frame``)."""
         if coupling is None:
             coupling = np.ones(self.config.n_elements)
         return synthesize_frame(
-            X_NP, self.sampler, coupling, indentation_m, self.config, self.acoustics, self.seed
+            X_NP,
+            self.sampler,
+            coupling,
+            indentation_m,
+            self.config,
+            self.acoustics,
+            self.seed,
+            columns=columns,
         )
 
     @property

@@ -33,6 +33,13 @@ from rsv_drake.imaging.phantom_imager import PhantomImager
 from rsv_drake.robot.contact_analysis import patch_from_contact_results
 
 
+class _AllColumns:
+    """The image-columns parameter's default: every column (a Python None cannot be a Value)."""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 @dataclass(frozen=True)
 class _FrameState:
     """The last frame (arrays are never modified after a frame is stored)."""
@@ -65,6 +72,11 @@ class UltrasoundImageSynthesizer(LeafSystem):
     (n_elements,): coupling per transducer element in [0, 1]. ``us.image_time`` (1,): simulation
     time of the frame (s), -1 before the first. All outputs hold the last frame (zeros before the
     first), which a periodic unrestricted update at ``period_s`` (first at ``offset_s``) replaces.
+
+    A context parameter (:meth:`set_image_columns`) picks the image columns synthesized, all by
+    default; the others are 0 in ``us.image``. A diagram whose consumers read only part of the
+    image (an oracle-segmented scan reads only the shadow detector's margin strips) saves most of
+    a frame's cost; ``us.label_truth`` is always whole.
 
     Args:
         imager: the phantom, its label sampler, the probe configuration, acoustics and seed.
@@ -113,6 +125,8 @@ class UltrasoundImageSynthesizer(LeafSystem):
             "contact_results", AbstractValue.Make(ContactResults())
         )
         self._state = self.DeclareAbstractState(AbstractValue.Make(blank))
+        self._n_cols = cfg.n_cols
+        self._columns = self.DeclareAbstractParameter(AbstractValue.Make(_AllColumns()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
         ticket = {self.abstract_state_ticket(self._state)}
         self.DeclareAbstractOutputPort(
@@ -144,6 +158,25 @@ class UltrasoundImageSynthesizer(LeafSystem):
     def imager(self) -> PhantomImager:
         return self._imager
 
+    def set_image_columns(self, context, columns: np.ndarray | None) -> None:
+        """Synthesize only these image columns ((n_cols,) bool; None: all) in ``context``
+        (this system's context)."""
+        if columns is not None:
+            columns = np.asarray(columns)
+            if columns.shape != (self._n_cols,) or columns.dtype != bool:
+                raise RsvError(
+                    f"image columns must be a bool array with one value per image column "
+                    f"({self._n_cols}), got {columns.dtype} {columns.shape}"
+                )
+            columns = columns.copy()
+        value = _AllColumns() if columns is None else columns
+        context.get_mutable_abstract_parameter(self._columns).set_value(value)
+
+    def image_columns(self, context) -> np.ndarray | None:
+        """The image columns synthesized in ``context`` ((n_cols,) bool), None for all."""
+        value = context.get_abstract_parameter(self._columns).get_value()
+        return None if isinstance(value, _AllColumns) else value
+
     def _last(self, context) -> _FrameState:
         return context.get_abstract_state(self._state).get_value()
 
@@ -163,7 +196,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
         return coupling_from_pressure(pressure, self._p0, self._p1)
 
     def compute_frame(
-        self, X_WP: RigidTransform, results: ContactResults
+        self, X_WP: RigidTransform, results: ContactResults, columns: np.ndarray | None = None
     ) -> tuple[Frame, np.ndarray]:
         """The frame (and the coupling per element) for a probe pose and contact results.
 
@@ -176,10 +209,12 @@ class UltrasoundImageSynthesizer(LeafSystem):
         X_NP = self._X_NW @ X_WP.GetAsMatrix4()
         coupling = self.coupling_from_contact(X_WP, results)
         indentation = self._imager.indentation(X_NP)
-        return self._imager.frame(X_NP, coupling, indentation), coupling
+        return self._imager.frame(X_NP, coupling, indentation, columns), coupling
 
     def _update(self, context, state) -> None:
-        frame, coupling = self.compute_frame(self._pose.Eval(context), self._results.Eval(context))
+        frame, coupling = self.compute_frame(
+            self._pose.Eval(context), self._results.Eval(context), self.image_columns(context)
+        )
         state.get_mutable_abstract_state(self._state).set_value(
             _FrameState(frame.image, frame.labels, coupling, float(context.get_time()))
         )

@@ -53,18 +53,20 @@ class LobeSweep:
     lobe: int
     side: str
     times: np.ndarray  # (n,) image times (s)
-    images: np.ndarray  # (n, H, W) uint8
+    images: np.ndarray | None  # (n, H, W) uint8; None when read without images (masks only)
     masks: np.ndarray  # (n, H, W) uint8 0/1
     X_NP_mm: np.ndarray  # (n, 4, 4) probe pose in N, mm
     dropped: dict[str, int] = field(default_factory=dict)
 
 
 def lobe_sweeps(
-    log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0, sides=None
+    log: SweepLog, X_WN: np.ndarray, *, offset_s: float = 0.0, sides=None, images: bool = True
 ) -> list[LobeSweep]:
     """Split a recording into lobe sweeps with probe poses interpolated at the image times.
 
-    ``sides``: the side of each lobe index in scan order (default right, then left)."""
+    ``sides``: the side of each lobe index in scan order (default right, then left).
+    ``images``: False leaves ``LobeSweep.images`` None (enough for mask-only compounding; a
+    sweep's images take about 100 MB)."""
     names = dict(LOBE_SIDES) if sides is None else dict(enumerate(sides))
     from rsv_drake.reconstruction import interpolate_poses
 
@@ -94,7 +96,11 @@ def lobe_sweeps(
                 lobe=int(lobe),
                 side=names.get(int(lobe), f"lobe{int(lobe)}"),
                 times=times[use],
-                images=np.stack([log.images[i] for i in sel]) if sel.size else np.zeros((0, 1, 1)),
+                images=None
+                if not images
+                else np.stack([log.images[i] for i in sel])
+                if sel.size
+                else np.zeros((0, 1, 1)),
                 masks=np.stack([log.masks[i] for i in sel]).astype(np.uint8)
                 if sel.size
                 else np.zeros((0, 1, 1), np.uint8),
@@ -109,6 +115,8 @@ def write_lobe_sweep(sweep: LobeSweep, config: ProbeConfig, directory: Path) -> 
     """Write the lobe's B-mode and mask sweeps (PLUS .igs.mha) and a PLUS XML configuration."""
     from rsv_drake.reconstruction import Sequence, write_sequence
 
+    if sweep.images is None:
+        raise RsvError(f"the {sweep.side} sweep was read without images: read it with images=True")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = {}
@@ -193,13 +201,18 @@ def compound_lobes(
     )
     bmodes, masks, lobe_ml, dropped_ml = [], [], [], []
     for sw in sweeps:
-        if sw.images.shape[0] < 2:
+        if sw.masks.shape[0] < 2:
             raise RsvError(
-                f"the {sw.side} lobe has {sw.images.shape[0]} recorded frames: the sweep found "
+                f"the {sw.side} lobe has {sw.masks.shape[0]} recorded frames: the sweep found "
                 "no lobe; check the placement and the segmenter"
             )
+        if bmode and sw.images is None:
+            raise RsvError(
+                f"the {sw.side} sweep was read without images: compound it with bmode=False, or "
+                "read it with images=True"
+            )
         mats = sw.X_NP_mm @ calib
-        grid = auto_grid(mats, np.ones(len(mats), bool), sw.images.shape[1:], settings, frame="N")
+        grid = auto_grid(mats, np.ones(len(mats), bool), sw.masks.shape[1:], settings, frame="N")
         if bmode:
             bmodes.append(
                 reconstruct(

@@ -84,6 +84,10 @@ class ScanOptions:
     # the PLUS sweep files and the compounded B-mode volumes; False (the studies, which need the
     # volume only) skips them and compounds the masks alone: about 5 s less a lobe
     bmode_outputs: bool = True
+    # "all" image columns, or only those the scan "consumed": with the oracle segmenter and no
+    # B-mode outputs only the shadow detector reads the image, at its margin strips (none without
+    # shadow prevention); the rest of each frame is left black and its cost saved (the studies)
+    image_columns: str = "all"
     # keep each lobe mask's largest connected body (a lobe is one organ; bodies apart from it are
     # structures mistaken for thyroid); the volume dropped is reported per lobe
     keep_largest_component: bool = True
@@ -104,6 +108,31 @@ class ScanOptions:
 def _progress(enabled: bool, text: str) -> None:
     if enabled:
         print(f"\r{text}", end="", file=sys.stderr, flush=True)
+
+
+def check_image_columns(options: ScanOptions) -> None:
+    """RsvError unless ``options.image_columns`` is "all", or "consumed" on a scan whose image
+    only the guidance reads (simulated, oracle segmenter, no B-mode outputs)."""
+    if options.image_columns not in ("all", "consumed"):
+        raise RsvError(f"image_columns must be 'all' or 'consumed', got {options.image_columns!r}")
+    if options.image_columns == "consumed" and (
+        options.segmenter != "oracle" or options.bmode_outputs or options.hardware
+    ):
+        raise RsvError(
+            "image_columns='consumed' leaves out image columns that QuickNAT, the B-mode "
+            "outputs and a real scanner need: use it only on a simulated oracle scan with "
+            "bmode_outputs off, or use image_columns='all'"
+        )
+
+
+def consumed_image_columns(n_cols: int, guidance: GuidanceParams) -> np.ndarray:
+    """(n_cols,) bool: the image columns an oracle-segmented scan reads, the shadow detector's
+    margin strips with shadow prevention on, none without."""
+    from rsv_drake.guidance.detectors import shadow_margin_columns
+
+    if not guidance.uses("shadow"):
+        return np.zeros(n_cols, dtype=bool)
+    return shadow_margin_columns(n_cols, guidance.shadow_margin_fraction)
 
 
 def check_lobes(lobes) -> tuple[str, ...]:
@@ -258,6 +287,7 @@ def run_scan(options: ScanOptions) -> dict:
     probe, X_WN, placements = setup.probe, setup.X_WN, setup.placements_W
     if hardware and options.segmenter == "oracle":
         raise RsvError(ORACLE_ON_HARDWARE)
+    check_image_columns(options)
     if hardware and options.meshcat_html is not None:
         raise RsvError(
             "--meshcat-html replays the simulated station; the hardware station draws nothing"
@@ -309,6 +339,12 @@ def run_scan(options: ScanOptions) -> dict:
     root = builder.Build()
     simulator = Simulator(root)
     ctx = simulator.get_mutable_context()
+    if options.image_columns == "consumed":
+        synth = sd.contact.station.GetSubsystemByName("ultrasound")
+        synth.set_image_columns(
+            synth.GetMyMutableContextFromRoot(ctx),
+            consumed_image_columns(probe.n_cols, options.guidance),
+        )
     initialize_placement(sd.contact, ctx)  # hardware: nothing to do, the arm is where it is
     if options.meshcat_html is not None:
         from rsv_drake.scan.replay import start_replay
@@ -384,7 +420,7 @@ def run_scan(options: ScanOptions) -> dict:
         finish_replay(
             meshcat, options.meshcat_html, probe_paths_W=paths_W, neck_W=X_WN.translation()
         )
-    sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes)
+    sweeps = lobe_sweeps(log, X_WN.GetAsMatrix4(), sides=lobes, images=options.bmode_outputs)
     lobes_report = []
     for sw in sweeps:
         entry = {"side": sw.side, "frames": int(len(sw.times)), "sweep_file": None}

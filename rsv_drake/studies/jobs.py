@@ -120,6 +120,9 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
             write_figures=False,
             write_volumes=True,
             bmode_outputs=False,
+            # the study needs the volume only: an oracle scan synthesizes the image columns that
+            # its guidance reads (the same frames there, bit for bit) and no others
+            image_columns="consumed" if job["segmenter"] == "oracle" else "all",
             lobes=(job["side"],),
             weights=job["weights"],
         )

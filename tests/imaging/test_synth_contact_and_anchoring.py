@@ -169,3 +169,53 @@ def test_bad_inputs_raise_clear_errors():
         synthesize_frame(X, lambda p: np.zeros(3, np.uint8), ONES, None, CFG, AC, 1)
     with pytest.raises(RsvError, match="tissue id"):
         synthesize_frame(X, lambda p: np.full(p.shape[:-1], 200, np.uint8), ONES, None, CFG, AC, 1)
+
+
+def _column_masks():
+    from rsv_drake.guidance.detectors import shadow_margin_columns
+
+    scattered = np.zeros(CFG.n_cols, dtype=bool)
+    scattered[[0, 1, 40, 41, 42, 120, 200, CFG.n_cols - 1]] = True
+    return {
+        "margins": shadow_margin_columns(CFG.n_cols, 0.05),
+        "scattered": scattered,
+        "none": np.zeros(CFG.n_cols, dtype=bool),
+    }
+
+
+@pytest.mark.parametrize("name", ["margins", "scattered", "none"])
+def test_wanted_columns_are_those_of_the_full_frame_bit_for_bit(name):
+    wanted = _column_masks()[name]
+    X = probe_pose(y_m=0.006)
+    cpl = ONES.copy()
+    cpl[:20] = 0.3  # a partly coupled edge: the column gain varies across the margin
+    d = np.linspace(0.0, 0.003, CFG.n_cols)  # uneven indentation
+    full = synthesize_frame(X, NECK, cpl, d, CFG, AC, 5)
+    part = synthesize_frame(X, NECK, cpl, d, CFG, AC, 5, columns=wanted)
+    assert np.array_equal(part.image[:, wanted], full.image[:, wanted])
+    assert np.array_equal(part.envelope[:, wanted], full.envelope[:, wanted])
+    assert not part.image[:, ~wanted].any() and not part.envelope[:, ~wanted].any()
+    assert np.array_equal(part.labels, full.labels)
+    assert np.array_equal(part.column_gain, full.column_gain)
+    again = synthesize_frame(X, NECK, cpl, d, CFG, AC, 5)  # the scratch arrays are reused
+    assert np.array_equal(again.image, full.image)
+
+
+def test_wanted_columns_must_be_one_bool_per_column():
+    with pytest.raises(RsvError, match="one value per image column"):
+        synthesize_frame(probe_pose(), NECK, ONES, None, CFG, AC, 1, columns=np.ones(3, bool))
+    with pytest.raises(RsvError, match="bool"):
+        synthesize_frame(probe_pose(), NECK, ONES, None, CFG, AC, 1, columns=np.ones(CFG.n_cols))
+
+
+def test_the_shadow_detector_decides_the_same_on_a_margins_only_frame():
+    from rsv_drake.guidance.detectors import shadow_margin_columns
+
+    margins = shadow_margin_columns(CFG.n_cols, 0.05)
+    X = probe_pose(y_m=-0.013)
+    for cpl in (ONES, np.where(np.arange(CFG.n_elements) < CFG.n_elements // 4, 0.0, 1.0)):
+        full = detect_shadow(synthesize_frame(X, NECK, cpl, None, CFG, AC, 1).image)
+        frame = synthesize_frame(X, NECK, cpl, None, CFG, AC, 1, columns=margins)
+        part = detect_shadow(frame.image)
+        assert part == full
+    assert part.left and not part.right  # the uncoupled left quarter: a shadow, seen in both

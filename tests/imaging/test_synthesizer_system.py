@@ -243,6 +243,34 @@ def test_same_seed_same_frame_and_rate_from_the_scenario(imager, phantom):
     assert a.image.mean() > 20  # coupled and pressed: tissue echoes
 
 
+def test_image_columns_parameter_synthesizes_only_those_columns(imager, phantom):
+    from rsv_drake.guidance.detectors import shadow_margin_columns
+
+    system = _system(imager)
+    X = skin_pose_N(phantom, press_m=0.003, tilt_deg=8.0)
+    full_ctx = _run(system, X)
+    assert system.image_columns(full_ctx) is None  # the default: every column
+    margins = shadow_margin_columns(imager.config.n_cols)
+    ctx = system.CreateDefaultContext()
+    system.set_image_columns(ctx, margins)
+    assert np.array_equal(system.image_columns(ctx), margins)
+    system.GetInputPort("probe.pose_true").FixValue(ctx, RigidTransform(X))
+    system.GetInputPort("contact_results").FixValue(ctx, AbstractValue.Make(ContactResults()))
+    sim = Simulator(system, ctx)
+    sim.AdvanceTo(1e-4)
+    part = system.GetOutputPort("us.image").Eval(sim.get_context())
+    full = system.GetOutputPort("us.image").Eval(full_ctx)
+    assert np.array_equal(part[:, margins], full[:, margins]) and not part[:, ~margins].any()
+    assert np.array_equal(
+        system.GetOutputPort("us.label_truth").Eval(sim.get_context()),
+        system.GetOutputPort("us.label_truth").Eval(full_ctx),
+    )
+    system.set_image_columns(ctx, None)
+    assert system.image_columns(ctx) is None
+    with pytest.raises(RsvError, match="one value per image column"):
+        system.set_image_columns(ctx, np.ones(10, bool))
+
+
 # -- rsv image -----------------------------------------------------------------------------------
 
 

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
+from rsv_drake.errors import RsvError
 from rsv_drake.imaging.probe import ProbeConfig, pixel_points_P
 from rsv_drake.reconstruction import read_plus_config, read_sequence
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
@@ -109,3 +110,17 @@ def test_mask_only_volumes_are_written_without_bmode(recording, tmp_path):
     assert names == ["left_thyroid.nrrd", "right_thyroid.nrrd", "thyroid_union.nrrd"]
     back = read_volume(tmp_path / "right_thyroid.nrrd", frame="N")
     assert voxel_volume_ml(back) == pytest.approx(vols.lobe_ml[0], rel=1e-6)
+
+
+def test_sweeps_read_without_images_compound_the_same_masks(recording, tmp_path):
+    """Mask-only scans skip stacking the images (about 100 MB a sweep): the same lobe volumes."""
+    with_images = compound_lobes(lobe_sweeps(recording, X_WN), CFG, spacing_mm=0.3, bmode=False)
+    sweeps = lobe_sweeps(recording, X_WN, images=False)
+    assert all(sw.images is None for sw in sweeps)
+    without = compound_lobes(sweeps, CFG, spacing_mm=0.3, bmode=False)
+    assert without.lobe_ml == with_images.lobe_ml
+    with pytest.raises(RsvError, match="read without images"):
+        compound_lobes(sweeps, CFG, spacing_mm=0.3, bmode=True)
+    with pytest.raises(RsvError, match="read without images"):
+        write_lobe_sweep(sweeps[0], CFG, tmp_path / "sweeps")
+    assert not (tmp_path / "sweeps").exists()
