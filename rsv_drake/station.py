@@ -90,8 +90,12 @@ class _FramePose(LeafSystem):
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
+        # A function of the input alone: cached across time steps while the poses hold.
         self.DeclareAbstractOutputPort(
-            "X_WF", lambda: AbstractValue.Make(RigidTransform()), self._calc
+            "X_WF",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc,
+            prerequisites_of_calc={self.all_input_ports_ticket()},
         )
 
     def _calc(self, context, output) -> None:
@@ -115,7 +119,9 @@ class _LoadDataExternalTorque(LeafSystem):
         n = model_plant.num_positions()
         self._true = self.DeclareVectorInputPort("true", n)
         self._q = self.DeclareVectorInputPort("q", n)
-        self.DeclareVectorOutputPort("torque_external", n, self._calc)
+        self.DeclareVectorOutputPort(
+            "torque_external", n, self._calc, prerequisites_of_calc={self.all_input_ports_ticket()}
+        )
 
     def _calc(self, context, output) -> None:
         q = self._q.Eval(context)

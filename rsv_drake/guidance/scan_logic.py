@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from enum import Enum
 
 import numpy as np
@@ -138,7 +138,7 @@ class Observation:
     safety_action: int = 0  # the SafetySupervisor's action (0 NONE ... 4 STOP)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Event:
     time: float
     kind: str  # first_end, second_end, recording_start, recording_stop, rotation, centering, ...
@@ -172,6 +172,16 @@ class ScanState:
     window: PresenceWindow = field(default_factory=PresenceWindow)
     events: list[Event] = field(default_factory=list)
     ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
+
+    def __deepcopy__(self, memo):
+        # Events are frozen: the copy's list shares them, so copying the state (every update,
+        # and twice more inside Drake) does not grow with the number of events.
+        clone = copy.copy(self)
+        for f in fields(self):
+            value = getattr(self, f.name)
+            value = list(value) if f.name == "events" else copy.deepcopy(value, memo)
+            setattr(clone, f.name, value)
+        return clone
 
 
 class ScanLogic:

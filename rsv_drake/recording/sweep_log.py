@@ -63,6 +63,8 @@ class SweepLogWriter:
     """
 
     def __init__(self, directory: str | Path, *, sync_period_s: float = 0.5):
+        if not sync_period_s > 0:  # inf: flushed to the OS per record, synced at close only
+            raise RsvError(f"sync_period_s must be positive (s), got {sync_period_s}")
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         existing = [s for s in STREAMS if (self.directory / f"{s}.rec").exists()]

@@ -55,12 +55,39 @@ class ProbeStateEstimator(LeafSystem):
             ),
             prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
         )
-        self.DeclareAbstractOutputPort(
-            "probe.pose", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
+        # Outputs are functions of the inputs alone (not of time): declared so, Drake keeps them
+        # cached from the recorder's evaluation after a step to the controller's at the next.
+        kin = self._kin_cache.ticket()
+        tau = self.input_port_ticket(self._tau.get_index())
+        self._wrench_cache = self.DeclareCacheEntry(
+            "wrench",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(6)),
+                calc=lambda c, cache: cache.set_value(
+                    wrench_from_joint_torques(self._kin(c)[1], self._tau.Eval(c))
+                ),
+            ),
+            prerequisites_of_calc={kin, tau},
         )
-        self.DeclareVectorOutputPort("probe.velocity", 6, self._calc_velocity)
-        self.DeclareVectorOutputPort("probe.wrench", 6, self._calc_wrench)
-        self.DeclareVectorOutputPort("probe.contact_force", 1, self._calc_contact_force)
+        wrench = self._wrench_cache.ticket()
+        self.DeclareAbstractOutputPort(
+            "probe.pose",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc_pose,
+            prerequisites_of_calc={kin},
+        )
+        self.DeclareVectorOutputPort(
+            "probe.velocity",
+            6,
+            self._calc_velocity,
+            prerequisites_of_calc={kin, self.input_port_ticket(self._v.get_index())},
+        )
+        self.DeclareVectorOutputPort(
+            "probe.wrench", 6, self._calc_wrench, prerequisites_of_calc={wrench}
+        )
+        self.DeclareVectorOutputPort(
+            "probe.contact_force", 1, self._calc_contact_force, prerequisites_of_calc={kin, wrench}
+        )
 
     def _kin(self, context):
         return self._kin_cache.Eval(context)
@@ -80,7 +107,7 @@ class ProbeStateEstimator(LeafSystem):
         output.SetFromVector(self._kin(context)[1] @ self._v.Eval(context))
 
     def _wrench(self, context) -> np.ndarray:
-        return wrench_from_joint_torques(self._kin(context)[1], self._tau.Eval(context))
+        return self._wrench_cache.Eval(context)
 
     def _calc_wrench(self, context, output: BasicVector) -> None:
         output.SetFromVector(self._wrench(context))

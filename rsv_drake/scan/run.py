@@ -88,6 +88,9 @@ class ScanOptions:
     # B-mode outputs only the shadow detector reads the image, at its margin strips (none without
     # shadow prevention); the rest of each frame is left black and its cost saved (the studies)
     image_columns: str = "all"
+    # fsync period of the crash-safe recording (s; every record is flushed to the OS at once, so
+    # only an OS crash or power loss can lose more); the studies' scratch recordings use inf
+    recording_sync_period_s: float = 0.5
     # keep each lobe mask's largest connected body (a lobe is one organ; bodies apart from it are
     # structures mistaken for thyroid); the volume dropped is reported per lobe
     keep_largest_component: bool = True
@@ -309,7 +312,7 @@ def run_scan(options: ScanOptions) -> dict:
 
         meshcat = Meshcat()  # localhost only; nobody watches, only the replay page is wanted
     out.mkdir(parents=True, exist_ok=True)
-    writer = SweepLogWriter(out / "recording")
+    writer = SweepLogWriter(out / "recording", sync_period_s=options.recording_sync_period_s)
     try:
         sd = build_scan_diagram(
             scenario,

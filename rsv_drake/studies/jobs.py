@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import shutil
 import tempfile
 from pathlib import Path
@@ -123,6 +124,8 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
             # the study needs the volume only: an oracle scan synthesizes the image columns that
             # its guidance reads (the same frames there, bit for bit) and no others
             image_columns="consumed" if job["segmenter"] == "oracle" else "all",
+            # a scratch recording, deleted after the job and rerun if the job is lost: no fsyncs
+            recording_sync_period_s=math.inf,
             lobes=(job["side"],),
             weights=job["weights"],
         )

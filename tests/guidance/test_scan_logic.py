@@ -160,3 +160,25 @@ def test_centering_ignores_slivers_and_limits_each_step():
     sliver[10:20, 240:250] = 1  # 0.8 % of the image: a pole's tip or a false positive
     assert _centering_after_one_check(sliver) == 0.0
     assert _centering_after_one_check(sliver, centering_min_area_fraction=0.0) != 0.0
+
+
+def test_state_copies_share_the_frozen_events_and_nothing_mutable():
+    import copy
+    import dataclasses
+
+    from rsv_drake.guidance.scan_logic import Event
+
+    logic = ScanLogic(GuidanceParams(), [RigidTransform()])
+    s = logic.initial_state()
+    s.events.append(Event(0.5, "first_end", 0, "x"))
+    s.transfer_from = np.eye(4)
+    c = copy.deepcopy(s)
+    assert np.array_equal(c.transfer_from, s.transfer_from) and c.mode == s.mode
+    assert c.events[0] is s.events[0] and c.events is not s.events
+    c.events.append(Event(1.0, "second_end", 0))
+    c.ends_found[0] += 1
+    c.transfer_from[0, 3] = 1.0
+    assert len(s.events) == 1 and s.ends_found == [0] and s.transfer_from[0, 3] == 0.0
+    assert c.window is not s.window
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.events[0].detail = "changed"

@@ -89,3 +89,20 @@ def test_crash_mid_sweep_loses_at_most_the_last_second(tmp_path):
     assert len(log.images) >= 30 + 15
     assert np.all(np.diff(log.frame_times) > 0)
     assert np.array_equal(log.images[-1], np.full((64, 64), (len(log.images) - 1) % 255))
+
+
+def test_sync_period_must_be_positive_and_inf_syncs_at_close_only(tmp_path, monkeypatch):
+    with pytest.raises(RsvError, match="sync_period_s must be positive"):
+        SweepLogWriter(tmp_path / "bad", sync_period_s=0.0)
+    assert not (tmp_path / "bad").exists()
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real(fd)))
+    with SweepLogWriter(tmp_path / "scan", sync_period_s=float("inf")) as w:
+        for i in range(50):
+            w.add_pose(i * 0.005, 0, _pose(i), np.zeros(7), np.zeros(6), True)
+        time.sleep(0.01)
+        w.add_pose(1.0, 0, _pose(0), np.zeros(7), np.zeros(6), True)
+        assert synced == []  # flushed to the OS per record, never synced before closing
+        assert read_sweep_log(tmp_path / "scan").pose_times.size == 51  # readable meanwhile
+    assert len(synced) == 3  # one per stream, at close
