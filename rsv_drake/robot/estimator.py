@@ -55,8 +55,9 @@ class ProbeStateEstimator(LeafSystem):
             ),
             prerequisites_of_calc={self.input_port_ticket(self._q.get_index())},
         )
-        # Outputs are functions of the inputs alone (not of time): declared so, Drake keeps them
-        # cached from the recorder's evaluation after a step to the controller's at the next.
+        # Outputs are functions of the inputs alone, not of time: declared so, a time step that
+        # leaves the inputs as they were keeps them cached; the wrench is computed once for both
+        # ports that use it.
         kin = self._kin_cache.ticket()
         tau = self.input_port_ticket(self._tau.get_index())
         self._wrench_cache = self.DeclareCacheEntry(
