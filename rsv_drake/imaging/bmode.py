@@ -239,9 +239,8 @@ def column_gain(coupling: np.ndarray, config: ProbeConfig) -> np.ndarray:
     return cols * cols
 
 
-def _wanted_columns(columns, cols: int) -> np.ndarray:
-    if columns is None:
-        return np.ones(cols, dtype=bool)
+def check_columns(columns, cols: int) -> np.ndarray:
+    """``columns`` as a (cols,) bool array of wanted image columns, or RsvError."""
     wanted = np.asarray(columns)
     if wanted.shape != (cols,) or wanted.dtype != bool:
         raise RsvError(
@@ -309,7 +308,7 @@ def synthesize_frame(
     gain_col = column_gain(coupling, config)
     prep = _prepare(config, acoustics)
     rows, cols = config.shape
-    wanted = _wanted_columns(columns, cols)
+    wanted = np.ones(cols, dtype=bool) if columns is None else check_columns(columns, cols)
     halo = len(prep.kernel_lateral) // 2
     field = _dilate_columns(wanted, halo)
     R = X[:3, :3]

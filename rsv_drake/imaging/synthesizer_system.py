@@ -27,7 +27,7 @@ from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import LeafSystem
 
 from rsv_drake.errors import RsvError
-from rsv_drake.imaging.bmode import Frame
+from rsv_drake.imaging.bmode import Frame, check_columns
 from rsv_drake.imaging.contact_coupling import coupling_from_pressure, face_pressure_profile
 from rsv_drake.imaging.phantom_imager import PhantomImager
 from rsv_drake.robot.contact_analysis import patch_from_contact_results
@@ -161,15 +161,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
     def set_image_columns(self, context, columns: np.ndarray | None) -> None:
         """Synthesize only these image columns ((n_cols,) bool; None: all) in ``context``
         (this system's context)."""
-        if columns is not None:
-            columns = np.asarray(columns)
-            if columns.shape != (self._n_cols,) or columns.dtype != bool:
-                raise RsvError(
-                    f"image columns must be a bool array with one value per image column "
-                    f"({self._n_cols}), got {columns.dtype} {columns.shape}"
-                )
-            columns = columns.copy()
-        value = _AllColumns() if columns is None else columns
+        value = _AllColumns() if columns is None else check_columns(columns, self._n_cols).copy()
         context.get_mutable_abstract_parameter(self._columns).set_value(value)
 
     def image_columns(self, context) -> np.ndarray | None:

@@ -91,16 +91,17 @@ def lobe_sweeps(
             "no mask": int((ok & ~masks_ok).sum()),
         }
         sel = idx[use]
+        sweep_images = None
+        if images:
+            sweep_images = (
+                np.stack([log.images[i] for i in sel]) if sel.size else np.zeros((0, 1, 1))
+            )
         out.append(
             LobeSweep(
                 lobe=int(lobe),
                 side=names.get(int(lobe), f"lobe{int(lobe)}"),
                 times=times[use],
-                images=None
-                if not images
-                else np.stack([log.images[i] for i in sel])
-                if sel.size
-                else np.zeros((0, 1, 1)),
+                images=sweep_images,
                 masks=np.stack([log.masks[i] for i in sel]).astype(np.uint8)
                 if sel.size
                 else np.zeros((0, 1, 1), np.uint8),
