@@ -20,6 +20,10 @@ class PresenceWindow:
     min_frames: int = 5
     _frames: deque = field(default_factory=deque)
 
+    def __deepcopy__(self, memo):
+        # The (time, flag) pairs are immutable: a copy needs a new deque only.
+        return PresenceWindow(self.window_s, self.min_frames, deque(self._frames))
+
     def add(self, image_time: float, present: bool) -> None:
         if self._frames and image_time <= self._frames[-1][0]:
             return  # the same frame seen again (or out of order): ignore

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
@@ -174,13 +174,15 @@ class ScanState:
     ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
 
     def __deepcopy__(self, memo):
-        # Events are frozen: the copy's list shares them, so copying the state (every update,
-        # and twice more inside Drake) does not grow with the number of events.
+        # Copied on every update and twice more inside Drake, so field by field: the scalars and
+        # the mode are immutable, events are frozen (the copy's list shares them, so a copy does
+        # not grow with the number of events), and the rest is copied as deep as it goes.
         clone = copy.copy(self)
-        for f in fields(self):
-            value = getattr(self, f.name)
-            value = list(value) if f.name == "events" else copy.deepcopy(value, memo)
-            setattr(clone, f.name, value)
+        clone.events = list(self.events)
+        clone.ends_found = list(self.ends_found)
+        clone.window = copy.deepcopy(self.window, memo)
+        if self.transfer_from is not None:
+            clone.transfer_from = self.transfer_from.copy()
         return clone
 
 

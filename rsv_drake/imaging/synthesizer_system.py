@@ -31,18 +31,17 @@ from rsv_drake.imaging.bmode import Frame, check_columns
 from rsv_drake.imaging.contact_coupling import coupling_from_pressure, face_pressure_profile
 from rsv_drake.imaging.phantom_imager import PhantomImager
 from rsv_drake.robot.contact_analysis import patch_from_contact_results
+from rsv_drake.state_values import SharedOnCopy
 
 
-class _AllColumns:
+class _AllColumns(SharedOnCopy):
     """The image-columns parameter's default: every column (a Python None cannot be a Value)."""
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 @dataclass(frozen=True)
-class _FrameState:
-    """The last frame (arrays are never modified after a frame is stored)."""
+class _FrameState(SharedOnCopy):
+    """The last frame (arrays are never modified after a frame is stored, so Drake's copies of
+    the state share them)."""
 
     image: np.ndarray  # (rows, cols) uint8
     labels: np.ndarray  # (rows, cols) uint8

@@ -38,6 +38,7 @@ from rsv_drake.robot.safety_rules import (
     evaluate_safety,
 )
 from rsv_drake.scenario import Scenario
+from rsv_drake.state_values import SharedOnCopy
 
 STALE_STATUS_CAUSE = "no robot status"  # the causes that make a STOP retract as well
 
@@ -92,16 +93,10 @@ def safety_limits_for(
     )
 
 
-class _UpdateState(dict):
+class _UpdateState(SharedOnCopy, dict):
     """The supervisor's abstract state. Each update builds a new one and none is changed after
-    it is stored, so the copies Drake makes of the state on every unrestricted update (a deep copy
-    of a Python value, at the robot rate) can share it: copying returns the same object."""
-
-    def __copy__(self):
-        return self
-
-    def __deepcopy__(self, memo):
-        return self
+    it is stored, so the copies Drake makes of the state on every unrestricted update (at the
+    robot rate) share it."""
 
 
 def _mode(action: Action) -> str:

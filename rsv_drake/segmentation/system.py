@@ -14,19 +14,30 @@ places each segmentation just after the frame it segments.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rsv_drake.errors import RsvError
 from rsv_drake.phantom.labels import THYROID_IDS
+from rsv_drake.state_values import SharedOnCopy
 
 DEFAULT_PERIOD_S = 1.0 / 30.0
 DEFAULT_OFFSET_S = 1e-3
 DEFAULT_MIN_AREA_PX = 200  # about 3 mm^2 at 0.1 x 0.15 mm pixels
 DEFAULT_IMAGE_SHAPE = (450, 254)  # (depth, lateral) pixels of the simulated B-mode frame
+
+
+@dataclass(frozen=True)
+class _MaskState(SharedOnCopy):
+    """The last mask (never modified after it is stored, so Drake's copies of the state share
+    it)."""
+
+    mask: np.ndarray
 
 
 class _PeriodicMask(LeafSystem):
@@ -52,7 +63,7 @@ class _PeriodicMask(LeafSystem):
         h, w = (int(v) for v in image_shape)
         blank = np.zeros((h, w), dtype=np.uint8)
         self._input = self.DeclareAbstractInputPort(input_name, AbstractValue.Make(blank))
-        self._mask_index = self.DeclareAbstractState(AbstractValue.Make(blank))
+        self._mask_index = self.DeclareAbstractState(AbstractValue.Make(_MaskState(blank)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             period_sec=float(period_s), offset_sec=float(offset_s), update=self._update
         )
@@ -75,13 +86,16 @@ class _PeriodicMask(LeafSystem):
     def _update(self, context, state) -> None:
         frame = self._input.Eval(context)
         mask = np.ascontiguousarray(self._segment(np.asarray(frame)), dtype=np.uint8)
-        state.get_mutable_abstract_state(self._mask_index).set_value(mask)
+        state.get_mutable_abstract_state(self._mask_index).set_value(_MaskState(mask))
+
+    def _mask(self, context) -> np.ndarray:
+        return context.get_abstract_state(self._mask_index).get_value().mask
 
     def _calc_mask(self, context, output) -> None:
-        output.set_value(context.get_abstract_state(self._mask_index).get_value())
+        output.set_value(self._mask(context))
 
     def _calc_present(self, context, output: BasicVector) -> None:
-        mask = context.get_abstract_state(self._mask_index).get_value()
+        mask = self._mask(context)
         output.SetAtIndex(0, 1.0 if np.count_nonzero(mask) >= self._min_area_px else 0.0)
 
     def get_mask_output_port(self):
@@ -149,9 +163,16 @@ class Segmenter(_PeriodicMask):
         return self._segmenter.predict(frame)
 
 
+_THYROID_LUT = np.isin(np.arange(256), THYROID_IDS).astype(np.uint8)  # per uint8 tissue id
+
+
 def oracle_mask(label_truth: np.ndarray) -> np.ndarray:
     """Thyroid mask (uint8 0/1) of a tissue-id label slice: ids in ``THYROID_IDS``."""
-    return np.isin(np.asarray(label_truth), THYROID_IDS).astype(np.uint8)
+    labels = np.asarray(label_truth)
+    if labels.dtype == np.uint8 and labels.size:  # the synthesizer's: a table lookup per pixel
+        flat = np.ascontiguousarray(labels).reshape(-1, 1)
+        return cv2.LUT(flat, _THYROID_LUT).reshape(labels.shape)
+    return np.isin(labels, THYROID_IDS).astype(np.uint8)
 
 
 class OracleSegmenter(_PeriodicMask):

@@ -165,6 +165,7 @@ def test_centering_ignores_slivers_and_limits_each_step():
 def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     import copy
     import dataclasses
+    import enum
 
     from rsv_drake.guidance.scan_logic import Event
 
@@ -182,3 +183,15 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     assert c.window is not s.window
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.events[0].detail = "changed"
+    # Every field that can change in place is a new object in the copy (a field added later
+    # that the copy forgets fails here).
+    immutable = (int, float, bool, str, enum.Enum, type(None))
+    for f in dataclasses.fields(s):
+        value = getattr(s, f.name)
+        if not isinstance(value, immutable):
+            assert getattr(c, f.name) is not value, f.name
+    s.window.add(0.1, True)
+    w = copy.deepcopy(s.window)
+    w.add(0.2, False)
+    assert len(s.window._frames) == 1 and len(w._frames) == 2
+    assert (w.window_s, w.min_frames) == (s.window.window_s, s.window.min_frames)
