@@ -164,7 +164,12 @@ class Phantom:
     def _ground_truth(self) -> dict:
         from rsv_drake.phantom.ground_truth import thyroid_ground_truth
 
-        return thyroid_ground_truth(self)
+        # A function of the definition alone: computed once per definition and process (a study
+        # worker loads the same phantom for every scan).
+        key = self.definition_hash
+        if key not in _GROUND_TRUTH:
+            _GROUND_TRUTH[key] = thyroid_ground_truth(self)
+        return _GROUND_TRUTH[key]
 
     def ground_truth(self) -> dict:
         """Thyroid volume from the continuous definition (see :mod:`ground_truth`).
@@ -499,6 +504,9 @@ def _check_gland_points(ph: Phantom, field: str, pts: np.ndarray) -> None:
                 f"{field} overlaps {s.name} ({s.tissue}) at {_mm(pts[hit][0])}: they cannot "
                 "coexist; move or shrink one of them"
             )
+
+
+_GROUND_TRUTH: dict[str, dict] = {}  # definition hash -> thyroid_ground_truth (never changed)
 
 
 def load_phantom(name_or_path: str | Path) -> Phantom:

@@ -47,6 +47,11 @@ class ProbeStateEstimator(LeafSystem):
         self._q = self.DeclareVectorInputPort("iiwa.position_measured", n)
         self._v = self.DeclareVectorInputPort("iiwa.velocity_estimated", n)
         self._tau = self.DeclareVectorInputPort("iiwa.torque_external", n)
+        # The last kinematics with the joint values they came from: Drake recomputes them after
+        # every state change, also when the joints are the same bit for bit (as they are for the
+        # unrestricted updates of a step, which change other systems' state), and then they are
+        # reused. A pure function's memo, not state: the same joints give the same kinematics.
+        self._last_kin: tuple[bytes, tuple] | None = None
         self._kin_cache = self.DeclareCacheEntry(
             "kinematics",
             ValueProducer(
@@ -94,12 +99,14 @@ class ProbeStateEstimator(LeafSystem):
         return self._kin_cache.Eval(context)
 
     def _calc_kinematics(self, context, cache) -> None:
-        # The plant context is scratch space: every value it holds is set from inputs here.
-        cache.set_value(
-            probe_pose_and_jacobian(
-                self._plant, self._context, self._frame_P, self._q.Eval(context)
-            )
-        )
+        q = self._q.Eval(context)
+        key = q.tobytes()
+        last = self._last_kin
+        if last is None or last[0] != key:
+            # The plant context is scratch space: every value it holds is set from inputs here.
+            last = (key, probe_pose_and_jacobian(self._plant, self._context, self._frame_P, q))
+            self._last_kin = last
+        cache.set_value(last[1])
 
     def _calc_pose(self, context, output) -> None:
         output.set_value(self._kin(context)[0])

@@ -40,6 +40,7 @@ from rsv_drake.scenario import ControllerParams
 # Discrete state layout: [force integral, torque command (n), force control on (1/0),
 # time of the last switch to force control, measured force at that switch].
 _I = 0
+_REGULARIZE_6 = 1e-6 * np.eye(6)  # keeps the Cartesian mobility invertible near singularities
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -143,7 +144,7 @@ class CartesianImpedanceController(LeafSystem):
             x = context.get_discrete_state(self._state).value()
         t_switch, f0 = x[2 + self._n], x[3 + self._n]
         t = context.get_time() - t_switch
-        ramp = 1.0 if self._p.force_ramp_s <= 0 else np.clip(t / self._p.force_ramp_s, 0.0, 1.0)
+        ramp = 1.0 if self._p.force_ramp_s <= 0 else min(max(t / self._p.force_ramp_s, 0.0), 1.0)
         # Smoothstep ramp: zero rate at both ends keeps the contact transient small.
         return f0 + (f - f0) * ramp * ramp * (3 - 2 * ramp)
 
@@ -166,7 +167,7 @@ class CartesianImpedanceController(LeafSystem):
         J_P = Rb.T @ J  # Jacobian with rows expressed in P
         Lambda_inv = J_P @ np.linalg.solve(M, J_P.T)
         Lambda_inv = 0.5 * (Lambda_inv + Lambda_inv.T)
-        Lambda = np.linalg.inv(Lambda_inv + 1e-6 * np.eye(6))
+        Lambda = np.linalg.inv(Lambda_inv + _REGULARIZE_6)
         return 0.5 * (Lambda + Lambda.T), Lambda_inv
 
     def _damping(self, Lambda: np.ndarray, K: np.ndarray, zeta: np.ndarray) -> np.ndarray:
@@ -204,12 +205,9 @@ class CartesianImpedanceController(LeafSystem):
             x[3 + self._n] = max(0.0, f_meas)
         f_d = self._setpoint(context, x)
         err = f_d - f_meas if force_on else 0.0
-        integral = float(
-            np.clip(
-                x[_I] + p.force_ki * err * p.control_period_s,
-                -p.integral_limit_n,
-                p.integral_limit_n,
-            )
+        integral = min(
+            max(float(x[_I] + p.force_ki * err * p.control_period_s), -p.integral_limit_n),
+            p.integral_limit_n,
         )
         if not force_on:
             integral = 0.0
