@@ -304,6 +304,29 @@ def paste_frames(
 
 
 @njit(cache=True)
+def resample_nearest(data, src, out):
+    """``out[k, j, i] = data[idx]`` for the source voxel nearest each output voxel, 0 outside.
+
+    ``src`` (4, 4) maps an output voxel index (i, j, k) to a source index; the arithmetic is
+    numpy's on whole slices, ``floor((src[a, 0] i + src[a, 1] j) + (src[a, 2] k + src[a, 3])
+    + 1/2)``, term for term, so the result is the same bit for bit.
+    """
+    nz, ny, nx = out.shape
+    sz, sy, sx = data.shape
+    for k in range(nz):
+        c0 = src[0, 2] * k + src[0, 3]
+        c1 = src[1, 2] * k + src[1, 3]
+        c2 = src[2, 2] * k + src[2, 3]
+        for j in range(ny):
+            for i in range(nx):
+                a = np.int64(np.floor(((src[0, 0] * i) + (src[0, 1] * j)) + c0 + 0.5))
+                b = np.int64(np.floor(((src[1, 0] * i) + (src[1, 1] * j)) + c1 + 0.5))
+                c = np.int64(np.floor(((src[2, 0] * i) + (src[2, 1] * j)) + c2 + 0.5))
+                if a >= 0 and a < sx and b >= 0 and b < sy and c >= 0 and c < sz:
+                    out[k, j, i] = data[c, b, a]
+
+
+@njit(cache=True)
 def count_values(values, counts):
     """``counts[v] += 1`` for every value of the flat non-negative integer array ``values``."""
     for i in range(values.shape[0]):

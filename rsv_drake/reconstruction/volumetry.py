@@ -32,28 +32,13 @@ def resample_labels(volume: Volume, grid: Grid, memory_budget_bytes: float | Non
 
     Voxels of ``grid`` outside ``volume`` get 0. Label values are never blended.
     """
+    from rsv_drake.reconstruction import kernels
+
     check_memory(grid, 8.0 + volume.data.itemsize, memory_budget_bytes)
     nx, ny, nz = grid.shape_xyz
     src = volume.grid.frame_to_index() @ grid.index_to_frame()
     out = np.zeros((nz, ny, nx), dtype=volume.data.dtype)
-    sx, sy, sz = volume.grid.shape_xyz
-    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
-    for k in range(nz):  # one slice at a time keeps memory at O(nx ny)
-        p = (
-            src[:3, 0, None, None] * ii
-            + src[:3, 1, None, None] * jj
-            + (src[:3, 2] * k + src[:3, 3])[:, None, None]
-        )
-        idx = np.floor(p + 0.5).astype(np.int64)
-        inside = (
-            (idx[0] >= 0)
-            & (idx[0] < sx)
-            & (idx[1] >= 0)
-            & (idx[1] < sy)
-            & (idx[2] >= 0)
-            & (idx[2] < sz)
-        )
-        out[k][inside] = volume.data[idx[2][inside], idx[1][inside], idx[0][inside]]
+    kernels.resample_nearest(np.ascontiguousarray(volume.data), np.ascontiguousarray(src), out)
     return Volume(data=out, grid=grid, info={"resampled_from": volume.grid.shape_xyz})
 
 

@@ -9,6 +9,7 @@ from rsv_drake.reconstruction import (
     label_extents_mm,
     largest_component,
     reconstruct_labels,
+    resample_labels,
     union_volumes,
     voxel_volume_ml,
 )
@@ -111,3 +112,37 @@ def test_cirs074_lobes_with_perfect_tracking():
     err = voxel_volume_ml(vol) / truth - 1
     print(f"cirs074 thyroid {truth:.2f} ml: voxel-count error {100 * err:+.2f} % at 0.3 mm")
     assert abs(err) < 0.01
+
+
+def _resample_reference(volume, grid):
+    """Whole-slice numpy nearest-neighbour resampling (the compiled kernel must match it)."""
+    nx, ny, nz = grid.shape_xyz
+    src = volume.grid.frame_to_index() @ grid.index_to_frame()
+    out = np.zeros((nz, ny, nx), dtype=volume.data.dtype)
+    sx, sy, sz = volume.grid.shape_xyz
+    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    for k in range(nz):
+        p = (
+            src[:3, 0, None, None] * ii
+            + src[:3, 1, None, None] * jj
+            + (src[:3, 2] * k + src[:3, 3])[:, None, None]
+        )
+        idx = np.floor(p + 0.5).astype(np.int64)
+        inside = np.all((idx >= 0) & (idx < np.array([sx, sy, sz])[:, None, None]), axis=0)
+        out[k][inside] = volume.data[idx[2][inside], idx[1][inside], idx[0][inside]]
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_resample_labels_matches_whole_slice_arithmetic_bit_for_bit(seed):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    data = rng.integers(0, 4, (23, 17, 29)).astype(np.uint8)  # (nz, ny, nx)
+    direction = Rotation.random(random_state=seed).as_matrix()
+    src = Volume(data=data, grid=Grid((29, 17, 23), (0.31, 0.27, 0.4), (1.3, -2.1, 0.7), direction))
+    # a larger, finer, axis-aligned target that holds the source with room around it
+    dst = Grid((41, 37, 33), (0.25, 0.3, 0.35), (-6.0, -8.0, -5.5))
+    out = resample_labels(src, dst).data
+    assert np.array_equal(out, _resample_reference(src, dst))
+    assert out.any() and not out.all()  # some voxels inside the source, some outside
