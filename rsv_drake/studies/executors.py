@@ -35,9 +35,33 @@ _SINGLE_THREAD_ENV = {
 }
 
 
+# glibc malloc: a worker keeps up to this much freed memory instead of handing it back to the
+# kernel, which must clear every page again when it is asked for the next time (each scan frees
+# and reallocates the same frame-sized and volume-sized arrays).
+_MALLOC_KEEP = {
+    -1: 512 << 20,  # M_TRIM_THRESHOLD: trim the heap top only beyond 512 MiB free
+    -2: 64 << 20,  # M_TOP_PAD: grow the heap in 64 MiB steps
+    -3: 32 << 20,  # M_MMAP_THRESHOLD: blocks below 32 MiB (glibc's maximum) come from the heap
+}
+
+
+def _keep_freed_memory() -> None:
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc: leave the allocator as it is
+        return
+    for param, value in _MALLOC_KEEP.items():
+        mallopt(param, value)
+
+
 def single_thread_worker() -> None:
-    """Worker initializer: one thread for BLAS, numba and torch (one core per worker)."""
+    """Worker initializer: one thread for BLAS, numba and torch (one core per worker), and a
+    malloc that keeps freed memory for the next scan."""
     os.environ.update(_SINGLE_THREAD_ENV)
+    _keep_freed_memory()
     try:
         import torch
 
