@@ -68,14 +68,17 @@ class UltrasoundImageSynthesizer(LeafSystem):
     plant's ContactResults. ``us.image``: numpy uint8 (rows, cols), row 0 at the face, column 0 at
     P's -y (as the frame grabber's). ``us.label_truth``: numpy uint8 (rows, cols), the tissue id
     imaged at each pixel (``Frame.labels``; see :meth:`compute_frame`). ``us.coupling``
-    (n_elements,): coupling per transducer element in [0, 1]. ``us.image_time`` (1,): simulation
+    (n_elements,): coupling per transducer element in [0, 1] (NaN while no image column is
+    synthesized: see below). ``us.image_time`` (1,): simulation
     time of the frame (s), -1 before the first. All outputs hold the last frame (zeros before the
     first), which a periodic unrestricted update at ``period_s`` (first at ``offset_s``) replaces.
 
     A context parameter (:meth:`set_image_columns`) picks the image columns synthesized, all by
     default; the others are 0 in ``us.image``. A diagram whose consumers read only part of the
     image (an oracle-segmented scan reads only the shadow detector's margin strips) saves most of
-    a frame's cost; ``us.label_truth`` is always whole.
+    a frame's cost; ``us.label_truth`` is always whole. With no column at all (an oracle scan
+    without shadow prevention) the contact coupling, which only scales echoes, is not computed
+    either and ``us.coupling`` reads NaN.
 
     Args:
         imager: the phantom, its label sampler, the probe configuration, acoustics and seed.
@@ -198,8 +201,13 @@ class UltrasoundImageSynthesizer(LeafSystem):
         ``pixel_points_N(X_NP, config, indentation)``.
         """
         X_NP = self._X_NW @ X_WP.GetAsMatrix4()
-        coupling = self.coupling_from_contact(X_WP, results)
         indentation = self._imager.indentation(X_NP)
+        if columns is not None and not np.any(columns):
+            # No image column wanted: the coupling would only scale echoes that are not computed
+            # (the labels do not depend on it), so it is not worked out and reads NaN.
+            coupling = np.full(self._imager.config.n_elements, np.nan)
+            return self._imager.frame(X_NP, None, indentation, columns), coupling
+        coupling = self.coupling_from_contact(X_WP, results)
         return self._imager.frame(X_NP, coupling, indentation, columns), coupling
 
     def _update(self, context, state) -> None:

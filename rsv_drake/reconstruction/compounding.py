@@ -270,7 +270,10 @@ def _label_ids(labels: np.ndarray) -> np.ndarray:
     from one counting pass instead of a sort or hash of every pixel)."""
     if labels.size == 0:
         return np.zeros(0, dtype=labels.dtype)
-    counts = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+    top = int(labels.max())
+    if top <= 1:  # masks: the distinct values are the minimum and the maximum
+        return np.unique(np.array([int(labels.min()), top], dtype=labels.dtype))
+    counts = np.zeros(top + 1, dtype=np.int64)
     kernels.count_values(np.ascontiguousarray(labels).reshape(-1), counts)
     return np.flatnonzero(counts).astype(labels.dtype)
 

@@ -86,7 +86,8 @@ class ScanOptions:
     bmode_outputs: bool = True
     # "all" image columns, or only those the scan "consumed": with the oracle segmenter and no
     # B-mode outputs only the shadow detector reads the image, at its margin strips (none without
-    # shadow prevention); the rest of each frame is left black and its cost saved (the studies)
+    # shadow prevention, and then no contact coupling either: us.coupling reads NaN); the rest of
+    # each frame is left black and its cost saved (the studies)
     image_columns: str = "all"
     # fsync period of the crash-safe recording (s; every record is flushed to the OS at once, so
     # only an OS crash or power loss can lose more); the studies' scratch recordings use inf

@@ -265,6 +265,23 @@ def test_image_columns_parameter_synthesizes_only_those_columns(imager, phantom)
         system.GetOutputPort("us.label_truth").Eval(sim.get_context()),
         system.GetOutputPort("us.label_truth").Eval(full_ctx),
     )
+    # No column: the labels still whole, the image black, the coupling not computed (NaN).
+    none_ctx = system.CreateDefaultContext()
+    system.set_image_columns(none_ctx, np.zeros(imager.config.n_cols, bool))
+    system.GetInputPort("probe.pose_true").FixValue(none_ctx, RigidTransform(X))
+    system.GetInputPort("contact_results").FixValue(
+        none_ctx, AbstractValue.Make(ContactResults())
+    )
+    sim = Simulator(system, none_ctx)
+    sim.AdvanceTo(1e-4)
+    out = sim.get_context()
+    assert not system.GetOutputPort("us.image").Eval(out).any()
+    assert np.array_equal(
+        system.GetOutputPort("us.label_truth").Eval(out),
+        system.GetOutputPort("us.label_truth").Eval(full_ctx),
+    )
+    assert np.isnan(system.GetOutputPort("us.coupling").Eval(out)).all()
+    assert np.isfinite(system.GetOutputPort("us.coupling").Eval(full_ctx)).all()
     system.set_image_columns(ctx, None)
     assert system.image_columns(ctx) is None
     with pytest.raises(RsvError, match="one value per image column"):

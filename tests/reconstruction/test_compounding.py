@@ -177,4 +177,7 @@ def test_label_hole_filling_in_the_box_equals_the_whole_grid_transform():
     assert np.array_equal(out, ref)
     assert 0 < filled < int(holes.sum())  # counted near the labels only
     assert np.array_equal(_label_ids(ref), np.unique(ref))
+    for mask in (ref > 0, ref > 9, np.ones(shape, bool)):  # masks: 0 and 1, 0 alone, 1 alone
+        m = mask.astype(np.uint8)
+        assert np.array_equal(_label_ids(m), np.unique(m)) and _label_ids(m).dtype == np.uint8
     assert fill_label_holes(np.zeros(shape, np.uint16), hit, 2.0) == 0
