@@ -66,7 +66,7 @@ class Frame:
 
     image: np.ndarray  # uint8 B-mode image
     labels: np.ndarray  # uint8 tissue id imaged at each pixel centre (after compression)
-    envelope: np.ndarray  # float32 envelope before log compression (unit = 0 dB speckle rms)
+    envelope: np.ndarray | None  # float32 envelope before log compression (0 dB = speckle rms)
     column_gain: np.ndarray  # float64 (cols,) two-way coupling amplitude of each column
 
 
@@ -278,6 +278,7 @@ def synthesize_frame(
     acoustics: TissueAcoustics,
     seed: int,
     columns: np.ndarray | None = None,
+    envelope: bool = True,
 ) -> Frame:
     """Synthesize one B-mode frame.
 
@@ -299,6 +300,8 @@ def synthesize_frame(
             are 0. ``labels`` and ``column_gain`` are always whole. For consumers that read part
             of the image (the shadow detector's margin strips): the diffuse echo, most of a
             frame's cost, is computed only where it is needed.
+        envelope: False leaves ``Frame.envelope`` None (a consumer of the image and the labels
+            only, as the live synthesizer, skips its copy); the image is the same.
 
     Returns:
         A :class:`Frame`.
@@ -406,6 +409,6 @@ def synthesize_frame(
     return Frame(
         image=cv2.transpose(image_beam),
         labels=cv2.transpose(labels_beam),
-        envelope=cv2.transpose(env_beam),
+        envelope=cv2.transpose(env_beam) if envelope else None,
         column_gain=gain_col,
     )

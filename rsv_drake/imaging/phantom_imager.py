@@ -94,9 +94,11 @@ class PhantomImager:
         coupling: np.ndarray | None = None,
         indentation_m: np.ndarray | None = None,
         columns: np.ndarray | None = None,
+        envelope: bool = True,
     ) -> Frame:
         """One frame at pose X_NP (4x4, m); coupling None means all elements coupled; columns
-        (optional (cols,) bool) the image columns wanted (see ``synthesize_frame``)."""
+        (optional (cols,) bool) the image columns wanted and ``envelope`` whether to return the
+        envelope (see ``synthesize_frame``)."""
         if coupling is None:
             coupling = np.ones(self.config.n_elements)
         return synthesize_frame(
@@ -108,6 +110,7 @@ class PhantomImager:
             self.acoustics,
             self.seed,
             columns=columns,
+            envelope=envelope,
         )
 
     @property

@@ -198,7 +198,8 @@ class UltrasoundImageSynthesizer(LeafSystem):
         nearest voxel to the pixel's undeformed point (compression model, and with the probe's
         ``model_speed_of_sound`` the depth remapping by the tissue's speed of sound). With
         ``model_speed_of_sound`` off it equals ``LabelVolume.sample`` at
-        ``pixel_points_N(X_NP, config, indentation)``.
+        ``pixel_points_N(X_NP, config, indentation)``. ``Frame.envelope`` is None: the system
+        keeps the image and the labels only.
         """
         X_NP = self._X_NW @ X_WP.GetAsMatrix4()
         indentation = self._imager.indentation(X_NP)
@@ -206,9 +207,9 @@ class UltrasoundImageSynthesizer(LeafSystem):
             # No image column wanted: the coupling would only scale echoes that are not computed
             # (the labels do not depend on it), so it is not worked out and reads NaN.
             coupling = np.full(self._imager.config.n_elements, np.nan)
-            return self._imager.frame(X_NP, None, indentation, columns), coupling
+            return self._imager.frame(X_NP, None, indentation, columns, envelope=False), coupling
         coupling = self.coupling_from_contact(X_WP, results)
-        return self._imager.frame(X_NP, coupling, indentation, columns), coupling
+        return self._imager.frame(X_NP, coupling, indentation, columns, envelope=False), coupling
 
     def _update(self, context, state) -> None:
         frame, coupling = self.compute_frame(

@@ -199,6 +199,9 @@ def test_wanted_columns_are_those_of_the_full_frame_bit_for_bit(name):
     assert np.array_equal(part.column_gain, full.column_gain)
     again = synthesize_frame(X, NECK, cpl, d, CFG, AC, 5)  # the scratch arrays are reused
     assert np.array_equal(again.image, full.image)
+    lean = synthesize_frame(X, NECK, cpl, d, CFG, AC, 5, columns=wanted, envelope=False)
+    assert lean.envelope is None and np.array_equal(lean.image, part.image)
+    assert np.array_equal(lean.labels, part.labels)
 
 
 def test_wanted_columns_must_be_one_bool_per_column():
