@@ -47,10 +47,10 @@ class ProbeStateEstimator(LeafSystem):
         self._q = self.DeclareVectorInputPort("iiwa.position_measured", n)
         self._v = self.DeclareVectorInputPort("iiwa.velocity_estimated", n)
         self._tau = self.DeclareVectorInputPort("iiwa.torque_external", n)
-        # The last kinematics with the joint values they came from: Drake recomputes them after
-        # every state change, also when the joints are the same bit for bit (as they are for the
-        # unrestricted updates of a step, which change other systems' state), and then they are
-        # reused. A pure function's memo, not state: the same joints give the same kinematics.
+        # The last kinematics with the joint values they came from: Drake's cache recomputes them
+        # also when the joints are the same bit for bit (about half the times in a scan), and
+        # then they are reused. A pure function's memo, not state: the same joints give the same
+        # kinematics.
         self._last_kin: tuple[bytes, tuple] | None = None
         self._kin_cache = self.DeclareCacheEntry(
             "kinematics",
