@@ -29,18 +29,15 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rsv_drake.errors import DefinitionError
-from rsv_drake.robot.kinematics import (
-    probe_pose_and_jacobian,
-    rotation_error,
-    task_null_space_projector,
-)
+from rsv_drake.robot.impedance_law import impedance_torque
+from rsv_drake.robot.kinematics import probe_pose_and_jacobian, rotation_error
 from rsv_drake.robot.models import probe_face_frame
 from rsv_drake.scenario import ControllerParams
 
 # Discrete state layout: [force integral, torque command (n), force control on (1/0),
 # time of the last switch to force control, measured force at that switch].
 _I = 0
-_REGULARIZE_6 = 1e-6 * np.eye(6)  # keeps the Cartesian mobility invertible near singularities
+_ZERO_6 = np.zeros(6)
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -157,33 +154,6 @@ class CartesianImpedanceController(LeafSystem):
     def _calc_torque(self, context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state).value()[1 : 1 + self._n])
 
-    def _cartesian_inertia(self, J: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Cartesian inertia Lambda (6 x 6, in P) at P, reflected rotor inertia included, and
-        its inverse (the Cartesian mobility)."""
-        # The plant context holds q (set by probe_pose_and_jacobian just before).
-        M = self._plant.CalcMassMatrix(self._context)
-        Rb = np.zeros((6, 6))
-        Rb[:3, :3] = Rb[3:, 3:] = R
-        J_P = Rb.T @ J  # Jacobian with rows expressed in P
-        Lambda_inv = J_P @ np.linalg.solve(M, J_P.T)
-        Lambda_inv = 0.5 * (Lambda_inv + Lambda_inv.T)
-        Lambda = np.linalg.inv(Lambda_inv + _REGULARIZE_6)
-        return 0.5 * (Lambda + Lambda.T), Lambda_inv
-
-    def _damping(self, Lambda: np.ndarray, K: np.ndarray, zeta: np.ndarray) -> np.ndarray:
-        """Damping matrix (6 x 6, in P) for the damping ratios, from the Cartesian inertia.
-
-        D = Z (L K^1/2 + K^1/2 L) with L = Lambda^1/2 and Z = diag(zeta): for decoupled axes
-        D_ii = 2 zeta_i sqrt(K_i Lambda_ii); the full matrix also damps coupled modes (a rotation
-        about P's x moves the flange sideways).
-        """
-        w, U = np.linalg.eigh(Lambda)
-        L = (U * np.sqrt(np.clip(w, 0.0, None))) @ U.T
-        k = np.sqrt(K)
-        Z = np.sqrt(zeta)
-        # Symmetric, positive semi-definite: Z^1/2 (L k + k L) Z^1/2 with k, Z diagonal.
-        return Z[:, None] * (L * k[None, :] + k[:, None] * L) * Z[None, :]
-
     def _update(self, context, discrete_state) -> None:
         p = self._p
         q = self._q.Eval(context)
@@ -191,11 +161,10 @@ class CartesianImpedanceController(LeafSystem):
         f_meas = float(self._f.Eval(context)[0])
         X_WPd = self._X_d.Eval(context)
         X_WP, J = probe_pose_and_jacobian(self._plant, self._context, self._frame_P, q)
-        R = X_WP.rotation().matrix()
-        V_W = J @ v
-        w_P, v_P = R.T @ V_W[:3], R.T @ V_W[3:]
-        e_R = R.T @ rotation_error(X_WPd.rotation(), X_WP.rotation())
-        e_p = R.T @ (X_WPd.translation() - X_WP.translation())
+        # The plant context holds q (set just above).
+        M = self._plant.CalcMassMatrix(self._context)
+        e_R_W = rotation_error(X_WPd.rotation(), X_WP.rotation())
+        e_p_W = X_WPd.translation() - X_WP.translation()
 
         x = context.get_discrete_state(self._state).value().copy()
         force_on = self._force_control(context)
@@ -211,39 +180,36 @@ class CartesianImpedanceController(LeafSystem):
         )
         if not force_on:
             integral = 0.0
-        V_err = np.concatenate([w_P, v_P])
-        if self._V_d.HasValue(context):
-            V_d = self._V_d.Eval(context)
-            V_err[:3] -= R.T @ V_d[:3]
-            v_dP = R.T @ V_d[3:]
-            # Along z the force loop sets the motion, unless z is under impedance.
-            V_err[3:6] -= v_dP if not force_on else np.array([v_dP[0], v_dP[1], 0.0])
-        Lambda, Lambda_inv = self._cartesian_inertia(J, R)
-        K, zeta = self._K, self._zeta
-        if not force_on:
-            K, zeta = K.copy(), zeta.copy()
-            K[5], zeta[5] = p.free_z_stiffness, p.free_z_damping_ratio
-        W_P = K * np.concatenate([e_R, e_p]) - self._damping(Lambda, K, zeta) @ V_err
-        if self._A_d.HasValue(context):
-            A_d = self._A_d.Eval(context)
-            A_dP = np.concatenate([R.T @ A_d[:3], R.T @ A_d[3:]])
-            if force_on:
-                A_dP[5] = 0.0  # along z the force loop sets the motion
-            W_P += Lambda @ A_dP
-        if force_on:
-            # Force axis, dynamically decoupled: cancel the acceleration along P's z that the
-            # impedance wrench on the other axes would cause through the arm's coupled inertia.
-            W_P[5] = f_d + p.force_kp * err + integral - p.force_axis_damping * v_P[2]
-            W_P[5] -= (Lambda_inv[5, :5] @ W_P[:5]) / Lambda_inv[5, 5]
-        M_P, F_P = W_P[:3], W_P[3:]
-        W = np.concatenate([R @ M_P, R @ F_P])
-        tau = J.T @ W
-        # Posture in the null space of the task (the 7th degree of freedom).
-        tau += task_null_space_projector(J) @ (
-            p.posture_stiffness * (self._q0 - q) - p.posture_damping * v
+        use_V_d = self._V_d.HasValue(context)
+        use_A_d = self._A_d.HasValue(context)
+        tau = impedance_torque(
+            J,
+            X_WP.rotation().matrix(),
+            M,
+            v,
+            q,
+            self._q0,
+            e_R_W,
+            e_p_W,
+            self._V_d.Eval(context) if use_V_d else _ZERO_6,
+            self._A_d.Eval(context) if use_A_d else _ZERO_6,
+            use_V_d,
+            use_A_d,
+            force_on,
+            f_d,
+            err,
+            integral,
+            self._K,
+            self._zeta,
+            p.free_z_stiffness,
+            p.free_z_damping_ratio,
+            p.force_kp,
+            p.force_axis_damping,
+            p.posture_stiffness,
+            p.posture_damping,
+            p.joint_damping,
+            self._tau_max,
         )
-        tau -= p.joint_damping * v
-        tau = np.clip(tau, -self._tau_max, self._tau_max)
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([[integral], tau, [float(force_on)], x[2 + self._n :]])
         )
