@@ -29,7 +29,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from rsv_drake.errors import DefinitionError
-from rsv_drake.robot.impedance_law import impedance_torque
+from rsv_drake.robot.impedance_law import gains_of, impedance_torque
 from rsv_drake.robot.kinematics import probe_pose_and_jacobian, rotation_error
 from rsv_drake.robot.models import probe_face_frame
 from rsv_drake.scenario import ControllerParams
@@ -100,6 +100,7 @@ class CartesianImpedanceController(LeafSystem):
         self._t0 = float(start_time)
         self._K = np.asarray(params.stiffness, dtype=float)
         self._zeta = np.asarray(params.damping_ratio, dtype=float)
+        self._gains = gains_of(params)
         limits = np.array(
             [
                 controller_plant.get_joint_actuator(i).effort_limit()
@@ -201,13 +202,7 @@ class CartesianImpedanceController(LeafSystem):
             integral,
             self._K,
             self._zeta,
-            p.free_z_stiffness,
-            p.free_z_damping_ratio,
-            p.force_kp,
-            p.force_axis_damping,
-            p.posture_stiffness,
-            p.posture_damping,
-            p.joint_damping,
+            self._gains,
             self._tau_max,
         )
         discrete_state.get_mutable_vector(self._state).SetFromVector(

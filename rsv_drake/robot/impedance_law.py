@@ -9,6 +9,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+# ControllerParams fields packed into impedance_torque's ``gains`` (see gains_of)
+GAIN_ORDER = (
+    "free_z_stiffness",
+    "free_z_damping_ratio",
+    "force_kp",
+    "force_axis_damping",
+    "posture_stiffness",
+    "posture_damping",
+    "joint_damping",
+)
+
+
+def gains_of(params) -> np.ndarray:
+    """The scalar gains of a ControllerParams, packed for :func:`impedance_torque`."""
+    return np.array([float(getattr(params, name)) for name in GAIN_ORDER])
+
 
 @njit(cache=True)
 def damping_matrix(Lambda, K, zeta):
@@ -44,13 +60,7 @@ def impedance_torque(
     integral,
     K_nominal,
     zeta_nominal,
-    free_z_stiffness,
-    free_z_damping_ratio,
-    force_kp,
-    force_axis_damping,
-    posture_stiffness,
-    posture_damping,
-    joint_damping,
+    gains,
     tau_max,
 ):
     """Joint torques (7) of the law for one control period (see the controller docstring).
@@ -59,7 +69,10 @@ def impedance_torque(
     ``e_R_W`` and ``e_p_W`` the rotation (axis-angle) and position errors in W, ``V_d`` and
     ``A_d`` the desired twist and acceleration in W (used when ``use_*``), ``f_d`` the ramped
     force setpoint, ``err`` its error and ``integral`` the force integral (N).
+    ``gains`` packs the scalar gains, in ``GAIN_ORDER``'s order.
     """
+    free_z_stiffness, free_z_damping_ratio, force_kp, force_axis_damping = gains[:4]
+    posture_stiffness, posture_damping, joint_damping = gains[4:7]
     Rt = R.T
     V_W = J @ v
     V_err = np.empty(6)

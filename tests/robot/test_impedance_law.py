@@ -74,8 +74,9 @@ def test_compiled_law_equals_the_numpy_law(seed):
     f_d, err, integral = 5.0, 0.3, 0.1
     got = impedance_torque(
         J, R, M, v, q, q0, e_R_W, e_p_W, V_d, A_d, use_V, use_A, force_on, f_d, err, integral,
-        g["K"], g["zeta"], g["free_k"], g["free_zeta"], g["kp"], g["kd"], g["kq"], g["dq"],
-        g["d"], g["tau_max"],
+        g["K"], g["zeta"],
+        np.array([g["free_k"], g["free_zeta"], g["kp"], g["kd"], g["kq"], g["dq"], g["d"]]),
+        g["tau_max"],
     )  # fmt: skip
     expected = _reference(
         J, R, M, v, q, q0, e_R_W, e_p_W, V_d if use_V else None, A_d if use_A else None,
