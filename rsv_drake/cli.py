@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from rsv_drake.errors import RsvError
+    from rsv_drake.studies.executors import Terminated
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     except RsvError as exc:
         print(f"rsv {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"rsv {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"rsv {args.command}: interrupted", file=sys.stderr)
         return 130

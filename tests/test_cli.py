@@ -23,6 +23,20 @@ def test_rsv_error_is_one_line_and_exit_2(capsys, monkeypatch):
     assert err == "rsv demo: error: bad thing: do the other thing"
 
 
+def test_sigterm_is_one_line_and_exit_143(capsys, monkeypatch):
+    from rsv_drake.studies.executors import Terminated
+
+    def killed(args):
+        raise Terminated("SIGTERM")
+
+    parser = build_parser()
+    args = parser.parse_args(["demo"])
+    monkeypatch.setattr(args, "func", killed, raising=False)
+    monkeypatch.setattr("rsv_drake.cli.build_parser", lambda: _Fixed(parser, args))
+    assert main(["demo"]) == 143
+    assert capsys.readouterr().err.strip() == "rsv demo: terminated (SIGTERM)"
+
+
 class _Fixed:
     def __init__(self, parser, args):
         self._args = args

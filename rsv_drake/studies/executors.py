@@ -13,14 +13,18 @@ order). Jobs are deterministic for their parameters, so the executor changes onl
   whose workers must have rsv_drake installed. Files come back through Ray, so workers need no
   shared filesystem.
 
-Interrupting (Ctrl-C) stops the submission; results already delivered are kept by the caller.
+Interrupting (Ctrl-C, or SIGTERM as a batch scheduler sends at its time limit) stops the
+submission and terminates the workers; results already delivered are kept by the caller.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 from rsv_drake.errors import RsvError
 
@@ -68,6 +72,33 @@ def single_thread_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived while jobs ran (the command line exits with status 143)."""
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """Within this block SIGTERM raises :class:`Terminated` in the main thread, so a pool can
+    terminate its workers on the way out instead of leaving them to finish their jobs unseen.
+
+    Python's default for SIGTERM is to die at once, without ``finally`` blocks. Outside the main
+    thread (where no handler can be set) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum, frame):
+        signal.signal(signal.SIGTERM, previous)  # a second SIGTERM while cleaning up: the default
+        raise Terminated("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class JobError(RuntimeError):
@@ -125,29 +156,31 @@ class LocalPoolExecutor(Executor):
             mp_context=mp.get_context("spawn"),
             initializer=single_thread_worker,
         )
-        try:
-            pending = {pool.submit(fn, job): job for job in jobs}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    job = pending.pop(fut)
-                    try:
-                        result, files = fut.result()
-                    except RsvError:
-                        raise
-                    except Exception as exc:
-                        errors.append((job, f"{type(exc).__name__}: {exc}"))
-                        continue
-                    on_done(job, result, files)
-        except BaseException:
-            # Ctrl-C or a setup error: stop now; a scan in Drake's C++ loop would finish first
-            workers = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in workers:
-                proc.terminate()
-            raise
-        pool.shutdown(wait=True)
-        return errors
+        with sigterm_interrupts():
+            try:
+                pending = {pool.submit(fn, job): job for job in jobs}
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        job = pending.pop(fut)
+                        try:
+                            result, files = fut.result()
+                        except RsvError:
+                            raise
+                        except Exception as exc:
+                            errors.append((job, f"{type(exc).__name__}: {exc}"))
+                            continue
+                        on_done(job, result, files)
+            except BaseException:
+                # Ctrl-C, SIGTERM or a setup error: stop now (terminate, or a worker inside Drake's
+                # C++ loop would finish its scan first, unseen)
+                workers = list(getattr(pool, "_processes", {}).values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                for proc in workers:
+                    proc.terminate()
+                raise
+            pool.shutdown(wait=True)
+            return errors
 
 
 class RayExecutor(Executor):
