@@ -10,15 +10,29 @@ def test_help_lists_subcommands():
     assert "demo" in text
 
 
-def test_rsv_error_is_one_line_and_exit_2(capsys, monkeypatch):
-    def boom(args):
-        raise RsvError("bad thing: do the other thing")
+def _demo_raising(exc: BaseException, monkeypatch) -> int:
+    """``main(["demo"])`` where the command raises ``exc``."""
+
+    def command(args):
+        raise exc
 
     parser = build_parser()
     args = parser.parse_args(["demo"])
-    monkeypatch.setattr(args, "func", boom, raising=False)
-    monkeypatch.setattr("rsv_drake.cli.build_parser", lambda: _Fixed(parser, args))
-    assert main(["demo"]) == 2
+    monkeypatch.setattr(args, "func", command, raising=False)
+    monkeypatch.setattr("rsv_drake.cli.build_parser", lambda: _Fixed(args))
+    return main(["demo"])
+
+
+class _Fixed:
+    def __init__(self, args):
+        self._args = args
+
+    def parse_args(self, argv):
+        return self._args
+
+
+def test_rsv_error_is_one_line_and_exit_2(capsys, monkeypatch):
+    assert _demo_raising(RsvError("bad thing: do the other thing"), monkeypatch) == 2
     err = capsys.readouterr().err.strip()
     assert err == "rsv demo: error: bad thing: do the other thing"
 
@@ -26,23 +40,8 @@ def test_rsv_error_is_one_line_and_exit_2(capsys, monkeypatch):
 def test_sigterm_is_one_line_and_exit_143(capsys, monkeypatch):
     from rsv_drake.studies.executors import Terminated
 
-    def killed(args):
-        raise Terminated("SIGTERM")
-
-    parser = build_parser()
-    args = parser.parse_args(["demo"])
-    monkeypatch.setattr(args, "func", killed, raising=False)
-    monkeypatch.setattr("rsv_drake.cli.build_parser", lambda: _Fixed(parser, args))
-    assert main(["demo"]) == 143
+    assert _demo_raising(Terminated("SIGTERM"), monkeypatch) == 143
     assert capsys.readouterr().err.strip() == "rsv demo: terminated (SIGTERM)"
-
-
-class _Fixed:
-    def __init__(self, parser, args):
-        self._args = args
-
-    def parse_args(self, argv):
-        return self._args
 
 
 def test_console_script_help_runs():
