@@ -40,8 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rsv_drake.errors import RsvError
-    from rsv_drake.studies.executors import Terminated
+    from rsv_drake.errors import RsvError, Terminated
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -16,3 +16,8 @@ class DefinitionError(RsvError):
 
 class FileFormatError(RsvError):
     """A file that cannot be read as the format it claims (truncated, corrupt, inconsistent)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived while a long command ran (see ``studies.executors.sigterm_interrupts``);
+    the command line prints one line and exits with status 143."""

@@ -26,7 +26,7 @@ import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 
-from rsv_drake.errors import RsvError
+from rsv_drake.errors import RsvError, Terminated
 
 OnDone = Callable[[dict, dict, dict], None]
 JobFn = Callable[[dict], tuple]
@@ -72,10 +72,6 @@ def single_thread_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM arrived while jobs ran (the command line exits with status 143)."""
 
 
 @contextlib.contextmanager
@@ -148,7 +144,7 @@ class LocalPoolExecutor(Executor):
                 on_done(job, result, files)
             return errors
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import ProcessPoolExecutor
 
         # spawn, not fork: the parent may hold Drake, torch and numba threads
         pool = ProcessPoolExecutor(
@@ -158,19 +154,7 @@ class LocalPoolExecutor(Executor):
         )
         with sigterm_interrupts():
             try:
-                pending = {pool.submit(fn, job): job for job in jobs}
-                while pending:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        job = pending.pop(fut)
-                        try:
-                            result, files = fut.result()
-                        except RsvError:
-                            raise
-                        except Exception as exc:
-                            errors.append((job, f"{type(exc).__name__}: {exc}"))
-                            continue
-                        on_done(job, result, files)
+                self._collect(pool, fn, jobs, on_done, errors)
             except BaseException:
                 # Ctrl-C, SIGTERM or a setup error: stop now (terminate, or a worker inside Drake's
                 # C++ loop would finish its scan first, unseen)
@@ -179,8 +163,26 @@ class LocalPoolExecutor(Executor):
                 for proc in workers:
                     proc.terminate()
                 raise
-            pool.shutdown(wait=True)
-            return errors
+        pool.shutdown(wait=True)
+        return errors
+
+    @staticmethod
+    def _collect(pool, fn: JobFn, jobs: list[dict], on_done: OnDone, errors: list) -> None:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        pending = {pool.submit(fn, job): job for job in jobs}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                job = pending.pop(fut)
+                try:
+                    result, files = fut.result()
+                except RsvError:
+                    raise
+                except Exception as exc:
+                    errors.append((job, f"{type(exc).__name__}: {exc}"))
+                    continue
+                on_done(job, result, files)
 
 
 class RayExecutor(Executor):
