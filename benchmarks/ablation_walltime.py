@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -31,6 +29,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output directory (default: a temporary one, removed)")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args(argv)
+    from rsv_drake.machine import describe_machine, machine_info
     from rsv_drake.studies.ablation import AblationOptions, run_ablation
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="rsv-ablation-bench-"))
@@ -51,11 +50,7 @@ def main(argv=None) -> int:
     n_scans = data["run"]["scans_run"]
     full = 296
     figures = {
-        "machine": {
-            "cpus": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-        },
+        "machine": machine_info(),
         "placements": args.placements,
         "workers": args.workers,
         "lobe_scans": n_scans,
@@ -66,7 +61,7 @@ def main(argv=None) -> int:
         "target_s": 1800.0,
         "summary": data["summary"],
     }
-    print(f"machine: {figures['machine']}")
+    print(f"machine: {describe_machine(figures['machine'])}")
     print(
         f"{n_scans} lobe scans on {args.workers} workers: wall {wall:.0f} s, median lobe scan "
         f"{figures['median_lobe_scan_wall_s']:.1f} s, {figures['scans_per_hour']:.0f} scans/h"

@@ -10,12 +10,11 @@ Usage: ``python benchmarks/bench_station.py [--repeats N] [--steps-ms 1 2 4 5]``
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 
 import numpy as np
 
+from rsv_drake.machine import describe_machine
 from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.scenario import load_scenario
 
@@ -33,10 +32,7 @@ def main() -> None:
     parser.add_argument("--hold", type=float, default=2.0, help="settled hold time (s)")
     parser.add_argument("--steps-ms", type=float, nargs="+", default=[1.0, 2.0, 4.0, 5.0])
     args = parser.parse_args()
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"load average {os.getloadavg()[0]:.2f}, python {platform.python_version()}"
-    )
+    print(f"machine: {describe_machine()}")
     for h in (ms / 1000.0 for ms in args.steps_ms):
         scenario = _scenario_at(h)
         rtfs, cpu_rtfs, rms = [], [], []

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import time
 
@@ -33,6 +32,7 @@ from rsv_drake.imaging.contact_coupling import (  # noqa: E402
     coupling_from_pressure,
     face_pressure_profile,
 )
+from rsv_drake.machine import describe_machine, machine_info  # noqa: E402
 from rsv_drake.robot import contact_analysis  # noqa: E402
 from rsv_drake.robot.contact_analysis import patch_from_contact_results  # noqa: E402
 from rsv_drake.scenario import SimUltrasound, load_scenario  # noqa: E402
@@ -120,9 +120,7 @@ def main() -> None:
         "wrapper_overhead_ms": wrapper,
         "pressure_profile_numpy_reference_ms": numpy_ms,
         "profile_max_abs_diff_pa": max_diff,
-        "cpu_count": os.cpu_count(),
-        "load_average": list(os.getloadavg()),
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine_info(),
     }
     print(
         f"contact loop, {args.duration:.1f} s simulated at a {result['time_step_s'] * 1e3:.0f} ms "
@@ -138,7 +136,7 @@ def main() -> None:
         f"face pressure profile: compiled {stages['pressure_profile_ms']:.3f} ms vs numpy "
         f"reference {numpy_ms:.2f} ms, max difference {max_diff:.3g} Pa"
     )
-    print(f"load average {result['load_average'][0]:.2f} on {result['cpu_count']} cores")
+    print(f"machine: {describe_machine(result['machine'])}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)

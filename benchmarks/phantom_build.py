@@ -8,8 +8,6 @@ Prints medians over repeats (single process; numpy may use more than one thread 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import tempfile
 import time
@@ -17,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.machine import describe_machine
 from rsv_drake.phantom import THYROID_IDS, build_label_volume, load_phantom
 from rsv_drake.phantom.mesh_volume import marching_tetrahedra, mesh_volume
 
@@ -35,10 +34,7 @@ def main() -> None:
     ap.add_argument("name", nargs="?", default="cirs074")
     ap.add_argument("--voxel-mm", type=float, default=0.2)
     args = ap.parse_args()
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-        f"python {platform.python_version()}, numpy {np.__version__}"
-    )
+    print(f"machine: {describe_machine()}, numpy {np.__version__}")
     t_load, ph = _median(lambda: load_phantom(args.name), 3)
     print(f"load + validate {args.name}: {t_load * 1e3:.0f} ms")
     t_gt, gt = _median(lambda: load_phantom(args.name).ground_truth(), 3)

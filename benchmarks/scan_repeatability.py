@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 from pathlib import Path
 
 import numpy as np
 
 from rsv_drake.errors import RsvError
+from rsv_drake.machine import machine_info
 from rsv_drake.scan.run import ScanOptions, run_scan
 
 
@@ -97,7 +96,7 @@ def main() -> None:
         "median_real_time_factor": float(
             np.median([r["sim_time_s"] / r["wall_time_s"] for r in rows])
         ),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": machine_info(),
     }
     print(json.dumps(summary, indent=2))
     if args.json:

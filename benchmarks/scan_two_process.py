@@ -13,10 +13,11 @@ latencies. Writes ``OUT_DIR/summary.json``.
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
+
+from rsv_drake.machine import describe_machine
 
 
 def main() -> int:
@@ -37,9 +38,7 @@ def main() -> int:
     from rsv_drake.scan.two_process import run_two_process_scan
 
     lobes = tuple(args.lobes)
-    print(
-        f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}"
-    )
+    print(f"machine: {describe_machine()}")
     r = run_two_process_scan(
         args.out / "two_process",
         seed=args.seed,

@@ -12,14 +12,14 @@ The lead wires it as ``rsv bench synth [--frames N] [--json OUT]``: register
 from __future__ import annotations
 
 import json
-import os
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from rsv_drake.machine import describe_machine, machine_info
 
 SCANNER_FPS = 30.0  # the paper's scanner frame rate
 
@@ -100,10 +100,7 @@ def run_bench_synth(frames: int = 200, json_out: str | Path | None = None, seed:
         "image_shape_hw": list(config.shape),
         "pixel_mm": [config.dz * 1e3, config.dy * 1e3],
         "threads": 1,
-        "cpu_count": os.cpu_count(),
-        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "machine": platform.processor() or platform.machine(),
-        "python": platform.python_version(),
+        "machine": machine_info(),
     }
     if json_out is not None:
         Path(json_out).write_text(json.dumps(result, indent=2) + "\n")
@@ -120,8 +117,7 @@ def format_result(r: dict) -> str:
         f"frames/s, {r['ratio_to_scanner']:.2f}x the scanner's "
         f"{r['scanner_frames_per_second']:.0f} frames/s; "
         f"CPU time {r['cpu_median_ms']:.2f} ms -> {r['cpu_frames_per_second']:.1f} frames/s "
-        f"(first frame {r['first_frame_s']:.2f} s incl. JIT; load average "
-        f"{r['load_average'][0] if r['load_average'] else float('nan'):.2f})"
+        f"(first frame {r['first_frame_s']:.2f} s incl. JIT) on {describe_machine(r['machine'])}"
     )
 
 

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import resource
 import time
 import tracemalloc
 
 import numpy as np
 
+from rsv_drake.machine import machine_info
 from rsv_drake.reconstruction.compounding import reconstruct
 from rsv_drake.reconstruction.plus_config import ReconstructionSettings
 from rsv_drake.reconstruction.synthetic import linear_sweep
@@ -41,8 +40,7 @@ def run_compound_benchmark(
         "frame_shape_hw": [height_px, width_px],
         "pixels": int(frames.size),
         "spacing_mm": spacing_mm,
-        "cpu_count": os.cpu_count(),
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine_info(),
         "methods": {},
     }
     for method in methods:

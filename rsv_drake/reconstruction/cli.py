@@ -242,12 +242,14 @@ def configure_bench_compound(parser) -> None:
 
 
 def _bench_compound(args) -> int:
+    from rsv_drake.machine import describe_machine
     from rsv_drake.reconstruction.benchmark import run_compound_benchmark
 
     r = run_compound_benchmark(n_frames=args.frames, spacing_mm=args.spacing, repeats=args.repeats)
     print(
         f"compound: {r['frames']} frames of {r['frame_shape_hw'][1]} x {r['frame_shape_hw'][0]} "
-        f"({r['pixels'] / 1e6:.1f} M pixels) into {r['spacing_mm']:g} mm, {r['cpu_count']} CPUs"
+        f"({r['pixels'] / 1e6:.1f} M pixels) into {r['spacing_mm']:g} mm\n"
+        f"machine: {describe_machine(r['machine'])}"
     )
     for name, m in r["methods"].items():
         g = m["grid_shape_xyz"]

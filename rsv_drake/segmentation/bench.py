@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rsv_drake.machine import describe_machine, machine_info
 from rsv_drake.segmentation.inference import ThyroidSegmenter, optimize_for_cpu
 from rsv_drake.segmentation.quicknat import QuickNAT
 
@@ -209,7 +209,7 @@ def run_bench_segment(
 
     say(
         f"segmenter latency, batch 1, torch {torch.__version__}, {threads} threads, "
-        f"{os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
+        f"on {describe_machine()}"
     )
     say(f"deployed: QuickNAT width {width}, input {size[0]}x{size[1]} ({source})")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -274,14 +274,7 @@ def run_bench_segment(
         },
         "techniques": techniques,
         "grid": rows,
-        "machine": {
-            "threads": threads,
-            "cpu_count": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
-            "torch": str(torch.__version__),
-            "load_average_start": load,
-            "load_average_end": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-        },
+        "machine": machine_info() | {"threads": threads, "load_average_start": load},
     }
     if json_out is not None:
         path = Path(json_out)

@@ -128,8 +128,10 @@ def ablation_jobs(options: AblationOptions) -> tuple[list[dict], list[dict]]:
 
 def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     """Run the jobs (scans on the options' executor, unions on a local pool); returns the JSON's
-    ``run`` entry: executor, wall time, the first stage's jobs run and resumed (``<noun>_run``,
-    ``<noun>_resumed``), both stages' job errors."""
+    ``run`` entry: executor, machine (:func:`rsv_drake.machine.machine_info`), wall time, the
+    first stage's jobs run and resumed (``<noun>_run``, ``<noun>_resumed``), both stages' job
+    errors."""
+    from rsv_drake.machine import machine_info
     from rsv_drake.studies.executors import LocalPoolExecutor, make_executor
     from rsv_drake.studies.runner import run_jobs
 
@@ -149,6 +151,7 @@ def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     return {
         "executor": options.executor,
         "workers": options.workers,
+        "machine": machine_info(),
         "wall_time_s": time.monotonic() - t0,
         f"{noun}_run": s1.ran,
         f"{noun}_resumed": s1.skipped,
@@ -406,10 +409,11 @@ def report_blocks(data: dict, paths: dict) -> list:
         blocks.append(
             (
                 "p",
-                f"Executor {r['executor']}; wall time {r['wall_time_s']:.0f} s; "
-                f"{r['scans_run']} scans run, {r['scans_resumed']} resumed; "
-                f"median lobe-scan wall time "
-                f"{rp.fmt(data['scan_wall_time_s'].get('median'), 1)} s.",
+                rp.run_line(
+                    r,
+                    f"{r['scans_run']} scans run, {r['scans_resumed']} resumed; median lobe-scan "
+                    f"wall time {rp.fmt(data['scan_wall_time_s'].get('median'), 1)} s",
+                ),
             )
         )
     blocks += [

@@ -127,9 +127,16 @@ def _ablation(args) -> int:
             )
         else:
             print(f"  {SETTING_NAMES[k]:30s} no volume ({e['n_failed']} failed)")
-    print(f"wall time {data['run']['wall_time_s']:.0f} s; report {args.out}/ablation.{args.format}")
+    _print_run(data["run"], f"{args.out}/ablation.{args.format}")
     _copy_json(data, args.json)
     return _errors(data)
+
+
+def _print_run(run: dict, report: str) -> None:
+    from rsv_drake.machine import describe_machine
+
+    print(f"wall time {run['wall_time_s']:.0f} s; report {report}")
+    print(f"machine: {describe_machine(run['machine'])}")
 
 
 def _study(args) -> int:
@@ -154,6 +161,6 @@ def _study(args) -> int:
         imp = data["improvement_percent"].get(g)
         if imp is not None:
             print(f"  {GROUP_NAMES[g]:12s} mean error improvement with the robot {imp:.0f} %")
-    print(f"wall time {data['run']['wall_time_s']:.0f} s; report {args.out}/study.{args.format}")
+    _print_run(data["run"], f"{args.out}/study.{args.format}")
     _copy_json(data, args.json)
     return _errors(data)

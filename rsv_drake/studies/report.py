@@ -32,6 +32,18 @@ def fmt(value, digits: int = 2) -> str:
     return str(value)
 
 
+def run_line(run: dict, counts: str) -> str:
+    """The report's sentence on how a run went: executor, machine, wall time and ``counts``."""
+    from rsv_drake.machine import describe_machine
+
+    where = ""
+    if run.get("machine"):
+        # Ray runs the scans on the cluster's nodes; the record is of the machine that ran rsv.
+        on = "driver on" if run["executor"] == "ray" else "on"
+        where = f" ({on} {describe_machine(run['machine'])})"
+    return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
+
+
 def _md(blocks: list) -> str:
     out = []
     for b in blocks:

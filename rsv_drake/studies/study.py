@@ -445,8 +445,7 @@ def report_blocks(data: dict, paths: dict) -> list:
         blocks.append(
             (
                 "p",
-                f"Executor {r['executor']}; wall time {r['wall_time_s']:.0f} s; "
-                f"{r['jobs_run']} jobs run, {r['jobs_resumed']} resumed.",
+                rp.run_line(r, f"{r['jobs_run']} jobs run, {r['jobs_resumed']} resumed"),
             )
         )
     blocks.append(("img", "thyroid volumes per group and method", paths["volumes_png"].name))

@@ -147,7 +147,7 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_conventional_study_end_to_end(tmp_path):
+def test_conventional_study_end_to_end(tmp_path, capsys):
     opts = st.StudyOptions(
         out_dir=tmp_path,
         group_sizes={"experts": 1, "non_experts": 1},
@@ -164,5 +164,29 @@ def test_conventional_study_end_to_end(tmp_path):
         < s["non_experts"]["conventional"]["mean_abs_error_percent"]
     )
     assert len(list((tmp_path / "scans").glob("conventional-*.json"))) == 8
-    again = st.run_study(opts)
+    assert data["run"]["machine"]["usable_cpus"] >= 1  # what the wall time was measured on
+    report = (tmp_path / f"study.{opts.report_format}").read_text()
+    assert f"Executor local (on {data['run']['machine']['cpu']}" in report
+    # the same study through the command line resumes every job and says where it ran
+    args = ["study", "--experts", "1", "--non-experts", "1", "--repetitions", "2"]
+    args += ["--methods", "conventional", "--workers", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path), "--json", str(tmp_path / "again.json")]) == 0
+    again = json.loads((tmp_path / "again.json").read_text())
     assert again["run"]["jobs_run"] == 0 and again["summary"] == data["summary"]
+    assert f"machine: {data['run']['machine']['cpu']}" in capsys.readouterr().out
+
+
+def test_run_line_names_the_machine_and_who_it_was_for_ray():
+    from rsv_drake.studies.report import run_line
+
+    machine = {"cpu": "AMD EPYC", "vector_isa": "avx2", "usable_cpus": 2, "python": "3.11.7"}
+    local = {"executor": "local", "wall_time_s": 3474.2, "machine": machine}
+    assert run_line(local, "296 scans run") == (
+        "Executor local (on AMD EPYC (AVX2), 2 CPUs, Python 3.11.7); wall time 3474 s; "
+        "296 scans run."
+    )
+    assert "(driver on AMD EPYC" in run_line(local | {"executor": "ray"}, "n")
+    # a run entry from before machines were recorded still reports
+    assert run_line({"executor": "local", "wall_time_s": 5.0}, "n") == (
+        "Executor local; wall time 5 s; n."
+    )
