@@ -23,7 +23,14 @@ from pathlib import Path
 
 from rsv_drake.errors import RsvError
 from rsv_drake.studies import report as rp
-from rsv_drake.studies.jobs import ResultStore, derive_seed, job_id, scan_job, union_job
+from rsv_drake.studies.jobs import (
+    ResultStore,
+    derive_seed,
+    job_id,
+    scan_job,
+    scans_to_review,
+    union_job,
+)
 from rsv_drake.studies.statistics import paired_tests, summarize, variance_tests
 
 SETTINGS = ("none", "shadow", "centering", "both")
@@ -253,6 +260,7 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
             "ground_truth_ml": PAPER_GROUND_TRUTH_ML,
         },
         "measurements": rows,
+        "scans_to_review": scans_to_review(store, scans),
         "scan_wall_time_s": _scan_times(store, scans),
     }
 
@@ -404,6 +412,7 @@ def report_blocks(data: dict, paths: dict) -> list:
                 "image-based segmenter (QuickNAT).",
             )
         )
+    blocks += rp.review_blocks(data.get("scans_to_review", {"scans": []}))
     if "run" in data:
         r = data["run"]
         blocks.append(

@@ -326,3 +326,44 @@ class ResultStore:
             write_bytes_atomic(self.file(jid, name), data, fsync=True)
         text = json.dumps({"id": jid, "job": job, "result": result}, indent=1, default=float)
         write_text_atomic(self.path(jid), text + "\n", fsync=True)
+
+
+def scans_to_review(store: ResultStore, jobs: list[dict], largest_cuts: int = 5) -> dict:
+    """The stored lobe scans a reader of a study's report should look at.
+
+    Returns ``{"scans": [...], "n_scans", "n_cut", "median_cut_ml", "max_cut_ml"}``: every scan
+    that failed or did not complete, then the ``largest_cuts`` scans with the most volume cut
+    off as detached bodies (``dropped_ml``: the largest-body rule removed it from the lobe; with
+    QuickNAT nearly every scan loses some speckle-sized false positives, so only the largest are
+    listed, and the counts say how common cuts were). Each entry: ``scan`` (the job's name),
+    ``status``, ``volume_ml``, ``dropped_ml``, ``completed``, ``error``.
+    """
+    entries = []
+    for job in jobs:
+        if job["kind"] != "scan":
+            continue
+        r = store.result(job_id(job))
+        if r is not None:
+            entries.append(
+                {
+                    "scan": job["name"],
+                    "status": r["status"],
+                    "volume_ml": r.get("volume_ml"),
+                    "dropped_ml": r.get("dropped_ml"),
+                    "completed": r.get("completed"),
+                    "error": r.get("error", ""),
+                }
+            )
+    bad = [e for e in entries if e["status"] != "ok" or e["completed"] is False]
+    cuts = sorted(
+        (e for e in entries if e not in bad and (e["dropped_ml"] or 0.0) > 0.0),
+        key=lambda e: -e["dropped_ml"],
+    )
+    sizes = [e["dropped_ml"] for e in cuts]
+    return {
+        "scans": bad + cuts[:largest_cuts],
+        "n_scans": len(entries),
+        "n_cut": len(cuts),
+        "median_cut_ml": float(np.median(sizes)) if sizes else None,
+        "max_cut_ml": max(sizes) if sizes else None,
+    }

@@ -44,6 +44,36 @@ def run_line(run: dict, counts: str) -> str:
     return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
 
 
+def review_blocks(review: dict) -> list:
+    """Report blocks for :func:`rsv_drake.studies.jobs.scans_to_review`; none if it lists none."""
+    if not review["scans"]:
+        return []
+    rows = [
+        [e["scan"], e["status"], e["volume_ml"], e["dropped_ml"], e["completed"], e["error"]]
+        for e in review["scans"]
+    ]
+    n_bad = sum(e["status"] != "ok" or e["completed"] is False for e in review["scans"])
+    text = (
+        f"{n_bad} of {review['n_scans']} lobe scans failed or did not complete (listed first, "
+        f"with the reason the system gave). {review['n_cut']} had detached bodies cut off their "
+        "mask by the largest-body rule"
+    )
+    if review["n_cut"]:
+        text += (
+            f" (median {fmt(review['median_cut_ml'])} ml, largest {fmt(review['max_cut_ml'])} "
+            "ml); the largest cuts are listed"
+        )
+    return [
+        ("h", "Lobe scans to look at", 2),
+        ("p", f"{text}. Each scan's result is scans/scan-<name>-<hash>.json."),
+        (
+            "table",
+            ["scan", "status", "volume (ml)", "cut off (ml)", "completed", "why it failed"],
+            rows,
+        ),
+    ]
+
+
 def _md(blocks: list) -> str:
     out = []
     for b in blocks:

@@ -32,6 +32,7 @@ from rsv_drake.studies.jobs import (
     derive_seed,
     job_id,
     scan_job,
+    scans_to_review,
     union_job,
 )
 from rsv_drake.studies.operators import (
@@ -281,6 +282,7 @@ def collect(options, jobs, unions, truth: float, phantom: str) -> dict:
         "operator_parameters": parameters_table(),
         "paper": {"table_ii": PAPER_TABLE_II, "ground_truth_ml": 30.01},
         "measurements": rows,
+        "scans_to_review": scans_to_review(store, jobs),
     }
 
 
@@ -440,6 +442,7 @@ def report_blocks(data: dict, paths: dict) -> list:
         ("h", "Operator models (assumptions; rsv_drake/studies/operators.py)", 2),
         ("table", ["method", "parameter", "experts", "non-experts"], params),
     ]
+    blocks += rp.review_blocks(data.get("scans_to_review", {"scans": []}))
     if "run" in data:
         r = data["run"]
         blocks.append(

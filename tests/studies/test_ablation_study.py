@@ -10,6 +10,7 @@ import pytest
 from rsv_drake.cli import main
 from rsv_drake.errors import RsvError
 from rsv_drake.studies import ablation as ab
+from rsv_drake.studies import jobs as jobs_mod
 from rsv_drake.studies import study as st
 from rsv_drake.studies.jobs import ResultStore, job_id
 
@@ -82,9 +83,11 @@ def test_ablation_summary_report_and_findings(tmp_path):
     assert f["both_lowest_sd"] and f["centering_worse_than_none_sd"]
     assert f["shadow_better_than_none_sd"] and f["both_better_than_shadow_sd"]
     assert data["tests"]["paired_abs_errors_vs_reference"]["none"]["n_pairs"] == 2
+    assert data["scans_to_review"]["scans"] == []  # every fake lobe scan completed, nothing cut
     paths = ab.write_outputs(data, tmp_path, "html")
     html = paths["report"].read_text()
     assert "29.30" in html and "3.63" in html and "<table>" in html  # the paper's Table I
+    assert "Lobe scans to look at" not in html
     assert json.loads(paths["json"].read_text())["summary"]["none"]["n"] == 3
     assert len(paths["csv"].read_text().splitlines()) == 1 + 12
     assert paths["volumes_png"].stat().st_size > 1000
@@ -190,3 +193,36 @@ def test_run_line_names_the_machine_and_who_it_was_for_ray():
     assert run_line({"executor": "local", "wall_time_s": 5.0}, "n") == (
         "Executor local; wall time 5 s; n."
     )
+
+
+def test_scans_to_review_lists_failures_then_the_largest_cuts(tmp_path):
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=2, segmenter="quicknat")
+    scans, unions = ab.ablation_jobs(opts)
+    store = ResultStore(tmp_path)
+    ok = {"status": "ok", "volume_ml": 15.0, "completed": True}
+    special = {
+        "p001-left-both": {"status": "failed", "volume_ml": None, "error": "safety_stop: box"},
+        "p000-right-none": ok | {"completed": False, "dropped_ml": 0.0},
+        "p000-left-none": ok | {"dropped_ml": 5.1},
+        "p001-left-none": ok | {"dropped_ml": 0.2},
+        "p001-right-none": ok | {"dropped_ml": 0.3},
+    }
+    for j in scans:
+        if j["name"] == "p001-right-both":
+            continue  # no result yet: not listed, not counted
+        store.save(job_id(j), j, special.get(j["name"], ok | {"dropped_ml": 0.0}), {})
+    review = jobs_mod.scans_to_review(store, scans, largest_cuts=2)
+    assert [e["scan"] for e in review["scans"]] == [
+        "p000-right-none",
+        "p001-left-both",
+        "p000-left-none",
+        "p001-right-none",
+    ]
+    assert review["scans"][1]["error"] == "safety_stop: box"
+    assert review["n_scans"] == len(scans) - 1 and review["n_cut"] == 3
+    assert review["median_cut_ml"] == 0.3 and review["max_cut_ml"] == 5.1
+    data = ab.collect(opts, scans, unions)
+    md = ab.write_outputs(data, tmp_path)["report"].read_text()
+    assert "## Lobe scans to look at" in md and "safety_stop: box" in md
+    assert "2 of 15 lobe scans failed or did not complete" in md
+    assert "3 had detached bodies cut off" in md and "(median 0.30 ml, largest 5.10 ml)" in md
