@@ -93,14 +93,21 @@ def machine_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict:
     }
 
 
-def describe_machine(info: dict | None = None) -> str:
-    """One line for a log or a report, e.g. ``AMD EPYC (AVX2), 2 CPUs, 23.4 GiB, Python 3.11.7,
-    load average 0.15``."""
+def cpu_tag(info: dict | None = None) -> str:
+    """The CPU model and its vector unit, e.g. ``AMD EPYC (AVX2)``: what decides a result's last
+    bits (stored with every study job's result, so a store filled on several machines says so)."""
     m = machine_info() if info is None else info
     cpu = m.get("cpu") or "unknown CPU"
     if m.get("vector_isa"):
         cpu += f" ({m['vector_isa'].upper().replace('AVX512F', 'AVX-512')})"
-    parts = [cpu, f"{m.get('usable_cpus') or m.get('cpu_count') or '?'} CPUs"]
+    return cpu
+
+
+def describe_machine(info: dict | None = None) -> str:
+    """One line for a log or a report, e.g. ``AMD EPYC (AVX2), 2 CPUs, 23.4 GiB, Python 3.11.7,
+    load average 0.15``."""
+    m = machine_info() if info is None else info
+    parts = [cpu_tag(m), f"{m.get('usable_cpus') or m.get('cpu_count') or '?'} CPUs"]
     if m.get("memory_gib"):
         parts.append(f"{m['memory_gib']:g} GiB")
     parts.append(f"Python {m.get('python', '?')}")

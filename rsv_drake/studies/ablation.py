@@ -27,6 +27,7 @@ from rsv_drake.studies.jobs import (
     ResultStore,
     derive_seed,
     job_id,
+    machines_of,
     scan_job,
     scans_to_review,
     union_job,
@@ -261,6 +262,7 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
         },
         "measurements": rows,
         "scans_to_review": scans_to_review(store, scans),
+        "machines": machines_of(store, scans),
         "scan_wall_time_s": _scan_times(store, scans),
     }
 
@@ -425,6 +427,8 @@ def report_blocks(data: dict, paths: dict) -> list:
                 ),
             )
         )
+    if "machines" in data:
+        blocks.append(("p", rp.machines_line(data["machines"], "lobe scans")))
     blocks += [
         ("img", "thyroid volumes per setting", paths["volumes_png"].name),
         ("img", "absolute errors per setting", paths["errors_png"].name),

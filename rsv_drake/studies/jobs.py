@@ -280,13 +280,39 @@ _RUNNERS = {"scan": _run_scan_job, "conventional": _run_conventional_job, "union
 
 
 def run_job(job: dict) -> tuple[dict, dict]:
-    """Run one job; returns (result, files). Picklable entry point for every executor."""
+    """Run one job; returns (result, files). Picklable entry point for every executor.
+
+    The result's ``timing`` gets the job's wall time (where the runner gave none) and the
+    ``machine`` it ran on (:func:`rsv_drake.machine.cpu_tag`): like the wall time, the last bits
+    of a result depend on the CPU, so a store filled on several machines can say so.
+    """
+    import time
+
+    from rsv_drake.machine import cpu_tag
+
     try:
         runner = _RUNNERS[job["kind"]]
     except KeyError:
         kind = job.get("kind")
         raise RsvError(f"unknown job kind {kind!r}: use scan, conventional or union") from None
-    return runner(job)
+    t0 = time.monotonic()
+    result, files = runner(job)
+    timing = result.setdefault("timing", {})
+    timing.setdefault("wall_time_s", time.monotonic() - t0)
+    timing["machine"] = cpu_tag()
+    return result, files
+
+
+def machines_of(store: ResultStore, jobs: list[dict]) -> dict[str, int]:
+    """How many of the jobs' stored results each machine computed (``not recorded`` for results
+    stored before machines were), most first."""
+    counts: dict[str, int] = {}
+    for job in jobs:
+        r = store.result(job_id(job))
+        if r is not None:
+            tag = r.get("timing", {}).get("machine", "not recorded")
+            counts[tag] = counts.get(tag, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 class ResultStore:

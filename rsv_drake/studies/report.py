@@ -44,6 +44,19 @@ def run_line(run: dict, counts: str) -> str:
     return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
 
 
+def machines_line(machines: dict[str, int], noun: str) -> str:
+    """Which machines computed the stored results (a resumed run may have used several)."""
+    if not machines:
+        return f"No {noun} stored yet."
+    line = f"{noun.capitalize()} computed on: " + "; ".join(f"{m} {n}" for m, n in machines.items())
+    if len([m for m in machines if m != "not recorded"]) > 1:
+        line += (
+            ". Results from different CPUs can differ in their last bits (numba and OpenBLAS "
+            "compile for each CPU's vector unit); rerun on one machine for a bit-exact comparison"
+        )
+    return line + "."
+
+
 def review_blocks(review: dict) -> list:
     """Report blocks for :func:`rsv_drake.studies.jobs.scans_to_review`; none if it lists none."""
     if not review["scans"]:

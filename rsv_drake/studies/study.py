@@ -31,6 +31,7 @@ from rsv_drake.studies.jobs import (
     conventional_job,
     derive_seed,
     job_id,
+    machines_of,
     scan_job,
     scans_to_review,
     union_job,
@@ -283,6 +284,7 @@ def collect(options, jobs, unions, truth: float, phantom: str) -> dict:
         "paper": {"table_ii": PAPER_TABLE_II, "ground_truth_ml": 30.01},
         "measurements": rows,
         "scans_to_review": scans_to_review(store, jobs),
+        "machines": machines_of(store, jobs),
     }
 
 
@@ -451,5 +453,7 @@ def report_blocks(data: dict, paths: dict) -> list:
                 rp.run_line(r, f"{r['jobs_run']} jobs run, {r['jobs_resumed']} resumed"),
             )
         )
+    if "machines" in data:
+        blocks.append(("p", rp.machines_line(data["machines"], "lobe jobs")))
     blocks.append(("img", "thyroid volumes per group and method", paths["volumes_png"].name))
     return blocks

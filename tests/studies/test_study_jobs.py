@@ -100,9 +100,36 @@ def test_local_pool_gives_the_in_process_results(tmp_path):
     seen = {}
     errors = LocalPoolExecutor(2).run(run_job, jobs, lambda j, r, f: seen.update({j["name"]: r}))
     assert errors == []
-    assert seen == {j["name"]: run_job(j)[0] for j in jobs}
+    assert {n: comparable(r) for n, r in seen.items()} == {
+        j["name"]: comparable(run_job(j)[0]) for j in jobs
+    }
     with pytest.raises(RsvError, match="--address"):
         make_executor("local", address="auto")
     with pytest.raises(RsvError, match="unknown executor"):
         make_executor("slurm")
     json.dumps(seen)  # results are plain JSON
+
+
+def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, monkeypatch):
+    from rsv_drake.machine import cpu_tag
+    from rsv_drake.studies import jobs
+    from rsv_drake.studies.report import machines_line
+
+    # a runner that ends early (a failed scan) still gets a wall time and the machine
+    monkeypatch.setitem(jobs._RUNNERS, "scan", lambda job: ({"status": "failed"}, {}))
+    result, _ = run_job({"kind": "scan"})
+    assert result["timing"]["machine"] == cpu_tag() and result["timing"]["wall_time_s"] >= 0
+    assert comparable(result) == {"status": "failed"}
+    store = ResultStore(tmp_path)
+    listed = [{"kind": "scan", "name": f"s{i}"} for i in range(5)]
+    tags = ["AMD EPYC (AVX2)", "Intel Xeon (AVX-512)", "AMD EPYC (AVX2)", None]
+    for job, tag in zip(listed, tags, strict=False):  # the last job has no result yet
+        timing = {"wall_time_s": 1.0} | ({"machine": tag} if tag else {})
+        store.save(job_id(job), job, {"status": "ok", "timing": timing}, {})
+    machines = jobs.machines_of(store, listed)
+    assert machines == {"AMD EPYC (AVX2)": 2, "Intel Xeon (AVX-512)": 1, "not recorded": 1}
+    line = machines_line(machines, "lobe scans")
+    assert line.startswith("Lobe scans computed on: AMD EPYC (AVX2) 2; Intel Xeon (AVX-512) 1")
+    assert "differ in their last bits" in line
+    one = machines_line({"AMD EPYC (AVX2)": 3, "not recorded": 2}, "lobe scans")
+    assert "last bits" not in one and machines_line({}, "lobe scans") == "No lobe scans stored yet."
