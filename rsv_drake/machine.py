@@ -54,11 +54,14 @@ def _memory_gib() -> float | None:
         return None
 
 
-def _usable_cpus() -> int | None:
+def usable_cpus() -> int:
+    """The CPUs this process may run on: its affinity mask (what a batch scheduler's allocation,
+    ``taskset`` or a container's cpuset leaves it), not ``os.cpu_count()``, which counts the
+    whole machine and would oversubscribe an allocation. At least 1."""
     try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count()
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity API (macOS, Windows)
+        return os.cpu_count() or 1
 
 
 def _version(package: str) -> str | None:
@@ -84,7 +87,7 @@ def machine_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict:
         "cpu": model or platform.processor() or platform.machine() or None,
         "vector_isa": isa,
         "cpu_count": os.cpu_count(),
-        "usable_cpus": _usable_cpus(),
+        "usable_cpus": usable_cpus(),
         "memory_gib": None if (m := _memory_gib()) is None else round(m, 1),
         "system": f"{platform.system()} {platform.release()} {platform.machine()}",
         "python": platform.python_version(),

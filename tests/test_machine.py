@@ -54,3 +54,18 @@ def test_describe_machine_names_cpu_vector_unit_and_cores():
         "AMD EPYC (AVX-512), 2 CPUs, 23.4 GiB, Python 3.11.7, load average 0.50"
     )
     assert describe_machine({"cpu": None}).startswith("unknown CPU, ? CPUs")
+
+
+def test_usable_cpus_follow_the_affinity_not_the_machine(monkeypatch):
+    import os
+
+    from rsv_drake.machine import usable_cpus
+    from rsv_drake.studies.executors import LocalPoolExecutor
+
+    # a batch allocation of one core on a bigger machine: the default pool must not oversubscribe
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 64)
+    assert usable_cpus() == 1 and LocalPoolExecutor().max_workers == 1
+    assert machine_info()["usable_cpus"] == 1 and machine_info()["cpu_count"] == 64
+    monkeypatch.delattr(os, "sched_getaffinity")  # macOS and Windows have no affinity call
+    assert usable_cpus() == 64

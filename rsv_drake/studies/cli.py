@@ -27,7 +27,8 @@ def _common(p, default_out: str) -> None:
     p.add_argument(
         "--workers",
         type=int,
-        help="local: worker processes (default: all cores); ray: CPUs of a local Ray",
+        help="local: worker processes (default: the CPUs this process may use); "
+        "ray: CPUs of a local Ray",
     )
     p.add_argument("--max-sim-time", type=float, default=240.0, help="per lobe scan (s)")
     p.add_argument("--format", choices=["md", "html"], default="md", help="report format")

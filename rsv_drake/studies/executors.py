@@ -27,6 +27,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 
 from rsv_drake.errors import RsvError, Terminated
+from rsv_drake.machine import usable_cpus
 
 OnDone = Callable[[dict, dict, dict], None]
 JobFn = Callable[[dict], tuple]
@@ -123,7 +124,7 @@ class LocalPoolExecutor(Executor):
     name = "local"
 
     def __init__(self, max_workers: int | None = None):
-        n = (os.cpu_count() or 1) if max_workers is None else int(max_workers)
+        n = usable_cpus() if max_workers is None else int(max_workers)
         if n < 1:
             raise RsvError(f"--workers must be at least 1, got {n}")
         self.max_workers = n
@@ -207,7 +208,7 @@ class RayExecutor(Executor):
             if address:
                 kwargs["address"] = address
             else:
-                kwargs["num_cpus"] = num_cpus or os.cpu_count() or 1
+                kwargs["num_cpus"] = num_cpus or usable_cpus()
                 # local workers import rsv_drake the way this process does
                 kwargs["runtime_env"] = {"env_vars": _worker_env()}
             for attempt in range(3):
