@@ -107,6 +107,11 @@ class Executor(ABC):
 
     name = "executor"
 
+    @property
+    def parallelism(self) -> int | None:
+        """How many jobs run at once (None: unknown); for the progress line's estimate."""
+        return None
+
     @abstractmethod
     def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
         """Run ``fn(job)`` for every job; ``on_done(job, result, files)`` per finished job.
@@ -128,6 +133,10 @@ class LocalPoolExecutor(Executor):
         if n < 1:
             raise RsvError(f"--workers must be at least 1, got {n}")
         self.max_workers = n
+
+    @property
+    def parallelism(self) -> int:
+        return self.max_workers
 
     def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
         errors: list[tuple[dict, str]] = []
@@ -224,6 +233,12 @@ class RayExecutor(Executor):
                     if address or "timed out during startup" not in str(exc) or attempt == 2:
                         raise
             self._started = True
+
+    @property
+    def parallelism(self) -> int | None:
+        # every task asks for one CPU
+        cpus = self._ray.cluster_resources().get("CPU", 0) if self._ray.is_initialized() else 0
+        return int(cpus) or None
 
     def run(self, fn: JobFn, jobs: list[dict], on_done: OnDone) -> list[tuple[dict, str]]:
         ray = self._ray

@@ -1,11 +1,13 @@
 """Run a list of jobs through an executor into a :class:`~rsv_drake.studies.jobs.ResultStore`.
 
 Jobs whose result is stored are skipped (resume); each finished job is saved at once; a progress
-line on stderr counts done, failed and remaining jobs with an estimate of the time left.
+line on stderr counts done, failed and remaining jobs with an estimate of the time left
+(:func:`time_left`).
 """
 
 from __future__ import annotations
 
+import statistics
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,21 +28,65 @@ class RunStats:
     wall_s: float = 0.0
 
 
-class Progress:
-    """A one-line progress display on stderr (``\\r``-updated)."""
+def time_left(
+    durations: dict[str, list[float]],
+    remaining: dict[str, int],
+    workers: int | None,
+    elapsed_s: float,
+    done: int,
+) -> float:
+    """Estimated seconds until the remaining jobs are done.
 
-    def __init__(self, label: str, total: int, enabled: bool = True):
-        self.label, self.total, self.enabled = label, total, enabled
+    Args:
+        durations: wall times of the finished jobs, by job kind.
+        remaining: jobs still to finish, by kind.
+        workers: how many jobs run at once (None: unknown).
+        elapsed_s, done: the run's wall time so far and its finished jobs.
+
+    With ``workers`` known and a finished job of every kind still to run, each remaining job
+    costs its kind's mean wall time, spread over the workers: stable from the first result (the
+    overall rate is not: with two workers the first result arrives after one whole job time while
+    a second job is nearly done) and right for a study, whose quick 2D measurements and long
+    scans mix. Otherwise the overall rate so far, ``elapsed_s / done`` per job.
+    """
+    left = {k: n for k, n in remaining.items() if n > 0}
+    if workers and all(durations.get(k) for k in left):
+        return sum(n * statistics.fmean(durations[k]) for k, n in left.items()) / workers
+    return elapsed_s / max(done, 1) * sum(left.values())
+
+
+class Progress:
+    """A one-line progress display on stderr (``\\r``-updated).
+
+    Args:
+        label: what the jobs are.
+        kinds: the kind of every job to run (``job["kind"]``), for :func:`time_left`.
+        workers: how many jobs run at once, if known.
+        enabled: False: count only, print nothing.
+    """
+
+    def __init__(
+        self, label: str, kinds: list[str], workers: int | None = None, enabled: bool = True
+    ):
+        self.label, self.total, self.enabled, self.workers = label, len(kinds), enabled, workers
+        self.remaining: dict[str, int] = {}
+        for k in kinds:
+            self.remaining[k] = self.remaining.get(k, 0) + 1
+        self.durations: dict[str, list[float]] = {}
         self.done = self.failed = 0
         self.t0 = time.monotonic()
 
-    def update(self, failed: bool = False) -> None:
+    def update(self, failed: bool = False, kind: str = "job", seconds: float | None = None) -> None:
+        """One more job done: its kind and, if known, its own wall time."""
         self.done += 1
         self.failed += int(failed)
+        self.remaining[kind] = self.remaining.get(kind, 1) - 1
+        if seconds is not None:
+            self.durations.setdefault(kind, []).append(seconds)
         if not self.enabled:
             return
         elapsed = time.monotonic() - self.t0
-        eta = elapsed / self.done * (self.total - self.done)
+        eta = time_left(self.durations, self.remaining, self.workers, elapsed, self.done)
         print(
             f"\r{self.label}: {self.done}/{self.total} done, {self.failed} failed, "
             f"{_hms(elapsed)} elapsed, about {_hms(eta)} left   ",
@@ -75,7 +121,10 @@ def run_jobs(
     todo = [j for j, i in zip(jobs, ids, strict=True) if not store.done(i)]
     stats = RunStats(total=len(jobs), skipped=len(jobs) - len(todo))
     bar = Progress(
-        f"{label} ({stats.skipped} already done)" if stats.skipped else label, len(todo), progress
+        f"{label} ({stats.skipped} already done)" if stats.skipped else label,
+        [j["kind"] for j in todo],
+        executor.parallelism,
+        progress,
     )
 
     def on_done(job: dict, result: dict, files: dict) -> None:
@@ -83,7 +132,7 @@ def run_jobs(
         stats.ran += 1
         failed = result.get("status") != "ok"
         stats.failed += int(failed)
-        bar.update(failed)
+        bar.update(failed, job["kind"], result.get("timing", {}).get("wall_time_s"))
 
     try:
         errors = executor.run(run_job, todo, on_done)

@@ -133,3 +133,28 @@ def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, m
     assert "differ in their last bits" in line
     one = machines_line({"AMD EPYC (AVX2)": 3, "not recorded": 2}, "lobe scans")
     assert "last bits" not in one and machines_line({}, "lobe scans") == "No lobe scans stored yet."
+
+
+def test_time_left_spreads_each_kinds_mean_over_the_workers():
+    from rsv_drake.studies.runner import time_left
+
+    done = {"scan": [60.0, 80.0], "conventional": [2.0]}
+    # 4 scans at 70 s and 2 measurements at 2 s on 2 workers
+    assert time_left(done, {"scan": 4, "conventional": 2}, 2, 80.0, 3) == (4 * 70 + 2 * 2) / 2
+    assert time_left(done, {"scan": 0, "conventional": 0}, 2, 80.0, 3) == 0.0
+    # a kind with no finished job yet, or unknown parallelism: the overall rate (80 s / 3 jobs)
+    assert time_left(done, {"scan": 1, "union": 2}, 2, 80.0, 3) == pytest.approx(80.0)
+    assert time_left(done, {"scan": 3}, None, 80.0, 3) == pytest.approx(80.0)
+    assert time_left({}, {"scan": 2}, 2, 0.0, 0) == 0.0
+
+
+def test_progress_line_uses_job_times(capsys):
+    from rsv_drake.studies.runner import Progress
+
+    bar = Progress("lobe scans", ["scan"] * 5, workers=2)
+    bar.update(False, "scan", 100.0)
+    bar.update(True, "scan", 60.0)
+    err = capsys.readouterr().err
+    assert "lobe scans: 2/5 done, 1 failed" in err
+    assert err.rstrip().endswith("about 0:02:00 left")  # 3 scans x 80 s over 2 workers
+    assert LocalPoolExecutor(3).parallelism == 3
