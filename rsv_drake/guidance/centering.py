@@ -20,6 +20,7 @@ column u* when the probe moves by (u - u*) * lateral_spacing.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -40,6 +41,10 @@ class CenteringCase(Enum):
 class CenteringResult:
     case: CenteringCase
     shift_m: float  # probe translation along its y axis that achieves the target (m)
+    # The image column the rule aligns (the outer edge for one band, the centre of mass for
+    # both; NaN when no shift is asked): what centering_response follows from one correction to
+    # the next.
+    feature_px: float = math.nan
 
 
 def centering_shift(
@@ -75,14 +80,46 @@ def centering_shift(
     if in_left and in_right:
         _, cols = np.nonzero(mask)
         com = cols.mean() + 0.5  # pixel centres at u + 0.5
-        return CenteringResult(CenteringCase.BOTH, float((com - width / 2) * lateral_spacing_m))
+        shift = float((com - width / 2) * lateral_spacing_m)
+        return CenteringResult(CenteringCase.BOTH, shift, float(com))
     if in_right:
         # Outer contour = the left edge of the thyroid; bring it to target_fraction from the left.
         edge = columns[0]
         target = target_fraction * width
-        return CenteringResult(CenteringCase.RIGHT_ONLY, float((edge - target) * lateral_spacing_m))
+        shift = float((edge - target) * lateral_spacing_m)
+        return CenteringResult(CenteringCase.RIGHT_ONLY, shift, float(edge))
     if in_left:
         edge = columns[-1] + 1  # right boundary of the last thyroid column
         target = width - target_fraction * width
-        return CenteringResult(CenteringCase.LEFT_ONLY, float((edge - target) * lateral_spacing_m))
+        shift = float((edge - target) * lateral_spacing_m)
+        return CenteringResult(CenteringCase.LEFT_ONLY, shift, float(edge))
     return CenteringResult(CenteringCase.CENTERED, 0.0)
+
+
+def centering_response(
+    feature_before_px: float,
+    feature_now_px: float,
+    probe_moved_m: float,
+    lateral_spacing_m: float,
+) -> float:
+    """How well the aligned feature followed the probe's sideways motion (ours, not the paper's).
+
+    Moving the probe by ``dy`` along its y axis moves imaged anatomy by ``-dy`` (module
+    docstring), so after a correction the feature should have moved by ``-dy / spacing`` columns.
+
+    Returns:
+        The fraction of that expected motion seen: about 1 for anatomy; about 0 (or negative)
+        for a region that keeps its place in the image as the probe moves, which no part of the
+        neck does: a segmenter false positive tied to the probe's view (measured with QuickNAT
+        in strongly tilted lateral views, where eight corrections in a row each asked for 2-5 mm
+        more and walked the probe 28 mm sideways, off the lobe).
+
+    Raises:
+        RsvError: no probe motion to judge by, or a non-positive spacing.
+    """
+    if not lateral_spacing_m > 0:
+        raise RsvError(f"lateral_spacing_m must be positive, got {lateral_spacing_m}")
+    if probe_moved_m == 0 or not math.isfinite(probe_moved_m):
+        raise RsvError(f"the probe must have moved to judge the response, got {probe_moved_m} m")
+    expected_px = -probe_moved_m / lateral_spacing_m
+    return float((feature_now_px - feature_before_px) / expected_px)

@@ -46,7 +46,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from rsv_drake.errors import RsvError
-from rsv_drake.guidance.centering import CenteringCase, centering_shift
+from rsv_drake.guidance.centering import CenteringCase, centering_response, centering_shift
 from rsv_drake.guidance.corrections import clamp, probe_target_pose, shadow_rotation_update
 from rsv_drake.guidance.presence import PresenceWindow
 
@@ -93,6 +93,14 @@ class GuidanceParams:
     # correction iteration (the next iterations continue if the lobe is still off-centre).
     centering_min_area_fraction: float = 0.05
     centering_max_step_m: float = 0.005
+    # A third guard (ours; off by default, which is the paper's behaviour): what centering
+    # aligns must follow the probe. Once a correction has moved the probe sideways by at least
+    # centering_response_min_move_m, with no rotation since, the aligned feature must have moved
+    # at least this fraction of the expected distance in the image
+    # (centering.centering_response); a feature that stays put is no anatomy, and centering
+    # stops for the rest of the lobe with a warning event.
+    centering_min_response: float | None = None
+    centering_response_min_move_m: float = 0.001
     shadow_margin_fraction: float = 0.05
     shadow_segments: int = 8
     shadow_dark_fraction: float = 0.9
@@ -122,6 +130,16 @@ class GuidanceParams:
         for name in ("step_m", "speed_m_per_s", "presence_window_s", "correction_period_s"):
             if not getattr(self, name) > 0:
                 raise RsvError(f"guidance.{name} must be positive, got {getattr(self, name)}")
+        r = self.centering_min_response
+        if r is not None and not (math.isfinite(r) and 0 < r <= 1):
+            raise RsvError(
+                f"guidance.centering_min_response must lie in (0, 1] or be null (off), got {r}"
+            )
+        if not self.centering_response_min_move_m > 0:
+            raise RsvError(
+                "guidance.centering_response_min_move_m must be positive, "
+                f"got {self.centering_response_min_move_m}"
+            )
 
 
 @dataclass
@@ -162,6 +180,10 @@ class ScanState:
     z_offset_m: float = 0.0
     alpha_cmd_rad: float = 0.0  # the commanded rotation, ramping toward alpha_rad
     y_cmd_m: float = 0.0  # the commanded lateral offset, ramping toward y_corr_m
+    # (case, feature column, y_cmd_m, alpha_cmd_rad) when the last centering shift was asked,
+    # and whether the response check stopped centering for this lobe (centering_min_response)
+    centering_ref: tuple | None = None
+    centering_off: bool = False
     last_t: float = 0.0
     transfer_from: np.ndarray | None = None  # (4, 4) pose at the start of a transfer
     recording: bool = False
@@ -271,6 +293,7 @@ class ScanLogic:
                     s.lobe += 1
                     s.n_steps, s.alpha_rad, s.y_corr_m = 0.0, 0.0, 0.0
                     s.alpha_cmd_rad, s.y_cmd_m = 0.0, 0.0
+                    s.centering_ref, s.centering_off = None, False
                     s.last_correction_t = -math.inf
                     self._enter(s, Mode.TRANSFER, t)
                 else:
@@ -406,7 +429,7 @@ class ScanLogic:
                 s.alpha_rad = u.alpha_rad
                 changed = True
                 self._event(s, t, "rotation", f"alpha={math.degrees(u.alpha_rad):.1f} deg")
-        if not changed and self._uses("centering") and obs.mask is not None:
+        if not changed and self._uses("centering") and obs.mask is not None and not s.centering_off:
             r = centering_shift(
                 obs.mask,
                 obs.lateral_spacing_m,
@@ -415,14 +438,46 @@ class ScanLogic:
             )
             big_enough = np.count_nonzero(obs.mask) >= p.centering_min_area_fraction * obs.mask.size
             if big_enough and r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
+                stuck = self._unresponsive(s, r, obs.lateral_spacing_m)
+                if stuck:
+                    s.centering_off = True
+                    self._event(s, t, "warning", f"centering off for this lobe: {stuck}")
+                    return
                 step = clamp(r.shift_m, p.centering_max_step_m)
                 new = clamp(s.y_corr_m + step, p.y_corr_max_m)
                 if new != s.y_corr_m:
                     s.y_corr_m = new
                     changed = True
                     self._event(s, t, "centering", f"{r.case.value} y_corr={new * 1e3:.1f} mm")
+                    if p.centering_min_response is not None:
+                        s.centering_ref = (r.case, r.feature_px, s.y_cmd_m, s.alpha_cmd_rad)
         if changed:
             s.last_correction_t = t
+
+    def _unresponsive(self, s: ScanState, r, spacing_m: float) -> str | None:
+        """Why the feature centering aligns now is no anatomy, or None (centering_min_response).
+
+        Judged only against the last centering shift's feature of the same case, with no
+        rotation commanded since and enough sideways motion commanded to see.
+        """
+        p = self.params
+        if p.centering_min_response is None or s.centering_ref is None:
+            return None
+        case, feature_px, y_cmd, alpha_cmd = s.centering_ref
+        moved = s.y_cmd_m - y_cmd
+        if (
+            case is not r.case
+            or alpha_cmd != s.alpha_cmd_rad
+            or abs(moved) < p.centering_response_min_move_m
+        ):
+            return None
+        response = centering_response(feature_px, r.feature_px, moved, spacing_m)
+        if response >= p.centering_min_response:
+            return None
+        return (
+            f"the {case.value} feature moved {response:.0%} of the expected distance after a "
+            f"{moved * 1e3:.1f} mm shift (it keeps its place in the image: not anatomy)"
+        )
 
 
 def _ramp(current: float, target: float, max_step: float) -> float:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
 
@@ -17,6 +18,7 @@ def register(subparsers) -> None:
     p.add_argument("--phantom", help="phantom name or YAML file (default: the scenario's)")
     p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
     p.add_argument("--corrections", choices=["both", "shadow", "centering", "none"], default="both")
+    add_guidance_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seeds the operator placement and speckle")
     p.add_argument(
         "--nominal-placement",
@@ -85,6 +87,7 @@ def register(subparsers) -> None:
 
 def _run(args) -> int:
     from rsv_drake.errors import RsvError
+    from rsv_drake.guidance.scan_logic import GuidanceParams
     from rsv_drake.scan.run import DoseParams, ScanOptions, run_scan
 
     dose = None
@@ -100,6 +103,7 @@ def _run(args) -> int:
         phantom=args.phantom,
         segmenter=args.segmenter,
         corrections=args.corrections,
+        guidance=GuidanceParams(**guidance_overrides(args)),
         seed=args.seed,
         randomize_placement=not args.nominal_placement,
         spacing_mm=args.spacing_mm,

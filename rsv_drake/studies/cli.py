@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
+
 
 def _common(p, default_out: str) -> None:
     p.add_argument(
@@ -31,6 +33,7 @@ def _common(p, default_out: str) -> None:
         "ray: CPUs of a local Ray",
     )
     p.add_argument("--max-sim-time", type=float, default=240.0, help="per lobe scan (s)")
+    add_guidance_arguments(p)
     p.add_argument("--format", choices=["md", "html"], default="md", help="report format")
     p.add_argument("--json", help="also copy the JSON result here")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
@@ -44,6 +47,7 @@ def _shared_options(args) -> dict:
         "phantom": args.phantom,
         "seed": args.seed,
         "max_sim_time_s": args.max_sim_time,
+        "guidance": guidance_overrides(args),
         "weights": args.weights,
         "executor": args.executor,
         "workers": args.workers,

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from rsv_drake.errors import RsvError
 from rsv_drake.guidance.centering import CenteringCase, centering_shift
 
 W, H, DY = 250, 100, 0.15e-3
@@ -55,3 +56,25 @@ def test_band_edges_match_four_percent():
     # Column 9 is inside the 10-column band (4 % of 250), column 10 is not.
     assert centering_shift(_mask(9, 120), DY).case is CenteringCase.LEFT_ONLY
     assert centering_shift(_mask(10, 120), DY).case is CenteringCase.CENTERED
+
+
+def test_centering_response_measures_how_far_the_feature_followed():
+    from rsv_drake.guidance.centering import centering_response
+
+    # the probe moved 2 mm toward -y: anatomy moves 2 mm toward +y, 13.3 columns at 0.15 mm
+    assert centering_response(100.0, 100.0 + 2 / 0.15, -0.002, 0.15e-3) == pytest.approx(1.0)
+    assert centering_response(100.0, 100.0, -0.002, 0.15e-3) == 0.0  # kept its place
+    assert centering_response(100.0, 90.0, -0.002, 0.15e-3) < 0  # moved the wrong way
+    with pytest.raises(RsvError, match="must have moved"):
+        centering_response(1.0, 2.0, 0.0, 0.15e-3)
+    with pytest.raises(RsvError, match="spacing"):
+        centering_response(1.0, 2.0, 0.001, 0.0)
+
+
+def test_centering_reports_the_column_it_aligns():
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:30, 150:250] = 1
+    assert centering_shift(mask, 0.15e-3).feature_px == 150  # right band only: the left edge
+    mask[:] = 0
+    mask[10:30, 0:90] = 1
+    assert centering_shift(mask, 0.15e-3).feature_px == 90  # left band only: the right edge

@@ -195,3 +195,45 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     w.add(0.2, False)
     assert len(s.window._frames) == 1 and len(w._frames) == 2
     assert (w.window_s, w.min_frames) == (s.window.window_s, s.window.min_frames)
+
+
+def _centering_run(follows: bool, **params):
+    """Seek for 4 s over a lobe touching the right border: anatomy (its image column moves
+    with -y_cmd / DY) or a region that keeps its place in the image whatever the probe does."""
+    p = GuidanceParams(corrections="centering", **params)
+    logic = ScanLogic(p, [RigidTransform()])
+    s = logic.initial_state()
+    s.mode, s.last_t = Mode.SEEK_FIRST_END, 1.0
+    img = np.full((50, 250), 128, np.uint8)
+    t = 1.0
+    while t < 5.0:
+        edge = int(round(150 - s.y_cmd_m / DY)) if follows else 150
+        mask = np.zeros((50, 250), np.uint8)
+        mask[10:30, max(edge, 0) :] = 1
+        s = logic.update(s, Observation(t, img, t, mask, True, 5.0, DY))
+        t += 1 / 30
+    return s
+
+
+def test_centering_stops_chasing_a_region_that_does_not_follow_the_probe():
+    # the paper's rule (the default) keeps shifting 5 mm a correction after a probe-fixed region
+    chased = _centering_run(False)
+    assert chased.y_corr_m >= 0.03 and not any(e.kind == "warning" for e in chased.events)
+    # with the response check the second correction sees the region stay put and stops
+    s = _centering_run(False, centering_min_response=0.5)
+    assert s.y_corr_m == pytest.approx(0.005) and s.centering_off
+    (warning,) = [e for e in s.events if e.kind == "warning"]
+    assert "centering off for this lobe" in warning.detail and "0%" in warning.detail
+    # anatomy follows the probe: the check never fires and the lobe is centred as before
+    real = _centering_run(True, centering_min_response=0.5)
+    plain = _centering_run(True)
+    assert not real.centering_off and real.y_corr_m == plain.y_corr_m > 0.005
+    assert [e.detail for e in real.events] == [e.detail for e in plain.events]
+
+
+def test_centering_response_parameters_are_checked():
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(RsvError, match="centering_min_response"):
+            ScanLogic(GuidanceParams(centering_min_response=bad), [RigidTransform()])
+    with pytest.raises(RsvError, match="centering_response_min_move_m"):
+        ScanLogic(GuidanceParams(centering_response_min_move_m=0.0), [RigidTransform()])

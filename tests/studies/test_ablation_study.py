@@ -15,6 +15,17 @@ from rsv_drake.studies import study as st
 from rsv_drake.studies.jobs import ResultStore, job_id
 
 
+def test_guidance_options_reach_the_jobs_and_leave_default_ids_alone(tmp_path):
+    plain, _ = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path, placements=1))
+    same, _ = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path, placements=1, guidance={}))
+    checked, _ = ab.ablation_jobs(
+        ab.AblationOptions(out_dir=tmp_path, placements=1, guidance={"centering_min_response": 0.5})
+    )
+    assert [job_id(j) for j in plain] == [job_id(j) for j in same]  # stored results still count
+    assert checked[0]["guidance"] == {"centering_min_response": 0.5}
+    assert not {job_id(j) for j in plain} & {job_id(j) for j in checked}
+
+
 def test_ablation_jobs_share_placements_across_settings(tmp_path):
     scans, unions = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path))
     assert len(scans) == 296 and len(unions) == 148  # the paper's 296 scans, 148 thyroids
@@ -145,6 +156,11 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
     missing = str(tmp_path / "none.safetensors")
     assert main(["ablation", "--weights", missing, "--out", str(tmp_path / "b")]) == 2
     assert "weights not found" in capsys.readouterr().err
+    bad = ["--centering-min-response", "1.5", "--out", str(tmp_path / "c")]
+    assert main(["study", *bad]) == 2 and main(["scan", *bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("centering_min_response must lie in (0, 1]" in e for e in err)
+    assert not (tmp_path / "c").exists()  # refused before anything ran or was written
     with pytest.raises(RsvError):
         ab.check_weights("magic", None)
 
