@@ -8,6 +8,7 @@ orthogonal slices of the compounded volume with the thyroid mask outlined.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -203,11 +204,34 @@ def summary_lines(report: dict) -> list[str]:
         f"- Segmenter: {report.get('segmenter')}; corrections: {report.get('corrections')}; "
         f"seed {report.get('seed')}"
     )
-    lines.append(
+    changed = _guidance_changes(report.get("guidance"))
+    if changed:
+        lines.append(f"- Guidance parameters changed from the defaults: {changed}")
+    run = (
         f"- Simulated time {report.get('sim_time_s', 0):.1f} s, wall time "
         f"{report.get('wall_time_s', 0):.1f} s"
     )
+    if report.get("machine"):
+        from rsv_drake.machine import describe_machine
+
+        run += f" on {describe_machine(report['machine'])}"
+    lines.append(run)
     return lines
+
+
+def _guidance_changes(guidance: dict | None) -> str:
+    """``name=value`` for each guidance parameter that differs from its default (``corrections``
+    has its own line)."""
+    if not guidance:
+        return ""
+    from rsv_drake.guidance.scan_logic import GuidanceParams
+
+    defaults = dataclasses.asdict(GuidanceParams())
+    return ", ".join(
+        f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+        for k, v in guidance.items()
+        if k != "corrections" and k in defaults and v != defaults[k]
+    )
 
 
 LOBE_COLUMNS = ("lobe", "volume (ml)", "dropped apart from the lobe (ml)", "frames", "sweep file")

@@ -24,6 +24,7 @@ stale-status trip latencies, and :class:`ScanStopped` names the cause in one lin
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ from rsv_drake.guidance.placement import OperatorModel, nominal_placement
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 from rsv_drake.imaging.probe import probe_config_from_overrides
+from rsv_drake.machine import machine_info
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
 from rsv_drake.robot.safety_rules import Action
 from rsv_drake.scan.diagram import ORACLE_ON_HARDWARE, build_scan_diagram
@@ -476,6 +478,8 @@ def run_scan(options: ScanOptions) -> dict:
         else "estimated from the measured joint torques (hardware has no ground truth)",
         "backend": f"hardware ({scenario.robot.lcm_url})" if hardware else "simulation",
         "corrections": options.corrections,
+        # every guidance parameter the scan ran with (the paper's defaults plus ours)
+        "guidance": dataclasses.asdict(options.guidance),
         "segmenter": options.segmenter,
         "seed": options.seed,
         "phantom": scenario.phantom,
@@ -487,6 +491,7 @@ def run_scan(options: ScanOptions) -> dict:
         "placements_W": [X.GetAsMatrix4().tolist() for X in placements],
         "sim_time_s": sim_time,
         "wall_time_s": time.monotonic() - wall0,
+        "machine": machine_info(),
     }
     if link is not None:
         report["link"] = link

@@ -89,3 +89,21 @@ def test_markdown_has_headline_numbers(tmp_path):
         and "error -0.67 %" in text
         and "| right | 14.90 | 0.25 | 300 |" in text
     )
+
+
+def test_markdown_names_changed_guidance_and_the_machine(tmp_path):
+    import dataclasses
+
+    from rsv_drake.guidance.scan_logic import GuidanceParams
+    from rsv_drake.machine import machine_info
+
+    guidance = dataclasses.asdict(GuidanceParams(corrections="shadow", centering_min_response=0.5))
+    report = {"volume_ml": 29.8, "lobes": [], "events": [], "guidance": guidance}
+    report |= {"machine": machine_info(), "sim_time_s": 24.0, "wall_time_s": 58.1}
+    text = write_markdown(report, {}, tmp_path / "r.md").read_text()
+    assert "Guidance parameters changed from the defaults: centering_min_response=0.5" in text
+    assert f"wall time 58.1 s on {machine_info()['cpu']}" in text
+    report["guidance"] = dataclasses.asdict(GuidanceParams())  # the defaults: no line
+    assert (
+        "changed from the defaults" not in write_markdown(report, {}, tmp_path / "d.md").read_text()
+    )

@@ -20,6 +20,8 @@ REPORT_KEYS = {
     "events",
     "sim_time_s",
     "wall_time_s",
+    "guidance",
+    "machine",
 }
 
 
