@@ -98,7 +98,9 @@ class GuidanceParams:
     # centering_response_min_move_m, with no rotation since, the aligned feature must have moved
     # at least this fraction of the expected distance in the image
     # (centering.centering_response); a feature that stays put is no anatomy, and centering
-    # stops for the rest of the lobe with a warning event.
+    # stops for the rest of the lobe with a warning event. It rescues the QuickNAT scans that
+    # chase a false region off the lobe but also fires in ordinary QuickNAT scans, some of which
+    # it makes worse (README), so it is not on by default.
     centering_min_response: float | None = None
     centering_response_min_move_m: float = 0.001
     shadow_margin_fraction: float = 0.05
