@@ -27,9 +27,8 @@ from rsv_drake.studies.jobs import (
     ResultStore,
     derive_seed,
     job_id,
-    machines_of,
     scan_job,
-    scans_to_review,
+    stored_digest,
     union_job,
 )
 from rsv_drake.studies.statistics import paired_tests, summarize, variance_tests
@@ -261,8 +260,7 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
             "ground_truth_ml": PAPER_GROUND_TRUTH_ML,
         },
         "measurements": rows,
-        "scans_to_review": scans_to_review(store, scans),
-        "machines": machines_of(store, scans),
+        **stored_digest(store, scans),
         "scan_wall_time_s": _scan_times(store, scans),
     }
 
@@ -414,21 +412,14 @@ def report_blocks(data: dict, paths: dict) -> list:
                 "image-based segmenter (QuickNAT).",
             )
         )
-    blocks += rp.review_blocks(data.get("scans_to_review", {"scans": []}))
-    if "run" in data:
-        r = data["run"]
-        blocks.append(
-            (
-                "p",
-                rp.run_line(
-                    r,
-                    f"{r['scans_run']} scans run, {r['scans_resumed']} resumed; median lobe-scan "
-                    f"wall time {rp.fmt(data['scan_wall_time_s'].get('median'), 1)} s",
-                ),
-            )
-        )
-    if "machines" in data:
-        blocks.append(("p", rp.machines_line(data["machines"], "lobe scans")))
+    blocks += rp.run_blocks(
+        data,
+        lambda r: (
+            f"{r['scans_run']} scans run, {r['scans_resumed']} resumed; median lobe-scan "
+            f"wall time {rp.fmt(data['scan_wall_time_s'].get('median'), 1)} s"
+        ),
+        "lobe scans",
+    )
     blocks += [
         ("img", "thyroid volumes per setting", paths["volumes_png"].name),
         ("img", "absolute errors per setting", paths["errors_png"].name),

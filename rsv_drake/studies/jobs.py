@@ -354,6 +354,12 @@ class ResultStore:
         write_text_atomic(self.path(jid), text + "\n", fsync=True)
 
 
+def stored_digest(store: ResultStore, jobs: list[dict]) -> dict:
+    """What a study's report says of its stored jobs besides their volumes: ``scans_to_review``
+    (:func:`scans_to_review`) and ``machines`` (:func:`machines_of`)."""
+    return {"scans_to_review": scans_to_review(store, jobs), "machines": machines_of(store, jobs)}
+
+
 def scans_to_review(store: ResultStore, jobs: list[dict], largest_cuts: int = 5) -> dict:
     """The stored lobe scans a reader of a study's report should look at.
 

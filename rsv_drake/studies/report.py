@@ -44,6 +44,19 @@ def run_line(run: dict, counts: str) -> str:
     return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
 
 
+def run_blocks(data: dict, counts, noun: str) -> list:
+    """The report's closing blocks on the stored jobs and the run: the lobe scans to look at
+    (:func:`review_blocks`), how the run went (:func:`run_line`, ``counts(run)`` saying what it
+    ran) and which machines computed the results (:func:`machines_line`, ``noun`` naming them).
+    Entries missing from older JSON are left out."""
+    blocks = review_blocks(data.get("scans_to_review", {"scans": []}))
+    if "run" in data:
+        blocks.append(("p", run_line(data["run"], counts(data["run"]))))
+    if "machines" in data:
+        blocks.append(("p", machines_line(data["machines"], noun)))
+    return blocks
+
+
 def machines_line(machines: dict[str, int], noun: str) -> str:
     """Which machines computed the stored results (a resumed run may have used several)."""
     if not machines:

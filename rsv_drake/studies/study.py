@@ -31,9 +31,8 @@ from rsv_drake.studies.jobs import (
     conventional_job,
     derive_seed,
     job_id,
-    machines_of,
     scan_job,
-    scans_to_review,
+    stored_digest,
     union_job,
 )
 from rsv_drake.studies.operators import (
@@ -283,8 +282,7 @@ def collect(options, jobs, unions, truth: float, phantom: str) -> dict:
         "operator_parameters": parameters_table(),
         "paper": {"table_ii": PAPER_TABLE_II, "ground_truth_ml": 30.01},
         "measurements": rows,
-        "scans_to_review": scans_to_review(store, jobs),
-        "machines": machines_of(store, jobs),
+        **stored_digest(store, jobs),
     }
 
 
@@ -444,16 +442,8 @@ def report_blocks(data: dict, paths: dict) -> list:
         ("h", "Operator models (assumptions; rsv_drake/studies/operators.py)", 2),
         ("table", ["method", "parameter", "experts", "non-experts"], params),
     ]
-    blocks += rp.review_blocks(data.get("scans_to_review", {"scans": []}))
-    if "run" in data:
-        r = data["run"]
-        blocks.append(
-            (
-                "p",
-                rp.run_line(r, f"{r['jobs_run']} jobs run, {r['jobs_resumed']} resumed"),
-            )
-        )
-    if "machines" in data:
-        blocks.append(("p", rp.machines_line(data["machines"], "lobe jobs")))
+    blocks += rp.run_blocks(
+        data, lambda r: f"{r['jobs_run']} jobs run, {r['jobs_resumed']} resumed", "lobe jobs"
+    )
     blocks.append(("img", "thyroid volumes per group and method", paths["volumes_png"].name))
     return blocks
