@@ -61,7 +61,11 @@ def machines_line(machines: dict[str, int], noun: str) -> str:
     """Which machines computed the stored results (a resumed run may have used several)."""
     if not machines:
         return f"No {noun} stored yet."
-    line = f"{noun.capitalize()} computed on: " + "; ".join(f"{m} {n}" for m, n in machines.items())
+    named = {
+        ("a machine not recorded (stored before results named it)" if m == "not recorded" else m): n
+        for m, n in machines.items()
+    }
+    line = f"{noun.capitalize()} computed on: " + "; ".join(f"{m} {n}" for m, n in named.items())
     if len([m for m in machines if m != "not recorded"]) > 1:
         line += (
             ". Results from different CPUs can differ in their last bits (numba and OpenBLAS "
