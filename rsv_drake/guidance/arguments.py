@@ -16,6 +16,12 @@ def add_guidance_arguments(parser) -> None:
         "sideways correction the aligned edge must move at least F (e.g. 0.5) of the expected "
         "distance in the image (ours; off by default, as in the paper)",
     )
+    parser.add_argument(
+        "--centering-largest-body",
+        action="store_true",
+        help="centre the lobe on the mask's largest connected body only, leaving out separate "
+        "false regions (ours; off by default: the paper centres on the whole mask)",
+    )
 
 
 def guidance_overrides(args) -> dict:
@@ -26,5 +32,7 @@ def guidance_overrides(args) -> dict:
     overrides = {}
     if args.centering_min_response is not None:
         overrides["centering_min_response"] = args.centering_min_response
+    if args.centering_largest_body:
+        overrides["centering_largest_body"] = True
     GuidanceParams(**overrides).validate()
     return overrides

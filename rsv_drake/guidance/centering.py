@@ -96,6 +96,24 @@ def centering_shift(
     return CenteringResult(CenteringCase.CENTERED, 0.0)
 
 
+def largest_body(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (nonzero = thyroid) reduced to its largest 8-connected body, as uint8 0/1.
+
+    A lobe is one organ, so in a transverse view it is one body; QuickNAT adds separate false
+    regions in the soft tissue at an image border (measured on a QuickNAT scan of cirs074's left
+    lobe: in 146 of 420 recorded frames the mask reached more than 20 columns past the true lobe,
+    in 139 of them as a body of its own). Centering on all of them flips between the one-band
+    cases and walks the probe after the false region.
+    """
+    import cv2
+
+    m = (np.asarray(mask) != 0).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 2:
+        return m
+    return (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+
+
 def centering_response(
     feature_before_px: float,
     feature_now_px: float,

@@ -46,7 +46,12 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from rsv_drake.errors import RsvError
-from rsv_drake.guidance.centering import CenteringCase, centering_response, centering_shift
+from rsv_drake.guidance.centering import (
+    CenteringCase,
+    centering_response,
+    centering_shift,
+    largest_body,
+)
 from rsv_drake.guidance.corrections import clamp, probe_target_pose, shadow_rotation_update
 from rsv_drake.guidance.presence import PresenceWindow
 
@@ -103,6 +108,9 @@ class GuidanceParams:
     # it makes worse (README), so it is not on by default.
     centering_min_response: float | None = None
     centering_response_min_move_m: float = 0.001
+    # Ours, off by default (the paper centres on the whole mask): centre on the mask's largest
+    # connected body only (centering.largest_body), leaving out separate false regions.
+    centering_largest_body: bool = False
     shadow_margin_fraction: float = 0.05
     shadow_segments: int = 8
     shadow_dark_fraction: float = 0.9
@@ -432,13 +440,14 @@ class ScanLogic:
                 changed = True
                 self._event(s, t, "rotation", f"alpha={math.degrees(u.alpha_rad):.1f} deg")
         if not changed and self._uses("centering") and obs.mask is not None and not s.centering_off:
+            mask = largest_body(obs.mask) if p.centering_largest_body else obs.mask
             r = centering_shift(
-                obs.mask,
+                mask,
                 obs.lateral_spacing_m,
                 band_fraction=p.centering_band_fraction,
                 target_fraction=p.centering_target_fraction,
             )
-            big_enough = np.count_nonzero(obs.mask) >= p.centering_min_area_fraction * obs.mask.size
+            big_enough = np.count_nonzero(mask) >= p.centering_min_area_fraction * mask.size
             if big_enough and r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
                 stuck = self._unresponsive(s, r, obs.lateral_spacing_m)
                 if stuck:

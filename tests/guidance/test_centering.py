@@ -78,3 +78,16 @@ def test_centering_reports_the_column_it_aligns():
     mask[:] = 0
     mask[10:30, 0:90] = 1
     assert centering_shift(mask, 0.15e-3).feature_px == 90  # left band only: the right edge
+
+
+def test_largest_body_drops_a_separate_false_region_at_the_border():
+    from rsv_drake.guidance.centering import largest_body
+
+    lobe_and_blob = _mask(60, 190)
+    lobe_and_blob[10:40, 235:250] = 1  # a separate false region touching the right band
+    assert centering_shift(lobe_and_blob, DY).case is CenteringCase.RIGHT_ONLY
+    kept = largest_body(lobe_and_blob)
+    assert kept.dtype == np.uint8 and kept.sum() == _mask(60, 190).sum()
+    assert centering_shift(kept, DY).case is CenteringCase.CENTERED
+    assert (largest_body(_mask(60, 190)) == _mask(60, 190)).all()  # one body: unchanged
+    assert not largest_body(np.zeros((H, W), np.uint8)).any()

@@ -237,3 +237,14 @@ def test_centering_response_parameters_are_checked():
             ScanLogic(GuidanceParams(centering_min_response=bad), [RigidTransform()])
     with pytest.raises(RsvError, match="centering_response_min_move_m"):
         ScanLogic(GuidanceParams(centering_response_min_move_m=0.0), [RigidTransform()])
+
+
+def test_centering_on_the_largest_body_ignores_a_separate_border_region():
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:40, 60:190] = 1  # the lobe, centred
+    mask[5:15, 240:250] = 1  # a separate false region in the right band (8 % of the lobe)
+    assert _centering_after_one_check(mask, centering_min_area_fraction=0.0) != 0.0
+    on_lobe = _centering_after_one_check(
+        mask, centering_min_area_fraction=0.0, centering_largest_body=True
+    )
+    assert on_lobe == 0.0

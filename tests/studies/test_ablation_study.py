@@ -161,6 +161,16 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("centering_min_response must lie in (0, 1]" in e for e in err)
     assert not (tmp_path / "c").exists()  # refused before anything ran or was written
+    import argparse
+
+    from rsv_drake.guidance.arguments import guidance_overrides
+    from rsv_drake.studies.cli import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["ablation", "--centering-largest-body"])
+    assert guidance_overrides(args) == {"centering_largest_body": True}
+    assert guidance_overrides(parser.parse_args(["ablation"])) == {}  # the paper's rule
     with pytest.raises(RsvError):
         ab.check_weights("magic", None)
 
