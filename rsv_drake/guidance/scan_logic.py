@@ -32,7 +32,9 @@ retracts or stops the arm); an ``aborted`` event says why.
 Pose corrections (Algorithm 1) run every ``correction_period_s`` while seeking and recording:
 shadow rotation first (5 degree steps toward the shadow, +/-30 degree clamp, no rotation and a
 warning when both sides are in shadow), then lobe centering (clamped at +/-8 cm), each applied only
-when selected by ``corrections``.
+when selected by ``corrections``. Two centering options of ours, off by default (README): centre on
+the mask's largest body only (``centering_largest_body``), and stop centering a lobe whose aligned
+feature does not follow the probe (``centering_min_response``).
 """
 
 from __future__ import annotations
