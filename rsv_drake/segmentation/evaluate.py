@@ -71,3 +71,32 @@ def evaluate_frames(
         "frames": n,
         "frames_with_thyroid": len(dices),
     }
+
+
+def false_regions(pred: np.ndarray, truth: np.ndarray, *, margin_px: int = 20) -> dict:
+    """How one predicted mask departs from the true one, in the terms guidance reads.
+
+    Returns:
+        ``dice``; ``beyond``: the prediction reaches more than ``margin_px`` columns past the
+        true thyroid's lateral extent on either side (what moves centering's edges; False when
+        either mask is empty); ``false_bodies``: 8-connected bodies of the prediction that touch
+        no true thyroid (regions centering and the presence rule can follow); ``false_px``.
+    """
+    import cv2
+
+    p = (np.asarray(pred) > 0).astype(np.uint8)
+    t = np.asarray(truth) > 0
+    if p.shape != t.shape:
+        raise RsvError(f"prediction {p.shape} and truth {t.shape} differ in shape")
+    pc, tc = np.flatnonzero(p.any(axis=0)), np.flatnonzero(t.any(axis=0))
+    beyond = bool(
+        pc.size and tc.size and (pc[0] < tc[0] - margin_px or pc[-1] > tc[-1] + margin_px)
+    )
+    n, labels = cv2.connectedComponents(p, connectivity=8)
+    touching = np.unique(labels[t & (p > 0)])
+    return {
+        "dice": dice_score(p, t),
+        "beyond": beyond,
+        "false_bodies": int(n - 1 - np.count_nonzero(touching)),
+        "false_px": int(np.count_nonzero(p.astype(bool) & ~t)),
+    }

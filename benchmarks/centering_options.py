@@ -1,0 +1,102 @@
+"""Centering options of ours against the paper's rule on the same ablation scans.
+
+    python benchmarks/centering_options.py --scans p000-left-both p028-left-both
+        [--segmenter quicknat] [--variants paper largest_body min_response] [--json FILE]
+
+Each scan is an ablation job (``rsv ablation``'s placements, seeds and operator model, named
+``pNNN-SIDE-SETTING``) run once per variant with the variant's guidance overrides, one after
+another on one core; prints per scan and variant the lobe volume, its error, the centering
+corrections made, and whether the scan completed, then each variant's mean absolute error over
+the scans that completed under every variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+VARIANTS = {
+    "paper": {},
+    "largest_body": {"centering_largest_body": True},
+    "min_response": {"centering_min_response": 0.5},
+}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--scans", nargs="+", required=True, help="ablation job names, pNNN-SIDE-SETTING"
+    )
+    p.add_argument("--segmenter", default="quicknat", choices=["quicknat", "oracle"])
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--json", help="also write the rows here")
+    args = p.parse_args(argv)
+    from rsv_drake.errors import RsvError
+    from rsv_drake.machine import describe_machine
+    from rsv_drake.studies.ablation import AblationOptions, ablation_jobs
+    from rsv_drake.studies.executors import single_thread_worker
+    from rsv_drake.studies.jobs import run_job
+
+    bad = [s for s in args.scans if not re.fullmatch(r"p\d{3}-(right|left)-\w+", s)]
+    if bad:
+        print(f"centering_options: not ablation job names: {bad} (e.g. p028-left-both)")
+        return 2
+    placements = 1 + max(int(s[1:4]) for s in args.scans)
+    single_thread_worker()
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            opts = AblationOptions(
+                out_dir=Path(tmp), placements=placements, segmenter=args.segmenter
+            )
+            jobs = {j["name"]: j for j in ablation_jobs(opts)[0]}
+        except RsvError as exc:
+            print(f"centering_options: {exc}")
+            return 2
+        missing = [s for s in args.scans if s not in jobs]
+        if missing:
+            print(f"centering_options: no such ablation scans: {missing}")
+            return 2
+        print(f"machine: {describe_machine()}; segmenter {args.segmenter}")
+        rows = []
+        for name in args.scans:
+            for variant in args.variants:
+                job = dict(jobs[name], guidance={**jobs[name]["guidance"], **VARIANTS[variant]})
+                r, _ = run_job(job)
+                row = {
+                    "scan": name,
+                    "variant": variant,
+                    "status": r["status"],
+                    "volume_ml": r.get("volume_ml"),
+                    "error_percent": r.get("error_percent"),
+                    "centerings": r.get("event_counts", {}).get("centering"),
+                    "warnings": r.get("event_counts", {}).get("warning", 0),
+                    "dropped_ml": r.get("dropped_ml"),
+                    "error": r.get("error", ""),
+                }
+                rows.append(row)
+                vol = "-" if row["volume_ml"] is None else f"{row['volume_ml']:.3f} ml"
+                err = "" if row["error_percent"] is None else f" ({row['error_percent']:+.2f} %)"
+                print(
+                    f"  {name:18s} {variant:13s} {row['status']:6s} {vol}{err}, "
+                    f"{row['centerings']} centerings, {row['warnings']} warnings {row['error']}",
+                    flush=True,
+                )
+    ok = [s for s in args.scans if all(r["status"] == "ok" for r in rows if r["scan"] == s)]
+    for variant in args.variants:
+        errs = [
+            abs(r["error_percent"]) for r in rows if r["variant"] == variant and r["scan"] in ok
+        ]
+        failed = sum(r["status"] != "ok" for r in rows if r["variant"] == variant)
+        mean = f"{sum(errs) / len(errs):.2f} %" if errs else "-"
+        print(f"{variant:13s} mean |error| {mean} over {len(errs)} scans; {failed} failed")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
