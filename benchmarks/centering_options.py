@@ -4,7 +4,8 @@
         [--segmenter quicknat] [--variants paper largest_body min_response] [--json FILE]
 
 Each scan is an ablation job (``rsv ablation``'s placements, seeds and operator model, named
-``pNNN-SIDE-SETTING``) run once per variant with the variant's guidance overrides, one after
+``pNNN-SIDE-SETTING``) or a study robotic scan (``rsv study``'s operators, ``N7-r1-right``) run
+once per variant with the variant's guidance overrides, one after
 another on one core; prints per scan and variant the lobe volume, its error, the centering
 corrections made, and whether the scan completed, then each variant's mean absolute error over
 the scans that completed under every variant.
@@ -37,28 +38,40 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from rsv_drake.errors import RsvError
     from rsv_drake.machine import describe_machine
-    from rsv_drake.studies.ablation import AblationOptions, ablation_jobs
+    from rsv_drake.studies.ablation import AblationOptions, ablation_jobs, truth_ml
     from rsv_drake.studies.executors import single_thread_worker
     from rsv_drake.studies.jobs import run_job
+    from rsv_drake.studies.study import StudyOptions, study_jobs
 
-    bad = [s for s in args.scans if not re.fullmatch(r"p\d{3}-(right|left)-\w+", s)]
+    ablation = re.compile(r"p\d{3}-(right|left)-\w+")
+    study = re.compile(r"[EN]\d+-r\d+-(right|left)")
+    bad = [s for s in args.scans if not (ablation.fullmatch(s) or study.fullmatch(s))]
     if bad:
-        print(f"centering_options: not ablation job names: {bad} (e.g. p028-left-both)")
+        print(
+            f"centering_options: not ablation or study scan names: {bad} "
+            "(e.g. p028-left-both, N7-r1-right)"
+        )
         return 2
-    placements = 1 + max(int(s[1:4]) for s in args.scans)
     single_thread_worker()
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            opts = AblationOptions(
-                out_dir=Path(tmp), placements=placements, segmenter=args.segmenter
-            )
-            jobs = {j["name"]: j for j in ablation_jobs(opts)[0]}
+            jobs = {}
+            wanted = [int(s[1:4]) for s in args.scans if ablation.fullmatch(s)]
+            if wanted:
+                opts = AblationOptions(
+                    out_dir=Path(tmp), placements=1 + max(wanted), segmenter=args.segmenter
+                )
+                jobs |= {j["name"]: j for j in ablation_jobs(opts)[0]}
+            if any(study.fullmatch(s) for s in args.scans):
+                sopts = StudyOptions(out_dir=Path(tmp), segmenter=args.segmenter)
+                scans = study_jobs(sopts, truth_ml(None, ("right", "left"))[1])[0]
+                jobs |= {j["name"]: j for j in scans if j["kind"] == "scan"}
         except RsvError as exc:
             print(f"centering_options: {exc}")
             return 2
         missing = [s for s in args.scans if s not in jobs]
         if missing:
-            print(f"centering_options: no such ablation scans: {missing}")
+            print(f"centering_options: no such scans: {missing}")
             return 2
         print(f"machine: {describe_machine()}; segmenter {args.segmenter}")
         rows = []
