@@ -6,8 +6,10 @@ algorithm, off unless asked for.
 
 from __future__ import annotations
 
+import argparse
 
-def add_guidance_arguments(parser) -> None:
+
+def add_guidance_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--centering-min-response",
         type=float,
@@ -24,7 +26,7 @@ def add_guidance_arguments(parser) -> None:
     )
 
 
-def guidance_overrides(args) -> dict:
+def guidance_overrides(args: argparse.Namespace) -> dict:
     """The GuidanceParams fields the arguments set, checked now (a study would otherwise store
     every scan as failed with the same parameter error)."""
     from rsv_drake.guidance.scan_logic import GuidanceParams  # imports Drake: not at start-up

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import html
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,7 @@ def run_line(run: dict, counts: str) -> str:
     return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
 
 
-def run_blocks(data: dict, counts, noun: str) -> list:
+def run_blocks(data: dict, counts: Callable[[dict], str], noun: str) -> list:
     """The report's closing blocks on the stored jobs and the run: the lobe scans to look at
     (:func:`review_blocks`), how the run went (:func:`run_line`, ``counts(run)`` saying what it
     ran) and which machines computed the results (:func:`machines_line`, ``noun`` naming them).
