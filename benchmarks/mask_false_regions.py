@@ -7,7 +7,8 @@ Reads the lobe's PLUS mask sweep and configuration (``DIR/sweeps/SIDE_mask.igs.m
 ``SIDE_config.xml``: frame poses in N and the ImageToProbe calibration) and the phantom of
 ``DIR/report.json``, and prints the median Dice, how many frames reach past the true lobe's
 lateral extent and how many hold separate false bodies, and which true tissues the false pixels
-lie in (:func:`rsv_drake.segmentation.evaluate.false_regions`).
+lie in (:func:`rsv_drake.segmentation.evaluate.false_regions`); ``--figure PNG`` draws the
+frame with the largest separate false body, truth and mask over the B-mode image.
 """
 
 from __future__ import annotations
@@ -22,7 +23,30 @@ import numpy as np
 from rsv_drake.errors import RsvError
 
 
-def analyse(scan_dir: Path, side: str, margin_px: int) -> dict:
+def _figure(scan_dir, side, masks, i, truth, t, path) -> None:
+    """The frame with the most false pixels in a separate body: B-mode, truth and mask."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rsv_drake.reconstruction import read_sequence
+
+    bmode = read_sequence(scan_dir / "sweeps" / f"{side}_bmode.igs.mha").frames[i]
+    pred = masks.frames[i] > 0
+    fig, ax = plt.subplots(figsize=(5, 7))
+    ax.imshow(bmode, cmap="gray", aspect="auto")
+    ax.contour(truth, levels=[0.5], colors="lime", linewidths=1.2)
+    ax.contour(pred, levels=[0.5], colors="red", linewidths=1.0, linestyles="--")
+    ax.set_title(f"{side} lobe, t = {t:.2f} s: truth (green), QuickNAT mask (red)", fontsize=9)
+    ax.set_xlabel("image column (lateral)")
+    ax.set_ylabel("image row (depth)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def analyse(scan_dir: Path, side: str, margin_px: int, figure: Path | None = None) -> dict:
     from rsv_drake.phantom import THYROID_IDS, TISSUE_NAMES
     from rsv_drake.phantom.build import build_phantom
     from rsv_drake.reconstruction import read_sequence
@@ -40,17 +64,21 @@ def analyse(scan_dir: Path, side: str, margin_px: int) -> dict:
     u, v = np.meshgrid(np.arange(w), np.arange(h))
     pixels = np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)])
     in_probe = image_to_probe @ pixels  # mm
-    rows, tissue_px = [], {}
+    rows, tissue_px, worst = [], {}, (-1, None, None)
     for i in range(n):
         tissue = labels.sample(((seq.transforms["ProbeToReference"][i] @ in_probe)[:3].T) / 1e3)
         tissue = tissue.reshape(h, w)
         truth = np.isin(tissue, THYROID_IDS)
         pred = seq.frames[i] > 0
         rows.append(false_regions(pred, truth, margin_px=margin_px) | {"has_truth": truth.any()})
+        if rows[-1]["false_bodies"] and rows[-1]["false_px"] > worst[0]:
+            worst = (rows[-1]["false_px"], i, truth)
         ids, counts = np.unique(tissue[pred & ~truth], return_counts=True)
         for k, c in zip(ids, counts, strict=True):
             tissue_px[TISSUE_NAMES[int(k)]] = tissue_px.get(TISSUE_NAMES[int(k)], 0) + int(c)
     with_truth = [r for r in rows if r["has_truth"]]
+    if figure is not None and worst[1] is not None:
+        _figure(scan_dir, side, seq, worst[1], worst[2], seq.timestamps[worst[1]], figure)
     return {
         "scan": str(scan_dir),
         "side": side,
@@ -71,9 +99,10 @@ def main(argv=None) -> int:
     p.add_argument("--side", default="left", choices=["right", "left"])
     p.add_argument("--margin-px", type=int, default=20)
     p.add_argument("--json", help="also write the figures here")
+    p.add_argument("--figure", type=Path, help="PNG of the frame with the largest false body")
     args = p.parse_args(argv)
     try:
-        r = analyse(args.scan_dir, args.side, args.margin_px)
+        r = analyse(args.scan_dir, args.side, args.margin_px, args.figure)
     except (RsvError, OSError) as exc:
         print(f"mask_false_regions: {exc}", file=sys.stderr)
         return 2
