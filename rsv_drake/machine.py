@@ -1,4 +1,5 @@
-"""The machine a figure was measured on, for benchmark output and study reports.
+"""The machine a figure was measured on, and the code that computed it, for benchmark output and
+study reports.
 
 Wall times depend on the machine, and so do results at their last bits: numba and OpenBLAS compile
 for the CPU's vector unit, so the same code rounds differently on an AVX-512 and an AVX2 core
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import os
 import platform
+from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
@@ -104,6 +106,36 @@ def cpu_tag(info: dict | None = None) -> str:
     if m.get("vector_isa"):
         cpu += f" ({m['vector_isa'].upper().replace('AVX512F', 'AVX-512')})"
     return cpu
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """The code that computes, e.g. ``0.1.0+g1a2b3c4`` (``.dirty`` with uncommitted changes to
+    tracked files), or the bare package version outside a git checkout. Read once per process:
+    a worker keeps the code it imported, whatever the checkout does afterwards."""
+    import subprocess
+
+    from rsv_drake import __version__
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        if head.returncode != 0:
+            return __version__
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    return f"{__version__}+g{head.stdout.strip()}" + (".dirty" if dirty else "")
 
 
 def describe_machine(info: dict | None = None) -> str:

@@ -69,3 +69,22 @@ def test_usable_cpus_follow_the_affinity_not_the_machine(monkeypatch):
     assert machine_info()["usable_cpus"] == 1 and machine_info()["cpu_count"] == 64
     monkeypatch.delattr(os, "sched_getaffinity")  # macOS and Windows have no affinity call
     assert usable_cpus() == 64
+
+
+def test_code_version_names_the_commit_or_falls_back_to_the_package(monkeypatch):
+    import subprocess
+
+    from rsv_drake import __version__
+    from rsv_drake.machine import code_version
+
+    code_version.cache_clear()
+    v = code_version()
+    assert v == __version__ or v.startswith(f"{__version__}+g")  # a git checkout names HEAD
+    code_version.cache_clear()
+
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(subprocess, "run", no_git)
+    assert code_version() == __version__  # an installed wheel, or a machine without git
+    code_version.cache_clear()

@@ -282,13 +282,15 @@ _RUNNERS = {"scan": _run_scan_job, "conventional": _run_conventional_job, "union
 def run_job(job: dict) -> tuple[dict, dict]:
     """Run one job; returns (result, files). Picklable entry point for every executor.
 
-    The result's ``timing`` gets the job's wall time (where the runner gave none) and the
-    ``machine`` it ran on (:func:`rsv_drake.machine.cpu_tag`): like the wall time, the last bits
-    of a result depend on the CPU, so a store filled on several machines can say so.
+    The result's ``timing`` gets the job's wall time (where the runner gave none), the
+    ``machine`` it ran on (:func:`rsv_drake.machine.cpu_tag`) and the ``code`` that computed it
+    (:func:`rsv_drake.machine.code_version`): like the wall time, the last bits of a result
+    depend on the CPU, and its numbers on the code, so a store filled on several machines or by
+    several commits can say so.
     """
     import time
 
-    from rsv_drake.machine import cpu_tag
+    from rsv_drake.machine import code_version, cpu_tag
 
     try:
         runner = _RUNNERS[job["kind"]]
@@ -300,17 +302,18 @@ def run_job(job: dict) -> tuple[dict, dict]:
     timing = result.setdefault("timing", {})
     timing.setdefault("wall_time_s", time.monotonic() - t0)
     timing["machine"] = cpu_tag()
+    timing["code"] = code_version()
     return result, files
 
 
-def machines_of(store: ResultStore, jobs: list[dict]) -> dict[str, int]:
-    """How many of the jobs' stored results each machine computed (``not recorded`` for results
-    stored before machines were), most first."""
+def machines_of(store: ResultStore, jobs: list[dict], key: str = "machine") -> dict[str, int]:
+    """How many of the jobs' stored results each machine computed (``key="code"``: each code
+    version), most first; ``not recorded`` for results stored before results named it."""
     counts: dict[str, int] = {}
     for job in jobs:
         r = store.result(job_id(job))
         if r is not None:
-            tag = r.get("timing", {}).get("machine", "not recorded")
+            tag = r.get("timing", {}).get(key, "not recorded")
             counts[tag] = counts.get(tag, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
@@ -356,8 +359,12 @@ class ResultStore:
 
 def stored_digest(store: ResultStore, jobs: list[dict]) -> dict:
     """What a study's report says of its stored jobs besides their volumes: ``scans_to_review``
-    (:func:`scans_to_review`) and ``machines`` (:func:`machines_of`)."""
-    return {"scans_to_review": scans_to_review(store, jobs), "machines": machines_of(store, jobs)}
+    (:func:`scans_to_review`), ``machines`` and ``code`` versions (:func:`machines_of`)."""
+    return {
+        "scans_to_review": scans_to_review(store, jobs),
+        "machines": machines_of(store, jobs),
+        "code": machines_of(store, jobs, key="code"),
+    }
 
 
 def scans_to_review(store: ResultStore, jobs: list[dict], largest_cuts: int = 5) -> dict:

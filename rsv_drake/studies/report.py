@@ -48,14 +48,34 @@ def run_line(run: dict, counts: str) -> str:
 def run_blocks(data: dict, counts: Callable[[dict], str], noun: str) -> list:
     """The report's closing blocks on the stored jobs and the run: the lobe scans to look at
     (:func:`review_blocks`), how the run went (:func:`run_line`, ``counts(run)`` saying what it
-    ran) and which machines computed the results (:func:`machines_line`, ``noun`` naming them).
+    ran) and which machines and code versions computed the results (:func:`machines_line`,
+    :func:`code_line`; ``noun`` names them).
     Entries missing from older JSON are left out."""
     blocks = review_blocks(data.get("scans_to_review", {"scans": []}))
     if "run" in data:
         blocks.append(("p", run_line(data["run"], counts(data["run"]))))
     if "machines" in data:
         blocks.append(("p", machines_line(data["machines"], noun)))
+    if "code" in data:
+        blocks.append(("p", code_line(data["code"], noun)))
     return blocks
+
+
+def code_line(versions: dict[str, int], noun: str) -> str:
+    """Which code versions computed the stored results (a run resumed after a change may mix)."""
+    if not versions:
+        return f"No {noun} stored yet."
+    named = {
+        ("code not recorded (stored before results named it)" if v == "not recorded" else v): n
+        for v, n in versions.items()
+    }
+    line = f"{noun.capitalize()} computed by: " + "; ".join(f"{v} {n}" for v, n in named.items())
+    if len([v for v in versions if v != "not recorded"]) > 1:
+        line += (
+            ". The store mixes code versions: its results compare only if the changes between "
+            "them leave the numbers alone"
+        )
+    return line + "."
 
 
 def machines_line(machines: dict[str, int], noun: str) -> str:

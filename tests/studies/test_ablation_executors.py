@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rsv_drake.machine import cpu_tag
+from rsv_drake.machine import code_version, cpu_tag
 from rsv_drake.studies.ablation import AblationOptions, ablation_jobs, run_ablation
 from rsv_drake.studies.jobs import ResultStore, comparable, job_id
 
@@ -63,6 +63,7 @@ def test_local_and_ray_give_the_same_results(runs):
     assert local["run"]["executor"] == "local" and ray["run"]["executor"] == "ray"
     # each result records the machine that computed it, whichever executor ran it
     assert local["machines"] == ray["machines"] == {cpu_tag(): 2}
+    assert local["code"] == ray["code"] == {code_version(): 2}
 
 
 def test_placements_differ_and_volumes_near_truth(runs):

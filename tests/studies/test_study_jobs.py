@@ -111,14 +111,15 @@ def test_local_pool_gives_the_in_process_results(tmp_path):
 
 
 def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, monkeypatch):
-    from rsv_drake.machine import cpu_tag
+    from rsv_drake.machine import code_version, cpu_tag
     from rsv_drake.studies import jobs
-    from rsv_drake.studies.report import machines_line
+    from rsv_drake.studies.report import code_line, machines_line
 
     # a runner that ends early (a failed scan) still gets a wall time and the machine
     monkeypatch.setitem(jobs._RUNNERS, "scan", lambda job: ({"status": "failed"}, {}))
     result, _ = run_job({"kind": "scan"})
     assert result["timing"]["machine"] == cpu_tag() and result["timing"]["wall_time_s"] >= 0
+    assert result["timing"]["code"] == code_version()
     assert comparable(result) == {"status": "failed"}
     store = ResultStore(tmp_path)
     listed = [{"kind": "scan", "name": f"s{i}"} for i in range(5)]
@@ -133,6 +134,10 @@ def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, m
     assert "differ in their last bits" in line
     one = machines_line({"AMD EPYC (AVX2)": 3, "not recorded": 2}, "lobe scans")
     assert "last bits" not in one and machines_line({}, "lobe scans") == "No lobe scans stored yet."
+    mixed = code_line({"0.1.0+gc1c71bd": 250, "0.1.0+g2270401": 46}, "lobe scans")
+    assert mixed.startswith("Lobe scans computed by: 0.1.0+gc1c71bd 250; 0.1.0+g2270401 46")
+    assert "mixes code versions" in mixed
+    assert jobs.machines_of(store, listed, key="code") == {"not recorded": 4}
 
 
 def test_time_left_spreads_each_kinds_mean_over_the_workers():
