@@ -215,6 +215,8 @@ def summary_lines(report: dict) -> list[str]:
         from rsv_drake.machine import describe_machine
 
         run += f" on {describe_machine(report['machine'])}"
+    if report.get("code"):
+        run += f"; code {report['code']}"
     lines.append(run)
     return lines
 

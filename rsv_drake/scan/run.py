@@ -41,7 +41,7 @@ from rsv_drake.guidance.placement import OperatorModel, nominal_placement
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 from rsv_drake.imaging.probe import probe_config_from_overrides
-from rsv_drake.machine import machine_info
+from rsv_drake.machine import code_version, machine_info
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
 from rsv_drake.robot.safety_rules import Action
 from rsv_drake.scan.diagram import ORACLE_ON_HARDWARE, build_scan_diagram
@@ -492,6 +492,7 @@ def run_scan(options: ScanOptions) -> dict:
         "sim_time_s": sim_time,
         "wall_time_s": time.monotonic() - wall0,
         "machine": machine_info(),
+        "code": code_version(),
     }
     if link is not None:
         report["link"] = link

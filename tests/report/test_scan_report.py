@@ -100,9 +100,10 @@ def test_markdown_names_changed_guidance_and_the_machine(tmp_path):
     guidance = dataclasses.asdict(GuidanceParams(corrections="shadow", centering_min_response=0.5))
     report = {"volume_ml": 29.8, "lobes": [], "events": [], "guidance": guidance}
     report |= {"machine": machine_info(), "sim_time_s": 24.0, "wall_time_s": 58.1}
+    report |= {"code": "0.1.0+g2270401"}
     text = write_markdown(report, {}, tmp_path / "r.md").read_text()
     assert "Guidance parameters changed from the defaults: centering_min_response=0.5" in text
-    assert f"wall time 58.1 s on {machine_info()['cpu']}" in text
+    assert f"wall time 58.1 s on {machine_info()['cpu']}" in text and "code 0.1.0+g2270401" in text
     report["guidance"] = dataclasses.asdict(GuidanceParams())  # the defaults: no line
     assert (
         "changed from the defaults" not in write_markdown(report, {}, tmp_path / "d.md").read_text()

@@ -22,6 +22,7 @@ REPORT_KEYS = {
     "wall_time_s",
     "guidance",
     "machine",
+    "code",
 }
 
 
