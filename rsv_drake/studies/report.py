@@ -48,50 +48,44 @@ def run_line(run: dict, counts: str) -> str:
 def run_blocks(data: dict, counts: Callable[[dict], str], noun: str) -> list:
     """The report's closing blocks on the stored jobs and the run: the lobe scans to look at
     (:func:`review_blocks`), how the run went (:func:`run_line`, ``counts(run)`` saying what it
-    ran) and which machines and code versions computed the results (:func:`machines_line`,
-    :func:`code_line`; ``noun`` names them).
+    ran) and which machines and code versions computed the results (:func:`provenance_line`;
+    ``noun`` names them).
     Entries missing from older JSON are left out."""
     blocks = review_blocks(data.get("scans_to_review", {"scans": []}))
     if "run" in data:
         blocks.append(("p", run_line(data["run"], counts(data["run"]))))
-    if "machines" in data:
-        blocks.append(("p", machines_line(data["machines"], noun)))
-    if "code" in data:
-        blocks.append(("p", code_line(data["code"], noun)))
+    for kind in ("machines", "code"):
+        if kind in data:
+            blocks.append(("p", provenance_line(data[kind], noun, kind)))
     return blocks
 
 
-def code_line(versions: dict[str, int], noun: str) -> str:
-    """Which code versions computed the stored results (a run resumed after a change may mix)."""
-    if not versions:
-        return f"No {noun} stored yet."
-    named = {
-        ("code not recorded (stored before results named it)" if v == "not recorded" else v): n
-        for v, n in versions.items()
-    }
-    line = f"{noun.capitalize()} computed by: " + "; ".join(f"{v} {n}" for v, n in named.items())
-    if len([v for v in versions if v != "not recorded"]) > 1:
-        line += (
-            ". The store mixes code versions: its results compare only if the changes between "
-            "them leave the numbers alone"
-        )
-    return line + "."
+_PROVENANCE = {
+    "machines": (
+        "computed on",
+        "a machine not recorded (stored before results named it)",
+        "Results from different CPUs can differ in their last bits (numba and OpenBLAS compile "
+        "for each CPU's vector unit); rerun on one machine for a bit-exact comparison",
+    ),
+    "code": (
+        "computed by",
+        "code not recorded (stored before results named it)",
+        "The store mixes code versions: its results compare only if the changes between them "
+        "leave the numbers alone",
+    ),
+}
 
 
-def machines_line(machines: dict[str, int], noun: str) -> str:
-    """Which machines computed the stored results (a resumed run may have used several)."""
-    if not machines:
+def provenance_line(counts: dict[str, int], noun: str, kind: str = "machines") -> str:
+    """Which machines (``kind="machines"``) or code versions (``"code"``) computed the stored
+    results, with a warning when there were several (a run resumed elsewhere or after a change)."""
+    verb, unrecorded, warning = _PROVENANCE[kind]
+    if not counts:
         return f"No {noun} stored yet."
-    named = {
-        ("a machine not recorded (stored before results named it)" if m == "not recorded" else m): n
-        for m, n in machines.items()
-    }
-    line = f"{noun.capitalize()} computed on: " + "; ".join(f"{m} {n}" for m, n in named.items())
-    if len([m for m in machines if m != "not recorded"]) > 1:
-        line += (
-            ". Results from different CPUs can differ in their last bits (numba and OpenBLAS "
-            "compile for each CPU's vector unit); rerun on one machine for a bit-exact comparison"
-        )
+    named = {(unrecorded if k == "not recorded" else k): n for k, n in counts.items()}
+    line = f"{noun.capitalize()} {verb}: " + "; ".join(f"{k} {n}" for k, n in named.items())
+    if len([k for k in counts if k != "not recorded"]) > 1:
+        line += f". {warning}"
     return line + "."
 
 

@@ -113,7 +113,7 @@ def test_local_pool_gives_the_in_process_results(tmp_path):
 def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, monkeypatch):
     from rsv_drake.machine import code_version, cpu_tag
     from rsv_drake.studies import jobs
-    from rsv_drake.studies.report import code_line, machines_line
+    from rsv_drake.studies.report import provenance_line
 
     # a runner that ends early (a failed scan) still gets a wall time and the machine
     monkeypatch.setitem(jobs._RUNNERS, "scan", lambda job: ({"status": "failed"}, {}))
@@ -129,12 +129,13 @@ def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, m
         store.save(job_id(job), job, {"status": "ok", "timing": timing}, {})
     machines = jobs.machines_of(store, listed)
     assert machines == {"AMD EPYC (AVX2)": 2, "Intel Xeon (AVX-512)": 1, "not recorded": 1}
-    line = machines_line(machines, "lobe scans")
+    line = provenance_line(machines, "lobe scans")
     assert line.startswith("Lobe scans computed on: AMD EPYC (AVX2) 2; Intel Xeon (AVX-512) 1")
     assert "differ in their last bits" in line
-    one = machines_line({"AMD EPYC (AVX2)": 3, "not recorded": 2}, "lobe scans")
-    assert "last bits" not in one and machines_line({}, "lobe scans") == "No lobe scans stored yet."
-    mixed = code_line({"0.1.0+gc1c71bd": 250, "0.1.0+g2270401": 46}, "lobe scans")
+    one = provenance_line({"AMD EPYC (AVX2)": 3, "not recorded": 2}, "lobe scans")
+    assert "last bits" not in one
+    assert provenance_line({}, "lobe scans") == "No lobe scans stored yet."
+    mixed = provenance_line({"0.1.0+gc1c71bd": 250, "0.1.0+g2270401": 46}, "lobe scans", "code")
     assert mixed.startswith("Lobe scans computed by: 0.1.0+gc1c71bd 250; 0.1.0+g2270401 46")
     assert "mixes code versions" in mixed
     assert jobs.machines_of(store, listed, key="code") == {"not recorded": 4}
