@@ -138,23 +138,47 @@ def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     ``run`` entry: executor, machine (:func:`rsv_drake.machine.machine_info`), wall time, the
     first stage's jobs run and resumed (``<noun>_run``, ``<noun>_resumed``), both stages' job
     errors."""
-    from rsv_drake.machine import machine_info
+    from datetime import UTC, datetime
+
+    from rsv_drake.machine import code_version, cpu_tag, machine_info
     from rsv_drake.studies.executors import LocalPoolExecutor, make_executor
     from rsv_drake.studies.runner import run_jobs
 
     t0 = time.monotonic()
     store = ResultStore(options.out_dir)
+    done_before = store.count_done(scans)
+    finished = False
     ex = make_executor(options.executor, workers=options.workers, address=options.address)
     try:
-        s1 = run_jobs(scans, store, ex, label=label, progress=options.progress)
+        try:
+            s1 = run_jobs(scans, store, ex, label=label, progress=options.progress)
+        finally:
+            ex.close()
+        n_union = min(options.workers or 2, 2) if options.executor == "local" else None
+        # a union whose lobe scans raised (a bug, not stored) waits for a rerun
+        unions = [u for u in unions if all(store.done(s) for s in u["scans"])]
+        s2 = run_jobs(
+            unions,
+            store,
+            LocalPoolExecutor(n_union),
+            label="thyroid unions",
+            progress=options.progress,
+        )
+        finished = True
     finally:
-        ex.close()
-    n_union = min(options.workers or 2, 2) if options.executor == "local" else None
-    # a union whose lobe scans raised (a bug, not stored) waits for a rerun
-    unions = [u for u in unions if all(store.done(s) for s in u["scans"])]
-    s2 = run_jobs(
-        unions, store, LocalPoolExecutor(n_union), label="thyroid unions", progress=options.progress
-    )
+        # logged however the run ends (Ctrl-C and SIGTERM too), so resumed runs add up
+        store.log_run(
+            {
+                "ended_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                "wall_time_s": time.monotonic() - t0,
+                f"{noun}_run": store.count_done(scans) - done_before,
+                "finished": finished,
+                "executor": options.executor,
+                "workers": options.workers,
+                "machine": cpu_tag(),
+                "code": code_version(),
+            }
+        )
     return {
         "executor": options.executor,
         "workers": options.workers,

@@ -319,11 +319,39 @@ def machines_of(store: ResultStore, jobs: list[dict], key: str = "machine") -> d
 
 
 class ResultStore:
-    """Per-job results under ``DIR/scans/``: ``<id>.json`` plus ``<id>.<name>`` files."""
+    """Per-job results under ``DIR/scans/``: ``<id>.json`` plus ``<id>.<name>`` files; and
+    ``DIR/runs.jsonl``, one line per run of the study into this store (:meth:`log_run`), so a
+    study filled over several resumed runs still adds up its wall time."""
 
     def __init__(self, directory: str | Path):
         self.directory = Path(directory)
         self.scans = self.directory / "scans"
+        self.runs_path = self.directory / "runs.jsonl"
+
+    def count_done(self, jobs: list[dict]) -> int:
+        return sum(self.done(job_id(j)) for j in jobs)
+
+    def log_run(self, entry: dict) -> None:
+        """Append one run's record (flushed and synced: the line survives the run's end)."""
+        import os
+
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with open(self.runs_path, "a") as fh:
+            fh.write(json.dumps(entry, default=float) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def runs(self) -> list[dict]:
+        """The runs logged so far, oldest first; a line a crash cut short is left out."""
+        if not self.runs_path.is_file():
+            return []
+        out = []
+        for line in self.runs_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return out
 
     def path(self, jid: str) -> Path:
         return self.scans / f"{jid}.json"
@@ -359,11 +387,13 @@ class ResultStore:
 
 def stored_digest(store: ResultStore, jobs: list[dict]) -> dict:
     """What a study's report says of its stored jobs besides their volumes: ``scans_to_review``
-    (:func:`scans_to_review`), ``machines`` and ``code`` versions (:func:`machines_of`)."""
+    (:func:`scans_to_review`), ``machines`` and ``code`` versions (:func:`machines_of`) and the
+    ``runs`` that filled the store (:meth:`ResultStore.runs`)."""
     return {
         "scans_to_review": scans_to_review(store, jobs),
         "machines": machines_of(store, jobs),
         "code": machines_of(store, jobs, key="code"),
+        "runs": store.runs(),
     }
 
 

@@ -57,7 +57,24 @@ def run_blocks(data: dict, counts: Callable[[dict], str], noun: str) -> list:
     for kind in ("machines", "code"):
         if kind in data:
             blocks.append(("p", provenance_line(data[kind], noun, kind)))
+    if len(data.get("runs", [])) > 1:
+        blocks.append(("p", runs_line(data["runs"])))
     return blocks
+
+
+def runs_line(runs: list[dict]) -> str:
+    """The runs that filled a store resumed more than once, and their wall time in all."""
+    total = sum(r["wall_time_s"] for r in runs)
+    stopped = sum(not r.get("finished") for r in runs)
+    each = "; ".join(
+        f"{r['ended_utc']} {r['wall_time_s']:.0f} s"
+        + ("" if r.get("finished") else " (interrupted)")
+        for r in runs
+    )
+    return (
+        f"The store was filled by {len(runs)} runs, {total:.0f} s of wall time in all"
+        f"{f', {stopped} interrupted' if stopped else ''}: {each}."
+    )
 
 
 _PROVENANCE = {

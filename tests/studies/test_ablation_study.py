@@ -203,6 +203,28 @@ def test_conventional_study_end_to_end(tmp_path, capsys):
     again = json.loads((tmp_path / "again.json").read_text())
     assert again["run"]["jobs_run"] == 0 and again["summary"] == data["summary"]
     assert f"machine: {data['run']['machine']['cpu']}" in capsys.readouterr().out
+    runs = ResultStore(tmp_path).runs()  # both runs logged: the first ran all 8, the resume none
+    assert [(r["jobs_run"], r["finished"]) for r in runs] == [(8, True), (0, True)]
+    report = (tmp_path / f"study.{opts.report_format}").read_text()
+    assert "The store was filled by 2 runs" in report
+
+
+def test_an_interrupted_run_is_logged_and_a_cut_line_skipped(tmp_path, monkeypatch):
+    from rsv_drake.studies import runner
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_jobs", interrupted)
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=1, workers=1, progress=False)
+    scans, unions = ab.ablation_jobs(opts)
+    with pytest.raises(KeyboardInterrupt):
+        ab.execute(opts, scans, unions, label="scans", noun="scans")
+    store = ResultStore(tmp_path)
+    with open(store.runs_path, "a") as fh:
+        fh.write('{"ended_utc": "2026-12-17T19:2')  # a line a crash cut short
+    (run,) = store.runs()
+    assert run["finished"] is False and run["scans_run"] == 0 and run["code"]
 
 
 def test_run_line_names_the_machine_and_who_it_was_for_ray():

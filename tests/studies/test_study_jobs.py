@@ -164,3 +164,16 @@ def test_progress_line_uses_job_times(capsys):
     assert "lobe scans: 2/5 done, 1 failed" in err
     assert err.rstrip().endswith("about 0:02:00 left")  # 3 scans x 80 s over 2 workers
     assert LocalPoolExecutor(3).parallelism == 3
+
+
+def test_runs_line_adds_up_resumed_runs():
+    from rsv_drake.studies.report import runs_line
+
+    runs = [
+        {"ended_utc": "2026-12-17T16:36:40+00:00", "wall_time_s": 826.0, "finished": False},
+        {"ended_utc": "2026-12-17T19:19:00+00:00", "wall_time_s": 9734.4, "finished": True},
+    ]
+    assert runs_line(runs) == (
+        "The store was filled by 2 runs, 10560 s of wall time in all, 1 interrupted: "
+        "2026-12-17T16:36:40+00:00 826 s (interrupted); 2026-12-17T19:19:00+00:00 9734 s."
+    )
