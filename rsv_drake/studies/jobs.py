@@ -309,12 +309,20 @@ def run_job(job: dict) -> tuple[dict, dict]:
 def machines_of(store: ResultStore, jobs: list[dict], key: str = "machine") -> dict[str, int]:
     """How many of the jobs' stored results each machine computed (``key="code"``: each code
     version), most first; ``not recorded`` for results stored before results named it."""
+    return _count_tags(_stored(store, jobs), key)
+
+
+def _stored(store: ResultStore, jobs: list[dict]) -> list[tuple[dict, dict]]:
+    """(job, result) for the jobs with a stored result, in job order (one read each)."""
+    pairs = ((job, store.result(job_id(job))) for job in jobs)
+    return [(job, r) for job, r in pairs if r is not None]
+
+
+def _count_tags(stored: list[tuple[dict, dict]], key: str) -> dict[str, int]:
     counts: dict[str, int] = {}
-    for job in jobs:
-        r = store.result(job_id(job))
-        if r is not None:
-            tag = r.get("timing", {}).get(key, "not recorded")
-            counts[tag] = counts.get(tag, 0) + 1
+    for _, r in stored:
+        tag = r.get("timing", {}).get(key, "not recorded")
+        counts[tag] = counts.get(tag, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
@@ -389,10 +397,11 @@ def stored_digest(store: ResultStore, jobs: list[dict]) -> dict:
     """What a study's report says of its stored jobs besides their volumes: ``scans_to_review``
     (:func:`scans_to_review`), ``machines`` and ``code`` versions (:func:`machines_of`) and the
     ``runs`` that filled the store (:meth:`ResultStore.runs`)."""
+    stored = _stored(store, jobs)  # every result read once for all three
     return {
-        "scans_to_review": scans_to_review(store, jobs),
-        "machines": machines_of(store, jobs),
-        "code": machines_of(store, jobs, key="code"),
+        "scans_to_review": _review(stored, 5),
+        "machines": _count_tags(stored, "machine"),
+        "code": _count_tags(stored, "code"),
         "runs": store.runs(),
     }
 
@@ -407,25 +416,29 @@ def scans_to_review(store: ResultStore, jobs: list[dict], largest_cuts: int = 5)
     listed, and the counts say how common cuts were). Each entry: ``scan`` (the job's name),
     ``status``, ``volume_ml``, ``dropped_ml``, ``completed``, ``error``.
     """
-    entries = []
-    for job in jobs:
-        if job["kind"] != "scan":
-            continue
-        r = store.result(job_id(job))
-        if r is not None:
-            entries.append(
-                {
-                    "scan": job["name"],
-                    "status": r["status"],
-                    "volume_ml": r.get("volume_ml"),
-                    "dropped_ml": r.get("dropped_ml"),
-                    "completed": r.get("completed"),
-                    "error": r.get("error", ""),
-                }
-            )
-    bad = [e for e in entries if e["status"] != "ok" or e["completed"] is False]
+    return _review(_stored(store, [j for j in jobs if j["kind"] == "scan"]), largest_cuts)
+
+
+def _review(stored: list[tuple[dict, dict]], largest_cuts: int) -> dict:
+    entries = [
+        {
+            "scan": job["name"],
+            "status": r["status"],
+            "volume_ml": r.get("volume_ml"),
+            "dropped_ml": r.get("dropped_ml"),
+            "completed": r.get("completed"),
+            "error": r.get("error", ""),
+        }
+        for job, r in stored
+        if job["kind"] == "scan"
+    ]
+
+    def failed(e: dict) -> bool:
+        return e["status"] != "ok" or e["completed"] is False
+
+    bad = [e for e in entries if failed(e)]
     cuts = sorted(
-        (e for e in entries if e not in bad and (e["dropped_ml"] or 0.0) > 0.0),
+        (e for e in entries if not failed(e) and (e["dropped_ml"] or 0.0) > 0.0),
         key=lambda e: -e["dropped_ml"],
     )
     sizes = [e["dropped_ml"] for e in cuts]
