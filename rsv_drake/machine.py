@@ -98,10 +98,18 @@ def machine_info(cpuinfo: str | Path = "/proc/cpuinfo") -> dict:
     }
 
 
+@lru_cache(maxsize=1)
+def _this_cpu_tag() -> str:
+    # once per process: run_job tags every result, and the CPU does not change under it
+    return cpu_tag(machine_info())
+
+
 def cpu_tag(info: dict | None = None) -> str:
     """The CPU model and its vector unit, e.g. ``AMD EPYC (AVX2)``: what decides a result's last
     bits (stored with every study job's result, so a store filled on several machines says so)."""
-    m = machine_info() if info is None else info
+    if info is None:
+        return _this_cpu_tag()
+    m = info
     cpu = m.get("cpu") or "unknown CPU"
     if m.get("vector_isa"):
         cpu += f" ({m['vector_isa'].upper().replace('AVX512F', 'AVX-512')})"
