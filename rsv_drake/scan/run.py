@@ -51,7 +51,25 @@ SIDES = ("right", "left")
 
 
 class ScanStopped(RsvError):
-    """The safety supervisor ended the scan; the message names the cause (one line)."""
+    """The safety supervisor ended the scan; the message names the cause (one line).
+
+    ``stopped_at_s``, ``cause`` and ``frames_recorded`` are the same facts as fields, for a caller
+    that words its own line (a study job's recording is a scratch directory it deletes)."""
+
+    def __init__(
+        self, message: str, *, stopped_at_s: float, cause: str, frames_recorded: int
+    ) -> None:
+        super().__init__(message)
+        self.stopped_at_s = stopped_at_s
+        self.cause = cause
+        self.frames_recorded = frames_recorded
+
+    def summary(self) -> str:
+        """The line without where the recording lies."""
+        return (
+            f"scan stopped by the safety supervisor at t = {self.stopped_at_s:.3f} s "
+            f"({self.cause}); {self.frames_recorded} frames recorded until then"
+        )
 
 
 @dataclass
@@ -556,7 +574,10 @@ def _stopped(out: Path, state, safety: dict, events, link, writer, sim_time) -> 
     )
     return ScanStopped(
         f"scan stopped by the safety supervisor at t = {t_stop:.3f} s ({cause}); "
-        f"{writer.frames_written} frames recorded until then are in {out / 'recording'}"
+        f"{writer.frames_written} frames recorded until then are in {out / 'recording'}",
+        stopped_at_s=t_stop,
+        cause=cause,
+        frames_recorded=writer.frames_written,
     )
 
 

@@ -101,7 +101,7 @@ def scan_job(
 def _run_scan_job(job: dict) -> tuple[dict, dict]:
     from rsv_drake.guidance.placement import OperatorModel
     from rsv_drake.guidance.scan_logic import GuidanceParams
-    from rsv_drake.scan.run import ScanOptions, run_scan
+    from rsv_drake.scan.run import ScanOptions, ScanStopped, run_scan
 
     base = {"status": "ok", "side": job["side"], "corrections": job["corrections"]}
     scratch = Path(tempfile.mkdtemp(prefix="rsv-study-"))
@@ -131,6 +131,9 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
         )
         try:
             report = run_scan(options)
+        except ScanStopped as exc:
+            # the job's recording is scratch, deleted below: the stored reason must not point at it
+            return {**base, "status": "failed", "error": exc.summary(), "volume_ml": None}, {}
         except RsvError as exc:
             if "weights" in str(exc).lower() and job["segmenter"] == "quicknat":
                 raise  # a setup problem of the whole study, not an outcome of this scan

@@ -177,3 +177,26 @@ def test_runs_line_adds_up_resumed_runs():
         "The store was filled by 2 runs, 10560 s of wall time in all, 1 interrupted: "
         "2026-12-17T16:36:40+00:00 826 s (interrupted); 2026-12-17T19:19:00+00:00 9734 s."
     )
+
+
+def test_a_safety_stop_is_stored_without_the_deleted_scratch_path(monkeypatch):
+    from rsv_drake.scan import run as scan_run
+    from rsv_drake.scan.run import ScanStopped
+
+    def stopped(options):
+        raise ScanStopped(
+            f"scan stopped ...; 0 frames recorded until then are in {options.out_dir}/recording",
+            stopped_at_s=16.145,
+            cause="safety_stop: probe left the workspace box",
+            frames_recorded=0,
+        )
+
+    monkeypatch.setattr(scan_run, "run_scan", stopped)
+    job = scan_job(name="p028-left-both", side="left", corrections="both", seed=3)
+    result, files = run_job(job)
+    assert result["status"] == "failed" and result["volume_ml"] is None and files == {}
+    assert result["error"] == (
+        "scan stopped by the safety supervisor at t = 16.145 s "
+        "(safety_stop: probe left the workspace box); 0 frames recorded until then"
+    )
+    assert "rsv-study-" not in result["error"]
