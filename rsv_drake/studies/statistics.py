@@ -67,8 +67,10 @@ def f_test(a, b) -> float | None:
     if vb == 0:
         return 0.0
     f = va / vb
-    cdf = stats.f.cdf(f, a.size - 1, b.size - 1)
-    return _p(min(1.0, 2.0 * min(cdf, 1.0 - cdf)))
+    dfa, dfb = a.size - 1, b.size - 1
+    # the upper tail from sf, not 1 - cdf: for a large ratio 1 - cdf rounds to 0
+    tail = min(stats.f.cdf(f, dfa, dfb), stats.f.sf(f, dfa, dfb))
+    return _p(min(1.0, 2.0 * tail))
 
 
 def brown_forsythe(*samples) -> float | None:

@@ -37,6 +37,21 @@ def test_variance_tests_tell_wide_from_narrow():
     assert brown_forsythe([1.0], [2.0, 3.0]) is None
 
 
+def test_f_test_keeps_a_tiny_p_value_instead_of_rounding_it_to_zero():
+    # SDs 1.15 and 0.018 ml over 37 and 36 values, as in a QuickNAT ablation: the ratio of the
+    # variances is about 4000, and 1 - cdf rounds to 0 there
+    rng = np.random.default_rng(2)
+    wide, narrow = rng.normal(29, 1.15, 37), rng.normal(30, 0.018, 36)
+    p = f_test(wide, narrow)
+    assert 0.0 < p < 1e-30
+    assert p == pytest.approx(f_test(narrow, wide), rel=1e-9)
+    # against the closed form of the two-sided p-value
+    from scipy import stats
+
+    ratio = wide.var(ddof=1) / narrow.var(ddof=1)
+    assert p == pytest.approx(2.0 * stats.f.sf(ratio, 36, 35), rel=1e-9)
+
+
 def test_paired_and_independent_tests():
     a = [5.0, 6.0, 7.0, 8.0, 9.0, 10.0]
     b = [1.0, 2.0, 2.5, 3.0, 4.5, 5.0]
