@@ -81,6 +81,25 @@ def check_weights(segmenter: str, weights: str | None) -> None:
         raise RsvError(f"unknown segmenter {segmenter!r}: use quicknat or oracle")
 
 
+def prepare_out_dir(directory: str | Path) -> Path:
+    """The study's store directory, made if missing; a one-line error when ``--out`` names a
+    file or a place that cannot be written (before any job runs)."""
+    out = Path(directory)
+    if out.exists() and not out.is_dir():
+        raise RsvError(
+            f"--out {out} is a file, not a directory: give a new directory, or a study's "
+            "directory to resume"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RsvError(
+            f"cannot create the output directory {out} ({exc.strerror or exc}): "
+            "choose another --out"
+        ) from None
+    return out
+
+
 def _check(options: AblationOptions) -> None:
     if options.placements < 1:
         raise RsvError(f"--placements must be at least 1, got {options.placements}")
@@ -206,8 +225,9 @@ def run_ablation(options: AblationOptions) -> dict:
     """Run (or resume) the ablation and write its report; returns the ``ablation.json`` data."""
     _check(options)
     check_weights(options.segmenter, options.weights)
-    out = Path(options.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # an unknown phantom fails here, not as a failed result stored for every scan
+    truth_ml(options.phantom, options.lobes)
+    out = prepare_out_dir(options.out_dir)
     scans, unions = ablation_jobs(options)
     run = execute(options, scans, unions, label="ablation lobe scans", noun="scans")
     data = collect(options, scans, unions)

@@ -215,6 +215,7 @@ class RayExecutor(Executor):
                 "configure_logging": False,
             }
             if address:
+                _check_reachable(address)
                 kwargs["address"] = address
             else:
                 kwargs["num_cpus"] = num_cpus or usable_cpus()
@@ -284,6 +285,28 @@ def _worker_env() -> dict:
         if os.environ.get(name):
             env[name] = os.environ[name]
     return env
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """One line now, instead of Ray's minutes of retries, when ``host:port`` (or
+    ``ray://host:port``) does not answer; ``auto`` and ``local`` are Ray's to resolve."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise RsvError(
+            f"--address {address!r} is not a Ray address: use host:port, ray://host:port or auto"
+        )
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise RsvError(
+            f"cannot reach the Ray cluster at {address!r} ({exc.strerror or exc}): start it there "
+            "with `ray start --head`, or leave out --address for a private local Ray"
+        ) from None
 
 
 def make_executor(

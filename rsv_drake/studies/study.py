@@ -25,7 +25,7 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.studies import report as rp
-from rsv_drake.studies.ablation import check_weights, execute, truth_ml
+from rsv_drake.studies.ablation import check_weights, execute, prepare_out_dir, truth_ml
 from rsv_drake.studies.jobs import (
     ResultStore,
     conventional_job,
@@ -168,9 +168,8 @@ def run_study(options: StudyOptions) -> dict:
         raise RsvError(f"--format must be md or html, got {options.report_format!r}")
     if "robotic" in options.methods:
         check_weights(options.segmenter, options.weights)
-    out = Path(options.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     truth, phantom = truth_ml(options.phantom, ("right", "left"))
+    out = prepare_out_dir(options.out_dir)
     jobs, unions = study_jobs(options, phantom)
     run = execute(options, jobs, unions, label="study lobe jobs", noun="jobs")
     data = collect(options, jobs, unions, truth, phantom)

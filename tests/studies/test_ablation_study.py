@@ -175,6 +175,44 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
         ab.check_weights("magic", None)
 
 
+def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_path):
+    import socket
+
+    from rsv_drake.studies.executors import _check_reachable
+
+    a_file = tmp_path / "results.txt"
+    a_file.write_text("the user's data\n")
+    for command in ("ablation", "study"):
+        assert main([command, "--segmenter", "oracle", "--out", str(a_file)]) == 2
+        assert "is a file, not a directory" in capsys.readouterr().err
+    assert a_file.read_text() == "the user's data\n"  # neither read nor overwritten
+    blocked = a_file / "sub"  # below a file: cannot be made
+    assert main(["ablation", "--segmenter", "oracle", "--out", str(blocked)]) == 2
+    assert "cannot create the output directory" in capsys.readouterr().err
+    # an unknown phantom stops the run before any scan stores a failed result
+    for command in ("ablation", "study"):
+        out = tmp_path / f"{command}-nosuch"
+        args = [command, "--segmenter", "oracle", "--phantom", "nosuch", "--out", str(out)]
+        assert main(args) == 2
+        assert "unknown phantom 'nosuch'" in capsys.readouterr().err
+        assert not out.exists()
+    # a Ray address that does not answer: one line at once, not Ray's minutes of retries
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        free_port = s.getsockname()[1]
+    with pytest.raises(RsvError, match="cannot reach the Ray cluster at '127.0.0.1:"):
+        _check_reachable(f"127.0.0.1:{free_port}")
+    with pytest.raises(RsvError, match="not a Ray address"):
+        _check_reachable("garbage")
+    with socket.socket() as listening:
+        listening.bind(("127.0.0.1", 0))
+        listening.listen()
+        port = listening.getsockname()[1]
+        _check_reachable(f"127.0.0.1:{port}")
+        _check_reachable(f"ray://127.0.0.1:{port}")
+    _check_reachable("auto")  # Ray's own to resolve
+
+
 @pytest.mark.slow
 def test_conventional_study_end_to_end(tmp_path, capsys):
     opts = st.StudyOptions(
