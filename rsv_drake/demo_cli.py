@@ -12,11 +12,13 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from rsv_drake.arguments import seed_argument
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("demo", help="run the main job (what `make demo` runs)")
     parser.add_argument("--out", default="out/demo", help="output directory (replaced)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_argument, default=0)
     parser.set_defaults(func=_run)
 
 

@@ -7,6 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
+from rsv_drake.arguments import seed_argument
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
@@ -66,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "same --phantom, --lobes and --nominal-placement) starts from, and the scanner's speckle "
         "uses that seed; without it, at the scenario's placement.",
     )
-    g.add_argument("--seed", type=int, default=None, help="the scan's --seed")
+    g.add_argument("--seed", type=seed_argument, default=None, help="the scan's --seed")
     g.add_argument("--phantom", help="the scan's --phantom (default: the scenario's)")
     g.add_argument(
         "--lobes", nargs="+", choices=["right", "left"], default=None, help="the scan's --lobes"

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.arguments import seed_argument
 from rsv_drake.errors import RsvError
 
 
@@ -48,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--press-mm", type=float, default=0.0, help="sink the face along the probe z (mm)"
     )
-    p.add_argument("--seed", type=int, default=0, help="speckle seed")
+    p.add_argument("--seed", type=seed_argument, default=0, help="speckle seed")
     p.add_argument(
         "--contact",
         action="store_true",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rsv_drake.arguments import seed_argument
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
@@ -19,7 +20,9 @@ def register(subparsers) -> None:
     p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
     p.add_argument("--corrections", choices=["both", "shadow", "centering", "none"], default="both")
     add_guidance_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="seeds the operator placement and speckle")
+    p.add_argument(
+        "--seed", type=seed_argument, default=0, help="seeds the operator placement and speckle"
+    )
     p.add_argument(
         "--nominal-placement",
         action="store_true",

@@ -17,6 +17,8 @@ import json
 import sys
 from pathlib import Path
 
+from rsv_drake.arguments import seed_argument
+
 DEFAULT_OUT = Path("out/segmenter")
 EVAL_STREAM = 2_000_003  # rng stream of evaluation frames
 
@@ -40,7 +42,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="checkpoint folder")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed", type=seed_argument, default=d.seed)
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--width", type=int, default=d.filters, help="QuickNAT filters (paper: 64)")
     p.add_argument("--kernel", type=int, default=d.kernel, help="dense-conv kernel (paper: 5)")
@@ -80,7 +82,9 @@ def register(subparsers) -> None:
         default=3,
         help="random test phantoms (a seed stream that training and validation never use)",
     )
-    e.add_argument("--seed", type=int, default=None, help="default: the weights' training seed")
+    e.add_argument(
+        "--seed", type=seed_argument, default=None, help="default: the weights' training seed"
+    )
     e.add_argument("--frames", type=int, default=200, help="frames per phantom")
     e.add_argument("--min-area-px", type=int, default=None, help="presence rule (pixels)")
     e.add_argument("--threads", type=int, default=2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rsv_drake.arguments import seed_argument
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 
 
@@ -18,7 +19,9 @@ def _common(p, default_out: str) -> None:
     p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
     p.add_argument("--weights", help="QuickNAT weights file (default: the shipped weights)")
     p.add_argument("--phantom", help="phantom name or YAML file (default: the scenario's, cirs074)")
-    p.add_argument("--seed", type=int, default=0, help="seeds every placement and operator")
+    p.add_argument(
+        "--seed", type=seed_argument, default=0, help="seeds every placement and operator"
+    )
     p.add_argument(
         "--executor",
         choices=["local", "ray"],
