@@ -39,6 +39,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# what to do about a path the file system refused, by the kind of refusal
+_PATH_FIXES = {
+    FileExistsError: "a file is where a directory must go: give a directory path",
+    IsADirectoryError: "a directory is where a file must go: give a file name",
+    NotADirectoryError: "a part of the path is a file: give a path through directories",
+    PermissionError: "no permission: choose a path you may write",
+    FileNotFoundError: "no such file or directory: check the path",
+}
+
+
+def path_error_line(exc: OSError) -> str | None:
+    """One line for a file-system refusal of a path (``--out`` naming a file, ``--json`` naming
+    a directory, an unwritable folder), naming the path and the fix; None for other errors."""
+    if exc.filename is None:
+        return None
+    fix = next((f for kind, f in _PATH_FIXES.items() if isinstance(exc, kind)), None)
+    if fix is None:
+        return None
+    return f"{exc.filename}: {exc.strerror or exc} ({fix})"
+
+
 def main(argv: list[str] | None = None) -> int:
     from rsv_drake.errors import RsvError, Terminated
 
@@ -48,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         status = args.func(args)
     except RsvError as exc:
         print(f"rsv {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        line = path_error_line(exc)
+        if line is None:
+            raise  # not about a path the user gave: a bug, keep its traceback
+        print(f"rsv {args.command}: error: {line}", file=sys.stderr)
         return 2
     except Terminated:
         print(f"rsv {args.command}: terminated (SIGTERM)", file=sys.stderr)

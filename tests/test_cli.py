@@ -44,6 +44,40 @@ def test_sigterm_is_one_line_and_exit_143(capsys, monkeypatch):
     assert capsys.readouterr().err.strip() == "rsv demo: terminated (SIGTERM)"
 
 
+def test_a_refused_path_is_one_line_and_a_bug_keeps_its_traceback(capsys, monkeypatch, tmp_path):
+    import pytest
+
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("keep\n")
+    try:
+        (a_file / "out").mkdir(parents=True)
+    except OSError as exc:
+        refused = exc
+    assert _demo_raising(refused, monkeypatch) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"rsv demo: error: {a_file / 'out'}: ")
+    assert "give a path through directories" in err[0] and a_file.read_text() == "keep\n"
+    try:
+        a_file.mkdir()
+    except OSError as exc:
+        exists = exc
+    assert _demo_raising(exists, monkeypatch) == 2
+    assert "a file is where a directory must go" in capsys.readouterr().err
+    # an OSError that names no path is not the user's input: it is raised as it was
+    with pytest.raises(OSError, match="device lost"):
+        _demo_raising(OSError(5, "device lost"), monkeypatch)
+
+
+def test_seeds_are_checked_by_the_parser(capsys):
+    import pytest
+
+    for bad, says in (("-1", "from 0 to 4294967295, got -1"), ("x", "whole number, got 'x'")):
+        with pytest.raises(SystemExit) as stop:
+            build_parser().parse_args(["scan", "--seed", bad])
+        assert stop.value.code == 2 and says in capsys.readouterr().err
+    assert build_parser().parse_args(["scan", "--seed", "4294967295"]).seed == 2**32 - 1
+
+
 def test_console_script_help_runs():
     out = subprocess.run(
         [sys.executable, "-m", "rsv_drake.cli", "--help"], capture_output=True, text=True
