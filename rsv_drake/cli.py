@@ -60,12 +60,34 @@ def path_error_line(exc: OSError) -> str | None:
     return f"{exc.filename}: {exc.strerror or exc} ({fix})"
 
 
+def check_json_path(path: str | None) -> None:
+    """Refuse a ``--json`` that cannot become a file before the command runs (a long scan or
+    study would otherwise end in the refusal): an existing directory, or a path below a file."""
+    from pathlib import Path
+
+    from rsv_drake.errors import RsvError
+
+    if not path:
+        return
+    target = Path(path)
+    if target.is_dir():
+        raise RsvError(
+            f"--json {path} is a directory: give a file name, e.g. {target / 'out.json'}"
+        )
+    parent = next((p for p in target.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise RsvError(
+            f"--json {path} lies below the file {parent}: give a path through directories"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     from rsv_drake.errors import RsvError, Terminated
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_json_path(getattr(args, "json", None))
         status = args.func(args)
     except RsvError as exc:
         print(f"rsv {args.command}: error: {exc}", file=sys.stderr)

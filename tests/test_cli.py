@@ -68,6 +68,22 @@ def test_a_refused_path_is_one_line_and_a_bug_keeps_its_traceback(capsys, monkey
         _demo_raising(OSError(5, "device lost"), monkeypatch)
 
 
+def test_a_json_path_that_cannot_be_a_file_is_refused_before_the_command_runs(capsys, tmp_path):
+    dose = ["dose", "--volume-ml", "20", "--dose-gy", "150", "--uptake-percent", "50"]
+    dose += ["--teff-days", "5.5", "--json"]
+    assert main([*dose, str(tmp_path)]) == 2
+    err = capsys.readouterr()
+    assert f"--json {tmp_path} is a directory: give a file name" in err.err
+    assert "activity" not in err.out.lower()  # refused before the command ran
+    a_file = tmp_path / "a.txt"
+    a_file.write_text("keep\n")
+    assert main([*dose, str(a_file / "x.json")]) == 2
+    assert f"lies below the file {a_file}" in capsys.readouterr().err
+    assert a_file.read_text() == "keep\n"
+    assert main([*dose, str(tmp_path / "new" / "dose.json")]) == 0  # a new folder is fine
+    assert (tmp_path / "new" / "dose.json").is_file()
+
+
 def test_seeds_are_checked_by_the_parser(capsys):
     import pytest
 
