@@ -109,10 +109,9 @@ def cpu_tag(info: dict | None = None) -> str:
     bits (stored with every study job's result, so a store filled on several machines says so)."""
     if info is None:
         return _this_cpu_tag()
-    m = info
-    cpu = m.get("cpu") or "unknown CPU"
-    if m.get("vector_isa"):
-        cpu += f" ({m['vector_isa'].upper().replace('AVX512F', 'AVX-512')})"
+    cpu = info.get("cpu") or "unknown CPU"
+    if info.get("vector_isa"):
+        cpu += f" ({info['vector_isa'].upper().replace('AVX512F', 'AVX-512')})"
     return cpu
 
 

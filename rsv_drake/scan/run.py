@@ -53,16 +53,17 @@ SIDES = ("right", "left")
 class ScanStopped(RsvError):
     """The safety supervisor ended the scan; the message names the cause (one line).
 
-    ``stopped_at_s``, ``cause`` and ``frames_recorded`` are the same facts as fields, for a caller
-    that words its own line (a study job's recording is a scratch directory it deletes)."""
+    ``stopped_at_s``, ``cause`` and ``frames_recorded`` are the same facts as fields, and
+    :meth:`summary` the line without the recording's place, for a caller whose recording is
+    scratch (a study job deletes it)."""
 
     def __init__(
-        self, message: str, *, stopped_at_s: float, cause: str, frames_recorded: int
+        self, *, stopped_at_s: float, cause: str, frames_recorded: int, recording: Path
     ) -> None:
-        super().__init__(message)
         self.stopped_at_s = stopped_at_s
         self.cause = cause
         self.frames_recorded = frames_recorded
+        super().__init__(f"{self.summary()} are in {recording}")
 
     def summary(self) -> str:
         """The line without where the recording lies."""
@@ -573,11 +574,10 @@ def _stopped(out: Path, state, safety: dict, events, link, writer, sim_time) -> 
         out / "stopped.json",
     )
     return ScanStopped(
-        f"scan stopped by the safety supervisor at t = {t_stop:.3f} s ({cause}); "
-        f"{writer.frames_written} frames recorded until then are in {out / 'recording'}",
         stopped_at_s=t_stop,
         cause=cause,
         frames_recorded=writer.frames_written,
+        recording=out / "recording",
     )
 
 

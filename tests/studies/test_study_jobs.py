@@ -185,10 +185,10 @@ def test_a_safety_stop_is_stored_without_the_deleted_scratch_path(monkeypatch):
 
     def stopped(options):
         raise ScanStopped(
-            f"scan stopped ...; 0 frames recorded until then are in {options.out_dir}/recording",
             stopped_at_s=16.145,
             cause="safety_stop: probe left the workspace box",
             frames_recorded=0,
+            recording=options.out_dir / "recording",
         )
 
     monkeypatch.setattr(scan_run, "run_scan", stopped)
