@@ -29,8 +29,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output directory (default: a temporary one, removed)")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args(argv)
+    from rsv_drake.apps.studies.ablation import AblationOptions, run_ablation
     from rsv_drake.machine import describe_machine, machine_info
-    from rsv_drake.studies.ablation import AblationOptions, run_ablation
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="rsv-ablation-bench-"))
     if (out / "scans").exists() and any((out / "scans").iterdir()):

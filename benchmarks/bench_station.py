@@ -14,8 +14,8 @@ import statistics
 
 import numpy as np
 
+from rsv_drake.apps.contact_experiment import run_contact_experiment
 from rsv_drake.machine import describe_machine
-from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.scenario import load_scenario
 
 

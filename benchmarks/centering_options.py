@@ -36,12 +36,12 @@ def main(argv=None) -> int:
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--json", help="also write the rows here")
     args = p.parse_args(argv)
+    from rsv_drake.apps.studies.ablation import AblationOptions, ablation_jobs, truth_ml
+    from rsv_drake.apps.studies.executors import single_thread_worker
+    from rsv_drake.apps.studies.jobs import run_job
+    from rsv_drake.apps.studies.study import StudyOptions, study_jobs
     from rsv_drake.errors import RsvError
     from rsv_drake.machine import describe_machine
-    from rsv_drake.studies.ablation import AblationOptions, ablation_jobs, truth_ml
-    from rsv_drake.studies.executors import single_thread_worker
-    from rsv_drake.studies.jobs import run_job
-    from rsv_drake.studies.study import StudyOptions, study_jobs
 
     ablation = re.compile(r"p\d{3}-(right|left)-\w+")
     study = re.compile(r"[EN]\d+-r\d+-(right|left)")

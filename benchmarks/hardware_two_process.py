@@ -27,8 +27,8 @@ def main() -> int:
     ap.add_argument("--no-in-process", action="store_true")
     args = ap.parse_args()
 
-    from rsv_drake.hardware.contact_run import force_statistics
-    from rsv_drake.hardware.two_process import run_two_process
+    from rsv_drake.apps.hardware_contact import force_statistics
+    from rsv_drake.apps.two_process import run_two_process
     from rsv_drake.recording.sweep_log import read_sweep_log
 
     r = run_two_process(
@@ -79,7 +79,7 @@ def main() -> int:
             "ignored_bytes": log.ignored_bytes,
         }
     if not args.no_in_process:
-        from rsv_drake.robot.contact_experiment import run_contact_experiment
+        from rsv_drake.apps.contact_experiment import run_contact_experiment
         from rsv_drake.scenario import load_scenario
 
         run = run_contact_experiment(load_scenario(), settle_s=args.settle, hold_s=args.hold)

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.apps.scan.run import ScanOptions, run_scan
 from rsv_drake.errors import RsvError
 from rsv_drake.machine import machine_info
-from rsv_drake.scan.run import ScanOptions, run_scan
 
 
 def main() -> None:

@@ -34,8 +34,8 @@ def main() -> int:
     ap.add_argument("--no-in-process", action="store_true")
     args = ap.parse_args()
 
-    from rsv_drake.scan.run import ScanOptions, run_scan
-    from rsv_drake.scan.two_process import run_two_process_scan
+    from rsv_drake.apps.scan.run import ScanOptions, run_scan
+    from rsv_drake.apps.scan.two_process import run_two_process_scan
 
     lobes = tuple(args.lobes)
     print(f"machine: {describe_machine()}")

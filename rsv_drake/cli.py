@@ -14,16 +14,16 @@ import sys
 
 # Modules that provide ``register(subparsers)``; imported lazily so ``rsv --help`` stays fast.
 _COMMAND_MODULES = [
-    "rsv_drake.demo_cli",
-    "rsv_drake.robot.simulate_cli",
+    "rsv_drake.apps.demo",
+    "rsv_drake.apps.simulate_cli",
     "rsv_drake.reconstruction.cli",
     "rsv_drake.bench_cli",
     "rsv_drake.phantom.cli",
     "rsv_drake.imaging.cli",
-    "rsv_drake.scan.cli",
+    "rsv_drake.apps.scan.cli",
     "rsv_drake.segmentation.cli",
-    "rsv_drake.hardware.cli",
-    "rsv_drake.studies.cli",
+    "rsv_drake.apps.hardware_cli",
+    "rsv_drake.apps.studies.cli",
 ]
 
 

@@ -38,7 +38,7 @@ def test_rsv_error_is_one_line_and_exit_2(capsys, monkeypatch):
 
 
 def test_sigterm_is_one_line_and_exit_143(capsys, monkeypatch):
-    from rsv_drake.studies.executors import Terminated
+    from rsv_drake.apps.studies.executors import Terminated
 
     assert _demo_raising(Terminated("SIGTERM"), monkeypatch) == 143
     assert capsys.readouterr().err.strip() == "rsv demo: terminated (SIGTERM)"

@@ -59,8 +59,8 @@ def test_describe_machine_names_cpu_vector_unit_and_cores():
 def test_usable_cpus_follow_the_affinity_not_the_machine(monkeypatch):
     import os
 
+    from rsv_drake.apps.studies.executors import LocalPoolExecutor
     from rsv_drake.machine import usable_cpus
-    from rsv_drake.studies.executors import LocalPoolExecutor
 
     # a batch allocation of one core on a bigger machine: the default pool must not oversubscribe
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)

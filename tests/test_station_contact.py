@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
+from rsv_drake.apps.contact_experiment import run_contact_experiment
 from rsv_drake.cli import main
-from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.scenario import load_scenario
 
 pytestmark = pytest.mark.slow

@@ -234,7 +234,7 @@ def _run_skin(args: argparse.Namespace) -> dict:
 
 
 def _run_contact(args: argparse.Namespace) -> dict:
-    from rsv_drake.imaging.contact_imaging import run_contact_imaging
+    from rsv_drake.apps.contact_imaging import run_contact_imaging
     from rsv_drake.scenario import SimUltrasound, load_scenario
 
     if args.yaw_deg != 0.0 or args.press_mm != 0.0:

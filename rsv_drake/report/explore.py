@@ -160,7 +160,7 @@ def plot_slices_against_truth(image, mask, truth, spacing_mm, *, title: str = ""
 
 def plot_lockstep(result: dict, *, robot_stops_at_s: float | None = None):
     """Measured force and the supervisor's action of a
-    :func:`~rsv_drake.hardware.lockstep.run_contact_lockstep` run."""
+    :func:`~rsv_drake.apps.lockstep.run_contact_lockstep` run."""
     from rsv_drake.robot.safety_rules import Action
 
     plt = _plt()

@@ -5,10 +5,10 @@ torques and joints stay within their limits; the recording made until then loads
 import numpy as np
 import pytest
 
-from rsv_drake.hardware.contact_run import force_statistics
-from rsv_drake.hardware.lockstep import run_contact_lockstep
+from rsv_drake.apps.contact_experiment import run_contact_experiment
+from rsv_drake.apps.hardware_contact import force_statistics
+from rsv_drake.apps.lockstep import run_contact_lockstep
 from rsv_drake.recording.sweep_log import read_sweep_log
-from rsv_drake.robot.contact_experiment import run_contact_experiment
 from rsv_drake.robot.safety_rules import Action
 from rsv_drake.scenario import load_scenario
 

@@ -2,8 +2,8 @@
 
 import pytest
 
+from rsv_drake.apps.lockstep import lockstep_scenario, run_contact_lockstep
 from rsv_drake.errors import RsvError
-from rsv_drake.hardware.lockstep import lockstep_scenario, run_contact_lockstep
 from rsv_drake.scenario import LcmIiwa
 
 

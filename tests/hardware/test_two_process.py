@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rsv_drake.hardware.two_process import in_namespace_command
+from rsv_drake.apps.two_process import in_namespace_command
 from rsv_drake.recording.sweep_log import read_sweep_log
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -16,9 +16,9 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
+from rsv_drake.apps.contact_imaging import run_contact_imaging
 from rsv_drake.cli import main
 from rsv_drake.guidance.detectors import detect_shadow
-from rsv_drake.imaging.contact_imaging import run_contact_imaging
 from rsv_drake.imaging.probe import ProbeConfig, pixel_points_N
 from rsv_drake.imaging.synthesizer_system import UltrasoundImageSynthesizer
 from rsv_drake.scenario import load_scenario

@@ -14,8 +14,8 @@ import pytest
 @pytest.fixture(scope="session")
 def quick_scan(tmp_path_factory) -> tuple[Path, dict]:
     """A one-lobe oracle scan with the quick guidance, its report page and Meshcat replay."""
-    from rsv_drake.scan.run import ScanOptions, run_scan
-    from rsv_drake.scan.stepper import quick_guidance
+    from rsv_drake.apps.scan.run import ScanOptions, run_scan
+    from rsv_drake.apps.scan.stepper import quick_guidance
 
     out = tmp_path_factory.mktemp("quick_scan") / "scan"
     report = run_scan(

@@ -20,7 +20,7 @@ SIZE = (900, 700)
 
 
 def _namespace() -> bool:
-    from rsv_drake.hardware.two_process import in_namespace_command
+    from rsv_drake.apps.two_process import in_namespace_command
 
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return False
@@ -44,7 +44,7 @@ def screenshot(chromium: str, page: Path, png: Path) -> np.ndarray:
         page.resolve().as_uri(),
     ]
     if _namespace():
-        from rsv_drake.hardware.two_process import in_namespace_command
+        from rsv_drake.apps.two_process import in_namespace_command
 
         args = in_namespace_command(" ".join(f"'{a}'" for a in args))
     r = subprocess.run(args, capture_output=True, text=True, timeout=120)

@@ -8,12 +8,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from rsv_drake.apps.scan.stepper import Step  # noqa: E402
 from rsv_drake.errors import RsvError  # noqa: E402
 from rsv_drake.guidance.detectors import ShadowResult  # noqa: E402
 from rsv_drake.guidance.scan_logic import Mode  # noqa: E402
 from rsv_drake.report import explore  # noqa: E402
 from rsv_drake.robot.contact_analysis import ContactPatch  # noqa: E402
-from rsv_drake.scan.stepper import Step  # noqa: E402
 
 
 def _summary(force, frac, coupled):

@@ -1,0 +1,112 @@
+"""Robot-sim and the hardware-mode contact loop in one process, stepped in lockstep.
+
+:func:`run_contact_lockstep` is ``rsv robot-sim`` and the hardware station's supervised contact
+loop (:func:`~rsv_drake.apps.hardware_contact.build_hardware_contact`) on one in-memory LCM queue
+(``memq://``: no UDP, no processes, no wall clock): robot-sim advances one control period ahead of
+the client, so every status the client reads was published in time; "killing" robot-sim is no
+longer advancing it. The result is deterministic: the hardware path for notebooks and tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from rsv_drake.apps.hardware_contact import build_hardware_contact, summarize_hardware_contact
+from rsv_drake.apps.robot_sim import build_robot_sim, place_arm
+from rsv_drake.errors import RsvError
+from rsv_drake.hardware.lcm_bus import get_lcm
+from rsv_drake.scenario import load_scenario
+
+PERIOD_S = 0.005  # the iiwa's status period
+
+
+def lockstep_scenario(url: str, *, status_timeout_s: float = 0.5):
+    """The default scenario on the ``!LcmIiwa`` station, robot and frames on ``url``."""
+    if not url.startswith("memq://"):
+        raise RsvError(f"lockstep runs on an in-memory LCM queue (memq://NAME), got '{url}'")
+    return load_scenario(
+        data=f"robot: !LcmIiwa {{lcm_url: '{url}', image_lcm_url: '{url}', "
+        f"status_timeout_s: {status_timeout_s}}}"
+    )
+
+
+def start_lockstep(rs, client_diagram) -> tuple[Simulator, Simulator]:
+    """Simulators of robot-sim (arm placed, its first status published) and of the client."""
+    sim_rs = Simulator(rs.diagram)
+    place_arm(rs, sim_rs.get_mutable_context())
+    sim_rs.Initialize()
+    sim_rs.AdvanceTo(PERIOD_S)  # the robot's first status is on the queue
+    sim_c = Simulator(client_diagram)
+    sim_c.Initialize()
+    return sim_rs, sim_c
+
+
+def advance_lockstep(
+    sim_rs: Simulator, sim_c: Simulator, t_end_s: float, robot_stops_at_s: float = np.inf
+) -> None:
+    """Advance both period by period to ``t_end_s``; robot-sim one period ahead of the client,
+    and silent (no longer advanced) after ``robot_stops_at_s``."""
+    k = int(round(sim_c.get_context().get_time() / PERIOD_S))
+    while k * PERIOD_S < t_end_s - 1e-9:
+        k += 1
+        t = k * PERIOD_S
+        if t <= robot_stops_at_s + 1e-9:
+            sim_rs.AdvanceTo(t + PERIOD_S)
+        sim_c.AdvanceTo(t)
+
+
+def run_contact_lockstep(
+    url: str = "memq://rsv_lockstep",
+    *,
+    t_end_s: float,
+    robot_stops_at_s: float = np.inf,
+    settle_s: float = 1.5,
+    image_rate_hz: float = 10.0,
+    record_dir=None,
+) -> dict:
+    """Run robot-sim and the hardware contact loop period by period until ``t_end_s``.
+
+    Args:
+        url: the in-memory LCM queue (one name per run: queues keep their messages).
+        t_end_s: simulated time of the run (s).
+        robot_stops_at_s: robot-sim stops publishing after this time (s): the safety supervisor
+            must notice the stale status.
+        settle_s: force statistics start here (s).
+        image_rate_hz: robot-sim's frame rate (0: no frames).
+        record_dir: the client records there (closed at the end, also on an error).
+
+    Returns:
+        :func:`~rsv_drake.apps.hardware_contact.summarize_hardware_contact`'s summary plus
+        ``t`` and ``force_n`` (the measured force series, N), ``action_t`` and ``action`` (the
+        supervisor's action series), ``frames_received``, ``frames_dropped``, ``image_source``
+        and ``setpoint_n``.
+    """
+    if not t_end_s > 0:
+        raise RsvError(f"t_end_s must be > 0, got {t_end_s}")
+    hw = lockstep_scenario(url)
+    lcm = get_lcm(url)
+    rs = build_robot_sim(hw, lcm=lcm, image_rate_hz=image_rate_hz)
+    hc = build_hardware_contact(hw, record_dir=record_dir)
+    try:
+        sim_rs, sim_c = start_lockstep(rs, hc.diagram)
+        advance_lockstep(sim_rs, sim_c, t_end_s, robot_stops_at_s)
+    finally:
+        if hc.writer is not None:
+            hc.writer.close()
+    ctx = sim_c.get_context()
+    setpoint = hw.controller.force_setpoint_n
+    out = summarize_hardware_contact(
+        hc, ctx, settle_s=settle_s, setpoint_n=setpoint, until_s=robot_stops_at_s
+    )
+    force = hc.logs["probe.contact_force"].FindLog(ctx)
+    out["t"], out["force_n"] = force.sample_times(), force.data()[0]
+    log = hc.logs["safety.action"].FindLog(ctx)
+    out["action_t"], out["action"] = log.sample_times(), log.data()[0]
+    station = hc.cd.station
+    st_ctx = station.GetMyContextFromRoot(ctx)
+    out["frames_received"] = int(station.GetOutputPort("us.frames_received").Eval(st_ctx)[0])
+    out["frames_dropped"] = int(station.GetOutputPort("us.dropped_frames").Eval(st_ctx)[0])
+    out["image_source"] = rs.image_source
+    out["setpoint_n"] = setpoint
+    return out

@@ -1,0 +1,272 @@
+"""``rsv robot-sim``: a separate process that plays the robot and the scanner over LCM.
+
+As Drake's ``hardware_sim``: our simulation station (plant with the iiwa14, the probe and the
+compliant neck, Drake's simulated iiwa driver in the scenario's torque mode) behind the real
+robot's LCM interface. Commands ``lcmt_iiwa_command`` are read from ``IIWA_COMMAND``
+(IiwaCommandReceiver) and status ``lcmt_iiwa_status`` is published on ``IIWA_STATUS`` every
+``kIiwaLcmStatusPeriod`` (IiwaStatusSender, stamped with this process's simulation time).
+Ultrasound frames from the station's UltrasoundImageSynthesizer (the scenario's phantom, contact
+aware) go out on ``US_IMAGE`` (``lcmt_image``, see :mod:`rsv_drake.hardware.lcm_images`) on
+their own bus.
+
+The arm starts at rest in the scenario's placement configuration (the probe face on the
+undeformed skin over the lobe, as the operator places it), the same configuration that the
+application computes; or, with ``X_WP_init`` (``rsv robot-sim --seed N``), at the placement
+``rsv scan --seed N`` starts from (:func:`rsv_drake.apps.scan.run.start_placement`), as the operator
+would have left the probe for a hardware scan. The simulator paces at real time and slips after
+a stall instead of catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
+"""
+
+from __future__ import annotations
+
+import copy
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.lcm import DrakeLcmInterface
+from pydrake.manipulation import (
+    IiwaCommandReceiver,
+    IiwaStatusSender,
+    ParseIiwaControlMode,
+    kIiwaLcmStatusPeriod,
+)
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+
+from rsv_drake.errors import RsvError
+from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
+from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
+from rsv_drake.hardware.pacing import SlippingPacer
+from rsv_drake.robot.models import make_controller_plant
+from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
+from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa, SimUltrasound
+from rsv_drake.station import MakeStation, station_plant
+
+
+class _Clock(LeafSystem):
+    """Outputs the context time (s): the robot's clock for the status stamps."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("time", 1, lambda c, out: out.SetAtIndex(0, c.get_time()))
+
+
+@dataclass
+class RobotSim:
+    """The robot-sim diagram and its named parts."""
+
+    diagram: Diagram
+    station: Diagram
+    q_init: np.ndarray  # the placement configuration (rad) the arm starts in
+    image_source: str  # "station" (the station's ultrasound synthesizer) or "none"
+
+
+def sim_scenario_of(scenario: Scenario) -> Scenario:
+    """The simulation twin of a (hardware) scenario: the same plant with ``!SimIiwa``."""
+    sim = copy.deepcopy(scenario)
+    if isinstance(sim.robot, LcmIiwa):
+        sim.robot = SimIiwa(driver=copy.deepcopy(scenario.robot.driver))
+    return sim
+
+
+def build_robot_sim(
+    scenario: Scenario,
+    *,
+    lcm: DrakeLcmInterface,
+    image_lcm: DrakeLcmInterface | None = None,
+    image_rate_hz: float = 30.0,
+    add_lcm_interface: bool = True,
+    X_WP_init: RigidTransform | None = None,
+) -> RobotSim:
+    """The robot-sim diagram for ``scenario`` (``!SimIiwa`` or ``!LcmIiwa``: the plant is the same).
+
+    Args:
+        scenario: the scenario; its driver's control mode is the one the robot accepts.
+        lcm: the robot's bus (status out, commands in).
+        image_lcm: the frames' bus (default: ``lcm``).
+        image_rate_hz: frame rate of the station's ultrasound synthesizer when the scenario
+            has no ``ultrasound`` of its own (which then keeps its rate); 0: send no frames.
+        add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
+            same process already services ``lcm``).
+        X_WP_init: the probe pose the arm starts at (default: the scenario's placement).
+    """
+    sim = sim_scenario_of(scenario)
+    if image_rate_hz > 0 and sim.ultrasound is None:
+        sim.ultrasound = SimUltrasound(rate_hz=image_rate_hz)
+    elif image_rate_hz <= 0:
+        sim.ultrasound = None
+    mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
+    builder = DiagramBuilder()
+    image_lcm = lcm if image_lcm is None else image_lcm
+    if add_lcm_interface:
+        builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+        if image_lcm is not lcm:
+            builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
+    station = builder.AddNamedSystem("station", MakeStation(sim))
+    n = 7
+
+    command_sub = builder.AddNamedSystem(
+        "iiwa.command_subscriber",
+        LcmSubscriberSystem.Make(COMMAND_CHANNEL, lcmt_iiwa_command, lcm, use_cpp_serializer=True),
+    )
+    receiver = builder.AddNamedSystem("iiwa.command_receiver", IiwaCommandReceiver(n, mode))
+    builder.Connect(command_sub.get_output_port(), receiver.GetInputPort("lcmt_iiwa_command"))
+    builder.Connect(
+        station.GetOutputPort("iiwa.position_measured"), receiver.GetInputPort("position_measured")
+    )
+    builder.Connect(receiver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
+    if station.HasInputPort("iiwa.position"):
+        builder.Connect(receiver.GetOutputPort("position"), station.GetInputPort("iiwa.position"))
+
+    status = builder.AddNamedSystem("iiwa.status_sender", IiwaStatusSender(n))
+    clock = builder.AddNamedSystem("clock", _Clock())
+    builder.Connect(clock.get_output_port(), status.GetInputPort("time_measured"))
+    commanded = (
+        receiver.GetOutputPort("position")
+        if receiver.HasOutputPort("position")
+        else station.GetOutputPort("iiwa.position_measured")
+    )
+    builder.Connect(commanded, status.GetInputPort("position_commanded"))
+    for name in ("position_measured", "velocity_estimated", "torque_commanded", "torque_external"):
+        builder.Connect(station.GetOutputPort(f"iiwa.{name}"), status.GetInputPort(name))
+    # Drake's simulated driver measures the torque it commands.
+    builder.Connect(
+        station.GetOutputPort("iiwa.torque_commanded"), status.GetInputPort("torque_measured")
+    )
+    status_pub = builder.AddNamedSystem(
+        "iiwa.status_publisher",
+        LcmPublisherSystem.Make(
+            STATUS_CHANNEL,
+            lcmt_iiwa_status,
+            lcm,
+            publish_period=kIiwaLcmStatusPeriod,
+            use_cpp_serializer=True,
+        ),
+    )
+    builder.Connect(status.get_output_port(), status_pub.get_input_port())
+
+    image_source = "none"
+    if station.HasOutputPort("us.image") and station.HasOutputPort("us.image_time"):
+        image_source = "station"
+        pub = builder.AddNamedSystem(
+            "us.image_publisher",
+            UsImageLcmPublisher(image_lcm, IMAGE_CHANNEL, poll_period_s=kIiwaLcmStatusPeriod),
+        )
+        builder.Connect(station.GetOutputPort("us.image"), pub.GetInputPort("us.image"))
+        builder.Connect(station.GetOutputPort("us.image_time"), pub.GetInputPort("us.image_time"))
+
+    controller_plant = make_controller_plant(
+        probe=sim.probe, probe_mass_scale=sim.probe_model_mass_scale
+    )
+    q_init = solve_placement_ik(
+        controller_plant,
+        skin_target_pose(sim) if X_WP_init is None else X_WP_init,
+        np.asarray(sim.placement.q_nominal, dtype=float),
+    )
+    diagram = builder.Build()
+    diagram.set_name("robot_sim")
+    return RobotSim(diagram, station, q_init, image_source)
+
+
+def place_arm(rs: RobotSim, context) -> None:
+    """Put the simulated arm at rest in the placement configuration (``context``: root)."""
+    plant = station_plant(rs.station)
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    iiwa = plant.GetModelInstanceByName("iiwa")
+    plant.SetPositions(plant_context, iiwa, rs.q_init)
+    plant.SetVelocities(plant_context, iiwa, np.zeros(len(rs.q_init)))
+
+
+def run_robot_sim(
+    scenario: Scenario,
+    *,
+    lcm_url: str,
+    image_lcm_url: str,
+    duration_s: float = float("inf"),
+    image_rate_hz: float = 30.0,
+    realtime_rate: float = 1.0,
+    progress: bool = True,
+    X_WP_init: RigidTransform | None = None,
+) -> dict:
+    """Run robot-sim in this process until ``duration_s`` or SIGINT / SIGTERM.
+
+    ``X_WP_init``: where the arm starts (see :func:`build_robot_sim`).
+
+    Returns:
+        A summary: simulated time (s), wall time (s), status messages sent, image source.
+    """
+    if not realtime_rate > 0:
+        raise RsvError("--realtime-rate must be > 0")
+    import cv2
+
+    cv2.setNumThreads(1)  # the image filters must not take the plant's core
+    lcm = get_lcm(lcm_url)
+    rs = build_robot_sim(
+        scenario,
+        lcm=lcm,
+        image_lcm=get_lcm(image_lcm_url),
+        image_rate_hz=image_rate_hz,
+        X_WP_init=X_WP_init,
+    )
+    simulator = Simulator(rs.diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    place_arm(rs, context)
+    if rs.image_source == "station":  # compile the image kernels before serving the bus
+        synth = rs.station.GetSubsystemByName("ultrasound")
+        st_ctx = rs.station.GetMyContextFromRoot(context)
+        synth.compute_frame(
+            rs.station.GetOutputPort("probe.pose_true").Eval(st_ctx),
+            rs.station.GetOutputPort("contact_results").Eval(st_ctx),
+        )
+    stop = {"now": False}
+
+    def _stop(signum, frame):
+        stop["now"] = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        simulator.Initialize()
+        pacer = SlippingPacer(simulator)
+        wall0 = time.perf_counter()
+        if progress:
+            print(
+                f"robot-sim: serving {STATUS_CHANNEL}/{COMMAND_CHANNEL}/{IMAGE_CHANNEL} on "
+                f"{lcm_url} (images: {rs.image_source})",
+                file=sys.stderr,
+                flush=True,
+            )
+        t_next_print = 0.0
+        while not stop["now"] and context.get_time() < duration_s:
+            pacer.advance_to(min(duration_s, context.get_time() + 0.1))
+            if progress and context.get_time() >= t_next_print:
+                print(
+                    f"\rrobot-sim: t = {context.get_time():7.2f} s  stalls {pacer.slips} "
+                    f"({pacer.slipped_s * 1e3:.0f} ms slipped)",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                t_next_print += 1.0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if progress:
+        print(file=sys.stderr)
+    wall = time.perf_counter() - wall0
+    return {
+        "sim_time_s": context.get_time(),
+        "wall_time_s": wall,
+        "realtime_rate": context.get_time() / wall if wall > 0 else None,
+        "stalls": pacer.slips,
+        "slipped_s": pacer.slipped_s,
+        "image_source": rs.image_source,
+        "lcm_url": lcm_url,
+        "image_lcm_url": image_lcm_url,
+    }

@@ -1,0 +1,125 @@
+"""Two processes on one LCM bus: ``rsv robot-sim --seed N`` and ``rsv scan --hardware --seed N``.
+
+:func:`run_two_process_scan` starts robot-sim (the arm at the scan's first placement, the
+scanner's speckle from the same seed) and the hardware scan as subprocesses (same Python, same
+source tree), watches the scan's progress line, optionally sends SIGKILL to robot-sim once the
+scan's clock passes ``kill_at_s``, and returns the scan's exit status, its last stderr line, its
+report (``report.json``) or stop record (``stopped.json``) and robot-sim's summary. It refuses to
+run unless loopback is the only network interface: run it inside
+:func:`rsv_drake.apps.two_process.in_namespace_command` (DESIGN.md's networking rule).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import time
+from pathlib import Path
+
+from rsv_drake.apps.two_process import prepare_processes, supervise_client
+
+_T = re.compile(r"scan: t = +([0-9.]+) s")
+
+
+def run_two_process_scan(
+    out_dir: str | Path,
+    *,
+    seed: int = 0,
+    lobes: tuple[str, ...] = ("right", "left"),
+    nominal_placement: bool = False,
+    corrections: str = "both",
+    kill_at_s: float | None = None,
+    weights: str | Path | None = None,
+    realtime_rate: float = 1.0,
+    max_sim_time_s: float = 240.0,
+    status_timeout_s: float = 120.0,
+    timeout_s: float = 900.0,
+    scan_args: tuple[str, ...] = ("--no-figures",),
+) -> dict:
+    """Run robot-sim and ``rsv scan --hardware`` (see the module docstring).
+
+    Args:
+        out_dir: a new or empty directory: ``scan/`` (the scan's output), logs and JSON files.
+        seed, lobes, nominal_placement: the scan's ``--seed``, ``--lobes`` and
+            ``--nominal-placement`` (robot-sim gets the same: it starts where the scan starts).
+        corrections: the scan's ``--corrections``.
+        kill_at_s: scan time (s) at which robot-sim is killed (SIGKILL); None: not killed.
+        weights: the scan's ``--weights`` (default: the shipped weights).
+        realtime_rate: both processes' pacing.
+        max_sim_time_s: the scan's ``--max-sim-time``.
+        status_timeout_s: the scan's wait for robot-sim's first status (its start-up).
+        timeout_s: wall-clock limit for the whole run (s).
+        scan_args: further arguments of ``rsv scan``.
+
+    Returns:
+        ``returncode``, ``last_line`` (the scan's last stderr line), ``report`` or ``stopped``
+        (None when absent), ``killed`` (scan time and wall time of the kill), ``robot_sim``.
+    """
+    out, env, rsv = prepare_processes("run_two_process_scan", out_dir)
+    common = ["--seed", str(seed), "--lobes", *lobes, "--realtime-rate", str(realtime_rate)]
+    if nominal_placement:
+        common.append("--nominal-placement")
+    rs_log = open(out / "robot_sim.log", "w")  # noqa: SIM115 - closed below
+    robot_sim = subprocess.Popen(
+        [
+            *rsv,
+            "robot-sim",
+            *common,
+            "--duration",
+            str(max_sim_time_s + status_timeout_s + 30.0),
+            "--json",
+            str(out / "robot_sim.json"),
+        ],
+        stdout=rs_log,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
+    scan_cmd = [
+        *rsv,
+        "scan",
+        "--hardware",
+        *common,
+        "--out",
+        str(out / "scan"),
+        "--max-sim-time",
+        str(max_sim_time_s),
+        "--status-timeout",
+        str(status_timeout_s),
+        "--corrections",
+        corrections,
+        *scan_args,
+    ]
+    if weights is not None:
+        scan_cmd += ["--weights", str(weights)]
+    t_start = time.perf_counter()
+    scan_out = open(out / "scan.stdout", "w")  # noqa: SIM115 - closed below
+    # stderr is read here only (by the watcher): a second reader would steal characters.
+    scan = subprocess.Popen(scan_cmd, stdout=scan_out, stderr=subprocess.PIPE, env=env, text=True)
+    raw, kill = supervise_client(
+        scan,
+        robot_sim,
+        progress=_T,
+        kill_at_s=kill_at_s,
+        timeout_s=timeout_s,
+        t_start=t_start,
+        close=(scan_out, rs_log),
+    )
+    lines = [line.strip() for line in raw if line.strip()]
+    killed = {"at_scan_s": kill["at_s"], "wall_s": kill["wall_s"]}
+    stdout = (out / "scan.stdout").read_text()
+    (out / "scan.log").write_text(stdout + "\n".join(lines) + "\n")
+    result = {
+        "returncode": scan.returncode,
+        "stdout": stdout,
+        "last_line": lines[-1] if lines else "",
+        "killed": killed,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    for key, path in (
+        ("report", out / "scan" / "report.json"),
+        ("stopped", out / "scan" / "stopped.json"),
+        ("robot_sim", out / "robot_sim.json"),
+    ):
+        result[key] = json.loads(path.read_text()) if path.exists() else None
+    return result

@@ -1,0 +1,174 @@
+"""``rsv ablation`` and ``rsv study``: the paper's Table I and Table II studies."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rsv_drake.arguments import seed_argument
+from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
+
+
+def _common(p, default_out: str) -> None:
+    p.add_argument(
+        "--out",
+        default=default_out,
+        help=f"output directory (default {default_out}); "
+        "a rerun with the same options resumes, skipping finished scans",
+    )
+    p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
+    p.add_argument("--weights", help="QuickNAT weights file (default: the shipped weights)")
+    p.add_argument("--phantom", help="phantom name or YAML file (default: the scenario's, cirs074)")
+    p.add_argument(
+        "--seed", type=seed_argument, default=0, help="seeds every placement and operator"
+    )
+    p.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default="local",
+        help="local process pool (default) or Ray tasks",
+    )
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="local: worker processes (default: the CPUs this process may use); "
+        "ray: CPUs of a local Ray",
+    )
+    p.add_argument("--max-sim-time", type=float, default=240.0, help="per lobe scan (s)")
+    add_guidance_arguments(p)
+    p.add_argument("--format", choices=["md", "html"], default="md", help="report format")
+    p.add_argument("--json", help="also copy the JSON result here")
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+
+
+def _shared_options(args) -> dict:
+    """The options both studies take from the arguments of :func:`_common`."""
+    return {
+        "out_dir": Path(args.out),
+        "segmenter": args.segmenter,
+        "phantom": args.phantom,
+        "seed": args.seed,
+        "max_sim_time_s": args.max_sim_time,
+        "guidance": guidance_overrides(args),
+        "weights": args.weights,
+        "executor": args.executor,
+        "workers": args.workers,
+        "address": args.address,
+        "report_format": args.format,
+        "progress": not args.no_progress,
+    }
+
+
+def register(subparsers) -> None:
+    a = subparsers.add_parser(
+        "ablation",
+        help="motion-correction ablation (paper Table I): placements x lobes x 4 settings",
+    )
+    a.add_argument("--placements", type=int, default=37, help="operator placements (paper: 37)")
+    a.add_argument(
+        "--corrections",
+        nargs="+",
+        choices=["none", "shadow", "centering", "both"],
+        default=["none", "shadow", "centering", "both"],
+        help="settings to compare",
+    )
+    a.add_argument(
+        "--lobes",
+        nargs="+",
+        choices=["right", "left"],
+        default=["right", "left"],
+        help="lobes per placement (both: per-thyroid volumes)",
+    )
+    _common(a, "out/ablation")
+    a.set_defaults(func=_ablation)
+
+    s = subparsers.add_parser(
+        "study",
+        help="conventional 2D vs robotic volumetry by simulated experts and non-experts "
+        "(paper Table II)",
+    )
+    s.add_argument("--experts", type=int, default=5, help="simulated experts (paper: 5)")
+    s.add_argument("--non-experts", type=int, default=7, help="simulated non-experts (paper: 7)")
+    s.add_argument("--repetitions", type=int, default=3, help="per method and operator (paper: 3)")
+    s.add_argument(
+        "--methods",
+        nargs="+",
+        choices=["conventional", "robotic"],
+        default=["conventional", "robotic"],
+    )
+    _common(s, "out/study")
+    s.set_defaults(func=_study)
+
+
+def _copy_json(data: dict, path: str | None) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(data, indent=2, default=float) + "\n")
+
+
+def _errors(data: dict) -> int:
+    errs = data["run"]["job_errors"]
+    for jid, e in errs[:10]:
+        print(f"job {jid} raised {e} (not stored; a rerun retries it)")
+    return 1 if errs else 0
+
+
+def _ablation(args) -> int:
+    from rsv_drake.apps.studies.ablation import SETTING_NAMES, AblationOptions, run_ablation
+
+    data = run_ablation(
+        AblationOptions(
+            placements=args.placements,
+            settings=tuple(args.corrections),
+            lobes=tuple(args.lobes),
+            **_shared_options(args),
+        )
+    )
+    print(f"ground truth {data['ground_truth_ml']:.2f} ml ({data['phantom']}, {data['segmenter']})")
+    for k, e in data["summary"].items():
+        if e["n"]:
+            print(
+                f"  {SETTING_NAMES[k]:30s} {e['mean_ml']:6.2f} +/- {e['sd_ml']:5.2f} ml, "
+                f"mean |error| {e['mean_abs_error_percent']:5.2f} %, n = {e['n']} "
+                f"({e['n_failed']} failed)"
+            )
+        else:
+            print(f"  {SETTING_NAMES[k]:30s} no volume ({e['n_failed']} failed)")
+    _print_run(data["run"], f"{args.out}/ablation.{args.format}")
+    _copy_json(data, args.json)
+    return _errors(data)
+
+
+def _print_run(run: dict, report: str) -> None:
+    from rsv_drake.machine import describe_machine
+
+    print(f"wall time {run['wall_time_s']:.0f} s; report {report}")
+    print(f"machine: {describe_machine(run['machine'])}")
+
+
+def _study(args) -> int:
+    from rsv_drake.apps.studies.study import GROUP_NAMES, StudyOptions, run_study
+
+    data = run_study(
+        StudyOptions(
+            group_sizes={"experts": args.experts, "non_experts": args.non_experts},
+            repetitions=args.repetitions,
+            methods=tuple(args.methods),
+            **_shared_options(args),
+        )
+    )
+    print(f"ground truth {data['ground_truth_ml']:.2f} ml ({data['phantom']})")
+    for g, by in data["summary"].items():
+        for m, e in by.items():
+            if e["n"]:
+                print(
+                    f"  {GROUP_NAMES[g]:12s} {m:12s} {e['mean_ml']:6.2f} +/- {e['sd_ml']:5.2f} ml, "
+                    f"mean |error| {e['mean_abs_error_percent']:5.2f} %, n = {e['n']}"
+                )
+        imp = data["improvement_percent"].get(g)
+        if imp is not None:
+            print(f"  {GROUP_NAMES[g]:12s} mean error improvement with the robot {imp:.0f} %")
+    _print_run(data["run"], f"{args.out}/study.{args.format}")
+    _copy_json(data, args.json)
+    return _errors(data)

@@ -1,0 +1,314 @@
+"""Ablation and study: job lists, aggregation of stored results, reports, CLI errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rsv_drake.apps.studies import ablation as ab
+from rsv_drake.apps.studies import jobs as jobs_mod
+from rsv_drake.apps.studies import study as st
+from rsv_drake.apps.studies.jobs import ResultStore, job_id
+from rsv_drake.cli import main
+from rsv_drake.errors import RsvError
+
+
+def test_guidance_options_reach_the_jobs_and_leave_default_ids_alone(tmp_path):
+    plain, _ = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path, placements=1))
+    same, _ = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path, placements=1, guidance={}))
+    checked, _ = ab.ablation_jobs(
+        ab.AblationOptions(out_dir=tmp_path, placements=1, guidance={"centering_min_response": 0.5})
+    )
+    assert [job_id(j) for j in plain] == [job_id(j) for j in same]  # stored results still count
+    assert checked[0]["guidance"] == {"centering_min_response": 0.5}
+    assert not {job_id(j) for j in plain} & {job_id(j) for j in checked}
+
+
+def test_ablation_jobs_share_placements_across_settings(tmp_path):
+    scans, unions = ab.ablation_jobs(ab.AblationOptions(out_dir=tmp_path))
+    assert len(scans) == 296 and len(unions) == 148  # the paper's 296 scans, 148 thyroids
+    assert len({job_id(j) for j in scans}) == 296
+    seeds = {}
+    for j in scans:
+        seeds.setdefault(j["tags"]["placement"], set()).add(j["seed"])
+    assert all(len(s) == 1 for s in seeds.values())  # one seed per placement: all settings
+    assert len({next(iter(s)) for s in seeds.values()}) == 37
+    assert {j["corrections"] for j in scans} == set(ab.SETTINGS)
+
+
+def test_same_seed_same_placement_whatever_the_corrections():
+    from pydrake.math import RigidTransform
+
+    from rsv_drake.apps.scan.run import ScanOptions, initial_placements
+    from rsv_drake.phantom import load_phantom
+
+    ph = load_phantom("cirs074")
+    seed = ab.placement_seed(0, 5)
+    a = initial_placements(
+        ph, RigidTransform(), ScanOptions(out_dir=".", seed=seed, corrections="none")
+    )
+    b = initial_placements(
+        ph,
+        RigidTransform(),
+        ScanOptions(out_dir=".", seed=seed, corrections="both", lobes=("left",)),
+    )
+    assert np.allclose(a[1].GetAsMatrix4(), b[0].GetAsMatrix4())
+
+
+def _fake_ablation(tmp_path, volumes):
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=3, segmenter="oracle", phantom="cirs074")
+    scans, unions = ab.ablation_jobs(opts)
+    store = ResultStore(tmp_path)
+    for j in scans:
+        store.save(
+            job_id(j),
+            j,
+            {"status": "ok", "volume_ml": 15.0, "completed": True, "timing": {"wall_time_s": 30.0}},
+            {},
+        )
+    for u in unions:
+        v = volumes[u["tags"]["corrections"]][u["tags"]["placement"]]
+        store.save(job_id(u), u, {"status": "ok" if v else "failed", "volume_ml": v}, {})
+    return opts, scans, unions
+
+
+def test_ablation_summary_report_and_findings(tmp_path):
+    vols = {
+        "none": [26.0, 30.0, 34.0],
+        "shadow": [29.0, 31.0, 33.0],
+        "centering": [24.0, 30.0, 36.0],
+        "both": [29.5, 30.0, None],
+    }
+    opts, scans, unions = _fake_ablation(tmp_path, vols)
+    data = ab.collect(opts, scans, unions)
+    s = data["summary"]
+    assert s["none"]["mean_ml"] == pytest.approx(30.0) and s["none"]["sd_ml"] == pytest.approx(4)
+    assert s["both"]["n"] == 2 and s["both"]["n_failed"] == 1
+    truth = data["ground_truth_ml"]
+    assert s["shadow"]["mean_abs_error_percent"] == pytest.approx(
+        np.mean([abs(v / truth - 1) * 100 for v in vols["shadow"]])
+    )
+    f = data["findings"]
+    assert f["both_lowest_sd"] and f["centering_worse_than_none_sd"]
+    assert f["shadow_better_than_none_sd"] and f["both_better_than_shadow_sd"]
+    assert data["tests"]["paired_abs_errors_vs_reference"]["none"]["n_pairs"] == 2
+    assert data["scans_to_review"]["scans"] == []  # every fake lobe scan completed, nothing cut
+    paths = ab.write_outputs(data, tmp_path, "html")
+    html = paths["report"].read_text()
+    assert "29.30" in html and "3.63" in html and "<table>" in html  # the paper's Table I
+    assert "Lobe scans to look at" not in html
+    assert json.loads(paths["json"].read_text())["summary"]["none"]["n"] == 3
+    assert len(paths["csv"].read_text().splitlines()) == 1 + 12
+    assert paths["volumes_png"].stat().st_size > 1000
+
+
+def test_study_jobs_and_improvement(tmp_path):
+    opts = st.StudyOptions(out_dir=tmp_path, segmenter="oracle")
+    jobs, unions = st.study_jobs(opts, "cirs074")
+    conv = [j for j in jobs if j["kind"] == "conventional"]
+    scans = [j for j in jobs if j["kind"] == "scan"]
+    assert len(conv) == 72 and len(scans) == 72 and len(unions) == 36  # 12 x 3 x 2 lobes
+    pairs = {}
+    for j in scans:
+        pairs.setdefault((j["tags"]["operator"], j["tags"]["repetition"]), set()).add(j["seed"])
+    assert all(len(s) == 1 for s in pairs.values()) and len(pairs) == 36
+    assert scans[0]["operator"]["offset_sd_mm"] < scans[-1]["operator"]["offset_sd_mm"]
+    store = ResultStore(tmp_path)
+    for j in conv:  # experts 12 + 12 = 24 ml, non-experts 9 + 9 = 18 ml
+        v = 12.0 if j["tags"]["group"] == "experts" else 9.0
+        store.save(
+            job_id(j),
+            j,
+            {
+                "status": "ok",
+                "volume_ml": v,
+                "length_mm": 50.0,
+                "width_mm": 25.0,
+                "depth_mm": 20.0,
+                "length_truncated": True,
+            },
+            {},
+        )
+    for u in unions:
+        store.save(
+            job_id(u), u, {"status": "ok", "volume_ml": 31.0, "lobe_volumes_ml": [15.5, 15.5]}, {}
+        )
+    data = st.collect(opts, jobs, unions, 30.0, "cirs074")
+    s = data["summary"]
+    assert s["experts"]["conventional"]["mean_ml"] == pytest.approx(24.0)
+    assert s["non_experts"]["robotic"]["n"] == 21
+    assert data["improvement_percent"]["experts"] == pytest.approx(100 * (20 - 10 / 3) / 20)
+    f = data["findings"]
+    assert f["robot_beats_conventional_experts"] and f["robot_beats_conventional_non_experts"]
+    assert f["expert_gap_ml"]["conventional"] == pytest.approx(6.0)
+    assert f["robot_removes_expert_gap"]
+    paths = st.write_outputs(data, tmp_path)
+    md = paths["report"].read_text()
+    assert "23.75 +/- 4.83" in md and "24.00 +/- 0.00" in md and "caliper_bias_mm" in md
+
+
+def test_cli_errors_are_one_line(capsys, tmp_path):
+    assert main(["ablation", "--placements", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--placements must be at least 1" in capsys.readouterr().err
+    assert main(["study", "--repetitions", "0", "--out", str(tmp_path / "s")]) == 2
+    missing = str(tmp_path / "none.safetensors")
+    assert main(["ablation", "--weights", missing, "--out", str(tmp_path / "b")]) == 2
+    assert "weights not found" in capsys.readouterr().err
+    bad = ["--centering-min-response", "1.5", "--out", str(tmp_path / "c")]
+    assert main(["study", *bad]) == 2 and main(["scan", *bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("centering_min_response must lie in (0, 1]" in e for e in err)
+    assert not (tmp_path / "c").exists()  # refused before anything ran or was written
+    import argparse
+
+    from rsv_drake.apps.studies.cli import register
+    from rsv_drake.guidance.arguments import guidance_overrides
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["ablation", "--centering-largest-body"])
+    assert guidance_overrides(args) == {"centering_largest_body": True}
+    assert guidance_overrides(parser.parse_args(["ablation"])) == {}  # the paper's rule
+    with pytest.raises(RsvError):
+        ab.check_weights("magic", None)
+
+
+def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_path):
+    import socket
+
+    from rsv_drake.apps.studies.executors import _check_reachable
+
+    a_file = tmp_path / "results.txt"
+    a_file.write_text("the user's data\n")
+    for command in ("ablation", "study"):
+        assert main([command, "--segmenter", "oracle", "--out", str(a_file)]) == 2
+        assert "is a file, not a directory" in capsys.readouterr().err
+    assert a_file.read_text() == "the user's data\n"  # neither read nor overwritten
+    blocked = a_file / "sub"  # below a file: cannot be made
+    assert main(["ablation", "--segmenter", "oracle", "--out", str(blocked)]) == 2
+    assert "cannot create the output directory" in capsys.readouterr().err
+    # an unknown phantom stops the run before any scan stores a failed result
+    for command in ("ablation", "study"):
+        out = tmp_path / f"{command}-nosuch"
+        args = [command, "--segmenter", "oracle", "--phantom", "nosuch", "--out", str(out)]
+        assert main(args) == 2
+        assert "unknown phantom 'nosuch'" in capsys.readouterr().err
+        assert not out.exists()
+    # a Ray address that does not answer: one line at once, not Ray's minutes of retries
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        free_port = s.getsockname()[1]
+    with pytest.raises(RsvError, match="cannot reach the Ray cluster at '127.0.0.1:"):
+        _check_reachable(f"127.0.0.1:{free_port}")
+    with pytest.raises(RsvError, match="not a Ray address"):
+        _check_reachable("garbage")
+    with socket.socket() as listening:
+        listening.bind(("127.0.0.1", 0))
+        listening.listen()
+        port = listening.getsockname()[1]
+        _check_reachable(f"127.0.0.1:{port}")
+        _check_reachable(f"ray://127.0.0.1:{port}")
+    _check_reachable("auto")  # Ray's own to resolve
+
+
+@pytest.mark.slow
+def test_conventional_study_end_to_end(tmp_path, capsys):
+    opts = st.StudyOptions(
+        out_dir=tmp_path,
+        group_sizes={"experts": 1, "non_experts": 1},
+        repetitions=2,
+        methods=("conventional",),
+        workers=1,
+        progress=False,
+    )
+    data = st.run_study(opts)
+    s = data["summary"]
+    assert s["experts"]["conventional"]["n"] == 2 and s["non_experts"]["conventional"]["n"] == 2
+    assert (
+        s["experts"]["conventional"]["mean_abs_error_percent"]
+        < s["non_experts"]["conventional"]["mean_abs_error_percent"]
+    )
+    assert len(list((tmp_path / "scans").glob("conventional-*.json"))) == 8
+    assert data["run"]["machine"]["usable_cpus"] >= 1  # what the wall time was measured on
+    report = (tmp_path / f"study.{opts.report_format}").read_text()
+    assert f"Executor local (on {data['run']['machine']['cpu']}" in report
+    # the same study through the command line resumes every job and says where it ran
+    args = ["study", "--experts", "1", "--non-experts", "1", "--repetitions", "2"]
+    args += ["--methods", "conventional", "--workers", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path), "--json", str(tmp_path / "again.json")]) == 0
+    again = json.loads((tmp_path / "again.json").read_text())
+    assert again["run"]["jobs_run"] == 0 and again["summary"] == data["summary"]
+    assert f"machine: {data['run']['machine']['cpu']}" in capsys.readouterr().out
+    runs = ResultStore(tmp_path).runs()  # both runs logged: the first ran all 8, the resume none
+    assert [(r["jobs_run"], r["finished"]) for r in runs] == [(8, True), (0, True)]
+    report = (tmp_path / f"study.{opts.report_format}").read_text()
+    assert "The store was filled by 2 runs" in report
+
+
+def test_an_interrupted_run_is_logged_and_a_cut_line_skipped(tmp_path, monkeypatch):
+    from rsv_drake.apps.studies import runner
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_jobs", interrupted)
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=1, workers=1, progress=False)
+    scans, unions = ab.ablation_jobs(opts)
+    with pytest.raises(KeyboardInterrupt):
+        ab.execute(opts, scans, unions, label="scans", noun="scans")
+    store = ResultStore(tmp_path)
+    with open(store.runs_path, "a") as fh:
+        fh.write('{"ended_utc": "2026-12-17T19:2')  # a line a crash cut short
+    (run,) = store.runs()
+    assert run["finished"] is False and run["scans_run"] == 0 and run["code"]
+
+
+def test_run_line_names_the_machine_and_who_it_was_for_ray():
+    from rsv_drake.apps.studies.report import run_line
+
+    machine = {"cpu": "AMD EPYC", "vector_isa": "avx2", "usable_cpus": 2, "python": "3.11.7"}
+    local = {"executor": "local", "wall_time_s": 3474.2, "machine": machine}
+    assert run_line(local, "296 scans run") == (
+        "Executor local (on AMD EPYC (AVX2), 2 CPUs, Python 3.11.7); wall time 3474 s; "
+        "296 scans run."
+    )
+    assert "(driver on AMD EPYC" in run_line(local | {"executor": "ray"}, "n")
+    # a run entry from before machines were recorded still reports
+    assert run_line({"executor": "local", "wall_time_s": 5.0}, "n") == (
+        "Executor local; wall time 5 s; n."
+    )
+
+
+def test_scans_to_review_lists_failures_then_the_largest_cuts(tmp_path):
+    opts = ab.AblationOptions(out_dir=tmp_path, placements=2, segmenter="quicknat")
+    scans, unions = ab.ablation_jobs(opts)
+    store = ResultStore(tmp_path)
+    ok = {"status": "ok", "volume_ml": 15.0, "completed": True}
+    special = {
+        "p001-left-both": {"status": "failed", "volume_ml": None, "error": "safety_stop: box"},
+        "p000-right-none": ok | {"completed": False, "dropped_ml": 0.0},
+        "p000-left-none": ok | {"dropped_ml": 5.1},
+        "p001-left-none": ok | {"dropped_ml": 0.2},
+        "p001-right-none": ok | {"dropped_ml": 0.3},
+    }
+    for j in scans:
+        if j["name"] == "p001-right-both":
+            continue  # no result yet: not listed, not counted
+        store.save(job_id(j), j, special.get(j["name"], ok | {"dropped_ml": 0.0}), {})
+    review = jobs_mod.scans_to_review(store, scans, largest_cuts=2)
+    assert [e["scan"] for e in review["scans"]] == [
+        "p000-right-none",
+        "p001-left-both",
+        "p000-left-none",
+        "p001-right-none",
+    ]
+    assert review["scans"][1]["error"] == "safety_stop: box"
+    assert review["n_scans"] == len(scans) - 1 and review["n_cut"] == 3
+    assert review["median_cut_ml"] == 0.3 and review["max_cut_ml"] == 5.1
+    data = ab.collect(opts, scans, unions)
+    md = ab.write_outputs(data, tmp_path)["report"].read_text()
+    assert "## Lobe scans to look at" in md and "safety_stop: box" in md
+    assert "2 of 15 lobe scans failed or did not complete" in md
+    assert "3 had detached bodies cut off" in md and "(median 0.30 ml, largest 5.10 ml)" in md
