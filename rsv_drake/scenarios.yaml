@@ -1,7 +1,7 @@
 # Named scenarios. Every entry starts from Defaults (YAML merge key) and overrides a few fields.
-# Load one with rsv_drake.scenario.load_scenario(scenario_name="...").
+# Load one with rsv_drake.scenario.load_scenario(scenario_name="...") or `--scenario-name NAME`;
+# every field is documented where its dataclass is (rsv_drake/scenario.py names them).
 Defaults: &defaults
-  simulation_duration: 3.0
   plant_config:
     # The robot's 5 ms control period. Forces of the contact experiments (hold, 20 degree tilt,
     # 50 mm slide) are the same as at 1 and 2 ms to 0.01 N rms (benchmarks/bench_station.py).
@@ -55,3 +55,44 @@ Imaging:
   <<: *defaults
   ultrasound:                 # SimUltrasound (untagged while it is the only scanner kind)
     rate_hz: 30.0
+
+# The scan with the oracle segmenter (simulation only: it reads the ground-truth labels).
+OracleScan:
+  <<: *defaults
+  ultrasound: {}
+  segmenter: !Oracle {}
+
+# One of everything (after Drake's hardware_sim): the LCM iiwa on an in-process queue (answered
+# by rsv robot-sim in the same process: rsv_drake.apps.lockstep), frames from a recorded video
+# file, QuickNAT, every correction rule with every option of ours, the safety supervisor, the
+# recorder, the compounder (B-mode too) and a dose. The tests write the video and point
+# ultrasound.source at it; for your own recording give its path and calibration.
+OneOfEverything:
+  <<: *defaults
+  robot: !LcmIiwa
+    driver:
+      control_mode: torque_only
+      ext_joint_filter_tau: 0.01
+    lcm_url: "memq://one_of_everything"
+    status_timeout_s: 2.0
+  ultrasound: !FrameGrabber
+    source: "sweep.avi"
+    crop: [0, 0, 254, 450]
+    pixel_spacing_mm: [0.1496063, 0.1]
+    latency_s: 0.02
+  segmenter: !QuickNat
+    threads: 1
+  corrections:
+  - !ShadowPrevention {}
+  - !LobeCentering
+    largest_body: true
+    min_response: 0.5
+  safety: {}
+  recorder:
+    sync_period_s: 0.5
+  compounder:
+    bmode: true
+  dose:
+    dose_gy: 150.0
+    uptake_percent: 50.0
+    teff_days: 5.5

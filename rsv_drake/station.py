@@ -1,46 +1,146 @@
-"""The station: the robot, probe and neck, simulated (or, later, real) behind fixed port names.
+"""The station: the robot, probe, neck and scanner, simulated or real, behind one set of ports.
 
-``MakeStation(scenario)`` returns a Diagram whose ports are what a real setup offers:
+``MakeStation(scenario)`` returns a Diagram named ``station`` with the same ports on both
+backends (STATION_INPUTS, STATION_OUTPUTS), so everything above it is written once:
 
 - input ``iiwa.torque`` (7, N m): joint torques added to the driver's own gravity compensation;
 - outputs ``iiwa.position_measured`` (7, rad), ``iiwa.velocity_estimated`` (7, rad/s),
   ``iiwa.torque_external`` (7, N m: external joint torques as the robot estimates them),
-  ``iiwa.torque_commanded`` (7, N m);
-- simulation-only ground truth, never used by control: ``probe.pose_true`` (RigidTransform X_WP)
-  and ``contact_results`` (Drake ContactResults);
-- with ``ultrasound: !SimUltrasound {...}`` in the scenario, the simulated scanner
-  (:class:`rsv_drake.imaging.synthesizer_system.UltrasoundImageSynthesizer`): ``us.image`` (numpy
-  uint8, rows = depth) and ``us.image_time`` (1, s) as on hardware, and the sim-only ground
-  truth ``us.label_truth`` (numpy uint8 tissue ids per pixel) and ``us.coupling`` (per element).
+  ``iiwa.torque_commanded`` (7, N m), ``iiwa.status_time`` (1, s: the robot's stamp of its last
+  status; in simulation the driver's status time, sampled at the status period);
+- with an image source (the scenario's ``ultrasound``): ``us.image`` (numpy uint8, rows =
+  depth), ``us.image_time`` (1, s; -1 before the first frame), ``us.frames_received`` and
+  ``us.dropped_frames`` (1: the image link's counters; a simulated scanner drops none).
+
+The simulation backend (``robot: !SimIiwa``) is a MultibodyPlant (iiwa14 + probe + compliant
+neck) with SceneGraph, hydroelastic contact under SAP, Drake's SimIiwaDriver in torque mode and,
+with ``ultrasound: !SimUltrasound``, the simulated scanner
+(:class:`rsv_drake.imaging.synthesizer_system.UltrasoundImageSynthesizer`). It also has the
+simulation-only ground truth ("cheat" ports, SIM_ONLY_OUTPUTS; never used by control):
+``probe.pose_true`` (RigidTransform X_WP), ``contact_results`` (Drake ContactResults),
+``us.label_truth`` (tissue ids per pixel) and ``us.coupling`` (per element). The plant and scene
+graph are reachable with ``GetSubsystemByName("plant")`` / ``("scene_graph")``.
+
+The hardware backend (``robot: !LcmIiwa``) talks to a real iiwa behind drake-iiwa-driver (or
+``rsv robot-sim``) over LCM, and takes frames from its image source (``!LcmImages``,
+``!FrameGrabber``), each of which adds its own systems (``add_to``).
 
 The neck's geometry and contact properties come from the scenario's phantom definition.
-
-The simulation backend is a MultibodyPlant (iiwa14 + probe + compliant neck) with SceneGraph,
-hydroelastic contact under SAP, and Drake's SimIiwaDriver in a torque mode. The plant and scene
-graph are reachable with ``GetSubsystemByName("plant")`` / ``("scene_graph")`` for sim-only
-consumers (visualization, the ultrasound synthesizer); the application never reads them.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from pydrake.common.schema import Rotation, Transform
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Meshcat
-from pydrake.manipulation import SimIiwaDriver
+from pydrake.manipulation import IiwaDriver, SimIiwaDriver
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import SharedPointerSystem
 
 from rsv_drake.errors import DefinitionError
+from rsv_drake.hardware.lcm_bus import DEFAULT_LCM_URL
 from rsv_drake.phantom.contact import register_neck
 from rsv_drake.phantom.neck import NeckGeometry, extruded_ellipse_mesh, write_obj
 from rsv_drake.robot.models import add_iiwa_with_probe, make_controller_plant, probe_face_frame
-from rsv_drake.scenario import LcmIiwa, Scenario
+
+if TYPE_CHECKING:
+    from rsv_drake.scenario import Scenario
+
+
+def _default_driver() -> IiwaDriver:
+    # In the torque modes Drake's simulated driver, like the robot, adds gravity compensation.
+    return IiwaDriver(control_mode="torque_only", ext_joint_filter_tau=0.01)
+
+
+def _default_X_WN() -> Transform:
+    # The neck lies on a table in front of the robot, anterior skin up (N's z is world-up), its
+    # axis radial from the base (the sweep direction, world -x: caudal toward the robot). A neck
+    # across the robot's front (axis along world y, at 0.60 m) put the rocking corrections
+    # toward and away from the base; with the skin's own slope over the lobes they drove joint 6
+    # to its 120 degree limit on the left lobe (safety stops). Radial, every placement, +-30 deg
+    # correction and lift-off over both lobes keeps 33 degrees from every joint limit (IK study
+    # over lobe ends, corrections and lift-off; joint 4 is the nearest).
+    X = Transform()
+    X.translation = np.array([0.62, 0.0, 0.20])
+    X.rotation = Rotation.Rpy(deg=[0.0, 0.0, 180.0])
+    return X
+
+
+@dataclass
+class SimIiwa:
+    """Simulation backend: the plant stands in for the arm, Drake's SimIiwaDriver for its box."""
+
+    driver: IiwaDriver = field(default_factory=_default_driver)
+    # Drake's simulated driver reports the true contact torques as torque_external. The real
+    # robot estimates them from its load data; True adds that estimate's error, the gravity
+    # torque of (true - modelled) probe mass, as a real iiwa would report it.
+    model_error_in_torque_external: bool = False
+
+
+@dataclass
+class LcmIiwa:
+    """Hardware backend: a real iiwa (drake-iiwa-driver over FRI) or ``rsv robot-sim`` on LCM."""
+
+    driver: IiwaDriver = field(default_factory=_default_driver)
+    # ttl=0: never leaves the host.
+    lcm_url: str = DEFAULT_LCM_URL
+    # Simulator.Initialize() waits this long (wall clock, s) for the first IIWA_STATUS.
+    status_timeout_s: float = 10.0
+
+
+@dataclass
+class NeckConfig:
+    """Where the phantom's neck lies and how finely its contact mesh is cut.
+
+    Its geometry (``NeckGeometry``) and contact properties (hydroelastic modulus, dissipation,
+    friction) come from the phantom definition (the scenario's ``phantom``).
+    """
+
+    mesh_segments: int = 64  # segments of the cross-section (5 mm facets; more cost more in SAP)
+    X_WN: Transform = field(default_factory=_default_X_WN)  # neck frame N in the world
+    table_height_m: float = 0.15  # table top (visual only) under the neck
+
+
+def check_backend(robot, ultrasound) -> None:
+    """Raise DefinitionError unless the robot backend and the image source go together: a
+    simulated arm images with the simulated scanner (or none); a real one with a real source."""
+    from rsv_drake.imaging.synthesizer_system import SimUltrasound
+
+    mode = robot.driver.control_mode
+    if mode != "torque_only":
+        raise DefinitionError(
+            "robot.driver.control_mode must be torque_only (the impedance controller commands "
+            f"torques only), got {mode!r}"
+        )
+    if isinstance(robot, SimIiwa) and not (
+        ultrasound is None or isinstance(ultrasound, SimUltrasound)
+    ):
+        raise DefinitionError(
+            f"ultrasound !{type(ultrasound).__name__} needs a real robot (robot: !LcmIiwa); the "
+            "simulated arm images with ultrasound: !SimUltrasound"
+        )
+    if isinstance(robot, LcmIiwa):
+        if isinstance(ultrasound, SimUltrasound):
+            raise DefinitionError(
+                "robot: !LcmIiwa takes frames from a real image source (ultrasound: !LcmImages "
+                "or !FrameGrabber), not the simulated scanner (!SimUltrasound); rsv robot-sim "
+                "serves simulated frames over !LcmImages"
+            )
+        if not robot.status_timeout_s > 0:
+            raise DefinitionError("robot.status_timeout_s must be > 0 s")
+        from rsv_drake.hardware.lcm_bus import check_lcm_url
+
+        check_lcm_url(robot.lcm_url)
+
 
 CACHE_DIR = Path(os.environ.get("RSV_CACHE_DIR", Path(__file__).resolve().parents[1] / ".cache"))
 NECK_GEOMETRY_NAME = "neck"
@@ -60,15 +160,20 @@ def neck_mesh_path(neck: NeckGeometry, segments: int = 64, cache_dir: Path = CAC
     return path
 
 
-def add_neck(plant: MultibodyPlant, scenario: Scenario, *, cache_dir: Path = CACHE_DIR) -> None:
-    """Register the phantom's compliant-hydroelastic neck (a Convex elliptic cylinder) and a table.
+def add_neck(
+    plant: MultibodyPlant,
+    phantom,
+    neck: NeckConfig,
+    X_WN: RigidTransform,
+    *,
+    cache_dir: Path = CACHE_DIR,
+) -> None:
+    """Register the phantom's compliant-hydroelastic neck (a Convex elliptic cylinder) at ``X_WN``
+    and a table.
 
-    Geometry and contact properties come from the phantom definition (``scenario.phantom``); the
-    pose and mesh resolution from ``scenario.neck``.
+    Geometry and contact properties come from the phantom definition; the mesh resolution and
+    the table from ``neck``.
     """
-    phantom = scenario.load_phantom()
-    neck = scenario.neck
-    X_WN = neck.X_WN.GetDeterministicValue()
     mesh_path = neck_mesh_path(phantom.neck, neck.mesh_segments, cache_dir)
     register_neck(plant, phantom, mesh_path, X_WN, name=NECK_GEOMETRY_NAME)
     # The table: visual only (the neck is welded, so the table carries no load).
@@ -134,12 +239,62 @@ class _LoadDataExternalTorque(LeafSystem):
         output.SetFromVector(self._true.Eval(context) + g_true - g_model)
 
 
+STATION_INPUTS = ("iiwa.torque",)
+STATION_OUTPUTS = (
+    "iiwa.position_measured",
+    "iiwa.velocity_estimated",
+    "iiwa.torque_external",
+    "iiwa.torque_commanded",
+    "iiwa.status_time",
+)
+IMAGE_OUTPUTS = ("us.image", "us.image_time", "us.frames_received", "us.dropped_frames")
+SIM_ONLY_OUTPUTS = ("probe.pose_true", "contact_results", "us.label_truth", "us.coupling")
+
+
+class _StatusClock(LeafSystem):
+    """The simulated driver's status time: this diagram's time, sampled every status period (the
+    robot's stamp of its last status, as the hardware station's ``iiwa.status_time``)."""
+
+    def __init__(self, period_s: float):
+        super().__init__()
+        self._t = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._sample)
+        self.DeclareStateOutputPort("time", self._t)
+
+    def _sample(self, context, state) -> None:
+        state.get_mutable_vector(self._t).SetAtIndex(0, context.get_time())
+
+
+class _FrameCounter(LeafSystem):
+    """The simulated scanner's link counters: frames delivered (distinct image times) and
+    dropped (none), polled every ``period_s``."""
+
+    def __init__(self, period_s: float):
+        super().__init__()
+        self._time = self.DeclareVectorInputPort("us.image_time", 1)
+        self._count = self.DeclareDiscreteState(np.array([-1.0, 0.0]))  # last time, frames
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._poll)
+        self.DeclareVectorOutputPort(
+            "us.frames_received",
+            1,
+            lambda c, out: out.SetAtIndex(0, c.get_discrete_state(self._count).value()[1]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._count)},
+        )
+        self.DeclareVectorOutputPort("us.dropped_frames", 1, lambda c, out: out.SetAtIndex(0, 0.0))
+
+    def _poll(self, context, state) -> None:
+        t = float(self._time.Eval(context)[0])
+        last, n = context.get_discrete_state(self._count).value()
+        if t >= 0 and t != last:
+            state.get_mutable_vector(self._count).SetFromVector([t, n + 1])
+
+
 def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
     """Build the station diagram for ``scenario``: simulation, or hardware for ``!LcmIiwa``.
 
     Args:
         scenario: a validated Scenario.
-        meshcat: when given, the plant is drawn there (``scenario.visualization``).
+        meshcat: when given, the simulated plant is drawn there (``scenario.visualization``).
 
     Returns:
         A Diagram named ``station`` with the ports listed in the module docstring.
@@ -150,16 +305,12 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     scenario.validate()
     if isinstance(scenario.robot, LcmIiwa):
         return _make_hardware_station(scenario)
-    mode = scenario.robot.driver.control_mode
-    if mode not in ("torque_only", "position_and_torque"):
-        raise DefinitionError(
-            "robot.driver.control_mode must be torque_only or position_and_torque "
-            f"(the impedance controller commands torques), got {mode!r}"
-        )
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, _ = add_iiwa_with_probe(plant, probe=scenario.probe)
-    add_neck(plant, scenario)
+    phantom = scenario.load_phantom()
+    X_WN = scenario.X_WN()
+    add_neck(plant, phantom, scenario.neck, X_WN)
     plant.Finalize()
 
     # The robot's own model for its gravity compensation carries the load data the operator
@@ -173,8 +324,6 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     )
     driver.set_name("iiwa.driver")
     builder.ExportInput(driver.GetInputPort("torque"), "iiwa.torque")
-    if driver.HasInputPort("position"):
-        builder.ExportInput(driver.GetInputPort("position"), "iiwa.position")
     for name in ("position_measured", "velocity_estimated", "torque_commanded"):
         builder.ExportOutput(driver.GetOutputPort(name), f"iiwa.{name}")
     if scenario.robot.model_error_in_torque_external:
@@ -186,18 +335,42 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
         builder.ExportOutput(biased.get_output_port(), "iiwa.torque_external")
     else:
         builder.ExportOutput(driver.GetOutputPort("torque_external"), "iiwa.torque_external")
+    clock = builder.AddNamedSystem(
+        "iiwa.status_clock", _StatusClock(scenario.controller.control_period_s)
+    )
+    builder.ExportOutput(clock.get_output_port(), "iiwa.status_time")
 
     pose = builder.AddNamedSystem("probe_pose_true", _FramePose(plant, probe_face_frame(plant)))
     builder.Connect(plant.get_body_poses_output_port(), pose.get_input_port())
     builder.ExportOutput(pose.get_output_port(), "probe.pose_true")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
-    add_sim_ultrasound(
-        builder,
-        plant,
-        scenario,
-        pose.get_output_port(),
-        plant.get_contact_results_output_port(),
-    )
+    if scenario.ultrasound is not None:
+        from rsv_drake.imaging.synthesizer_system import make_synthesizer
+        from rsv_drake.robot.models import probe_face_geometry_id
+
+        synth = builder.AddNamedSystem(
+            "ultrasound",
+            make_synthesizer(
+                scenario.ultrasound,
+                phantom=phantom,
+                X_WN=X_WN,
+                probe_geometry_id=probe_face_geometry_id(plant),
+                face_thickness_m=scenario.probe.face_thickness_m,
+                random_seed=scenario.random_seed,
+            ),
+        )
+        builder.Connect(pose.get_output_port(), synth.GetInputPort("probe.pose_true"))
+        builder.Connect(
+            plant.get_contact_results_output_port(), synth.GetInputPort("contact_results")
+        )
+        for name in ("us.image", "us.image_time", "us.label_truth", "us.coupling"):
+            builder.ExportOutput(synth.GetOutputPort(name), name)
+        counter = builder.AddNamedSystem(
+            "us.link", _FrameCounter(scenario.controller.control_period_s)
+        )
+        builder.Connect(synth.GetOutputPort("us.image_time"), counter.get_input_port())
+        for name in ("us.frames_received", "us.dropped_frames"):
+            builder.ExportOutput(counter.GetOutputPort(name), name)
 
     if meshcat is not None:
         from pydrake.visualization import ApplyVisualizationConfig
@@ -209,58 +382,33 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
     return diagram
 
 
-# Outputs only the hardware station has: diagnostics of the links to the robot and the scanner.
-HARDWARE_ONLY_OUTPUTS = frozenset(
-    {
-        "iiwa.status_time",
-        "us.image_device_time",
-        "us.frames_received",
-        "us.dropped_frames",
-        "us.end_of_stream",
-    }
-)
-
-
 def _make_hardware_station(scenario: Scenario) -> Diagram:
     """The hardware backend: the iiwa over LCM (a real arm behind drake-iiwa-driver, or
-    ``rsv robot-sim``), frames over LCM or from a frame grabber, behind the simulation
-    station's port names.
+    ``rsv robot-sim``) and the scenario's image source, behind the simulation station's ports.
 
-    Frames arrive on ``US_IMAGE`` over their own bus (``robot.image_lcm_url``). Status
-    ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
+    Status ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
     subscriber makes ``Simulator.Initialize()`` wait up to ``robot.status_timeout_s`` for the
     first message); commands ``lcmt_iiwa_command`` leave on ``IIWA_COMMAND`` every
-    ``kIiwaLcmStatusPeriod`` (IiwaCommandSender in the scenario's torque mode), 0.5 ms after the
-    controller's update so that each command carries the torque computed from the latest
-    status. Hardware-only outputs (HARDWARE_ONLY_OUTPUTS): ``iiwa.status_time``, the robot's
-    stamp of the last status (s), and the image link's counters. Run the diagram at real time
-    (``Simulator.set_target_realtime_rate(1.0)``) and call ``ResetStatistics()`` after
-    ``Initialize()``.
+    ``kIiwaLcmStatusPeriod`` (IiwaCommandSender in torque mode), 0.5 ms after the controller's
+    update so that each command carries the torque computed from the latest status. Run the
+    diagram at real time (``Simulator.set_target_realtime_rate(1.0)``) and call
+    ``ResetStatistics()`` after ``Initialize()``.
     """
-    from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image
+    from drake import lcmt_iiwa_command, lcmt_iiwa_status
     from pydrake.manipulation import (
         IiwaCommandSender,
         IiwaStatusReceiver,
         ParseIiwaControlMode,
         kIiwaLcmStatusPeriod,
     )
-    from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+    from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 
-    from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
-    from rsv_drake.hardware.lcm_images import LcmImageDecoder
-    from rsv_drake.imaging.frame_grabber import FrameGrabberSource
+    from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, STATUS_CHANNEL, add_lcm_bus
 
     robot = scenario.robot
-    mode = robot.driver.control_mode
-    if mode not in ("torque_only", "position_and_torque"):
-        raise DefinitionError(
-            "robot.driver.control_mode must be torque_only or position_and_torque "
-            f"(the impedance controller commands torques), got {mode!r}"
-        )
     n = 7
     builder = DiagramBuilder()
-    lcm = get_lcm(robot.lcm_url)
-    builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    lcm = add_lcm_bus(builder, robot.lcm_url)
     status_sub = builder.AddNamedSystem(
         "iiwa.status_subscriber",
         LcmSubscriberSystem.Make(
@@ -278,11 +426,10 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
     builder.ExportOutput(receiver.GetOutputPort("time_measured"), "iiwa.status_time")
 
     sender = builder.AddNamedSystem(
-        "iiwa.command_sender", IiwaCommandSender(n, ParseIiwaControlMode(mode))
+        "iiwa.command_sender",
+        IiwaCommandSender(n, ParseIiwaControlMode(robot.driver.control_mode)),
     )
     builder.ExportInput(sender.GetInputPort("torque"), "iiwa.torque")
-    if sender.HasInputPort("position"):
-        builder.ExportInput(sender.GetInputPort("position"), "iiwa.position")
     builder.Connect(receiver.GetOutputPort("time_measured"), sender.GetInputPort("time"))
     command_pub = builder.AddNamedSystem(
         "iiwa.command_publisher",
@@ -297,63 +444,14 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
     )
     builder.Connect(sender.get_output_port(), command_pub.get_input_port())
 
-    if robot.images == "lcm":
-        image_lcm = get_lcm(robot.image_lcm_url)
-        if image_lcm is not lcm:
-            builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
-        image_sub = builder.AddNamedSystem(
-            "us.image_subscriber", LcmSubscriberSystem.Make(IMAGE_CHANNEL, lcmt_image, image_lcm)
-        )
-        images = builder.AddNamedSystem(
-            "us.image_receiver",
-            LcmImageDecoder(poll_period_s=kIiwaLcmStatusPeriod),
-        )
-        builder.Connect(image_sub.get_output_port(), images.get_input_port())
-        names = (
-            "us.image",
-            "us.image_time",
-            "us.image_device_time",
-            "us.frames_received",
-            "us.dropped_frames",
-        )
-    else:
-        images = builder.AddNamedSystem(
-            "us.frame_grabber", FrameGrabberSource(robot.frame_grabber, clock=None)
-        )
-        names = ("us.image", "us.image_time", "us.dropped_frames", "us.end_of_stream")
-    for name in names:
-        builder.ExportOutput(images.GetOutputPort(name), name)
+    if scenario.ultrasound is not None:
+        ports = scenario.ultrasound.add_to(builder, poll_period_s=kIiwaLcmStatusPeriod)
+        for name in IMAGE_OUTPUTS:
+            builder.ExportOutput(ports[name], name)
 
     diagram = builder.Build()
     diagram.set_name("station")
     return diagram
-
-
-def add_sim_ultrasound(
-    builder: DiagramBuilder,
-    plant: MultibodyPlant,
-    scenario: Scenario,
-    pose_true_port,
-    contact_results_port,
-) -> None:
-    """Add the simulated scanner (``scenario.ultrasound: !SimUltrasound``) and export its ports.
-
-    Exports ``us.image`` and ``us.image_time`` (as the hardware station's frame grabber) and the
-    sim-only ground truth ``us.label_truth`` and ``us.coupling``. Does nothing when
-    ``scenario.ultrasound`` is null.
-    """
-    if scenario.ultrasound is None:
-        return
-    from rsv_drake.imaging.synthesizer_system import make_synthesizer
-    from rsv_drake.robot.models import probe_face_geometry_id
-
-    synth = builder.AddNamedSystem(
-        "ultrasound", make_synthesizer(scenario, probe_face_geometry_id(plant))
-    )
-    builder.Connect(pose_true_port, synth.GetInputPort("probe.pose_true"))
-    builder.Connect(contact_results_port, synth.GetInputPort("contact_results"))
-    for name in ("us.image", "us.image_time", "us.label_truth", "us.coupling"):
-        builder.ExportOutput(synth.GetOutputPort(name), name)
 
 
 def station_plant(station: Diagram) -> MultibodyPlant:

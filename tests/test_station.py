@@ -3,24 +3,13 @@
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 
-from rsv_drake.application import build_contact_diagram, initialize_placement
+from rsv_drake.apps.contact_loop import AddContactLoop
 from rsv_drake.errors import DefinitionError, RsvError
-from rsv_drake.robot.placement import skin_point_N, skin_target_pose
-from rsv_drake.scenario import LcmIiwa, SimIiwa, load_scenario, scenario_names
+from rsv_drake.robot.placement import skin_point_N
+from rsv_drake.scenario import LcmIiwa, load_scenario
 from rsv_drake.station import MakeStation, neck_geometry_id, neck_mesh_path
-
-
-@pytest.mark.parametrize("name", scenario_names())
-def test_every_named_scenario_builds_and_steps(name):
-    scenario = load_scenario(scenario_name=name)
-    assert isinstance(scenario.robot, SimIiwa)
-    assert scenario.plant_config.discrete_contact_approximation == "sap"
-    cd = build_contact_diagram(scenario)
-    sim = Simulator(cd.diagram)
-    initialize_placement(cd, sim.get_mutable_context())
-    sim.AdvanceTo(0.02)
-    assert np.all(np.isfinite(cd.diagram.GetOutputPort("iiwa.torque").Eval(sim.get_context())))
 
 
 def test_station_ports():
@@ -45,7 +34,7 @@ def test_station_ports():
 def test_yaml_overrides_and_errors(tmp_path):
     s = load_scenario(data="robot: !LcmIiwa {}\nneck: {mesh_segments: 48}")
     assert isinstance(s.robot, LcmIiwa) and s.neck.mesh_segments == 48
-    memq = "robot: !LcmIiwa {lcm_url: 'memq://', image_lcm_url: 'memq://'}"
+    memq = "robot: !LcmIiwa {lcm_url: 'memq://'}\nultrasound: !LcmImages {lcm_url: 'memq://'}"
     assert MakeStation(load_scenario(data=memq)).HasOutputPort("iiwa.status_time")  # hardware
     with pytest.raises(DefinitionError, match="nek"):
         load_scenario(data="nek: {}")
@@ -62,13 +51,9 @@ def test_yaml_overrides_and_errors(tmp_path):
         load_scenario(scenario_name="NoSuchScenario")
     with pytest.raises(DefinitionError, match="does not exist"):
         load_scenario(filename=tmp_path / "missing.yaml")
-    bad = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_only}}")
-    with pytest.raises(DefinitionError, match="control_mode"):
-        MakeStation(bad)
-    both = load_scenario(data="robot: !SimIiwa {driver: {control_mode: position_and_torque}}")
-    assert MakeStation(both).HasInputPort("iiwa.position")
-    with pytest.raises(DefinitionError, match="torque_only"):
-        build_contact_diagram(both)
+    for mode in ("position_only", "position_and_torque"):
+        with pytest.raises(DefinitionError, match="control_mode must be torque_only"):
+            load_scenario(data=f"robot: !SimIiwa {{driver: {{control_mode: {mode}}}}}")
 
 
 def test_neck_from_phantom_and_contact_properties():
@@ -98,8 +83,8 @@ def test_neck_mesh_cached_and_placement_over_right_lobe(tmp_path):
     assert y_lobe < 0  # patient right is -y in N
     assert p_N[:2] == pytest.approx(phantom.lobe_centre_N("right")[:2])
     assert p_N[2] == pytest.approx(phantom.neck.skin_z(y_lobe))
-    X_WP = skin_target_pose(s)
-    R_WN = s.neck.X_WN.GetDeterministicValue().rotation().matrix()
+    X_WP = s.skin_target_pose()
+    R_WN = s.X_WN().rotation().matrix()
     assert R_WN[:, 2] == pytest.approx([0, 0, 1])  # N's z is world-up
     assert X_WP.rotation().matrix()[:, 2] == pytest.approx(-(R_WN @ n_N))  # probe z inward
     assert X_WP.rotation().matrix()[:, 0] == pytest.approx(R_WN[:, 0])  # probe x along the neck
@@ -111,12 +96,14 @@ def test_neck_mesh_cached_and_placement_over_right_lobe(tmp_path):
 
 
 def test_placement_ik_puts_probe_on_target():
-    cd = build_contact_diagram(load_scenario())
-    sim = Simulator(cd.diagram)
+    builder = DiagramBuilder()
+    loop = AddContactLoop(builder, load_scenario())
+    sim = Simulator(builder.Build())
     ctx = sim.get_mutable_context()
-    initialize_placement(cd, ctx)
-    X_true = cd.diagram.GetOutputPort("probe.pose_true").Eval(ctx)
-    X_est = cd.diagram.GetOutputPort("probe.pose").Eval(ctx)
-    assert np.allclose(X_true.translation(), cd.X_WP_init.translation(), atol=2e-4)
-    assert np.allclose(X_true.rotation().matrix(), cd.X_WP_init.rotation().matrix(), atol=2e-3)
+    loop.place_arm(ctx)
+    st, est = loop.station, loop.estimator
+    X_true = st.GetOutputPort("probe.pose_true").Eval(st.GetMyContextFromRoot(ctx))
+    X_est = est.GetOutputPort("probe.pose").Eval(est.GetMyContextFromRoot(ctx))
+    assert np.allclose(X_true.translation(), loop.X_WP_init.translation(), atol=2e-4)
+    assert np.allclose(X_true.rotation().matrix(), loop.X_WP_init.rotation().matrix(), atol=2e-3)
     assert np.allclose(X_est.GetAsMatrix4(), X_true.GetAsMatrix4(), atol=1e-9)

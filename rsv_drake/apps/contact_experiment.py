@@ -20,7 +20,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from rsv_drake.application import build_contact_diagram, initialize_placement
+from rsv_drake.apps.contact_loop import AddContactLoop
 from rsv_drake.errors import RsvError
 from rsv_drake.robot.contact_analysis import (
     ContactPatch,
@@ -28,7 +28,6 @@ from rsv_drake.robot.contact_analysis import (
     patch_from_contact_results,
 )
 from rsv_drake.robot.models import probe_face_geometry_id
-from rsv_drake.robot.placement import skin_target_pose
 from rsv_drake.scenario import Scenario
 from rsv_drake.station import station_plant
 
@@ -107,7 +106,7 @@ def run_contact_experiment(
     """
     if settle_s <= scenario.controller.force_ramp_s or hold_s < 0:
         raise RsvError("settle time must exceed the force ramp time and hold time be >= 0")
-    X_WP0 = skin_target_pose(scenario)
+    X_WP0 = scenario.skin_target_pose()
     times, poses, t_motion = motion_schedule(
         X_WP0,
         settle_s=settle_s,
@@ -117,27 +116,27 @@ def run_contact_experiment(
         slide_speed_m_s=slide_speed_m_s,
     )
     t_end = t_motion + hold_s
-    cd = build_contact_diagram(
-        scenario, pose_times=times, pose_knots=poses, pose_ramp_s=SPEED_RAMP_S
-    )
-
     builder = DiagramBuilder()
-    loop = builder.AddSystem(cd.diagram)
+    loop = AddContactLoop(
+        builder, scenario, pose_times=times, pose_knots=poses, pose_ramp_s=SPEED_RAMP_S
+    )
+    if loop.metrics is None:
+        raise RsvError("the contact experiment measures the true contact: use robot: !SimIiwa")
     h = scenario.plant_config.time_step
     # Forces at the control period (the force dynamics are tens of ms), the face at 50 Hz.
     period = max(h, scenario.controller.control_period_s)
     log_f = builder.AddSystem(VectorLogSink(1, period))
     log_m = builder.AddSystem(VectorLogSink(1, period))
     log_face = builder.AddSystem(VectorLogSink(5, 0.02))
-    builder.Connect(loop.GetOutputPort("contact.force_true"), log_f.get_input_port())
-    builder.Connect(loop.GetOutputPort("probe.contact_force"), log_m.get_input_port())
-    builder.Connect(loop.GetOutputPort("contact.face"), log_face.get_input_port())
+    builder.Connect(loop.metrics.GetOutputPort("force"), log_f.get_input_port())
+    builder.Connect(loop.estimator.GetOutputPort("probe.contact_force"), log_m.get_input_port())
+    builder.Connect(loop.metrics.GetOutputPort("face"), log_face.get_input_port())
     diagram = builder.Build()
 
     simulator = Simulator(diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
     context = simulator.get_mutable_context()
-    initialize_placement(cd, context)
+    loop.place_arm(context)
     simulator.Initialize()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     n_chunks = max(1, int(np.ceil(t_end / 0.5)))
@@ -154,18 +153,19 @@ def run_contact_experiment(
     if progress:
         print(file=sys.stderr)
 
-    loop_ctx = loop.GetMyContextFromRoot(context)
-    X_WP_end = loop.GetOutputPort("probe.pose_true").Eval(loop_ctx)
+    station = loop.station
+    st_ctx = station.GetMyContextFromRoot(context)
+    X_WP_end = station.GetOutputPort("probe.pose_true").Eval(st_ctx)
     # The probe's true motion in the frame of the placement pose P0.
     X_P0P = X_WP0.inverse() @ X_WP_end
     R = X_P0P.rotation().matrix()
     patch = patch_from_contact_results(
-        loop.GetOutputPort("contact_results").Eval(loop_ctx),
-        probe_face_geometry_id(station_plant(cd.station)),
+        station.GetOutputPort("contact_results").Eval(st_ctx),
+        probe_face_geometry_id(station_plant(station)),
     )
     profile = face_pressure_profile(
         patch,
-        loop.GetOutputPort("probe.pose_true").Eval(loop_ctx),
+        X_WP_end,
         face_width_m=scenario.probe.face_width_m,
         face_thickness_m=scenario.probe.face_thickness_m,
         n_elements=128,

@@ -1,7 +1,7 @@
 """One B-mode frame through the real contact: the closed loop settles the probe, then images.
 
 :func:`run_contact_imaging` builds the contact loop of
-:func:`rsv_drake.application.build_contact_diagram` over a scenario with the simulated scanner on,
+:func:`rsv_drake.apps.contact_loop.AddContactLoop` over a scenario with the simulated scanner on,
 places the probe over the scenario's lobe, lets the
 force ramp to its setpoint and settle for ``settle_s``, optionally tilts about the probe x (as
 ``rsv simulate --tilt-deg``), holds for ``hold_s`` and returns the station's last frame and what
@@ -59,37 +59,40 @@ def run_contact_imaging(
     """
     import copy
 
-    from rsv_drake.application import build_contact_diagram, initialize_placement
+    from pydrake.systems.framework import DiagramBuilder
+
     from rsv_drake.apps.contact_experiment import SPEED_RAMP_S, motion_schedule
-    from rsv_drake.robot.placement import skin_target_pose
+    from rsv_drake.apps.contact_loop import AddContactLoop
 
     if settle_s <= scenario.controller.force_ramp_s or hold_s < 0:
         raise RsvError("settle time must exceed the force ramp time and hold time be >= 0")
     if scenario.ultrasound is None:
         scenario = copy.deepcopy(scenario)
         scenario.ultrasound = SimUltrasound()
-    X_WP0 = skin_target_pose(scenario)
+    X_WP0 = scenario.skin_target_pose()
     times, poses, t_motion = motion_schedule(
         X_WP0, settle_s=settle_s, tilt_deg=tilt_deg, tilt_rate_deg_s=tilt_rate_deg_s
     )
-    cd = build_contact_diagram(
-        scenario, pose_times=times, pose_knots=poses, pose_ramp_s=SPEED_RAMP_S
+    builder = DiagramBuilder()
+    loop = AddContactLoop(
+        builder, scenario, pose_times=times, pose_knots=poses, pose_ramp_s=SPEED_RAMP_S
     )
-    simulator = Simulator(cd.diagram)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
     context = simulator.get_mutable_context()
-    initialize_placement(cd, context)
+    loop.place_arm(context)
     simulator.Initialize()
     t_end = t_motion + hold_s
     wall0, cpu0 = time.perf_counter(), time.process_time()
     simulator.AdvanceTo(t_end)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
 
-    station = cd.station
+    station = loop.station
     sctx = station.GetMyContextFromRoot(context)
     synth = station.GetSubsystemByName("ultrasound")
     X_WP = station.GetOutputPort("probe.pose_true").Eval(sctx)
-    X_WN = scenario.neck.X_WN.GetDeterministicValue()
+    X_WN = scenario.X_WN()
     return ContactImagingRun(
         image=np.array(station.GetOutputPort("us.image").Eval(sctx)),
         label_truth=np.array(station.GetOutputPort("us.label_truth").Eval(sctx)),
@@ -98,7 +101,9 @@ def run_contact_imaging(
         X_WP=X_WP,
         X_NP=(X_WN.inverse() @ X_WP).GetAsMatrix4(),
         contact_results=copy.copy(station.GetOutputPort("contact_results").Eval(sctx)),
-        force_n=float(cd.diagram.GetOutputPort("contact.force_true").Eval(context)[0]),
+        force_n=float(
+            loop.metrics.GetOutputPort("force").Eval(loop.metrics.GetMyContextFromRoot(context))[0]
+        ),
         sim_time_s=t_end,
         wall_s=wall,
         cpu_s=cpu,

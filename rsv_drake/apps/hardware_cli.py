@@ -7,14 +7,18 @@ import argparse
 import json
 from pathlib import Path
 
-from rsv_drake.arguments import seed_argument
+from rsv_drake.apps.scenario_args import (
+    add_scan_flags,
+    add_scenario_arguments,
+    apply_scan_flags,
+    load_from_args,
+)
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", type=Path, help="scenario YAML (default: the packaged one)")
-    p.add_argument("--scenario-name", help="entry of a file of named scenarios (default: Default)")
+    add_scenario_arguments(p)
     p.add_argument(
         "--lcm-url",
         default=DEFAULT_LCM_URL,
@@ -26,20 +30,6 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
         help=f"LCM URL of the frames (default {DEFAULT_IMAGE_LCM_URL})",
     )
     p.add_argument("--json", type=Path, help="write the summary as JSON here")
-
-
-def _load(args):
-    from rsv_drake.scenario import SCENARIOS_YAML, load_scenario, scenario_names
-
-    if args.scenario is not None and not args.scenario.is_file():
-        raise RsvError(f"scenario file {args.scenario} does not exist; pass an existing YAML")
-    path = args.scenario if args.scenario is not None else SCENARIOS_YAML
-    name = args.scenario_name
-    if name is None and "Defaults" in path.read_text():
-        if "Default" not in scenario_names(path):
-            raise RsvError(f"{path} holds named scenarios; choose one with --scenario-name")
-        name = "Default"
-    return load_scenario(filename=path, scenario_name=name)
 
 
 def _write_json(path: Path | None, data: dict) -> None:
@@ -67,12 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "same --phantom, --lobes and --nominal-placement) starts from, and the scanner's speckle "
         "uses that seed; without it, at the scenario's placement.",
     )
-    g.add_argument("--seed", type=seed_argument, default=None, help="the scan's --seed")
-    g.add_argument("--phantom", help="the scan's --phantom (default: the scenario's)")
-    g.add_argument(
-        "--lobes", nargs="+", choices=["right", "left"], default=None, help="the scan's --lobes"
-    )
-    g.add_argument("--nominal-placement", action="store_true", help="the scan's option")
+    add_scan_flags(g)
     p.set_defaults(func=run_robot_sim_cmd)
 
     p = subparsers.add_parser(
@@ -96,20 +81,12 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
 
     if args.image_rate < 0:
         raise RsvError("--image-rate must be >= 0 Hz")
-    scenario = _load(args)
-    if args.phantom:
-        scenario.phantom = args.phantom
+    scenario = load_from_args(args)
+    apply_scan_flags(scenario, args)
     X_WP_init = None
     if args.seed is not None:
-        from rsv_drake.apps.scan.run import SIDES, start_placement
-
-        scenario.random_seed = args.seed
-        X_WP_init = start_placement(
-            scenario,
-            seed=args.seed,
-            randomize_placement=not args.nominal_placement,
-            lobes=tuple(args.lobes or SIDES),
-        )
+        scenario.validate()
+        X_WP_init = scenario.initial_placements()[0]
     elif args.lobes or args.nominal_placement:
         raise RsvError("--lobes and --nominal-placement describe a scan's start: give its --seed")
     summary = run_robot_sim(
@@ -130,16 +107,19 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
 
 
 def run_hardware_contact_cmd(args: argparse.Namespace) -> int:
-    from rsv_drake.apps.hardware_contact import hardware_scenario_of, run_hardware_contact
-    from rsv_drake.hardware.lcm_bus import check_lcm_url
+    from rsv_drake.apps.hardware_contact import run_hardware_contact
+    from rsv_drake.scenario import as_hardware
 
-    check_lcm_url(args.lcm_url)
-    check_lcm_url(args.image_lcm_url)
     if args.status_timeout <= 0:
         raise RsvError("--status-timeout must be > 0 s")
-    scenario = hardware_scenario_of(_load(args), lcm_url=args.lcm_url)
-    scenario.robot.status_timeout_s = args.status_timeout
-    scenario.robot.image_lcm_url = args.image_lcm_url
+    base = load_from_args(args)
+    scenario = as_hardware(
+        base,
+        lcm_url=args.lcm_url,
+        image_lcm_url=args.image_lcm_url,
+        status_timeout_s=args.status_timeout,
+    )
+    scenario.validate()
     if args.record is not None and args.record.exists() and any(args.record.iterdir()):
         raise RsvError(f"{args.record} is not empty: choose a new directory for --record")
     s = run_hardware_contact(
@@ -161,7 +141,7 @@ def run_hardware_contact_cmd(args: argparse.Namespace) -> int:
         f">= {s['joint_min_margin_rad']:.3f} rad; real-time rate {s['realtime_rate']:.2f}"
     )
     for e in s["safety_events"]:
-        print(f"safety: t = {e['t']:.3f} s  {e['kind']}: {e['detail']}")
+        print(f"safety: t = {e['t']:.3f} s  {e['kind']}: {'; '.join(e['causes'])}")
     if "stale_status" in s:
         st = s["stale_status"]
         print(

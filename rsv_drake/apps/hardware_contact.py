@@ -1,7 +1,7 @@
 """The contact application on the hardware station: place-and-settle over LCM, supervised.
 
 ``run_hardware_contact(scenario)`` builds the same closed loop as ``rsv simulate``
-(:func:`rsv_drake.application.build_contact_diagram`) on the ``!LcmIiwa`` station with the
+(:func:`rsv_drake.apps.contact_loop.AddContactLoop`) on the ``!LcmIiwa`` station with the
 :class:`~rsv_drake.robot.safety_supervisor.SafetySupervisor` in the loop, runs it at real time
 against whatever answers on the bus (a real iiwa behind drake-iiwa-driver, or ``rsv robot-sim``),
 optionally records frames, poses and safety events into a crash-safe scan directory, and
@@ -15,37 +15,24 @@ place of the fixed desired pose.
 
 from __future__ import annotations
 
-import copy
 import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, VectorLogSink
 
-from rsv_drake.application import ContactDiagram, build_contact_diagram
+from rsv_drake.apps.contact_loop import AddContactLoop, ContactLoop
 from rsv_drake.errors import RsvError
-from rsv_drake.hardware.lcm_bus import DEFAULT_LCM_URL
-from rsv_drake.hardware.pacing import SlippingPacer
+from rsv_drake.hardware.pacing import start_paced
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter
-from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.safety_rules import Action, SafetyLimits
-from rsv_drake.robot.safety_supervisor import STALE_STATUS_CAUSE, safety_limits_for
-from rsv_drake.scenario import LcmIiwa, Scenario
-
-
-def hardware_scenario_of(scenario: Scenario, *, lcm_url: str = DEFAULT_LCM_URL) -> Scenario:
-    """The hardware twin of a scenario: ``!LcmIiwa`` on ``lcm_url`` with the same driver."""
-    hw = copy.deepcopy(scenario)
-    if not isinstance(hw.robot, LcmIiwa):
-        hw.robot = LcmIiwa(driver=copy.deepcopy(scenario.robot.driver), lcm_url=lcm_url)
-    else:
-        hw.robot.lcm_url = lcm_url
-    return hw
+from rsv_drake.robot.safety_supervisor import stale_status_latencies
+from rsv_drake.scenario import Scenario
 
 
 def force_statistics(
@@ -76,56 +63,55 @@ def force_statistics(
 class HardwareContact:
     """The supervised contact loop with its loggers and (optional) recorder."""
 
-    diagram: Diagram  # the loop, the loggers and the recorder
-    loop: Diagram  # the ContactDiagram's diagram inside ``diagram``
-    cd: ContactDiagram
+    diagram: Diagram
+    loop: ContactLoop
     limits: SafetyLimits
     logs: dict  # port name -> VectorLogSink
     writer: SweepLogWriter | None
 
 
 def build_hardware_contact(scenario: Scenario, *, record_dir=None) -> HardwareContact:
-    """The contact application on the scenario's station (``!LcmIiwa``: hardware) with the
-    safety supervisor, loggers at the control period and, with ``record_dir``, a Recorder."""
-    model = make_controller_plant(
-        probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
-    )
-    limits = safety_limits_for(scenario, model)
-    cd = build_contact_diagram(scenario, safety_limits=limits)
+    """The contact loop on the scenario's station (``!LcmIiwa``: hardware) with the safety
+    supervisor, loggers at the control period and, with ``record_dir``, a Recorder."""
     builder = DiagramBuilder()
-    loop = builder.AddSystem(cd.diagram)
+    loop = AddContactLoop(builder, scenario, safety=True)
     period = scenario.controller.control_period_s
+    ports = {
+        "probe.contact_force": loop.estimator.GetOutputPort("probe.contact_force"),
+        "iiwa.torque": loop.controller.GetOutputPort("iiwa.torque"),
+        "iiwa.position_measured": loop.station.GetOutputPort("iiwa.position_measured"),
+        "safety.action": loop.safety.supervisor.GetOutputPort("action"),
+    }
     logs = {}
-    for name, size in (
-        ("probe.contact_force", 1),
-        ("iiwa.torque", 7),
-        ("iiwa.position_measured", 7),
-        ("safety.action", 1),
-    ):
-        logs[name] = builder.AddSystem(VectorLogSink(size, period))
-        builder.Connect(loop.GetOutputPort(name), logs[name].get_input_port())
+    for name, port in ports.items():
+        logs[name] = builder.AddSystem(VectorLogSink(port.size(), period))
+        builder.Connect(port, logs[name].get_input_port())
     writer = None
     if record_dir is not None:
         writer = SweepLogWriter(record_dir)
         rec = builder.AddSystem(Recorder(writer, record_all_frames=True, pose_period_s=period))
-        names = ["probe.pose", "iiwa.position_measured", "probe.wrench"]
-        if loop.HasOutputPort("us.image"):
-            names += ["us.image", "us.image_time"]
-        for name in names:
-            builder.Connect(loop.GetOutputPort(name), rec.GetInputPort(name))
-        builder.Connect(loop.GetOutputPort("safety.events"), rec.GetInputPort("events"))
+        for name in ("probe.pose", "probe.wrench"):
+            builder.Connect(loop.estimator.GetOutputPort(name), rec.GetInputPort(name))
+        builder.Connect(
+            loop.station.GetOutputPort("iiwa.position_measured"),
+            rec.GetInputPort("iiwa.position_measured"),
+        )
+        builder.Connect(loop.safety.supervisor.GetOutputPort("events"), rec.GetInputPort("events"))
         one = builder.AddSystem(ConstantVectorSource([1.0]))
         lobe = builder.AddSystem(ConstantVectorSource([0.0]))
         builder.Connect(one.get_output_port(), rec.GetInputPort("recording"))
         builder.Connect(lobe.get_output_port(), rec.GetInputPort("lobe"))
-        if not loop.HasOutputPort("us.image"):  # a station without frames: record poses only
+        if scenario.ultrasound is not None:
+            for name in ("us.image", "us.image_time"):
+                builder.Connect(loop.station.GetOutputPort(name), rec.GetInputPort(name))
+        else:  # a station without frames: record poses only
             t0 = builder.AddSystem(ConstantVectorSource([-1.0]))
             builder.Connect(t0.get_output_port(), rec.GetInputPort("us.image_time"))
             blank = builder.AddSystem(
                 ConstantValueSource(AbstractValue.Make(np.zeros((1, 1), np.uint8)))
             )
             builder.Connect(blank.get_output_port(), rec.GetInputPort("us.image"))
-    return HardwareContact(builder.Build(), loop, cd, limits, logs, writer)
+    return HardwareContact(builder.Build(), loop, loop.safety.limits, logs, writer)
 
 
 def summarize_hardware_contact(
@@ -138,10 +124,10 @@ def summarize_hardware_contact(
     f = data["probe.contact_force"].data()[0]
     tau = data["iiwa.torque"].data()
     q = data["iiwa.position_measured"].data()
-    plant = hc.cd.controller_plant
+    plant = hc.loop.controller_plant
     tau_lim = plant.GetEffortUpperLimits()
     q_lo, q_hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
-    supervisor = hc.cd.safety.supervisor
+    supervisor = hc.loop.safety.supervisor
     sup_ctx = supervisor.GetMyContextFromRoot(context)
     events = supervisor.events(sup_ctx)
     summary = {
@@ -151,53 +137,12 @@ def summarize_hardware_contact(
         ),
         "torque_max_fraction_of_limit": float(np.max(np.abs(tau) / tau_lim[:, None])),
         "joint_min_margin_rad": float(np.min(np.minimum(q - q_lo[:, None], q_hi[:, None] - q))),
-        "safety_events": [
-            {"t": e.time, "kind": e.kind, "detail": e.detail, "action": e.action} for e in events
-        ],
+        "safety_events": [e.to_record() for e in events],
     }
     stale = stale_status_latencies(events, supervisor.last_status_arrival(sup_ctx), hc.limits)
     if stale is not None:  # the robot went silent: how soon after their limits did rules trip?
         summary["stale_status"] = stale
     return summary
-
-
-def stale_status_latencies(events, last_status_arrival_s: float, limits: SafetyLimits):
-    """When a STOP for stale robot status is among the supervisor's ``events``: the time (s) of
-    the last status seen, the hold and stop limits (s) and how long after each limit the HOLD
-    and the STOP tripped (s); otherwise None."""
-    stops = [e for e in events if e.action == Action.STOP and STALE_STATUS_CAUSE in e.detail]
-    if not stops:
-        return None
-    last = last_status_arrival_s
-    hold_limit = limits.status_hold_periods * limits.status_period_s
-    first_hold = next((e for e in events if e.time > last and e.action >= Action.HOLD), None)
-    return {
-        "last_status_arrival_s": last,
-        "hold_limit_s": hold_limit,
-        "stop_limit_s": limits.status_stop_s,
-        "hold_trip_latency_s": None if first_hold is None else first_hold.time - last - hold_limit,
-        "stop_trip_latency_s": stops[0].time - last - limits.status_stop_s,
-    }
-
-
-def start_hardware_simulator(simulator: Simulator, scenario: Scenario) -> SlippingPacer:
-    """``Initialize()`` a hardware diagram's simulator (it waits up to
-    ``robot.status_timeout_s`` for the first IIWA_STATUS) and return a pacer anchored now.
-
-    Raises:
-        RsvError: no status arrived (nothing answers on the scenario's LCM URL).
-    """
-    try:
-        simulator.Initialize()
-    except RuntimeError as exc:
-        if "Timed out" in str(exc):
-            raise RsvError(
-                f"no IIWA_STATUS on {scenario.robot.lcm_url} within "
-                f"{scenario.robot.status_timeout_s} s: start rsv robot-sim (or the robot's "
-                "driver) on the same LCM URL"
-            ) from None
-        raise
-    return SlippingPacer(simulator)
 
 
 def run_hardware_contact(
@@ -224,26 +169,32 @@ def run_hardware_contact(
     Returns:
         The summary (JSON-ready).
     """
-    if not isinstance(scenario.robot, LcmIiwa):
-        raise RsvError("run_hardware_contact needs robot: !LcmIiwa (use hardware_scenario_of)")
+    if not scenario.hardware:
+        raise RsvError(
+            "run_hardware_contact needs robot: !LcmIiwa (rsv_drake.scenario.as_hardware)"
+        )
     if settle_s <= 0 or hold_s < 0:
         raise RsvError("settle time must be > 0 s and hold time >= 0 s")
     t_end = settle_s + hold_s
     hc = build_hardware_contact(scenario, record_dir=record_dir)
     simulator = Simulator(hc.diagram)
+    ApplySimulatorConfig(scenario.simulator_config, simulator)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     wall_wait = time.perf_counter()
     try:
-        pacer = start_hardware_simulator(simulator, scenario)
+        pacer = start_paced(
+            simulator,
+            lcm_url=scenario.robot.lcm_url,
+            status_timeout_s=scenario.robot.status_timeout_s,
+        )
     except RsvError:
         if hc.writer is not None:
             hc.writer.close()
         raise
     wait_s = time.perf_counter() - wall_wait
-    supervisor = hc.cd.safety.supervisor
+    supervisor = hc.loop.safety.supervisor
     sup_ctx = supervisor.GetMyContextFromRoot(context)
-    loop_ctx = hc.loop.GetMyContextFromRoot(context)
     wall0 = time.perf_counter()
     t_stop = None
     try:
@@ -255,7 +206,10 @@ def run_hardware_contact(
             if t_stop is not None and context.get_time() >= t_stop + stop_grace_s:
                 break
             if progress:
-                f = hc.loop.GetOutputPort("probe.contact_force").Eval(loop_ctx)[0]
+                est = hc.loop.estimator
+                f = est.GetOutputPort("probe.contact_force").Eval(
+                    est.GetMyContextFromRoot(context)
+                )[0]
                 print(
                     f"\rhardware-contact: t = {context.get_time():5.2f} / {t_end:.2f} s  "
                     f"force {f:5.2f} N  safety {action.name}",
@@ -283,9 +237,9 @@ def run_hardware_contact(
             hc, context, settle_s=settle_s, setpoint_n=scenario.controller.force_setpoint_n
         )
     )
-    station = hc.cd.station
+    station = hc.loop.station
     st_ctx = station.GetMyContextFromRoot(context)
-    if station.HasOutputPort("us.frames_received"):
+    if scenario.ultrasound is not None:
         summary["images"] = {
             "received": int(station.GetOutputPort("us.frames_received").Eval(st_ctx)[0]),
             "dropped": int(station.GetOutputPort("us.dropped_frames").Eval(st_ctx)[0]),

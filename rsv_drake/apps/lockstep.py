@@ -9,6 +9,8 @@ longer advancing it. The result is deterministic: the hardware path for notebook
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
@@ -16,19 +18,22 @@ from rsv_drake.apps.hardware_contact import build_hardware_contact, summarize_ha
 from rsv_drake.apps.robot_sim import build_robot_sim, place_arm
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.lcm_bus import get_lcm
-from rsv_drake.scenario import load_scenario
+from rsv_drake.scenario import SimUltrasound, as_hardware, load_scenario
 
 PERIOD_S = 0.005  # the iiwa's status period
 
 
-def lockstep_scenario(url: str, *, status_timeout_s: float = 0.5):
-    """The default scenario on the ``!LcmIiwa`` station, robot and frames on ``url``."""
+def lockstep_scenario(url: str, *, status_timeout_s: float = 0.5, base=None):
+    """``base`` (default: the packaged default scenario) on the ``!LcmIiwa`` station, robot and
+    frames on ``url`` (:func:`rsv_drake.scenario.as_hardware`; a simulated scanner becomes
+    ``!LcmImages`` with its calibration)."""
     if not url.startswith("memq://"):
         raise RsvError(f"lockstep runs on an in-memory LCM queue (memq://NAME), got '{url}'")
-    return load_scenario(
-        data=f"robot: !LcmIiwa {{lcm_url: '{url}', image_lcm_url: '{url}', "
-        f"status_timeout_s: {status_timeout_s}}}"
-    )
+    scenario = load_scenario() if base is None else base
+    if scenario.ultrasound is None:
+        scenario = copy.deepcopy(scenario)
+        scenario.ultrasound = SimUltrasound()
+    return as_hardware(scenario, lcm_url=url, image_lcm_url=url, status_timeout_s=status_timeout_s)
 
 
 def start_lockstep(rs, client_diagram) -> tuple[Simulator, Simulator]:
@@ -103,7 +108,7 @@ def run_contact_lockstep(
     out["t"], out["force_n"] = force.sample_times(), force.data()[0]
     log = hc.logs["safety.action"].FindLog(ctx)
     out["action_t"], out["action"] = log.sample_times(), log.data()[0]
-    station = hc.cd.station
+    station = hc.loop.station
     st_ctx = station.GetMyContextFromRoot(ctx)
     out["frames_received"] = int(station.GetOutputPort("us.frames_received").Eval(st_ctx)[0])
     out["frames_dropped"] = int(station.GetOutputPort("us.dropped_frames").Eval(st_ctx)[0])

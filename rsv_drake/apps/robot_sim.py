@@ -12,14 +12,13 @@ their own bus.
 The arm starts at rest in the scenario's placement configuration (the probe face on the
 undeformed skin over the lobe, as the operator places it), the same configuration that the
 application computes; or, with ``X_WP_init`` (``rsv robot-sim --seed N``), at the placement
-``rsv scan --seed N`` starts from (:func:`rsv_drake.apps.scan.run.start_placement`), as the operator
+``rsv scan --seed N`` starts from (``Scenario.initial_placements()[0]``), as the operator
 would have left the probe for a hardware scan. The simulator paces at real time and slips after
 a stall instead of catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
 """
 
 from __future__ import annotations
 
-import copy
 import signal
 import sys
 import time
@@ -44,8 +43,8 @@ from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CH
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
 from rsv_drake.hardware.pacing import SlippingPacer
 from rsv_drake.robot.models import make_controller_plant
-from rsv_drake.robot.placement import skin_target_pose, solve_placement_ik
-from rsv_drake.scenario import LcmIiwa, Scenario, SimIiwa, SimUltrasound
+from rsv_drake.robot.placement import solve_placement_ik
+from rsv_drake.scenario import Scenario, as_simulation
 from rsv_drake.station import MakeStation, station_plant
 
 
@@ -65,14 +64,6 @@ class RobotSim:
     station: Diagram
     q_init: np.ndarray  # the placement configuration (rad) the arm starts in
     image_source: str  # "station" (the station's ultrasound synthesizer) or "none"
-
-
-def sim_scenario_of(scenario: Scenario) -> Scenario:
-    """The simulation twin of a (hardware) scenario: the same plant with ``!SimIiwa``."""
-    sim = copy.deepcopy(scenario)
-    if isinstance(sim.robot, LcmIiwa):
-        sim.robot = SimIiwa(driver=copy.deepcopy(scenario.robot.driver))
-    return sim
 
 
 def build_robot_sim(
@@ -96,10 +87,8 @@ def build_robot_sim(
             same process already services ``lcm``).
         X_WP_init: the probe pose the arm starts at (default: the scenario's placement).
     """
-    sim = sim_scenario_of(scenario)
-    if image_rate_hz > 0 and sim.ultrasound is None:
-        sim.ultrasound = SimUltrasound(rate_hz=image_rate_hz)
-    elif image_rate_hz <= 0:
+    sim = as_simulation(scenario, image_rate_hz=image_rate_hz)
+    if image_rate_hz <= 0:
         sim.ultrasound = None
     mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
     builder = DiagramBuilder()
@@ -152,7 +141,7 @@ def build_robot_sim(
     builder.Connect(status.get_output_port(), status_pub.get_input_port())
 
     image_source = "none"
-    if station.HasOutputPort("us.image") and station.HasOutputPort("us.image_time"):
+    if sim.ultrasound is not None:
         image_source = "station"
         pub = builder.AddNamedSystem(
             "us.image_publisher",
@@ -166,7 +155,7 @@ def build_robot_sim(
     )
     q_init = solve_placement_ik(
         controller_plant,
-        skin_target_pose(sim) if X_WP_init is None else X_WP_init,
+        sim.skin_target_pose() if X_WP_init is None else X_WP_init,
         np.asarray(sim.placement.q_nominal, dtype=float),
     )
     diagram = builder.Build()

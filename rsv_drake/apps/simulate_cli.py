@@ -7,6 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
+from rsv_drake.apps.scenario_args import add_scenario_arguments, load_from_args
 from rsv_drake.errors import RsvError
 
 
@@ -16,12 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulate the probe in contact with the neck (settle, tilt, slide)",
         description=__doc__,
     )
-    p.add_argument("--scenario", type=Path, help="scenario YAML (default: the packaged one)")
-    p.add_argument(
-        "--scenario-name",
-        help="entry of a file of named scenarios (default: Default); a file without a "
-        "Defaults entry is one scenario",
-    )
+    add_scenario_arguments(p)
     p.add_argument("--duration", type=float, default=2.0, help="hold time after the motion (s)")
     p.add_argument("--settle", type=float, default=1.5, help="settling time before motion (s)")
     p.add_argument("--tilt-deg", type=float, default=0.0, help="tilt about probe x (deg)")
@@ -35,21 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rsv_drake.apps.contact_experiment import run_contact_experiment
-    from rsv_drake.scenario import load_scenario
 
-    if args.scenario is not None and not args.scenario.is_file():
-        raise RsvError(f"scenario file {args.scenario} does not exist; pass an existing YAML")
-    from rsv_drake.scenario import SCENARIOS_YAML, scenario_names
-
-    path = args.scenario if args.scenario is not None else SCENARIOS_YAML
-    name = args.scenario_name
-    if name is None and "Defaults" in path.read_text():
-        # A file of named scenarios: take its Default entry.
-        names = scenario_names(path)
-        if "Default" not in names:
-            raise RsvError(f"{path} holds named scenarios {names}; choose one with --scenario-name")
-        name = "Default"
-    scenario = load_scenario(filename=path, scenario_name=name)
+    scenario = load_from_args(args)
     if args.time_step is not None:
         if args.time_step <= 0:
             raise RsvError("--time-step must be > 0 s")

@@ -27,14 +27,52 @@ def add_guidance_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def guidance_overrides(args: argparse.Namespace) -> dict:
-    """The GuidanceParams fields the arguments set, checked now (a study would otherwise store
-    every scan as failed with the same parameter error)."""
-    from rsv_drake.guidance.scan_logic import GuidanceParams  # imports Drake: not at start-up
-
+    """The overrides the arguments set (``centering_<field>`` for a field of
+    :class:`~rsv_drake.guidance.lobe_centering.LobeCentering`), checked now (a study would
+    otherwise store every scan as failed with the same parameter error)."""
     overrides = {}
     if args.centering_min_response is not None:
         overrides["centering_min_response"] = args.centering_min_response
     if args.centering_largest_body:
         overrides["centering_largest_body"] = True
-    GuidanceParams(**overrides).validate()
+    from rsv_drake.guidance.lobe_centering import LobeCentering  # imports Drake: not at start-up
+    from rsv_drake.guidance.scan_logic import GuidanceParams
+
+    apply_guidance_overrides(GuidanceParams(), [LobeCentering()], overrides)
     return overrides
+
+
+CENTERING_PREFIX = "centering_"
+
+
+def apply_guidance_overrides(guidance, rules: list, overrides: dict) -> None:
+    """Set overrides in place: ``centering_<field>`` on every
+    :class:`~rsv_drake.guidance.lobe_centering.LobeCentering` among ``rules``, any other name
+    on the :class:`~rsv_drake.guidance.scan_logic.GuidanceParams` ``guidance``; then validate.
+
+    Raises:
+        DefinitionError: an unknown name or a bad value.
+    """
+    import dataclasses
+
+    from rsv_drake.errors import DefinitionError
+    from rsv_drake.guidance.lobe_centering import LobeCentering
+
+    centering = {f.name for f in dataclasses.fields(LobeCentering)}
+    motion = {f.name for f in dataclasses.fields(guidance)}
+    for name, value in overrides.items():
+        field = name.removeprefix(CENTERING_PREFIX)
+        if name.startswith(CENTERING_PREFIX) and field in centering:
+            for rule in rules:
+                if isinstance(rule, LobeCentering):
+                    setattr(rule, field, value)
+        elif name in motion:
+            setattr(guidance, name, value)
+        else:
+            raise DefinitionError(
+                f"unknown guidance parameter {name!r}: use a field of GuidanceParams or "
+                "centering_<field> of LobeCentering"
+            )
+    guidance.validate()
+    for rule in rules:
+        rule.validate()

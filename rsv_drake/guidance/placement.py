@@ -19,12 +19,16 @@ Poses are expressed in the phantom frame N (X_NP); the station places N in the w
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
+from rsv_drake.errors import DefinitionError
 from rsv_drake.phantom.neck import NeckGeometry
+
+SIDES = ("right", "left")
 
 
 def nominal_placement(neck: NeckGeometry, x_m: float, y_m: float) -> RigidTransform:
@@ -40,7 +44,7 @@ def nominal_placement(neck: NeckGeometry, x_m: float, y_m: float) -> RigidTransf
     return RigidTransform(R, [x_m, y_m, z])
 
 
-@dataclass(frozen=True)
+@dataclass
 class OperatorModel:
     """How an operator places the probe; see the module docstring for the defaults' meaning."""
 
@@ -66,3 +70,44 @@ class OperatorModel:
         X = nominal_placement(neck, lobe_centre_N[0] + dx, lobe_centre_N[1] + dy)
         R = X.rotation() @ RotationMatrix.MakeZRotation(yaw) @ RotationMatrix.MakeXRotation(tilt)
         return RigidTransform(R, X.translation())
+
+
+@dataclass
+class ScanPlan:
+    """Which lobes a scan covers, where the operator places the probe, and how long it may take.
+
+    Each lobe's placement is drawn from the scenario's ``random_seed`` by ``operator`` (null:
+    exactly over each lobe centre, :func:`nominal_placement`); both lobes are always drawn, in a
+    fixed order, so a lobe's placement is the same whichever lobes are scanned.
+    """
+
+    lobes: list[str] = field(default_factory=lambda: list(SIDES))  # in scan order
+    operator: OperatorModel | None = field(default_factory=OperatorModel)
+    max_sim_time_s: float = 240.0  # give up after this much simulated time
+    stop_grace_s: float = 1.0  # after a safety stop: time for the retract before the end (s)
+
+    def validate(self) -> None:
+        lobes = tuple(self.lobes)
+        if not lobes or len(set(lobes)) != len(lobes) or not set(lobes) <= set(SIDES):
+            raise DefinitionError(
+                f"scan.lobes must be distinct sides among {', '.join(SIDES)}, got {list(lobes)}"
+            )
+        for name in ("max_sim_time_s", "stop_grace_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise DefinitionError(f"scan.{name} must be positive, got {value}")
+
+
+def initial_placements(phantom, X_WN: RigidTransform, plan: ScanPlan, seed: int) -> list:
+    """The operator's initial probe pose X_WP per scanned lobe (``plan.lobes`` order), drawn
+    from ``seed`` (see :class:`ScanPlan`)."""
+    rng = np.random.default_rng(seed)
+    by_side = {}
+    for side in SIDES:  # always draw both, in a fixed order
+        centre = phantom.lobe_centre_N(side)
+        if plan.operator is not None:
+            X_NP = plan.operator.sample(phantom.neck, centre, rng)
+        else:
+            X_NP = nominal_placement(phantom.neck, centre[0], centre[1])
+        by_side[side] = X_WN @ X_NP
+    return [by_side[side] for side in plan.lobes]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode, Observation, ScanLogic, ScanState
 
@@ -45,8 +45,16 @@ class ScanGuidance(LeafSystem):
     pushing into tissue) are 1-vectors; ``safety.action`` (1) the supervisor's Action value
     (unconnected: NONE). ``probe.pose_desired`` is an abstract RigidTransform (X_WP);
     ``force_control``, ``recording``, ``lobe`` and ``mode`` (index into :class:`Mode`) are
-    1-vectors; ``events`` is the abstract list of :class:`Event` so far; ``state`` the whole
-    :class:`ScanState` (for notebooks and reports).
+    1-vectors; ``events`` is the abstract list of :class:`rsv_drake.events.Event` so far;
+    ``state`` the whole :class:`ScanState` (for notebooks and reports).
+
+    Args:
+        params: the guidance's motion parameters.
+        placements: the initial probe pose X_WP of each lobe, in scan order.
+        rules: the correction rules, in order (:mod:`rsv_drake.guidance.rules`).
+        force_setpoint_n: the controller's force setpoint (contact detection on descent).
+        lateral_spacing_m: the image's column width (m), from the image source's calibration.
+        period_s, offset_s: update period and offset (s).
     """
 
     def __init__(
@@ -54,12 +62,14 @@ class ScanGuidance(LeafSystem):
         *,
         params: GuidanceParams,
         placements: list[RigidTransform],
+        rules: list | tuple = (),
+        force_setpoint_n: float = 5.0,
         lateral_spacing_m: float,
         period_s: float = 1.0 / 30.0,
         offset_s: float = 0.0,
     ):
         super().__init__()
-        self.logic = ScanLogic(params, placements)
+        self.logic = ScanLogic(params, placements, rules=rules, force_setpoint_n=force_setpoint_n)
         self._lateral_spacing_m = float(lateral_spacing_m)
         empty = np.zeros((1, 1), np.uint8)
         self.image_port = self.DeclareAbstractInputPort("us.image", AbstractValue.Make(empty))
@@ -136,3 +146,44 @@ class ScanGuidance(LeafSystem):
     def is_done(self, context) -> bool:
         """True once the scan has finished: completed (DONE) or ended by safety (ABORTED)."""
         return self._state(context).mode in (Mode.DONE, Mode.ABORTED)
+
+
+def AddScanGuidance(  # noqa: N802 - Drake's naming for functions that add systems
+    builder: DiagramBuilder,
+    params: GuidanceParams,
+    *,
+    rules: list | tuple,
+    placements: list[RigidTransform],
+    force_setpoint_n: float,
+    lateral_spacing_m: float,
+    station,
+    segmenter,
+    estimator,
+    period_s: float,
+    offset_s: float,
+) -> ScanGuidance:
+    """Add a :class:`ScanGuidance` named ``guidance`` reading the station's ``us.image`` and
+    ``us.image_time``, the segmenter's mask and presence and the estimator's contact force.
+
+    The caller connects its outputs (the desired pose and force-control flag to the safety
+    layer or the controller) and, with a safety supervisor, its ``safety.action`` input."""
+    guidance = builder.AddNamedSystem(
+        "guidance",
+        ScanGuidance(
+            params=params,
+            placements=placements,
+            rules=rules,
+            force_setpoint_n=force_setpoint_n,
+            lateral_spacing_m=lateral_spacing_m,
+            period_s=period_s,
+            offset_s=offset_s,
+        ),
+    )
+    for name in ("us.image", "us.image_time"):
+        builder.Connect(station.GetOutputPort(name), guidance.GetInputPort(name))
+    for name in ("thyroid_mask", "thyroid_present"):
+        builder.Connect(segmenter.GetOutputPort(name), guidance.GetInputPort(name))
+    builder.Connect(
+        estimator.GetOutputPort("probe.contact_force"), guidance.GetInputPort("probe.contact_force")
+    )
+    return guidance

@@ -29,12 +29,11 @@ pose it held, without a jump (the SafetyOverride holds the pose meanwhile). RETR
 the scan: ``ABORTED``, recording off, force control off and no further motion (the override
 retracts or stops the arm); an ``aborted`` event says why.
 
-Pose corrections (Algorithm 1) run every ``correction_period_s`` while seeking and recording:
-shadow rotation first (5 degree steps toward the shadow, +/-30 degree clamp, no rotation and a
-warning when both sides are in shadow), then lobe centering (clamped at +/-8 cm), each applied only
-when selected by ``corrections``. Two centering options of ours, off by default (README): centre on
-the mask's largest body only (``centering_largest_body``), and stop centering a lobe whose aligned
-feature does not follow the probe (``centering_min_response``).
+Pose corrections (Algorithm 1) run every ``correction_period_s`` while seeking and recording: the
+scenario's correction rules (:mod:`rsv_drake.guidance.rules`) in their order, the paper's shadow
+prevention first, then lobe centering; the first rule that changes the correction targets ends
+the iteration. The targets (rotation ``alpha`` about the initial probe x, lateral offset
+``y_corr``) are commanded as ramps. Events are :class:`rsv_drake.events.Event` records.
 """
 
 from __future__ import annotations
@@ -47,17 +46,11 @@ from enum import Enum
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
-from rsv_drake.errors import RsvError
-from rsv_drake.guidance.centering import (
-    CenteringCase,
-    centering_response,
-    centering_shift,
-    largest_body,
-)
-from rsv_drake.guidance.corrections import clamp, probe_target_pose, shadow_rotation_update
+from rsv_drake.errors import DefinitionError, RsvError
+from rsv_drake.events import Event
+from rsv_drake.guidance.corrections import probe_target_pose
 from rsv_drake.guidance.presence import PresenceWindow
-
-CORRECTION_CHOICES = ("none", "shadow", "centering", "both")
+from rsv_drake.guidance.rules import CorrectionInputs
 
 
 class Mode(Enum):
@@ -79,79 +72,47 @@ _SAFETY_NAMES = {1: "PAUSE", 2: "HOLD", 3: "RETRACT", 4: "STOP"}
 
 @dataclass
 class GuidanceParams:
-    """Guidance parameters; defaults are the paper's values where it gives them."""
+    """How the guidance moves the probe; defaults are the paper's values where it gives them.
+
+    The correction rules carry their own parameters (the scenario's ``corrections``)."""
 
     step_m: float = 0.005  # step along probe x between presence checks (paper: 0.5 cm)
     speed_m_per_s: float = 0.005  # continuous sweep speed
     presence_window_s: float = 1.0  # thyroid present if every frame of the last second has it
     min_frames_in_window: int = 5
-    corrections: str = "both"  # none | shadow | centering | both
     correction_period_s: float = 0.5  # time between correction iterations (lets the image settle)
-    alpha_step_deg: float = 5.0
-    alpha_max_deg: float = 30.0
-    y_corr_max_m: float = 0.08
-    centering_band_fraction: float = 0.04
-    centering_target_fraction: float = 0.06
-    # Guards on the paper's centering (ours; the paper gives none). Near a lobe pole the mask is
-    # a sliver whose position says little, and "thyroid in one band only" then asks for a shift of
-    # nearly the whole image width: with QuickNAT one such correction (31 mm) put the probe between
-    # the lobes and the sweep went on to the other lobe. Centering therefore waits for a
-    # cross-section of at least this fraction of the image, and moves at most this far per
-    # correction iteration (the next iterations continue if the lobe is still off-centre).
-    centering_min_area_fraction: float = 0.05
-    centering_max_step_m: float = 0.005
-    # A third guard (ours; off by default, which is the paper's behaviour): what centering
-    # aligns must follow the probe. Once a correction has moved the probe sideways by at least
-    # centering_response_min_move_m, with no rotation since, the aligned feature must have moved
-    # at least this fraction of the expected distance in the image
-    # (centering.centering_response); a feature that stays put is no anatomy, and centering
-    # stops for the rest of the lobe with a warning event. It rescues the QuickNAT scans that
-    # chase a false region off the lobe but also fires in ordinary QuickNAT scans, some of which
-    # it makes worse (README), so it is not on by default.
-    centering_min_response: float | None = None
-    centering_response_min_move_m: float = 0.001
-    # Ours, off by default (the paper centres on the whole mask): centre on the mask's largest
-    # connected body only (centering.largest_body), leaving out separate false regions.
-    centering_largest_body: bool = False
-    shadow_margin_fraction: float = 0.05
-    shadow_segments: int = 8
-    shadow_dark_fraction: float = 0.9
-    shadow_brightness: int = 70
     settle_s: float = 1.0
     lift_m: float = 0.03
     lift_speed_m_per_s: float = 0.02
     transfer_speed_m_per_s: float = 0.03
     descend_speed_m_per_s: float = 0.005
-    contact_force_fraction: float = 0.6  # of force_setpoint_n: contact detected on descent
-    force_setpoint_n: float = 5.0  # the controller's setpoint, used to detect contact
+    contact_force_fraction: float = 0.6  # of the force setpoint: contact detected on descent
     max_travel_m: float = 0.12  # safety: give up a sweep direction after this much travel
     # Corrections are commanded as ramps, not steps, so the impedance does not jerk the contact.
     alpha_rate_deg_s: float = 10.0
     y_corr_rate_m_s: float = 0.01
 
-    def uses(self, which: str) -> bool:
-        """Whether ``corrections`` turns on ``which`` ("shadow" or "centering")."""
-        return self.corrections in (which, "both")
-
     def validate(self) -> None:
-        if self.corrections not in CORRECTION_CHOICES:
-            raise RsvError(
-                f"corrections must be one of {', '.join(CORRECTION_CHOICES)}, "
-                f"got '{self.corrections}'"
-            )
-        for name in ("step_m", "speed_m_per_s", "presence_window_s", "correction_period_s"):
-            if not getattr(self, name) > 0:
-                raise RsvError(f"guidance.{name} must be positive, got {getattr(self, name)}")
-        r = self.centering_min_response
-        if r is not None and not (math.isfinite(r) and 0 < r <= 1):
-            raise RsvError(
-                f"guidance.centering_min_response must lie in (0, 1] or be null (off), got {r}"
-            )
-        if not self.centering_response_min_move_m > 0:
-            raise RsvError(
-                "guidance.centering_response_min_move_m must be positive, "
-                f"got {self.centering_response_min_move_m}"
-            )
+        for name in (
+            "step_m",
+            "speed_m_per_s",
+            "presence_window_s",
+            "correction_period_s",
+            "lift_m",
+            "lift_speed_m_per_s",
+            "transfer_speed_m_per_s",
+            "descend_speed_m_per_s",
+            "max_travel_m",
+            "alpha_rate_deg_s",
+            "y_corr_rate_m_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise DefinitionError(f"guidance.{name} must be positive, got {value}")
+        if self.settle_s < 0 or self.min_frames_in_window < 1:
+            raise DefinitionError("guidance.settle_s must be >= 0 and min_frames_in_window >= 1")
+        if not 0 < self.contact_force_fraction <= 1:
+            raise DefinitionError("guidance.contact_force_fraction must lie in (0, 1]")
 
 
 @dataclass
@@ -166,14 +127,6 @@ class Observation:
     contact_force_n: float  # measured force along probe z (positive pushing into tissue)
     lateral_spacing_m: float
     safety_action: int = 0  # the SafetySupervisor's action (0 NONE ... 4 STOP)
-
-
-@dataclass(frozen=True)
-class Event:
-    time: float
-    kind: str  # first_end, second_end, recording_start, recording_stop, rotation, centering, ...
-    lobe: int
-    detail: str = ""
 
 
 @dataclass
@@ -192,10 +145,7 @@ class ScanState:
     z_offset_m: float = 0.0
     alpha_cmd_rad: float = 0.0  # the commanded rotation, ramping toward alpha_rad
     y_cmd_m: float = 0.0  # the commanded lateral offset, ramping toward y_corr_m
-    # (case, feature column, y_cmd_m, alpha_cmd_rad) when the last centering shift was asked,
-    # and whether the response check stopped centering for this lobe (centering_min_response)
-    centering_ref: tuple | None = None
-    centering_off: bool = False
+    rule_states: tuple = ()  # each correction rule's own state (immutable values), this lobe
     last_t: float = 0.0
     transfer_from: np.ndarray | None = None  # (4, 4) pose at the start of a transfer
     recording: bool = False
@@ -208,9 +158,10 @@ class ScanState:
     ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
 
     def __deepcopy__(self, memo):
-        # Copied on every update and twice more inside Drake, so field by field: the scalars and
-        # the mode are immutable, events are frozen (the copy's list shares them, so a copy does
-        # not grow with the number of events), and the rest is copied as deep as it goes.
+        # Copied on every update and twice more inside Drake, so field by field: the scalars, the
+        # mode and the rules' states are immutable, events are frozen (the copy's list shares
+        # them, so a copy does not grow with the number of events), and the rest is copied as
+        # deep as it goes.
         clone = copy.copy(self)
         clone.events = list(self.events)
         clone.ends_found = list(self.ends_found)
@@ -223,16 +174,32 @@ class ScanState:
 class ScanLogic:
     """Parameters and transitions of the guided scan; see the module docstring."""
 
-    def __init__(self, params: GuidanceParams, placements: list[RigidTransform]):
+    def __init__(
+        self,
+        params: GuidanceParams,
+        placements: list[RigidTransform],
+        *,
+        rules: list | tuple = (),
+        force_setpoint_n: float = 5.0,
+    ):
         """
         Args:
             params: guidance parameters.
             placements: the initial probe pose X_WPinit of each lobe, in scan order.
+            rules: the correction rules, in the order they are tried (:mod:`.rules`).
+            force_setpoint_n: the controller's contact force setpoint (N): contact is detected
+                on a descent at ``params.contact_force_fraction`` of it.
         """
         params.validate()
+        for rule in rules:
+            rule.validate()
         if len(placements) < 1:
             raise RsvError("a scan needs at least one lobe placement, got none")
+        if not force_setpoint_n > 0:
+            raise DefinitionError(f"force_setpoint_n must be positive, got {force_setpoint_n}")
         self.params = params
+        self.rules = tuple(rules)
+        self.force_setpoint_n = float(force_setpoint_n)
         self.placements = [RigidTransform(X) for X in placements]
         self.n_lobes = len(self.placements)
 
@@ -242,7 +209,11 @@ class ScanLogic:
             mode_start_t=t0,
             window=PresenceWindow(p.presence_window_s, p.min_frames_in_window),
             ends_found=[0] * self.n_lobes,
+            rule_states=self._rule_states(),
         )
+
+    def _rule_states(self) -> tuple:
+        return tuple(rule.initial_state() for rule in self.rules)
 
     # -- helpers -------------------------------------------------------------------------------
     def _enter(self, s: ScanState, mode: Mode, t: float) -> None:
@@ -250,11 +221,8 @@ class ScanLogic:
         s.mode_start_t = t
         s.n_start = s.n_steps
 
-    def _event(self, s: ScanState, t: float, kind: str, detail: str = "") -> None:
-        s.events.append(Event(t, kind, s.lobe, detail))
-
-    def _uses(self, which: str) -> bool:
-        return self.params.uses(which)
+    def _event(self, s: ScanState, t: float, kind: str, **fields) -> None:
+        s.events.append(Event(t, kind, s.lobe, fields))
 
     # -- the update ------------------------------------------------------------------------------
     def update(self, state: ScanState, obs: Observation) -> ScanState:
@@ -278,7 +246,7 @@ class ScanLogic:
         if pause_now != s.paused:
             s.paused = pause_now
             name = _SAFETY_NAMES.get(obs.safety_action, "")
-            self._event(s, t, "paused" if pause_now else "resumed", f"safety {name}".strip())
+            self._event(s, t, "paused" if pause_now else "resumed", safety=name)
         if pause_now:
             return s
         s.alpha_cmd_rad = _ramp(s.alpha_cmd_rad, s.alpha_rad, math.radians(p.alpha_rate_deg_s) * dt)
@@ -305,7 +273,7 @@ class ScanLogic:
                     s.lobe += 1
                     s.n_steps, s.alpha_rad, s.y_corr_m = 0.0, 0.0, 0.0
                     s.alpha_cmd_rad, s.y_cmd_m = 0.0, 0.0
-                    s.centering_ref, s.centering_off = None, False
+                    s.rule_states = self._rule_states()
                     s.last_correction_t = -math.inf
                     self._enter(s, Mode.TRANSFER, t)
                 else:
@@ -321,10 +289,10 @@ class ScanLogic:
         elif s.mode is Mode.DESCEND:
             s.force_control = False
             s.z_offset_m = min(0.005, -p.lift_m + (t - s.mode_start_t) * p.descend_speed_m_per_s)
-            if obs.contact_force_n >= p.contact_force_fraction * p.force_setpoint_n:
+            if obs.contact_force_n >= p.contact_force_fraction * self.force_setpoint_n:
                 s.force_control = True
                 s.z_offset_m = 0.0
-                self._event(s, t, "contact", f"{obs.contact_force_n:.2f} N")
+                self._event(s, t, "contact", force_n=float(obs.contact_force_n))
                 self._enter(s, Mode.SETTLE, t)
         return s
 
@@ -334,7 +302,7 @@ class ScanLogic:
             self._event(s, t, "recording_stop")
         s.force_control = False
         name = _SAFETY_NAMES.get(action, str(action))
-        self._event(s, t, "aborted", f"safety {name}: scan ended in {s.mode.value}")
+        self._event(s, t, "aborted", safety=name, mode=s.mode.value)
         s.transfer_from = self.desired_pose(s, t).GetAsMatrix4()
         s.paused = False
         s.mode = Mode.ABORTED
@@ -395,10 +363,10 @@ class ScanLogic:
 
     def _lobe_end(self, s: ScanState, t: float, found: bool) -> None:
         if not found:
-            self._event(s, t, "travel_limit", "no lobe end within max_travel_m")
+            self._event(s, t, "travel_limit", message="no lobe end within max_travel_m")
         if s.mode is Mode.SEEK_FIRST_END:
             s.ends_found[s.lobe] += int(found)
-            self._event(s, t, "first_end", f"n_steps={s.n_steps:.2f}")
+            self._event(s, t, "first_end", n_steps=float(s.n_steps))
             s.direction = +1
             s.last_check_index = 0
             s.checks_to_skip = 1
@@ -409,88 +377,38 @@ class ScanLogic:
             self._enter(s, Mode.RECORD, t)
         else:
             s.ends_found[s.lobe] += int(found)
-            self._event(s, t, "second_end", f"n_steps={s.n_steps:.2f}")
+            self._event(s, t, "second_end", n_steps=float(s.n_steps))
             s.recording = False
             self._event(s, t, "recording_stop")
             self._enter(s, Mode.LIFT_OFF, t)
 
     def _correct(self, s: ScanState, obs: Observation) -> None:
-        p = self.params
+        """One correction iteration: the rules in order until one changes the targets."""
         t = obs.time
-        changed = False
-        if self._uses("shadow"):
-            from rsv_drake.guidance.detectors import detect_shadow
-
-            shadow = detect_shadow(
-                obs.image,
-                margin_fraction=p.shadow_margin_fraction,
-                segments=p.shadow_segments,
-                dark_fraction=p.shadow_dark_fraction,
-                brightness=p.shadow_brightness,
+        states = list(s.rule_states)
+        for i, rule in enumerate(self.rules):
+            inputs = CorrectionInputs(
+                time=t,
+                image=obs.image,
+                mask=obs.mask,
+                lateral_spacing_m=obs.lateral_spacing_m,
+                alpha_rad=s.alpha_rad,
+                y_corr_m=s.y_corr_m,
+                alpha_cmd_rad=s.alpha_cmd_rad,
+                y_cmd_m=s.y_cmd_m,
             )
-            u = shadow_rotation_update(
-                s.alpha_rad,
-                shadow.left,
-                shadow.right,
-                step_rad=math.radians(p.alpha_step_deg),
-                max_rad=math.radians(p.alpha_max_deg),
-            )
-            if u.both_sides:
-                self._event(s, t, "warning", "shadow on both sides: no rotation")
-            elif u.changed:
-                s.alpha_rad = u.alpha_rad
-                changed = True
-                self._event(s, t, "rotation", f"alpha={math.degrees(u.alpha_rad):.1f} deg")
-        if not changed and self._uses("centering") and obs.mask is not None and not s.centering_off:
-            mask = largest_body(obs.mask) if p.centering_largest_body else obs.mask
-            r = centering_shift(
-                mask,
-                obs.lateral_spacing_m,
-                band_fraction=p.centering_band_fraction,
-                target_fraction=p.centering_target_fraction,
-            )
-            big_enough = np.count_nonzero(mask) >= p.centering_min_area_fraction * mask.size
-            if big_enough and r.case not in (CenteringCase.NO_THYROID, CenteringCase.CENTERED):
-                stuck = self._unresponsive(s, r, obs.lateral_spacing_m)
-                if stuck:
-                    s.centering_off = True
-                    self._event(s, t, "warning", f"centering off for this lobe: {stuck}")
-                    return
-                step = clamp(r.shift_m, p.centering_max_step_m)
-                new = clamp(s.y_corr_m + step, p.y_corr_max_m)
-                if new != s.y_corr_m:
-                    s.y_corr_m = new
-                    changed = True
-                    self._event(s, t, "centering", f"{r.case.value} y_corr={new * 1e3:.1f} mm")
-                    if p.centering_min_response is not None:
-                        s.centering_ref = (r.case, r.feature_px, s.y_cmd_m, s.alpha_cmd_rad)
-        if changed:
-            s.last_correction_t = t
-
-    def _unresponsive(self, s: ScanState, r, spacing_m: float) -> str | None:
-        """Why the feature centering aligns now is no anatomy, or None (centering_min_response).
-
-        Judged only against the last centering shift's feature of the same case, with no
-        rotation commanded since and enough sideways motion commanded to see.
-        """
-        p = self.params
-        if p.centering_min_response is None or s.centering_ref is None:
-            return None
-        case, feature_px, y_cmd, alpha_cmd = s.centering_ref
-        moved = s.y_cmd_m - y_cmd
-        if (
-            case is not r.case
-            or alpha_cmd != s.alpha_cmd_rad
-            or abs(moved) < p.centering_response_min_move_m
-        ):
-            return None
-        response = centering_response(feature_px, r.feature_px, moved, spacing_m)
-        if response >= p.centering_min_response:
-            return None
-        return (
-            f"the {case.value} feature moved {response:.0%} of the expected distance after a "
-            f"{moved * 1e3:.1f} mm shift (it keeps its place in the image: not anatomy)"
-        )
+            correction, states[i] = rule.correct(inputs, states[i])
+            for kind, fields in correction.events:
+                self._event(s, t, kind, **fields)
+            changed = False
+            if correction.alpha_rad is not None and correction.alpha_rad != s.alpha_rad:
+                s.alpha_rad, changed = float(correction.alpha_rad), True
+            if correction.y_corr_m is not None and correction.y_corr_m != s.y_corr_m:
+                s.y_corr_m, changed = float(correction.y_corr_m), True
+            if changed:
+                s.last_correction_t = t
+                break
+        s.rule_states = tuple(states)
 
 
 def _ramp(current: float, target: float, max_step: float) -> float:

@@ -50,3 +50,15 @@ def get_lcm(url: str = DEFAULT_LCM_URL, *, allow_ttl: bool = False) -> DrakeLcm:
             _MEMQ[url] = DrakeLcm(url)
         return _MEMQ[url]
     return DrakeLcm(url)
+
+
+def add_lcm_bus(builder, url: str) -> DrakeLcm:
+    """The DrakeLcm of ``url`` (:func:`get_lcm`), serviced by one LcmInterfaceSystem in
+    ``builder`` however many systems use the bus (the robot and the frames may share one)."""
+    from pydrake.systems.lcm import LcmInterfaceSystem
+
+    lcm = get_lcm(url)
+    name = f"lcm({url})"
+    if not builder.HasSubsystemNamed(name):
+        builder.AddNamedSystem(name, LcmInterfaceSystem(lcm))
+    return lcm

@@ -13,13 +13,86 @@ counter (a gap at the receiver counts dropped frames), ``header.frame_name`` ``"
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from drake import lcmt_image
 from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcmInterface
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from rsv_drake.errors import RsvError
+from rsv_drake.errors import DefinitionError, RsvError
+from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, IMAGE_CHANNEL
+from rsv_drake.imaging.calibration import ImageGeometry, image_geometry
+
+
+def _sim_probe_spacing_mm() -> list[float]:
+    from rsv_drake.imaging.probe import ProbeConfig
+
+    cfg = ProbeConfig()
+    return [cfg.dy * 1e3, cfg.dz * 1e3]
+
+
+def _sim_probe_shape() -> list[int]:
+    from rsv_drake.imaging.probe import ProbeConfig
+
+    return list(ProbeConfig().shape)
+
+
+@dataclass
+class LcmImages:
+    """Frames as ``lcmt_image`` on an LCM channel: ``rsv robot-sim``, or a bridge from a scanner.
+
+    The defaults describe the frames rsv robot-sim sends (our simulated probe); for a real
+    scanner give its calibration.
+    """
+
+    # Frames have their own bus, so that 200-300 kB images never queue in front of the status.
+    lcm_url: str = DEFAULT_IMAGE_LCM_URL
+    channel: str = IMAGE_CHANNEL
+    latency_s: float = 0.0  # device latency subtracted from the arrival time (s)
+    # PLUS's ImageToProbe (16 numbers, row-major, mm); empty: the image centred on the probe
+    # face with pixel_spacing_mm.
+    image_to_probe: list[float] = field(default_factory=list)
+    pixel_spacing_mm: list[float] = field(default_factory=_sim_probe_spacing_mm)  # lat, axial
+    image_shape: list[int] = field(default_factory=_sim_probe_shape)  # [rows, cols]
+
+    def geometry(self) -> ImageGeometry:
+        if len(self.image_shape) != 2:
+            raise DefinitionError("ultrasound.image_shape must be [rows, cols]")
+        return image_geometry(
+            image_to_probe=self.image_to_probe,
+            pixel_spacing_mm=self.pixel_spacing_mm,
+            shape=tuple(self.image_shape),
+            what="ultrasound (LcmImages)",
+        )
+
+    def validate(self) -> None:
+        from rsv_drake.hardware.lcm_bus import check_lcm_url
+
+        check_lcm_url(self.lcm_url)
+        if not self.latency_s >= 0:
+            raise DefinitionError(f"ultrasound.latency_s must be >= 0 s, got {self.latency_s}")
+        self.geometry()
+
+    def add_to(self, builder, *, poll_period_s: float) -> dict:
+        """Add the subscriber and the decoder to ``builder``; returns the station's image ports
+        (``us.image``, ``us.image_time``, ``us.frames_received``, ``us.dropped_frames``)."""
+        from pydrake.systems.lcm import LcmSubscriberSystem
+
+        from rsv_drake.hardware.lcm_bus import add_lcm_bus
+
+        lcm = add_lcm_bus(builder, self.lcm_url)
+        sub = builder.AddNamedSystem(
+            "us.image_subscriber", LcmSubscriberSystem.Make(self.channel, lcmt_image, lcm)
+        )
+        decoder = builder.AddNamedSystem(
+            "us.image_receiver",
+            LcmImageDecoder(poll_period_s=poll_period_s, latency_s=self.latency_s),
+        )
+        builder.Connect(sub.get_output_port(), decoder.get_input_port())
+        names = ("us.image", "us.image_time", "us.frames_received", "us.dropped_frames")
+        return {name: decoder.GetOutputPort(name) for name in names}
 
 
 def encode_image(image: np.ndarray, time_s: float, seq: int) -> lcmt_image:

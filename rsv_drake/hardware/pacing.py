@@ -51,3 +51,24 @@ class SlippingPacer:
                     self.slipped_s += lag
                     self.slips += 1
                     self.reset()
+
+
+def start_paced(simulator: Simulator, *, lcm_url: str, status_timeout_s: float) -> SlippingPacer:
+    """``Initialize()`` a hardware diagram's simulator (its status subscriber waits up to
+    ``status_timeout_s`` for the first IIWA_STATUS) and return a pacer anchored now.
+
+    Raises:
+        RsvError: no status arrived (nothing answers on ``lcm_url``).
+    """
+    from rsv_drake.errors import RsvError
+
+    try:
+        simulator.Initialize()
+    except RuntimeError as exc:
+        if "Timed out" in str(exc):
+            raise RsvError(
+                f"no IIWA_STATUS on {lcm_url} within {status_timeout_s} s: start rsv robot-sim "
+                "(or the robot's driver) on the same LCM URL"
+            ) from None
+        raise
+    return SlippingPacer(simulator)

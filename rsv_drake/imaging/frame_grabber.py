@@ -22,19 +22,68 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from rsv_drake.errors import RsvError
+from rsv_drake.errors import DefinitionError, RsvError
+from rsv_drake.imaging.calibration import ImageGeometry, image_geometry
 
 
 @dataclass
-class FrameGrabberConfig:
-    """Where frames come from and which part of them is the ultrasound image."""
+class FrameGrabber:
+    """Frames from an OpenCV capture (a USB frame grabber, a video file or a stream URL), the
+    part of them that is the ultrasound image and its calibration (from PLUS's fCal)."""
 
     source: str = "0"  # device index ("0"), a video file path or a stream URL
     crop: list[int] = field(default_factory=list)  # [x, y, width, height] in pixels; [] = whole
     pixel_spacing_mm: list[float] = field(default_factory=lambda: [0.15, 0.1])  # [lateral, axial]
-    image_to_probe: list[float] = field(default_factory=list)  # 16 numbers, row-major, mm
+    # PLUS's ImageToProbe of the cropped image (16 numbers, row-major, mm); empty: the image
+    # centred on the probe face with pixel_spacing_mm.
+    image_to_probe: list[float] = field(default_factory=list)
     latency_s: float = 0.0  # device latency subtracted from the arrival time
     period_s: float = 1.0 / 30.0  # polling period of the diagram event
+
+    def image_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the delivered images: the crop's, else the capture's frame size."""
+        if self.crop:
+            if len(self.crop) != 4:
+                raise DefinitionError("ultrasound.crop must be [x, y, width, height] or []")
+            return int(self.crop[3]), int(self.crop[2])
+        cap = open_capture(self.source)
+        try:
+            w, h = int(cap.get(3) or 0), int(cap.get(4) or 0)  # CAP_PROP_FRAME_WIDTH, _HEIGHT
+        finally:
+            cap.release()
+        if w <= 0 or h <= 0:
+            raise DefinitionError(
+                f"frame source '{self.source}' does not report its frame size: give "
+                "ultrasound.crop [x, y, width, height]"
+            )
+        return h, w
+
+    def geometry(self) -> ImageGeometry:
+        return image_geometry(
+            image_to_probe=self.image_to_probe,
+            pixel_spacing_mm=self.pixel_spacing_mm,
+            shape=self.image_shape(),
+            what="ultrasound (FrameGrabber)",
+        )
+
+    def validate(self) -> None:
+        if not (self.latency_s >= 0 and self.period_s > 0):
+            raise DefinitionError("ultrasound: latency_s must be >= 0 s and period_s > 0 s")
+        if self.crop and (len(self.crop) != 4 or min(self.crop[2:]) <= 0 or min(self.crop[:2]) < 0):
+            raise DefinitionError(
+                f"ultrasound.crop must be [x, y, width, height] with x, y >= 0 and a positive "
+                f"size, got {self.crop}"
+            )
+
+    def add_to(self, builder, *, poll_period_s: float) -> dict:
+        """Add the :class:`FrameGrabberSource` (stamping frames with the diagram's time, which a
+        hardware diagram keeps at real time); returns the station's image ports."""
+        source = builder.AddNamedSystem("us.frame_grabber", FrameGrabberSource(self, clock=None))
+        names = ("us.image", "us.image_time", "us.frames_received", "us.dropped_frames")
+        return {name: source.GetOutputPort(name) for name in names}
+
+
+FrameGrabberConfig = FrameGrabber  # the name before the scenario's image-source union
 
 
 def open_capture(source: str):
@@ -74,12 +123,14 @@ class FrameGrabberSource(LeafSystem):
         output_ports:
         - us.image
         - us.image_time
+        - us.frames_received
         - us.dropped_frames
         - us.end_of_stream
 
     ``us.image`` is an abstract numpy uint8 array (rows = depth); ``us.image_time`` the host-clock
     arrival time minus the latency (s, relative to the first frame's arrival, or the diagram time
-    with ``clock=None``); ``us.dropped_frames`` the count so far; ``us.end_of_stream`` 1
+    with ``clock=None``); ``us.frames_received`` and ``us.dropped_frames`` the counts so far;
+    ``us.end_of_stream`` 1
     once a video file has no more frames.
 
     Args:
@@ -90,7 +141,7 @@ class FrameGrabberSource(LeafSystem):
             instead (a hardware diagram paced at real time, whose robot status shares that clock).
     """
 
-    def __init__(self, config: FrameGrabberConfig, *, capture=None, clock=time.monotonic):
+    def __init__(self, config: FrameGrabber, *, capture=None, clock=time.monotonic):
         super().__init__()
         self._config = config
         self._capture = capture if capture is not None else open_capture(config.source)
@@ -122,6 +173,12 @@ class FrameGrabberSource(LeafSystem):
             "us.image_time",
             1,
             lambda c, out: out.SetAtIndex(0, max(self._get(c)["time"], -1.0)),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
+        self.DeclareVectorOutputPort(
+            "us.frames_received",
+            1,
+            lambda c, out: out.SetAtIndex(0, self._get(c)["frames"]),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)},
         )
         self.DeclareVectorOutputPort(

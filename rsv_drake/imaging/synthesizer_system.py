@@ -18,7 +18,8 @@ The last frame and its time live in the Context's abstract state; outputs read i
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -26,12 +27,78 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import LeafSystem
 
-from rsv_drake.errors import RsvError
+from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.imaging.bmode import Frame, check_columns
+from rsv_drake.imaging.calibration import ImageGeometry, centred_image_to_probe_mm, image_geometry
 from rsv_drake.imaging.contact_coupling import coupling_from_pressure, face_pressure_profile
 from rsv_drake.imaging.phantom_imager import PhantomImager
 from rsv_drake.robot.contact_analysis import patch_from_contact_results
 from rsv_drake.state_values import SharedOnCopy
+
+IMAGE_COLUMNS = ("all", "consumed")
+
+
+@dataclass
+class SimUltrasound:
+    """The simulated scanner: the UltrasoundImageSynthesizer inside the sim station.
+
+    Frames come at ``rate_hz`` from the true probe pose and the contact surface; labels are
+    looked up in the phantom's cached label volume at ``voxel_mm``.
+    """
+
+    rate_hz: float = 30.0  # frame rate (the paper's scanner: 30 frames/s)
+    seed: int | None = None  # speckle seed; None: the scenario's random_seed
+    voxel_mm: float = 0.2  # label volume voxel size (rsv_drake.phantom.build_phantom)
+    # Overrides of rsv_drake.imaging.probe.ProbeConfig fields by name, e.g. {gain_db: -20}.
+    probe: dict[str, float] = field(default_factory=dict)
+    # Coupling of an element from its mean face pressure p: a smoothstep from 0 at
+    # coupling_threshold_pa to 1 at coupling_full_pa (the gel couples at light contact).
+    coupling_threshold_pa: float = 250.0
+    coupling_full_pa: float = 2000.0
+    # The Image-to-Probe calibration the application believes (16 numbers, row-major, mm); empty:
+    # the synthesizer's exact geometry. A different matrix simulates a calibration error.
+    image_to_probe: list[float] = field(default_factory=list)
+    # "all" image columns, or only those the scan "consumed": with the oracle segmenter and no
+    # B-mode consumer only the correction rules read the image (the shadow detector its margin
+    # strips); the rest of each frame is left black and its cost saved (the studies).
+    image_columns: str = "all"
+
+    def probe_config(self):
+        """The synthesizer's :class:`~rsv_drake.imaging.probe.ProbeConfig` (with ``probe``)."""
+        from rsv_drake.imaging.probe import probe_config_from_overrides
+
+        try:
+            return probe_config_from_overrides(self.probe)
+        except RsvError as exc:
+            raise DefinitionError(f"ultrasound.probe: {exc}") from None
+
+    def geometry(self) -> ImageGeometry:
+        """The frames' geometry as the application knows it (see ``image_to_probe``)."""
+        cfg = self.probe_config()
+        if self.image_to_probe:
+            return image_geometry(
+                image_to_probe=self.image_to_probe,
+                pixel_spacing_mm=[],
+                shape=cfg.shape,
+                what="ultrasound (SimUltrasound)",
+            )
+        exact = centred_image_to_probe_mm((cfg.dy * 1e3, cfg.dz * 1e3), cfg.width_m * 1e3)
+        return ImageGeometry(exact, cfg.shape)
+
+    def validate(self) -> None:
+        """Raise DefinitionError naming the first impossible field."""
+        if not (math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 1000):
+            raise DefinitionError(f"ultrasound.rate_hz must be in (0, 1000], got {self.rate_hz}")
+        if not 0 < self.voxel_mm <= 5:
+            raise DefinitionError(f"ultrasound.voxel_mm must be in (0, 5], got {self.voxel_mm}")
+        if not 0 <= self.coupling_threshold_pa < self.coupling_full_pa:
+            raise DefinitionError("ultrasound: need 0 <= coupling_threshold_pa < coupling_full_pa")
+        if self.image_columns not in IMAGE_COLUMNS:
+            raise DefinitionError(
+                f"ultrasound.image_columns must be one of {', '.join(IMAGE_COLUMNS)}, "
+                f"got {self.image_columns!r}"
+            )
+        self.geometry()
 
 
 class _AllColumns(SharedOnCopy):
@@ -220,31 +287,28 @@ class UltrasoundImageSynthesizer(LeafSystem):
         )
 
 
-def make_synthesizer(scenario, probe_geometry_id) -> UltrasoundImageSynthesizer:
-    """The synthesizer for a scenario with ``ultrasound: !SimUltrasound {...}``.
-
-    Reads the phantom (``scenario.phantom``), its label volume at ``ultrasound.voxel_mm`` (built and
-    cached on first use), the probe overrides, the frame rate and the seed (``ultrasound.seed``,
-    else ``scenario.random_seed``).
-    """
-    from rsv_drake.imaging.probe import probe_config_from_overrides
-
-    us = scenario.ultrasound
-    if us is None:
-        raise RsvError("scenario.ultrasound is null: there is no simulated scanner to build")
-    seed = scenario.random_seed if us.seed is None else us.seed
+def make_synthesizer(
+    config: SimUltrasound,
+    *,
+    phantom,
+    X_WN: RigidTransform,
+    probe_geometry_id,
+    face_thickness_m: float,
+    random_seed: int,
+) -> UltrasoundImageSynthesizer:
+    """The synthesizer of ``config`` imaging ``phantom`` (a :class:`~rsv_drake.phantom.Phantom`
+    placed at ``X_WN``); its label volume at ``config.voxel_mm`` is built and cached on first use.
+    The speckle seed is ``config.seed``, else ``random_seed``."""
+    seed = random_seed if config.seed is None else config.seed
     imager = PhantomImager.make(
-        scenario.load_phantom(),
-        config=probe_config_from_overrides(us.probe),
-        seed=seed,
-        voxel_mm=us.voxel_mm,
+        phantom, config=config.probe_config(), seed=seed, voxel_mm=config.voxel_mm
     )
     return UltrasoundImageSynthesizer(
         imager,
-        X_WN=scenario.neck.X_WN.GetDeterministicValue(),
+        X_WN=X_WN,
         probe_geometry_id=probe_geometry_id,
-        face_thickness_m=scenario.probe.face_thickness_m,
-        period_s=1.0 / us.rate_hz,
-        coupling_threshold_pa=us.coupling_threshold_pa,
-        coupling_full_pa=us.coupling_full_pa,
+        face_thickness_m=face_thickness_m,
+        period_s=1.0 / config.rate_hz,
+        coupling_threshold_pa=config.coupling_threshold_pa,
+        coupling_full_pa=config.coupling_full_pa,
     )

@@ -9,6 +9,7 @@ The activity is linear in the volume, so its relative uncertainty equals the vol
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from rsv_drake.errors import RsvError
 
@@ -59,3 +60,23 @@ def marinelli_activity_mbq(
         )
     per_ml = constant * density_g_per_ml * dose_gy / (uptake_percent * teff_days)
     return per_ml * volume_ml, per_ml * volume_sd_ml
+
+
+@dataclass
+class DoseConfig:
+    """The radioiodine prescription for the Marinelli activity (:func:`marinelli_activity_mbq`)."""
+
+    # No defaults: a prescription is the clinician's (NaN until given).
+    dose_gy: float = math.nan  # target absorbed dose (Gy)
+    uptake_percent: float = math.nan  # 24 h iodine uptake (%)
+    teff_days: float = math.nan  # effective half-life (days)
+
+    def validate(self) -> None:
+        from rsv_drake.errors import DefinitionError
+
+        try:
+            marinelli_activity_mbq(1.0, self.dose_gy, self.uptake_percent, self.teff_days)
+        except RsvError as exc:
+            raise DefinitionError(
+                f"dose: {exc} (give dose_gy, uptake_percent and teff_days)"
+            ) from None

@@ -112,8 +112,12 @@ def lobe_sweeps(
     return out
 
 
-def write_lobe_sweep(sweep: LobeSweep, config: ProbeConfig, directory: Path) -> dict[str, Path]:
-    """Write the lobe's B-mode and mask sweeps (PLUS .igs.mha) and a PLUS XML configuration."""
+def write_lobe_sweep(
+    sweep: LobeSweep, calibration: ProbeConfig | np.ndarray, directory: Path
+) -> dict[str, Path]:
+    """Write the lobe's B-mode and mask sweeps (PLUS .igs.mha) and a PLUS XML configuration
+    holding the Image-to-Probe ``calibration`` (a 4x4 matrix, mm; or a simulated probe's
+    configuration, whose exact geometry it takes)."""
     from rsv_drake.reconstruction import Sequence, write_sequence
 
     if sweep.images is None:
@@ -129,16 +133,28 @@ def write_lobe_sweep(sweep: LobeSweep, config: ProbeConfig, directory: Path) -> 
             orientation="MF",
         )
         paths[kind] = write_sequence(directory / f"{sweep.side}_{kind}.igs.mha", seq)
-    paths["config"] = write_plus_config(config, directory / f"{sweep.side}_config.xml")
+    paths["config"] = write_plus_config(calibration, directory / f"{sweep.side}_config.xml")
     return paths
 
 
-def write_plus_config(config: ProbeConfig, path: Path, spacing_mm: float = 0.3) -> Path:
+def calibration_matrix(calibration: ProbeConfig | np.ndarray) -> np.ndarray:
+    """The (4, 4) Image-to-Probe matrix (mm) of a calibration or a simulated probe."""
+    if isinstance(calibration, ProbeConfig):
+        return image_to_probe_mm(calibration)
+    m = np.asarray(calibration, dtype=float)
+    if m.shape != (4, 4):
+        raise RsvError(f"an Image-to-Probe calibration is a 4x4 matrix, got shape {m.shape}")
+    return m
+
+
+def write_plus_config(
+    calibration: ProbeConfig | np.ndarray, path: Path, spacing_mm: float = 0.3
+) -> Path:
     """A minimal PLUS configuration: Image-to-Probe calibration and reconstruction settings."""
     path = Path(path)
     if path.exists():
         raise RsvError(f"{path} exists; choose a new output directory")
-    m = " ".join(f"{v:.9g}" for v in image_to_probe_mm(config).ravel())
+    m = " ".join(f"{v:.17g}" for v in calibration_matrix(calibration).ravel())
     path.write_text(
         f"""<PlusConfiguration version="2.1">
   <DataCollection StartupDelaySec="1.0" />
@@ -167,7 +183,7 @@ class ScanVolumes:
 
 def compound_lobes(
     sweeps: list[LobeSweep],
-    config: ProbeConfig,
+    config: ProbeConfig | np.ndarray,
     *,
     spacing_mm: float = 0.3,
     pixel_rejection: float = 4.0,
@@ -191,7 +207,7 @@ def compound_lobes(
         voxel_volume_ml,
     )
 
-    calib = image_to_probe_mm(config)
+    calib = calibration_matrix(config)
     settings = ReconstructionSettings(
         spacing_mm=(spacing_mm,) * 3,
         interpolation="NEAREST_NEIGHBOR",

@@ -15,12 +15,35 @@ files it writes, like any sink's; the diagram's state stays in the Context.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
+from rsv_drake.errors import DefinitionError
 from rsv_drake.recording.sweep_log import SweepLogWriter
+
+
+@dataclass
+class RecorderConfig:
+    """The scenario's ``recorder``: where the crash-safe recording goes and how often it syncs."""
+
+    # The recording's directory (must not hold one); empty: the application chooses (rsv scan:
+    # OUT/recording).
+    directory: str = ""
+    # fsync period (s; every record is flushed to the OS at once, so only an OS crash or power
+    # loss can lose more); .inf: synced at close only (scratch recordings)
+    sync_period_s: float = 0.5
+
+    def validate(self) -> None:
+        if not (self.sync_period_s > 0 or math.isinf(self.sync_period_s)):
+            raise DefinitionError(
+                f"recorder.sync_period_s must be positive (s), got {self.sync_period_s}"
+            )
 
 
 class Recorder(LeafSystem):
@@ -43,8 +66,8 @@ class Recorder(LeafSystem):
 
     ``probe.pose`` is an abstract RigidTransform (X_WP from the measured joints); ``probe.wrench``
     a 6-vector; ``recording`` and ``lobe`` 1-vectors; ``events`` and ``safety.events`` abstract
-    lists of events (objects with ``time``, ``kind``, ``lobe``, ``detail``; the guidance's and the
-    SafetySupervisor's), each only ever growing. The image is polled at ``frame_period_s`` with
+    lists of :class:`rsv_drake.events.Event` (the guidance's and the SafetySupervisor's), each
+    only ever growing. The image is polled at ``frame_period_s`` with
     ``frame_offset_s`` (offset it from the image producer's events: events at the same time see
     the state from before that step's updates); duplicate image times are skipped.
     """
@@ -60,6 +83,7 @@ class Recorder(LeafSystem):
         record_all_frames: bool = False,
     ):
         super().__init__()
+        self.writer = writer
         self._writer = writer
         self._record_all = record_all_frames
         self._events_written = [0, 0]  # per events input
@@ -117,7 +141,46 @@ class Recorder(LeafSystem):
             new += events[self._events_written[i] :]
             self._events_written[i] = len(events)
         for event in sorted(new, key=lambda e: e.time):
-            self._writer.add_event(
-                event.time, event.kind, lobe=int(event.lobe), detail=str(event.detail)
-            )
+            self._writer.add_event(event.time, event.kind, lobe=int(event.lobe), **event.fields)
         return EventStatus.Succeeded()
+
+
+def AddRecorder(  # noqa: N802 - Drake's naming for functions that add systems
+    builder: DiagramBuilder,
+    config: RecorderConfig,
+    *,
+    station,
+    segmenter,
+    estimator,
+    guidance,
+    safety_events=None,
+    frame_period_s: float,
+    frame_offset_s: float,
+    pose_period_s: float,
+) -> Recorder:
+    """Add a :class:`Recorder` named ``recorder`` writing into ``config.directory`` (a new
+    recording), connected to the station's frames and joints, the segmenter's mask, the
+    estimator's pose and wrench, the guidance's flags and events and, when given, the safety
+    supervisor's ``events`` port. Its writer is ``recorder.writer``; close it after the run."""
+    if not config.directory:
+        raise DefinitionError("recorder.directory is empty: say where the recording goes")
+    writer = SweepLogWriter(Path(config.directory), sync_period_s=config.sync_period_s)
+    rec = builder.AddNamedSystem(
+        "recorder",
+        Recorder(
+            writer,
+            frame_period_s=frame_period_s,
+            frame_offset_s=frame_offset_s,
+            pose_period_s=pose_period_s,
+        ),
+    )
+    for name in ("us.image", "us.image_time", "iiwa.position_measured"):
+        builder.Connect(station.GetOutputPort(name), rec.GetInputPort(name))
+    builder.Connect(segmenter.GetOutputPort("thyroid_mask"), rec.GetInputPort("thyroid_mask"))
+    for name in ("probe.pose", "probe.wrench"):
+        builder.Connect(estimator.GetOutputPort(name), rec.GetInputPort(name))
+    for name in ("recording", "lobe", "events"):
+        builder.Connect(guidance.GetOutputPort(name), rec.GetInputPort(name))
+    if safety_events is not None:
+        builder.Connect(safety_events, rec.GetInputPort("safety.events"))
+    return rec

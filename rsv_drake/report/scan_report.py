@@ -90,20 +90,22 @@ def plot_probe_path(log: SweepLog, path: Path) -> Path:
     return path
 
 
-_ALPHA = re.compile(r"alpha=(-?[\d.]+)")
-_YCORR = re.compile(r"y_corr=(-?[\d.]+)")
-
-
 def correction_series(events: list[dict]) -> dict[str, list[tuple[float, float]]]:
-    """Rotation (deg) and lateral offset (mm) over time, from guidance events."""
+    """Rotation target (deg) and lateral offset target (mm) over time, from the ``alpha_deg``
+    and ``y_corr_mm`` fields of the correction rules' events (event records)."""
     out = {"alpha_deg": [], "y_corr_mm": []}
     for e in events:
-        detail = str(e.get("detail", ""))
-        if e["kind"] == "rotation" and (m := _ALPHA.search(detail)):
-            out["alpha_deg"].append((e["t"], float(m.group(1))))
-        elif e["kind"] == "centering" and (m := _YCORR.search(detail)):
-            out["y_corr_mm"].append((e["t"], float(m.group(1))))
+        for key, series in out.items():
+            if key in e:
+                series.append((e["t"], float(e[key])))
     return out
+
+
+def event_detail(record: dict) -> str:
+    """An event record's fields in words (:func:`rsv_drake.events.describe_fields`)."""
+    from rsv_drake.events import describe_fields
+
+    return describe_fields({k: v for k, v in record.items() if k not in ("t", "kind", "lobe")})
 
 
 def plot_corrections(events: list[dict], path: Path) -> Path:
@@ -222,8 +224,7 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def _guidance_changes(guidance: dict | None) -> str:
-    """``name=value`` for each guidance parameter that differs from its default (``corrections``
-    has its own line)."""
+    """``name=value`` for each guidance parameter that differs from its default."""
     if not guidance:
         return ""
     from rsv_drake.guidance.scan_logic import GuidanceParams
@@ -232,7 +233,7 @@ def _guidance_changes(guidance: dict | None) -> str:
     return ", ".join(
         f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
         for k, v in guidance.items()
-        if k != "corrections" and k in defaults and v != defaults[k]
+        if k in defaults and v != defaults[k]
     )
 
 
@@ -265,9 +266,7 @@ def write_markdown(report: dict, figures: dict[str, str], path: Path) -> Path:
         lines += [f"### {title}", "", f"![{title}]({fig})", ""]
     lines += ["## Events", "", "| time (s) | lobe | event | detail |", "|---|---|---|---|"]
     for e in report.get("events", []):
-        lines.append(
-            f"| {e['t']:.2f} | {e.get('lobe', '')} | {e['kind']} | {e.get('detail', '')} |"
-        )
+        lines.append(f"| {e['t']:.2f} | {e.get('lobe', '')} | {e['kind']} | {event_detail(e)} |")
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -309,7 +308,7 @@ def write_html(report: dict, figures: dict[str, str], path: Path) -> Path:
         )
     events = _html_rows(
         [
-            [f"{e['t']:.2f}", e.get("lobe", ""), e["kind"], e.get("detail", "")]
+            [f"{e['t']:.2f}", e.get("lobe", ""), e["kind"], event_detail(e)]
             for e in report.get("events", [])
         ],
         ["time (s)", "lobe", "event", "detail"],

@@ -72,3 +72,17 @@ class ContactMetrics(LeafSystem):
         output.SetFromVector(
             [fc.area_m2, fc.face_fraction, fc.normal_force_n, fc.centroid_P[0], fc.centroid_P[1]]
         )
+
+
+def AddContactMetrics(builder, station, probe: ProbeGeometry) -> ContactMetrics:  # noqa: N802
+    """Add :class:`ContactMetrics` named ``contact_metrics`` reading the simulation station's
+    ground truth (``contact_results``, ``probe.pose_true``)."""
+    from rsv_drake.robot.models import probe_face_geometry_id
+
+    plant = station.GetSubsystemByName("plant")
+    metrics = builder.AddNamedSystem(
+        "contact_metrics", ContactMetrics(probe, probe_face_geometry_id(plant))
+    )
+    for name in ("contact_results", "probe.pose_true"):
+        builder.Connect(station.GetOutputPort(name), metrics.GetInputPort(name))
+    return metrics

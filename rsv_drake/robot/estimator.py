@@ -124,3 +124,14 @@ class ProbeStateEstimator(LeafSystem):
         X_WP = self._kin(context)[0]
         F_W = self._wrench(context)[3:]
         output.SetFromVector([-float(X_WP.rotation().col(2) @ F_W)])
+
+
+def AddProbeStateEstimator(  # noqa: N802 - Drake's naming for functions that add systems
+    builder, station, controller_plant: MultibodyPlant
+) -> ProbeStateEstimator:
+    """Add a :class:`ProbeStateEstimator` named ``estimator`` reading the station's measured
+    joints and external torques."""
+    est = builder.AddNamedSystem("estimator", ProbeStateEstimator(controller_plant))
+    for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.torque_external"):
+        builder.Connect(station.GetOutputPort(name), est.GetInputPort(name))
+    return est

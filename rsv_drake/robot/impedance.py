@@ -22,6 +22,8 @@ Decoupling the force axis through Lambda^-1 keeps tilts and slides from pumping 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -32,12 +34,36 @@ from rsv_drake.errors import DefinitionError
 from rsv_drake.robot.impedance_law import gains_of, impedance_torque
 from rsv_drake.robot.kinematics import probe_pose_and_jacobian, rotation_error
 from rsv_drake.robot.models import probe_face_frame
-from rsv_drake.scenario import ControllerParams
 
 # Discrete state layout: [force integral, torque command (n), force control on (1/0),
 # time of the last switch to force control, measured force at that switch].
 _I = 0
 _ZERO_6 = np.zeros(6)
+
+
+@dataclass
+class ControllerParams:
+    """Gains of the Cartesian impedance / force controller (SI units)."""
+
+    control_period_s: float = 0.005  # update period: the LCM iiwa status period (FRI: 1-5 ms)
+    force_setpoint_n: float = 5.0  # contact force along probe z
+    force_ramp_s: float = 0.5  # the setpoint ramps up from 0 over this time
+    # Per-axis stiffness in P: rotations about x, y, z (N m/rad) then translations x, y, z (N/m);
+    # translation z is force-controlled, so its stiffness is unused.
+    stiffness: list[float] = field(default_factory=lambda: [80.0, 80.0, 40.0, 1500.0, 1500.0, 0.0])
+    # Per-axis damping ratios (as KUKA's Cartesian impedance, 0.1-1): D = 2 zeta sqrt(K Lambda)
+    # with Lambda the Cartesian inertia at P (reflected rotor inertia included); z unused.
+    damping_ratio: list[float] = field(default_factory=lambda: [0.8, 0.8, 0.8, 0.8, 0.8, 0.0])
+    force_axis_damping: float = 400.0  # N s/m along P's z (free-space approach: f_d / D_z)
+    force_kp: float = 2.0  # proportional gain on the force error (N/N)
+    force_ki: float = 15.0  # integral gain on the force error (1/s)
+    integral_limit_n: float = 4.0  # anti-windup bound on the integral term
+    posture_stiffness: float = 4.0  # null-space pull to q_nominal (N m/rad)
+    posture_damping: float = 6.0  # null-space damping (N m s/rad)
+    joint_damping: float = 0.3  # joint-space damping on all joints (N m s/rad)
+    torque_limit_fraction: float = 0.8  # of the joint torque limits in the facts table
+    free_z_stiffness: float = 1500.0  # N/m along P's z when force control is off (lift-off)
+    free_z_damping_ratio: float = 0.8
 
 
 class CartesianImpedanceController(LeafSystem):
@@ -208,3 +234,27 @@ class CartesianImpedanceController(LeafSystem):
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([[integral], tau, [float(force_on)], x[2 + self._n :]])
         )
+
+
+def AddImpedanceController(  # noqa: N802 - Drake's naming for functions that add systems
+    builder,
+    params: ControllerParams,
+    *,
+    station,
+    estimator,
+    controller_plant: MultibodyPlant,
+    q_nominal: np.ndarray,
+) -> CartesianImpedanceController:
+    """Add a :class:`CartesianImpedanceController` named ``controller`` between the station and
+    its ``iiwa.torque`` input, with the estimator's contact force; the caller connects the
+    desired pose, velocity, acceleration, ``force_control`` and ``force_setpoint``."""
+    ctrl = builder.AddNamedSystem(
+        "controller", CartesianImpedanceController(controller_plant, params, q_nominal=q_nominal)
+    )
+    for name in ("iiwa.position_measured", "iiwa.velocity_estimated"):
+        builder.Connect(station.GetOutputPort(name), ctrl.GetInputPort(name))
+    builder.Connect(
+        estimator.GetOutputPort("probe.contact_force"), ctrl.GetInputPort("probe.contact_force")
+    )
+    builder.Connect(ctrl.GetOutputPort("iiwa.torque"), station.GetInputPort("iiwa.torque"))
+    return ctrl

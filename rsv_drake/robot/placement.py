@@ -8,6 +8,8 @@ angles that put the probe there.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
@@ -17,7 +19,23 @@ from pydrake.solvers import Solve
 from rsv_drake.errors import RsvError
 from rsv_drake.phantom.anatomy import Phantom
 from rsv_drake.robot.models import probe_face_frame
-from rsv_drake.scenario import PlacementConfig, Scenario
+
+
+@dataclass
+class PlacementConfig:
+    """Initial probe placement, as the operator does it: a skin point and an orientation.
+
+    The skin point lies above the phantom's lobe centre (``Phantom.lobe_centre_N(lobe)``) shifted
+    by ``x_m`` along the neck axis and ``y_offset_m`` across it.
+    """
+
+    lobe: str = "right"  # "right" (patient right, -y in N) or "left"
+    y_offset_m: float = 0.0  # lateral shift from the lobe centre (N's y)
+    x_m: float = 0.0  # shift from the lobe centre along the neck axis (N's x)
+    tilt_deg: float = 0.0  # initial rotation about probe x, away from the skin normal
+    q_nominal: list[float] = field(
+        default_factory=lambda: [0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0]
+    )  # IK seed and null-space posture (rad)
 
 
 def skin_point_N(phantom: Phantom, placement: PlacementConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -39,22 +57,29 @@ def skin_point_N(phantom: Phantom, placement: PlacementConfig) -> tuple[np.ndarr
     return np.array([x, y, z]), np.array([0.0, float(ny), float(nz)])
 
 
-def skin_target_pose(scenario: Scenario, *, tilt_deg: float | None = None) -> RigidTransform:
-    """X_WP with the face centre on the undeformed skin over the scenario's lobe.
+def skin_target_pose(
+    phantom: Phantom,
+    placement: PlacementConfig,
+    X_WN: RigidTransform,
+    *,
+    tilt_deg: float | None = None,
+) -> RigidTransform:
+    """X_WP with the face centre on the undeformed skin over the placement's lobe.
 
     Args:
-        scenario: its phantom (neck geometry, lobe centre), ``neck.X_WN`` and ``placement``.
+        phantom: its neck geometry and lobe centre.
+        placement: the lobe, offsets and tilt.
+        X_WN: the phantom frame N in the world.
         tilt_deg: rotation about the probe x (deg); default ``placement.tilt_deg``.
     """
-    placement = scenario.placement
-    p_N, n_N = skin_point_N(scenario.load_phantom(), placement)
+    p_N, n_N = skin_point_N(phantom, placement)
     z = -n_N
     x = np.array([1.0, 0.0, 0.0])
     y = np.cross(z, x)
     R_NP = RotationMatrix(np.column_stack([x, y, z]))
     tilt = placement.tilt_deg if tilt_deg is None else tilt_deg
     R_NP = R_NP @ RotationMatrix.MakeXRotation(np.radians(tilt))
-    return scenario.neck.X_WN.GetDeterministicValue() @ RigidTransform(R_NP, p_N)
+    return X_WN @ RigidTransform(R_NP, p_N)
 
 
 def solve_placement_ik(

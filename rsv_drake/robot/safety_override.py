@@ -10,7 +10,7 @@ guidance) and the :class:`~rsv_drake.robot.impedance.CartesianImpedanceControlle
   ``retract_m`` on a smooth (smoothstep) profile over ``retract_s``, force control off;
 - STOP otherwise: ``hold_pose`` (the measured pose at the stop) at rest, force control off.
 
-:func:`add_safety_layer` wires a supervisor and an override into a builder.
+:func:`AddSafety` wires a supervisor and an override into a builder.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
 from rsv_drake.errors import RsvError
 from rsv_drake.robot.safety_rules import Action, SafetyLimits
-from rsv_drake.robot.safety_supervisor import SafetySupervisor
+from rsv_drake.robot.safety_supervisor import SafetyConfig, SafetySupervisor
 
 
 def retract_profile(tau: float, distance_m: float, duration_s: float) -> tuple[float, float, float]:
@@ -139,79 +139,70 @@ class SafetyOverride(LeafSystem):
 
 @dataclass
 class SafetyLayer:
-    """A supervisor and its override, wired (see :func:`add_safety_layer`)."""
+    """A supervisor and its override, wired (see :func:`AddSafety`)."""
 
     supervisor: SafetySupervisor
     override: SafetyOverride
+    limits: SafetyLimits
 
 
-def add_safety_layer(
+def AddSafety(  # noqa: N802 - Drake's naming for functions that add systems
     builder: DiagramBuilder,
+    config: SafetyConfig,
     *,
     limits: SafetyLimits,
     station,
     estimator,
     controller,
-    desired_pose: OutputPort | str,
-    desired_velocity: OutputPort | str | None = None,
-    desired_acceleration: OutputPort | str | None = None,
-    force_control: OutputPort | str | None = None,
-    external_stop: OutputPort | str | None = None,
+    desired_pose: OutputPort,
+    desired_velocity: OutputPort | None = None,
+    desired_acceleration: OutputPort | None = None,
+    force_control: OutputPort | None = None,
+    image_time: OutputPort | None = None,
     period_s: float = 0.005,
-    retract_m: float = 0.03,
-    retract_s: float = 0.6,
 ) -> SafetyLayer:
     """Add a SafetySupervisor and a SafetyOverride between a planner and the controller.
 
     The supervisor reads the station (``iiwa.position_measured``, ``iiwa.velocity_estimated``,
-    and ``iiwa.status_time`` / ``us.image_time`` where the station has them) and the estimator
-    (``probe.pose``, ``probe.contact_force``); the override feeds the controller's
-    ``desired_pose``, ``desired_velocity``, ``desired_acceleration`` and ``force_control``.
-
-    The planner's signals are output ports (connected) or names (exported as inputs of the
-    diagram being built under that name); ``None`` leaves the override's port unconnected (zero
-    rates, force control on; no external stop).
+    ``iiwa.status_time``), the frames' times (``image_time``, the station's ``us.image_time``
+    where there is an image source) and the estimator (``probe.pose``,
+    ``probe.contact_force``); the override feeds the controller's ``desired_pose``,
+    ``desired_velocity``, ``desired_acceleration`` and ``force_control``. A planner signal left
+    None leaves the override's port unconnected (zero rates, force control on). The
+    supervisor's ``external_stop`` input is left for the caller (unconnected: no stop).
 
     Args:
         builder: the builder holding station, estimator and controller.
-        limits: the safety limits.
+        config: the scenario's safety settings (retract motion).
+        limits: the rules' limits (:meth:`SafetyConfig.limits`).
         station, estimator, controller: systems already in ``builder``.
-        desired_pose ... external_stop: the planner's signals (see above).
-        period_s, retract_m, retract_s: supervisor period and retract motion.
+        desired_pose ... image_time: the planner's signals and the frames' times.
+        period_s: supervisor period (s): the robot's status period.
 
     Returns:
-        SafetyLayer with both systems.
+        SafetyLayer with both systems and the limits.
     """
     sup = builder.AddNamedSystem("safety_supervisor", SafetySupervisor(limits, period_s=period_s))
     ovr = builder.AddNamedSystem(
-        "safety_override", SafetyOverride(retract_m=retract_m, retract_s=retract_s)
+        "safety_override", SafetyOverride(retract_m=config.retract_m, retract_s=config.retract_s)
     )
-    for name in ("iiwa.position_measured", "iiwa.velocity_estimated"):
+    for name in ("iiwa.position_measured", "iiwa.velocity_estimated", "iiwa.status_time"):
         builder.Connect(station.GetOutputPort(name), sup.GetInputPort(name))
-    for name in ("iiwa.status_time", "us.image_time"):
-        if station.HasOutputPort(name):
-            builder.Connect(station.GetOutputPort(name), sup.GetInputPort(name))
+    if image_time is not None:
+        builder.Connect(image_time, sup.GetInputPort("us.image_time"))
     for name in ("probe.pose", "probe.contact_force"):
         builder.Connect(estimator.GetOutputPort(name), sup.GetInputPort(name))
     for name in ("action", "retract", "hold_pose", "hold_since"):
         builder.Connect(sup.GetOutputPort(name), ovr.GetInputPort(name))
-
-    def feed(source, *targets) -> None:
-        if source is None:
-            return
-        if isinstance(source, OutputPort):
-            for target in targets:
-                builder.Connect(source, target)
-        else:  # a name: one diagram input, fanned out
-            builder.ExportInput(targets[0], source)
-            for target in targets[1:]:
-                builder.ConnectInput(source, target)
-
-    feed(desired_pose, ovr.GetInputPort("desired_pose"), sup.GetInputPort("desired_pose"))
-    feed(desired_velocity, ovr.GetInputPort("desired_velocity"))
-    feed(desired_acceleration, ovr.GetInputPort("desired_acceleration"))
-    feed(force_control, ovr.GetInputPort("force_control"))
-    feed(external_stop, sup.GetInputPort("external_stop"))
+    builder.Connect(desired_pose, ovr.GetInputPort("desired_pose"))
+    builder.Connect(desired_pose, sup.GetInputPort("desired_pose"))
+    for source, name in (
+        (desired_velocity, "desired_velocity"),
+        (desired_acceleration, "desired_acceleration"),
+        (force_control, "force_control"),
+    ):
+        if source is not None:
+            builder.Connect(source, ovr.GetInputPort(name))
     for name in ("desired_pose", "desired_velocity", "desired_acceleration", "force_control"):
         builder.Connect(ovr.GetOutputPort(name), controller.GetInputPort(name))
-    return SafetyLayer(sup, ovr)
+    return SafetyLayer(sup, ovr, limits)

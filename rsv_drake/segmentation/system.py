@@ -14,15 +14,17 @@ places each segmentation just after the frame it segments.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from rsv_drake.errors import RsvError
+from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.phantom.labels import THYROID_IDS
 from rsv_drake.state_values import SharedOnCopy
 
@@ -209,3 +211,85 @@ class OracleSegmenter(_PeriodicMask):
 
     def _segment(self, frame: np.ndarray) -> np.ndarray:
         return oracle_mask(frame)
+
+
+# -- configurations: the scenario's ``segmenter`` union ------------------------------------------
+
+
+def _min_area_px(min_area_mm2: float, pixel_area_mm2: float) -> int:
+    return max(1, int(round(min_area_mm2 / pixel_area_mm2)))
+
+
+@dataclass
+class QuickNat:
+    """The QuickNAT network on the live B-mode frames (simulation and hardware)."""
+
+    name: ClassVar[str] = "quicknat"
+
+    weights: str = ""  # weights file; empty: the shipped weights
+    # torch threads; one leaves a core to the control loop (on 2 busy cores, 2 threads took
+    # 440 ms a frame, 1 thread 33 ms)
+    threads: int | None = 1
+    min_area_mm2: float = 3.0  # presence rule: thyroid present when the mask covers this much
+
+    def validate(self) -> None:
+        if self.threads is not None and self.threads < 1:
+            raise DefinitionError(f"segmenter.threads must be >= 1 or null, got {self.threads}")
+        if not (math.isfinite(self.min_area_mm2) and self.min_area_mm2 > 0):
+            raise DefinitionError("segmenter.min_area_mm2 must be positive")
+
+    def add_to(self, builder, station, *, geometry, period_s: float, offset_s: float):
+        """Add the :class:`Segmenter` named ``segmenter``, reading the station's ``us.image``.
+
+        Loads (and checks) the weights now: a missing or corrupt file is an error before any
+        simulation."""
+        from rsv_drake.segmentation.inference import ThyroidSegmenter
+
+        network = ThyroidSegmenter(self.weights or None, threads=self.threads)
+        seg = builder.AddNamedSystem(
+            "segmenter",
+            Segmenter(
+                network,
+                period_s=period_s,
+                offset_s=offset_s,
+                min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
+                image_shape=geometry.shape,
+            ),
+        )
+        builder.Connect(station.GetOutputPort("us.image"), seg.GetInputPort("us.image"))
+        return seg
+
+
+ORACLE_ON_HARDWARE = (
+    "the oracle segmenter reads the simulation's ground-truth labels (us.label_truth), which "
+    "hardware has not: use segmenter !QuickNat (rsv scan --segmenter quicknat)"
+)
+
+
+@dataclass
+class Oracle:
+    """The ground-truth labels thresholded to thyroid (simulation only: ablations)."""
+
+    name: ClassVar[str] = "oracle"
+    needs_ground_truth: ClassVar[bool] = True
+
+    min_area_mm2: float = 3.0  # presence rule, as QuickNat's
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.min_area_mm2) and self.min_area_mm2 > 0):
+            raise DefinitionError("segmenter.min_area_mm2 must be positive")
+
+    def add_to(self, builder, station, *, geometry, period_s: float, offset_s: float):
+        """Add the :class:`OracleSegmenter` named ``segmenter``, reading the sim station's
+        ground-truth ``us.label_truth``."""
+        seg = builder.AddNamedSystem(
+            "segmenter",
+            OracleSegmenter(
+                period_s=period_s,
+                offset_s=offset_s,
+                min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
+                image_shape=geometry.shape,
+            ),
+        )
+        builder.Connect(station.GetOutputPort("us.label_truth"), seg.GetInputPort("us.label_truth"))
+        return seg

@@ -15,20 +15,20 @@ from rsv_drake.hardware.lcm_images import (
     encode_image,
 )
 from rsv_drake.scenario import load_scenario
-from rsv_drake.station import HARDWARE_ONLY_OUTPUTS, MakeStation
+from rsv_drake.station import (
+    IMAGE_OUTPUTS,
+    SIM_ONLY_OUTPUTS,
+    STATION_INPUTS,
+    STATION_OUTPUTS,
+    MakeStation,
+)
 
-CONTROL_OUTPUTS = {
-    "iiwa.position_measured",
-    "iiwa.velocity_estimated",
-    "iiwa.torque_external",
-    "iiwa.torque_commanded",
-}
 
-
-def hw_scenario(url="memq://ports", mode="torque_only", images="lcm"):
+def hw_scenario(url="memq://ports", mode="torque_only", ultrasound=None):
+    source = ultrasound or f"!LcmImages {{lcm_url: '{url}'}}"
     return load_scenario(
-        data=f"robot: !LcmIiwa {{lcm_url: '{url}', image_lcm_url: '{url}', images: {images}, "
-        f"driver: {{control_mode: {mode}}}}}"
+        data=f"robot: !LcmIiwa {{lcm_url: '{url}', driver: {{control_mode: {mode}}}}}\n"
+        f"ultrasound: {source}"
     )
 
 
@@ -38,40 +38,39 @@ def ports(station):
     return ins, outs
 
 
-@pytest.mark.parametrize("mode", ["torque_only", "position_and_torque"])
-def test_both_stations_expose_the_same_ports(mode):
-    sim = load_scenario(data=f"robot: !SimIiwa {{driver: {{control_mode: {mode}}}}}")
-    sim_in, sim_out = ports(MakeStation(sim))
-    hw_in, hw_out = ports(MakeStation(hw_scenario(mode=mode)))
-    assert hw_in == sim_in
-    assert ("iiwa.position" in hw_in) == (mode == "position_and_torque")
-    assert CONTROL_OUTPUTS <= sim_out and CONTROL_OUTPUTS <= hw_out
-    # what the simulation has beyond the hardware is ground truth, never used by control
-    assert all(
-        "true" in n or "truth" in n or "contact" in n or "coupling" in n for n in sim_out - hw_out
-    ), sim_out - hw_out
-    # what the hardware has beyond the simulation: link diagnostics, and the frames until the
-    # simulation station has its synthesizer
-    assert hw_out - sim_out <= HARDWARE_ONLY_OUTPUTS | {"us.image", "us.image_time"}
-    assert {"us.image", "us.image_time"} <= hw_out
-
-
-def test_frame_grabber_images_and_bad_backend(tmp_path):
+def _video(path, n=3, size=(32, 24)):
     import cv2
 
-    video = tmp_path / "v.avi"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (32, 24))
-    for _ in range(3):
-        w.write(np.zeros((24, 32, 3), np.uint8))
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, size)
+    for _ in range(n):
+        w.write(np.zeros((size[1], size[0], 3), np.uint8))
     w.release()
-    s = hw_scenario(images="frame_grabber")
-    s.robot.frame_grabber.source = str(video)
-    _, outs = ports(MakeStation(s))
-    assert {"us.image", "us.image_time", "us.end_of_stream"} <= outs
-    with pytest.raises(DefinitionError, match="robot.images"):
-        hw_scenario(images="camera")
-    with pytest.raises(DefinitionError, match="control_mode"):
-        MakeStation(hw_scenario(mode="position_only"))
+    return path
+
+
+def test_both_stations_expose_the_same_ports(tmp_path):
+    sim_in, sim_out = ports(MakeStation(load_scenario(data="ultrasound: {}")))
+    video = _video(tmp_path / "v.avi")
+    for hw in (hw_scenario(), hw_scenario(ultrasound=f"!FrameGrabber {{source: '{video}'}}")):
+        hw_in, hw_out = ports(MakeStation(hw))
+        assert hw_in == sim_in == set(STATION_INPUTS)
+        assert hw_out == set(STATION_OUTPUTS) | set(IMAGE_OUTPUTS)
+        # what the simulation has beyond the hardware is ground truth, never used by control
+        assert sim_out - hw_out == set(SIM_ONLY_OUTPUTS)
+    # without an image source neither has frames
+    _, bare = ports(MakeStation(load_scenario()))
+    assert bare == set(STATION_OUTPUTS) | {"probe.pose_true", "contact_results"}
+
+
+def test_bad_backends_are_refused(tmp_path):
+    with pytest.raises(DefinitionError, match="control_mode must be torque_only"):
+        hw_scenario(mode="position_only")
+    with pytest.raises(DefinitionError, match="needs a real robot"):
+        load_scenario(data=f"ultrasound: !FrameGrabber {{source: '{_video(tmp_path / 'v.avi')}'}}")
+    with pytest.raises(DefinitionError, match="not the simulated scanner"):
+        hw_scenario(ultrasound="{}")
+    with pytest.raises(DefinitionError, match="crop"):
+        hw_scenario(ultrasound="!FrameGrabber {crop: [0, 0, 10]}")
 
 
 def test_lcm_urls_stay_on_the_host():
@@ -83,8 +82,10 @@ def test_lcm_urls_stay_on_the_host():
         check_lcm_url("tcpq://localhost:7700")
     assert get_lcm("memq://same") is get_lcm("memq://same")
     assert get_lcm("memq://same") is not get_lcm("memq://other")
-    s = load_scenario(data="robot: !LcmIiwa {}")
-    assert "ttl=0" in s.robot.lcm_url and "ttl=0" in s.robot.image_lcm_url
+    s = load_scenario(data="robot: !LcmIiwa {}\nultrasound: !LcmImages {}")
+    assert "ttl=0" in s.robot.lcm_url and "ttl=0" in s.ultrasound.lcm_url
+    with pytest.raises(RsvError, match="ttl=1"):
+        load_scenario(data="robot: !LcmIiwa {lcm_url: 'udpm://239.1.1.1:1?ttl=1'}")
 
 
 def test_image_message_round_trip_and_errors():

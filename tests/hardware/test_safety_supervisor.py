@@ -9,7 +9,7 @@ from rsv_drake.errors import RsvError
 from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.safety_override import SafetyOverride, retract_profile
 from rsv_drake.robot.safety_rules import Action, SafetyLimits
-from rsv_drake.robot.safety_supervisor import SafetySupervisor, safety_limits_for
+from rsv_drake.robot.safety_supervisor import SafetySupervisor
 from rsv_drake.scenario import load_scenario
 
 LIM = SafetyLimits(
@@ -87,7 +87,7 @@ def test_force_above_hold_limit_retracts_and_latches():
         assert rig.step(t, force=3.0) == Action.RETRACT  # latched: quiet rules do not clear it
     (ev,) = rig.events()
     assert ev.kind == "safety_retract" and ev.time == pytest.approx(0.105)
-    assert "15.5 N above hold limit 15.0 N" in ev.detail
+    assert "15.5 N above hold limit 15.0 N" in ev.get("causes")[0]
     assert rig.step(0.305, force=26.0) == Action.STOP
     assert [e.kind for e in rig.events()] == ["safety_retract", "safety_stop"]
 
@@ -141,18 +141,23 @@ def test_external_stop_and_workspace():
     rig.step(0.0)
     assert rig.step(0.005, stop=1.0) == Action.STOP
     assert rig.out("retract")[0] == 0.0  # a stop holds in place
-    assert rig.events()[-1].detail == "external stop"
+    assert rig.events()[-1].get("causes") == ["external stop"]
     rig = Rig()
     rig.step(0.0)
     rig.port("probe.pose").FixValue(rig.ctx, RigidTransform(DOWN, [0.6, 0.0, 0.6]))
     assert rig.step(0.005) == Action.STOP
-    assert "left the workspace box" in rig.events()[-1].detail
+    assert "left the workspace box" in rig.events()[-1].describe()
 
 
 def test_limits_from_the_scenario_hold_the_placement():
     scenario = load_scenario()
     plant = make_controller_plant(probe=scenario.probe)
-    lim = safety_limits_for(scenario, plant)
+    lim = scenario.safety.limits(
+        neck=scenario.neck_geometry(),
+        X_WN=scenario.X_WN(),
+        controller_plant=plant,
+        status_period_s=scenario.controller.control_period_s,
+    )
     assert np.allclose(lim.joint_upper_rad[:2], np.radians([170, 120]))
     assert np.allclose(lim.joint_velocity_limit_rad_s[0], np.radians(85))
     p_neck = scenario.neck.X_WN.GetDeterministicValue().translation()

@@ -5,10 +5,13 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from rsv_drake.guidance.scan_logic import Event
+from rsv_drake.events import Event
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
-from rsv_drake.robot.safety_supervisor import SafetyEvent
+
+
+def SafetyEvent(t, kind, cause, action):  # noqa: N802 - an event as the supervisor makes one
+    return Event(t, kind, -1, {"action": action, "causes": [cause]})
 
 
 def test_guidance_and_safety_events_are_merged_in_time_order(tmp_path):
@@ -31,12 +34,12 @@ def test_guidance_and_safety_events_are_merged_in_time_order(tmp_path):
     rec.GetInputPort("safety.events").FixValue(ctx, list(safety))
     sim.AdvanceTo(0.1)
     # Within one write period both lists grow, the safety trip first.
-    safety.append(SafetyEvent(0.101, "safety_hold", -1, "robot status late by 20 ms", 2))
-    guidance.append(Event(0.103, "paused", 0, "safety HOLD"))
+    safety.append(SafetyEvent(0.101, "safety_hold", "robot status late by 20 ms", "HOLD"))
+    guidance.append(Event(0.103, "paused", 0, {"safety": "HOLD"}))
     rec.GetInputPort("events").FixValue(ctx, list(guidance))
     rec.GetInputPort("safety.events").FixValue(ctx, list(safety))
     sim.AdvanceTo(0.2)
-    safety.append(SafetyEvent(0.25, "safety_stop", -1, "no robot status for 100 ms", 4))
+    safety.append(SafetyEvent(0.25, "safety_stop", "no robot status for 100 ms", "STOP"))
     rec.GetInputPort("safety.events").FixValue(ctx, list(safety))
     sim.AdvanceTo(0.3)
     writer.close()
@@ -48,7 +51,9 @@ def test_guidance_and_safety_events_are_merged_in_time_order(tmp_path):
         ("safety_stop", -1),
     ]
     assert np.allclose([e["t"] for e in log.events], [0.0, 0.101, 0.103, 0.25])
-    assert log.events[3]["detail"] == "no robot status for 100 ms"
+    # Typed fields, as the supervisor and the guidance gave them.
+    assert log.events[3]["causes"] == ["no robot status for 100 ms"]
+    assert log.events[3]["action"] == "STOP" and log.events[2]["safety"] == "HOLD"
 
 
 def test_unconnected_event_inputs_record_no_events(tmp_path):

@@ -1,37 +1,48 @@
-"""``rsv scan``: the simulated (or, with ``--hardware``, the real) robotic scan of both lobes."""
+"""``rsv scan``: the simulated (or, with ``--hardware``, the real) robotic scan of both lobes.
+
+The run is the scenario (``--scenario``, ``--scenario-name``, ``--scenario-text``); every other
+flag overrides one scenario field (its help names it) and a flag not given leaves the scenario's
+value. A scenario without an image source scans with the simulated scanner.
+"""
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
-from rsv_drake.arguments import seed_argument
+from rsv_drake.apps.scenario_args import (
+    add_scan_flags,
+    add_scenario_arguments,
+    apply_scan_flags,
+    load_from_args,
+)
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "scan", help="image-guided robotic scan of both lobes: volume, sweeps and report"
+        "scan",
+        help="image-guided robotic scan of both lobes: volume, sweeps and report",
+        description=__doc__,
     )
-    p.add_argument("--scenario", help="scenario YAML file (default: the shipped scenarios)")
-    p.add_argument("--scenario-name", help="named scenario in the file (default: Default)")
-    p.add_argument("--phantom", help="phantom name or YAML file (default: the scenario's)")
-    p.add_argument("--segmenter", choices=["quicknat", "oracle"], default="quicknat")
-    p.add_argument("--corrections", choices=["both", "shadow", "centering", "none"], default="both")
+    add_scenario_arguments(p)
+    add_scan_flags(p)
+    p.add_argument(
+        "--segmenter", choices=["quicknat", "oracle"], help="segmenter: !QuickNat or !Oracle"
+    )
+    p.add_argument("--weights", help="QuickNAT weights file (segmenter.weights)")
+    p.add_argument(
+        "--corrections",
+        choices=["both", "shadow", "centering", "none"],
+        help="the paper's correction setting (corrections; default: both)",
+    )
     add_guidance_arguments(p)
-    p.add_argument(
-        "--seed", type=seed_argument, default=0, help="seeds the operator placement and speckle"
-    )
-    p.add_argument(
-        "--nominal-placement",
-        action="store_true",
-        help="place the probe exactly over each lobe centre instead of as an operator would",
-    )
     p.add_argument("--out", default="out/scan", help="output directory (must not hold a scan)")
-    p.add_argument("--spacing-mm", type=float, default=0.3, help="compounding voxel size")
-    p.add_argument("--max-sim-time", type=float, default=240.0, help="give up after (s)")
-    p.add_argument("--dose-gy", type=float, help="target dose for the Marinelli activity")
+    p.add_argument("--spacing-mm", type=float, help="compounding voxel size (compounder)")
+    p.add_argument("--max-sim-time", type=float, help="give up after (s) (scan.max_sim_time_s)")
+    p.add_argument("--dose-gy", type=float, help="target dose for the Marinelli activity (dose)")
     p.add_argument("--uptake-percent", type=float, help="24 h iodine uptake (%%)")
     p.add_argument("--teff-days", type=float, help="effective half-life (days)")
     p.add_argument("--meshcat", action="store_true", help="visualize live in Meshcat")
@@ -43,41 +54,30 @@ def register(subparsers) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the figures and report.md")
     p.add_argument("--json", help="also copy report.json here")
     p.add_argument(
-        "--lobes",
-        nargs="+",
-        choices=["right", "left"],
-        default=["right", "left"],
-        help="the lobes to scan, in order (default: right left)",
-    )
-    p.add_argument("--weights", help="QuickNAT weights file (default: the shipped weights)")
-    p.add_argument(
-        "--no-safety", action="store_true", help="leave the safety supervisor out (ablations)"
+        "--no-safety", action="store_true", help="leave the safety supervisor out (safety: null)"
     )
     p.add_argument(
         "--keep-all-components",
         action="store_true",
-        help="keep every connected body of a lobe mask (default: the largest, the lobe, only)",
+        help="keep every connected body of a lobe mask (compounder.keep_largest_component)",
     )
     hw = p.add_argument_group(
         "hardware",
         "--hardware runs the same scan on the !LcmIiwa station: a real iiwa behind "
         "drake-iiwa-driver, or `rsv robot-sim --seed N` (same --seed, --phantom, --lobes) "
-        "which starts the arm at this scan's first placement. Frames come over LCM (US_IMAGE); "
-        "the segmenter must be quicknat.",
+        "which starts the arm at this scan's first placement. A simulated scanner becomes "
+        "!LcmImages (frames on US_IMAGE) with its calibration; the segmenter must be quicknat.",
     )
     hw.add_argument("--hardware", action="store_true", help="scan on the robot over LCM")
     hw.add_argument(
-        "--lcm-url",
-        default=DEFAULT_LCM_URL,
-        help=f"LCM URL of the robot (default {DEFAULT_LCM_URL}; ttl=0 keeps it on this host)",
+        "--lcm-url", help=f"LCM URL of the robot (robot.lcm_url; default {DEFAULT_LCM_URL})"
     )
     hw.add_argument(
         "--image-lcm-url",
-        default=DEFAULT_IMAGE_LCM_URL,
-        help=f"LCM URL of the frames (default {DEFAULT_IMAGE_LCM_URL})",
+        help=f"LCM URL of the frames (ultrasound.lcm_url; default {DEFAULT_IMAGE_LCM_URL})",
     )
     hw.add_argument(
-        "--status-timeout", type=float, default=10.0, help="wait for the first status (s)"
+        "--status-timeout", type=float, help="wait for the first status (s; default 10)"
     )
     hw.add_argument(
         "--realtime-rate",
@@ -88,45 +88,142 @@ def register(subparsers) -> None:
     p.set_defaults(func=_run)
 
 
-def _run(args) -> int:
-    from rsv_drake.apps.scan.run import DoseParams, ScanOptions, run_scan
+def scenario_from_args(args):
+    """The scan's scenario: the file, name and text, then each flag given."""
     from rsv_drake.errors import RsvError
-    from rsv_drake.guidance.scan_logic import GuidanceParams
+    from rsv_drake.guidance.arguments import apply_guidance_overrides
+    from rsv_drake.guidance.rules import correction_setting
+    from rsv_drake.reconstruction.dose import DoseConfig
+    from rsv_drake.scenario import Oracle, QuickNat, SimUltrasound, as_hardware
 
-    dose = None
+    scenario = load_from_args(args)
+    apply_scan_flags(scenario, args)
+    if scenario.ultrasound is None:  # a scan needs images: the simulated scanner by default
+        scenario.ultrasound = SimUltrasound()
+    if args.segmenter == "oracle" and not isinstance(scenario.segmenter, Oracle):
+        scenario.segmenter = Oracle()
+    elif args.segmenter == "quicknat" and not isinstance(scenario.segmenter, QuickNat):
+        scenario.segmenter = QuickNat()
+    if args.weights:
+        if not isinstance(scenario.segmenter, QuickNat):
+            raise RsvError("--weights are QuickNAT's: the segmenter is the oracle")
+        scenario.segmenter.weights = args.weights
+    if args.corrections:
+        scenario.corrections = correction_setting(args.corrections)
+    apply_guidance_overrides(scenario.guidance, scenario.corrections, guidance_overrides(args))
+    if args.spacing_mm is not None:
+        scenario.compounder.spacing_mm = args.spacing_mm
+    if args.keep_all_components:
+        scenario.compounder.keep_largest_component = False
+    if args.max_sim_time is not None:
+        scenario.scan.max_sim_time_s = args.max_sim_time
+    if args.no_safety:
+        scenario.safety = None
     dose_args = (args.dose_gy, args.uptake_percent, args.teff_days)
     if any(a is not None for a in dose_args):
         if not all(a is not None for a in dose_args):
             raise RsvError("a dose needs all of --dose-gy, --uptake-percent and --teff-days")
-        dose = DoseParams(*dose_args)
-    options = ScanOptions(
-        out_dir=Path(args.out),
-        scenario_file=args.scenario,
-        scenario_name=args.scenario_name,
-        phantom=args.phantom,
-        segmenter=args.segmenter,
-        corrections=args.corrections,
-        guidance=GuidanceParams(**guidance_overrides(args)),
-        seed=args.seed,
-        randomize_placement=not args.nominal_placement,
-        spacing_mm=args.spacing_mm,
-        max_sim_time_s=args.max_sim_time,
-        dose=dose,
-        meshcat=args.meshcat,
-        meshcat_html=Path(args.meshcat_html) if args.meshcat_html else None,
-        write_figures=not args.no_figures,
-        lobes=tuple(args.lobes),
-        weights=args.weights,
-        safety=not args.no_safety,
-        keep_largest_component=not args.keep_all_components,
-        hardware=args.hardware,
-        lcm_url=args.lcm_url,
-        image_lcm_url=args.image_lcm_url,
-        status_timeout_s=args.status_timeout,
-        realtime_rate=args.realtime_rate,
+        scenario.dose = DoseConfig(*dose_args)
+    if scenario.recorder is not None and not scenario.recorder.directory:
+        scenario.recorder.directory = str(Path(args.out) / "recording")
+    if args.hardware:
+        if not args.realtime_rate > 0:
+            raise RsvError("--realtime-rate must be > 0")
+        if args.status_timeout is not None and not args.status_timeout > 0:
+            raise RsvError("--status-timeout must be > 0 s")
+        scenario = as_hardware(
+            scenario,
+            lcm_url=args.lcm_url,
+            image_lcm_url=args.image_lcm_url,
+            status_timeout_s=args.status_timeout,
+            realtime_rate=args.realtime_rate,
+        )
+    elif args.lcm_url or args.image_lcm_url or args.status_timeout is not None:
+        raise RsvError("--lcm-url, --image-lcm-url and --status-timeout go with --hardware")
+    scenario.validate()
+    return scenario
+
+
+def _progress_line(p) -> None:
+    volume = "" if p.lobe_volume_ml is None else f"  lobe {p.lobe_volume_ml:6.2f} ml"
+    safety = f"  safety {p.safety}" if p.safety else ""
+    print(
+        f"\rscan: t = {p.t:6.1f} s  lobe {p.lobe:5s}  {p.mode.value:15s} "
+        f"frames {p.frames_recorded}{volume}{safety}",
+        end="",
+        file=sys.stderr,
+        flush=True,
     )
-    report = run_scan(options)
-    what = "thyroid" if report["ground_truth_of"] == "thyroid" else report["ground_truth_of"]
+
+
+def _run(args) -> int:
+    from rsv_drake.apps.scan.outputs import write_scan
+    from rsv_drake.apps.scan.run import run
+    from rsv_drake.errors import RsvError
+
+    out = Path(args.out)
+    if (out / "report.json").exists():
+        raise RsvError(f"{out} already holds a scan report: choose a new --out directory")
+    scenario = scenario_from_args(args)
+    if scenario.hardware and args.meshcat_html:
+        raise RsvError(
+            "--meshcat-html replays the simulated station; the hardware station draws nothing"
+        )
+    meshcat, replay = _meshcat(args)
+    try:
+        result = run(
+            scenario,
+            meshcat=meshcat,
+            progress=_progress_line,
+            on_built=(lambda scan, ctx: replay.start(meshcat)) if replay else None,
+        )
+    except BaseException:
+        print(file=sys.stderr)
+        _remove_empty_recording(scenario)
+        raise
+    print(file=sys.stderr)
+    extra = {}
+    if replay is not None:
+        extra["meshcat_html"] = str(replay.finish(meshcat, result))
+    report = write_scan(result, out, figures=not args.no_figures, extra=extra)
+    _print_summary(report, args.out)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
+    if not report["completed"]:
+        print("warning: the scan did not complete its lobes", flush=True)
+        return 1
+    return 0
+
+
+def _remove_empty_recording(scenario) -> None:
+    """A scan that never started (no robot answering, bad weights) leaves no half-made
+    recording."""
+    import shutil
+
+    if scenario.recorder is None:
+        return
+    directory = Path(scenario.recorder.directory)
+    frames = directory / "frames.rec"
+    if frames.is_file() and frames.stat().st_size == 0:
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def _meshcat(args):
+    """The Meshcat to draw in and the replay to write (``--meshcat``, ``--meshcat-html``)."""
+    if not (args.meshcat or args.meshcat_html):
+        return None, None
+    from pydrake.geometry import Meshcat, StartMeshcat
+
+    from rsv_drake.apps.scan.replay import Replay
+
+    meshcat = StartMeshcat() if args.meshcat else Meshcat()  # localhost only
+    replay = Replay(Path(args.meshcat_html), live=args.meshcat) if args.meshcat_html else None
+    return meshcat, replay
+
+
+def _print_summary(report: dict, out: str) -> None:
+    what = report["ground_truth_of"]
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     for lobe in report["lobes"]:
         print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
@@ -155,12 +252,5 @@ def _run(args) -> int:
         print(f"radioiodine activity: {report['activity_mbq']:.0f} MBq I-131 (Marinelli)")
     print(
         f"simulated {report['sim_time_s']:.1f} s in {report['wall_time_s']:.1f} s "
-        f"(real-time factor {report['real_time_factor']:.2f}); report: {args.out}/report.md"
+        f"(real-time factor {report['real_time_factor']:.2f}); report: {out}/report.md"
     )
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
-    if not report["completed"]:
-        print("warning: the scan did not complete both lobes", flush=True)
-        return 1
-    return 0

@@ -77,3 +77,31 @@ def finish_replay(
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())
     return path
+
+
+class Replay:
+    """The replay page of one scan: :meth:`start` before the run, :meth:`finish` after it."""
+
+    def __init__(self, path: str | Path, *, live: bool = False):
+        self.path = Path(path)
+        self.live = live
+
+    def start(self, meshcat: Meshcat) -> None:
+        start_replay(meshcat, live=self.live)
+
+    def finish(self, meshcat: Meshcat, result) -> Path:
+        """Write the page; the recorded probe path of each lobe is drawn (when the scan
+        recorded and completed)."""
+        from rsv_drake.recording.sweep_log import read_sweep_log
+
+        scenario = result.scenario
+        paths_W = []
+        if result.stopped is None and scenario.recorder is not None:
+            log = read_sweep_log(scenario.recorder.directory)
+            paths_W = [
+                log.X_WP[(log.pose_lobes == i) & log.pose_recording, :3, 3]
+                for i in range(len(scenario.scan.lobes))
+            ]
+        return finish_replay(
+            meshcat, self.path, probe_paths_W=paths_W, neck_W=scenario.X_WN().translation()
+        )

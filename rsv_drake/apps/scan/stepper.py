@@ -1,14 +1,16 @@
 """The scan diagram stepped by hand: ``Simulator.AdvanceTo`` in increments, state after each.
 
-:class:`ScanStepper` builds what :func:`rsv_drake.apps.scan.run.run_scan` builds for the simulation
-station (scenario, operator placements, scan diagram, recorder, simulator) and lets a caller (the
-notebooks) advance it step by step, reading the guidance state, its new events, the contact force
-and the current frame and mask after each step. It writes only the crash-safe recording into its
-output folder; :func:`quick_guidance` are the short settings the notebooks run under test.
+:class:`ScanStepper` builds what :func:`rsv_drake.apps.scan.run.run` builds for a simulated
+scenario (:func:`~rsv_drake.apps.scan.diagram.build_scan`) and lets a caller (the notebooks)
+advance it step by step, reading the guidance state, its new events, the contact force, the
+running lobe volume and the current frame and mask after each step. It writes only the
+crash-safe recording into its output folder; :func:`quick_guidance` are the short settings the
+notebooks run under test.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +20,6 @@ from pydrake.systems.analysis import Simulator
 
 from rsv_drake.errors import RsvError
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
-from rsv_drake.recording.sweep_log import SweepLogWriter
 
 
 def quick_guidance(**overrides) -> GuidanceParams:
@@ -51,7 +52,8 @@ class Step:
     frames_recorded: int
     force_n: float  # true contact force along -P z (N)
     recording: bool
-    new_events: list[dict]  # guidance events since the previous step: t, kind, lobe, detail
+    new_events: list[dict]  # guidance events since the previous step: t, kind, lobe, fields
+    lobe_volume_ml: float | None = None  # the running volume of the lobe being recorded
 
 
 class ScanStepper:
@@ -59,11 +61,13 @@ class ScanStepper:
 
     Args:
         out_dir: where the recording goes (``out_dir/recording``; made, must not hold one).
-        scenario_name: named scenario (default: Default).
+        scenario: the scan's scenario (default: the packaged default with the simulated
+            scanner); ``lobes``, ``seed``, ``randomize_placement``, ``guidance`` and
+            ``segmenter`` override its fields when given.
         lobes: the sides to scan, in order.
         seed: seeds the operator placement and the speckle.
         randomize_placement: place as an operator would (True) or over each lobe centre.
-        guidance: guidance parameters (default: the paper's).
+        guidance: guidance parameters.
         meshcat: draw the station there (live while stepping).
         segmenter: ``oracle`` (ground truth labels) or ``quicknat`` (the shipped weights).
     """
@@ -72,50 +76,56 @@ class ScanStepper:
         self,
         out_dir: str | Path,
         *,
+        scenario=None,
         scenario_name: str | None = None,
-        lobes: tuple[str, ...] = ("right", "left"),
-        seed: int = 0,
-        randomize_placement: bool = True,
+        lobes: tuple[str, ...] | None = None,
+        seed: int | None = None,
+        randomize_placement: bool | None = None,
         guidance: GuidanceParams | None = None,
         meshcat: Meshcat | None = None,
-        segmenter: str = "oracle",
+        segmenter: str | None = "oracle",
     ):
-        from rsv_drake.application import initialize_placement
-        from rsv_drake.apps.scan.diagram import build_scan_diagram
-        from rsv_drake.apps.scan.run import ScanOptions, check_lobes, prepare_scan
+        from rsv_drake.apps.scan.diagram import build_scan
+        from rsv_drake.guidance.placement import OperatorModel
+        from rsv_drake.recording.recorder import RecorderConfig
+        from rsv_drake.scenario import Oracle, QuickNat, SimUltrasound, load_scenario
 
         self.out_dir = Path(out_dir)
         if (self.out_dir / "recording").exists():
             raise RsvError(f"{self.out_dir} already holds a recording: choose a new folder")
-        self.lobes = check_lobes(lobes)
-        options = ScanOptions(
-            out_dir=self.out_dir,
-            scenario_name=scenario_name,
-            seed=seed,
-            randomize_placement=randomize_placement,
-            lobes=self.lobes,
-            segmenter=segmenter,
-        )
-        setup = prepare_scan(options)
-        if setup.hardware:
+        if scenario is None:
+            scenario = load_scenario(scenario_name=scenario_name)
+        else:
+            scenario = copy.deepcopy(scenario)
+        if scenario.hardware:
             raise RsvError("ScanStepper steps the simulated station; the scenario is hardware")
-        self.scenario, self.phantom, self.probe = setup.scenario, setup.phantom, setup.probe
-        self.X_WN, self.placements_W = setup.X_WN, setup.placements_W
-        self.guidance_params = guidance if guidance is not None else GuidanceParams()
+        if scenario.ultrasound is None:
+            scenario.ultrasound = SimUltrasound()
+        if lobes is not None:
+            scenario.scan.lobes = list(lobes)
+        if seed is not None:
+            scenario.random_seed = seed
+        if randomize_placement is not None:
+            scenario.scan.operator = OperatorModel() if randomize_placement else None
+        if guidance is not None:
+            scenario.guidance = guidance
+        if segmenter == "oracle":
+            scenario.segmenter = Oracle()
+        elif segmenter == "quicknat":
+            scenario.segmenter = QuickNat()
+        scenario.recorder = RecorderConfig(directory=str(self.out_dir / "recording"))
+        self.scenario = scenario
+        self.lobes = tuple(scenario.scan.lobes)
+        self.phantom = scenario.load_phantom()
+        self.X_WN = scenario.X_WN()
+        self.guidance_params = scenario.guidance
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.writer = SweepLogWriter(self.out_dir / "recording")
-        self.scan = build_scan_diagram(
-            self.scenario,
-            placements_W=self.placements_W,
-            guidance=self.guidance_params,
-            probe=self.probe,
-            writer=self.writer,
-            segmenter=segmenter,
-            meshcat=meshcat,
-        )
+        self.scan = build_scan(scenario, meshcat=meshcat)
+        self.placements_W = self.scan.placements_W
+        self.writer = self.scan.recorder.writer
         self.simulator = Simulator(self.scan.diagram)
         self.context = self.simulator.get_mutable_context()
-        initialize_placement(self.scan.contact, self.context)
+        self.scan.place_arm(self.context)
         self.simulator.Initialize()
         self._g_ctx = self.scan.guidance.GetMyContextFromRoot(self.context)
         self._events_seen = 0
@@ -140,17 +150,26 @@ class ScanStepper:
         state = self.state
         new = state.events[self._events_seen :]
         self._events_seen = len(state.events)
-        d = self.scan.diagram
+        force = self.scan.logs["force"].FindLog(self.context).data()[0]
+        g = self.scan.guidance
         return Step(
             t=self.context.get_time(),
             mode=state.mode,
             lobe=self.lobes[min(state.lobe, len(self.lobes) - 1)],
             frames_recorded=self.writer.frames_written,
-            force_n=float(d.GetOutputPort("contact.force_true").Eval(self.context)[0]),
-            recording=bool(d.GetOutputPort("recording").Eval(self.context)[0] > 0.5),
-            new_events=[
-                {"t": e.time, "kind": e.kind, "lobe": e.lobe, "detail": e.detail} for e in new
-            ],
+            force_n=float(force[-1]) if force.size else 0.0,
+            recording=bool(g.GetOutputPort("recording").Eval(self._g_ctx)[0] > 0.5),
+            new_events=[e.to_record() for e in new],
+            lobe_volume_ml=self.lobe_volume_ml(),
+        )
+
+    def lobe_volume_ml(self) -> float | None:
+        """The running volume of the lobe being recorded (ml; None without online compounding)."""
+        c = self.scan.compounder
+        if c is None:
+            return None
+        return float(
+            c.GetOutputPort("lobe_volume_ml").Eval(c.GetMyContextFromRoot(self.context))[0]
         )
 
     def run(self, dt_s: float, *, max_sim_time_s: float) -> list[Step]:
@@ -162,10 +181,10 @@ class ScanStepper:
 
     def frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The station's current B-mode image (uint8) and the segmenter's mask (bool)."""
-        app = self.scan.contact.diagram
-        app_ctx = app.GetMyContextFromRoot(self.context)
+        station = self.scan.station
+        st_ctx = station.GetMyContextFromRoot(self.context)
         seg_ctx = self.scan.segmenter.GetMyContextFromRoot(self.context)
-        image = np.array(app.GetOutputPort("us.image").Eval(app_ctx))
+        image = np.array(station.GetOutputPort("us.image").Eval(st_ctx))
         mask = np.array(self.scan.segmenter.GetOutputPort("thyroid_mask").Eval(seg_ctx), bool)
         return image, mask
 

@@ -106,9 +106,9 @@ def _check(options: AblationOptions) -> None:
     bad = [s for s in options.settings if s not in SETTINGS]
     if bad or not options.settings or len(set(options.settings)) != len(options.settings):
         raise RsvError(f"corrections must be distinct among {', '.join(SETTINGS)}, got {bad}")
-    from rsv_drake.apps.scan.run import check_lobes
+    from rsv_drake.guidance.placement import ScanPlan
 
-    check_lobes(options.lobes)
+    ScanPlan(lobes=list(options.lobes)).validate()
     if options.report_format not in ("md", "html"):
         raise RsvError(f"--format must be md or html, got {options.report_format!r}")
 

@@ -13,11 +13,11 @@ dict, whichever executor runs it (:func:`comparable`).
 
 Job kinds:
 
-- ``scan``: :func:`rsv_drake.apps.scan.run.run_scan` of one lobe (``lobes=(side,)``) with the
-  operator placement drawn from ``seed`` (both lobes' placements come from the same seed, so a
-  placement index gives the same pair of poses for every correction setting), figures,
-  progress, sweep files and B-mode volumes off; the lobe's compounded mask (NRRD, frame N) comes
-  back as a file. A scan the system itself ends (a safety stop, no lobe found:
+- ``scan``: :func:`rsv_drake.apps.scan.run.run` of one lobe in memory (:func:`scan_scenario`)
+  with the operator placement drawn from ``seed`` (both lobes' placements come from the same
+  seed, so a placement index gives the same pair of poses for every correction setting), no
+  recording and no B-mode volumes; the lobe's compounded mask (NRRD, frame N) comes back as a
+  file. A scan the system itself ends (a safety stop, no lobe found:
   :class:`~rsv_drake.errors.RsvError`) is a result with ``status`` ``failed``, kept like
   any other (rerunning would give the same).
 - ``conventional``: :func:`rsv_drake.apps.studies.conventional.measure_lobe` of one lobe.
@@ -98,71 +98,98 @@ def scan_job(
     }
 
 
-def _run_scan_job(job: dict) -> tuple[dict, dict]:
-    from rsv_drake.apps.scan.run import ScanOptions, ScanStopped, run_scan
+def scan_scenario(job: dict, *, recording_dir: str | None = None):
+    """The scenario of a lobe-scan job: the packaged default with the job's phantom, seed,
+    segmenter, correction setting and overrides, one lobe, no figures' worth of outputs (masks
+    only; an oracle scan synthesizes only the image columns its rules read) and, without
+    ``recording_dir``, no recording."""
+    from rsv_drake.guidance.arguments import apply_guidance_overrides
     from rsv_drake.guidance.placement import OperatorModel
-    from rsv_drake.guidance.scan_logic import GuidanceParams
+    from rsv_drake.guidance.rules import correction_setting
+    from rsv_drake.recording.recorder import RecorderConfig
+    from rsv_drake.scenario import Oracle, QuickNat, SimUltrasound, load_scenario
+
+    scenario = load_scenario()
+    if job["phantom"]:
+        scenario.phantom = job["phantom"]
+    scenario.random_seed = int(job["seed"])
+    oracle = job["segmenter"] == "oracle"
+    scenario.segmenter = Oracle() if oracle else QuickNat(weights=job["weights"] or "")
+    scenario.corrections = correction_setting(job["corrections"])
+    apply_guidance_overrides(scenario.guidance, scenario.corrections, job["guidance"])
+    scenario.scan.lobes = [job["side"]]
+    scenario.scan.operator = OperatorModel(**job["operator"])
+    scenario.scan.max_sim_time_s = float(job["max_sim_time_s"])
+    scenario.compounder.spacing_mm = float(job["spacing_mm"])
+    scenario.compounder.bmode = False
+    if recording_dir is None:
+        scenario.recorder = None
+    else:  # a scratch recording, deleted after the job and rerun if the job is lost: no fsyncs
+        scenario.recorder = RecorderConfig(directory=recording_dir, sync_period_s=math.inf)
+    # an oracle scan reads the image only where its rules look: the same frames there, bit for
+    # bit, and no others
+    columns = "consumed" if oracle and scenario.recorder is None else "all"
+    scenario.ultrasound = SimUltrasound(image_columns=columns)
+    scenario.validate()
+    return scenario
+
+
+def _run_scan_job(job: dict) -> tuple[dict, dict]:
+    from rsv_drake.apps.scan.run import run
+    from rsv_drake.reconstruction.compounder import has_online_compounder
 
     base = {"status": "ok", "side": job["side"], "corrections": job["corrections"]}
-    scratch = Path(tempfile.mkdtemp(prefix="rsv-study-"))
+    scratch = None if has_online_compounder() else Path(tempfile.mkdtemp(prefix="rsv-study-"))
     try:
-        options = ScanOptions(
-            out_dir=scratch / "scan",
-            phantom=job["phantom"],
-            segmenter=job["segmenter"],
-            corrections=job["corrections"],
-            seed=job["seed"],
-            randomize_placement=True,
-            operator=OperatorModel(**job["operator"]),
-            guidance=GuidanceParams(**job["guidance"]),
-            spacing_mm=job["spacing_mm"],
-            max_sim_time_s=job["max_sim_time_s"],
-            progress=False,
-            write_figures=False,
-            write_volumes=True,
-            bmode_outputs=False,
-            # the study needs the volume only: an oracle scan synthesizes the image columns that
-            # its guidance reads (the same frames there, bit for bit) and no others
-            image_columns="consumed" if job["segmenter"] == "oracle" else "all",
-            # a scratch recording, deleted after the job and rerun if the job is lost: no fsyncs
-            recording_sync_period_s=math.inf,
-            lobes=(job["side"],),
-            weights=job["weights"],
-        )
+        scenario = scan_scenario(job, recording_dir=None if scratch is None else str(scratch))
         try:
-            report = run_scan(options)
-        except ScanStopped as exc:
-            # the job's recording is scratch, deleted below: the stored reason must not point at it
-            return {**base, "status": "failed", "error": exc.summary(), "volume_ml": None}, {}
+            result = run(scenario)
         except RsvError as exc:
             if "weights" in str(exc).lower() and job["segmenter"] == "quicknat":
                 raise  # a setup problem of the whole study, not an outcome of this scan
             return {**base, "status": "failed", "error": str(exc), "volume_ml": None}, {}
-        lobe = report["lobes"][0]
-        mask = (scratch / "scan" / "volumes" / f"{job['side']}_thyroid.nrrd").read_bytes()
+        if result.stopped is not None:
+            return {
+                **base,
+                "status": "failed",
+                "error": result.stopped.summary(),
+                "volume_ml": None,
+            }, {}
+        lobe = result.lobes[0]
         kinds: dict[str, int] = {}
-        for e in report["events"]:
-            kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
-        result = {
+        for e in result.events:
+            kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        out = {
             **base,
-            "volume_ml": float(lobe["volume_ml"]),
-            # left out of the lobe by the largest-body cut (ScanOptions.keep_largest_component)
-            "dropped_ml": float(lobe["dropped_ml"]),
-            "ground_truth_ml": float(report["ground_truth_ml"]),
-            "error_percent": float(report["error_percent"]),
-            "completed": bool(report["completed"]),
-            "frames": int(lobe["frames"]),
-            "dropped_frames": lobe["dropped_frames"],
-            "ends_found": report["ends_found"],
+            "volume_ml": float(lobe.volume_ml),
+            # left out of the lobe by the largest-body cut (compounder.keep_largest_component)
+            "dropped_ml": float(lobe.dropped_ml),
+            "ground_truth_ml": float(result.ground_truth_ml),
+            "error_percent": float(result.error_percent),
+            "completed": bool(result.completed),
+            "frames": int(lobe.frames),
+            "dropped_frames": lobe.dropped_frames,
+            "ends_found": list(result.ends_found),
             "event_counts": kinds,
-            "placement_W": report["placements_W"][0],
-            "force_n": report["force_n"],
-            "sim_time_s": float(report["sim_time_s"]),
-            "timing": {"wall_time_s": float(report["wall_time_s"])},
+            "placement_W": np.asarray(result.placements_W[0]).tolist(),
+            "force_n": result.force_n,
+            "sim_time_s": float(result.sim_time_s),
+            "timing": {"wall_time_s": float(result.wall_time_s)},
         }
-        return result, {"mask.nrrd": mask}
+        return out, {"mask.nrrd": _volume_bytes(result.volumes.masks[0])}
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _volume_bytes(volume) -> bytes:
+    """The NRRD file of a volume, as bytes (kept in the store; opens in 3D Slicer)."""
+    from rsv_drake.reconstruction import write_volume
+
+    with tempfile.TemporaryDirectory(prefix="rsv-mask-") as tmp:
+        path = Path(tmp) / "mask.nrrd"
+        write_volume(path, volume)
+        return path.read_bytes()
 
 
 # -- conventional ---------------------------------------------------------------------------------

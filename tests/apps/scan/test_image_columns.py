@@ -1,68 +1,65 @@
-"""An oracle scan that synthesizes only the image columns its guidance reads gives the full
-scan's results (ScanOptions.image_columns = "consumed", used by the studies' oracle scans)."""
+"""An oracle scan that synthesizes only the image columns its correction rules read gives the
+full scan's results (``ultrasound.image_columns: consumed``, used by the studies' oracle scans)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rsv_drake.apps.scan.run import (
-    ScanOptions,
-    check_image_columns,
-    consumed_image_columns,
-    run_scan,
-)
-from rsv_drake.errors import RsvError
-from rsv_drake.guidance.scan_logic import GuidanceParams
+from rsv_drake.apps.scan.run import run
+from rsv_drake.errors import DefinitionError
+from rsv_drake.guidance.rules import consumed_image_columns, correction_setting
+from rsv_drake.scenario import load_scenario
 
 
-def _options(out, image_columns: str) -> ScanOptions:
-    return ScanOptions(
-        out_dir=out,
-        phantom="normal_small",
-        segmenter="oracle",
-        corrections="both",
-        seed=3,
-        guidance=GuidanceParams(speed_m_per_s=0.01),
-        lobes=("right",),
-        progress=False,
-        write_figures=False,
-        bmode_outputs=False,
-        image_columns=image_columns,
+def _scenario(tmp_path, columns: str, extra: str = ""):
+    recorder = "null" if columns == "consumed" else f"{{directory: '{tmp_path}/rec'}}"
+    return load_scenario(
+        scenario_name="OracleScan",
+        data=f"""
+phantom: normal_small
+random_seed: 3
+guidance: {{speed_m_per_s: 0.01}}
+scan: {{lobes: [right]}}
+compounder: {{bmode: false}}
+recorder: {recorder}
+ultrasound: {{image_columns: {columns}}}
+{extra}
+""",
     )
 
 
 @pytest.mark.slow
 def test_consumed_columns_give_the_full_scans_volume_and_events(tmp_path):
-    full = run_scan(_options(tmp_path / "all", "all"))
-    part = run_scan(_options(tmp_path / "consumed", "consumed"))
-    assert part["lobes"][0]["volume_ml"] == full["lobes"][0]["volume_ml"]
-    assert part["lobes"][0]["frames"] == full["lobes"][0]["frames"]
-    assert part["events"] == full["events"]
-    assert part["volume_ml"] > 1.0
+    full = run(_scenario(tmp_path, "all"))
+    part = run(_scenario(tmp_path, "consumed"))
+    assert part.lobes[0].volume_ml == full.lobes[0].volume_ml
+    assert part.lobes[0].frames == full.lobes[0].frames
+    assert [e.to_record() for e in part.events] == [e.to_record() for e in full.events]
+    assert part.volume_ml > 1.0
 
 
 def test_consumed_columns_are_the_shadow_margins_or_none():
-    both = consumed_image_columns(254, GuidanceParams(corrections="both"))
+    both = consumed_image_columns(correction_setting("both"), 254)
     assert both.sum() == 2 * 12 and both[:12].all() and both[-12:].all()
-    assert np.array_equal(both, consumed_image_columns(254, GuidanceParams(corrections="shadow")))
-    for corrections in ("none", "centering"):
-        assert not consumed_image_columns(254, GuidanceParams(corrections=corrections)).any()
+    assert np.array_equal(both, consumed_image_columns(correction_setting("shadow"), 254))
+    for setting in ("none", "centering"):
+        assert not consumed_image_columns(correction_setting(setting), 254).any()
 
 
 @pytest.mark.parametrize(
-    "change",
+    "extra",
     [
-        {"segmenter": "quicknat"},
-        {"bmode_outputs": True},
-        {"hardware": True},
-        {"image_columns": "some"},
+        "segmenter: !QuickNat {}",
+        "compounder: {bmode: true}",
+        "recorder: {directory: somewhere}",
     ],
 )
-def test_consumed_columns_only_where_nothing_else_reads_the_image(tmp_path, change):
-    options = _options(tmp_path, "consumed")
-    for key, value in change.items():
-        setattr(options, key, value)
-    with pytest.raises(RsvError, match="image_columns"):
-        check_image_columns(options)
-    assert not tmp_path.joinpath("recording").exists()
+def test_consumed_columns_only_where_nothing_else_reads_the_image(tmp_path, extra):
+    with pytest.raises(DefinitionError, match="image_columns"):
+        _scenario(tmp_path, "consumed", extra)
+
+
+def test_unknown_image_columns_is_refused(tmp_path):
+    with pytest.raises(DefinitionError, match="image_columns must be one of all, consumed"):
+        _scenario(tmp_path, "some")

@@ -62,7 +62,7 @@ def test_rsv_scan_has_the_option_and_refuses_it_on_hardware(tmp_path):
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     env = {"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}
     cli = [sys.executable, "-m", "rsv_drake.cli", "scan"]
     r = subprocess.run([*cli, "--help"], capture_output=True, text=True, cwd=root, env=env)

@@ -1,10 +1,10 @@
-"""One short end-to-end robotic scan of both lobes (oracle segmenter), as CI runs it."""
+"""End-to-end robotic scans of both lobes, as CI runs them: QuickNAT (the product's default) from
+the command line, and the oracle segmenter in memory; each within what we claim of it."""
 
 import json
 
 import pytest
 
-from rsv_drake.apps.scan.run import ScanOptions, run_scan
 from rsv_drake.reconstruction import read_sequence, read_volume
 
 REPORT_KEYS = {
@@ -23,35 +23,65 @@ REPORT_KEYS = {
     "guidance",
     "machine",
     "code",
+    "scenario",
 }
 
 
 @pytest.fixture(scope="module")
-def scan(tmp_path_factory):
-    out = tmp_path_factory.mktemp("scan") / "run"
-    report = run_scan(
-        ScanOptions(out_dir=out, segmenter="oracle", seed=3, progress=False, max_sim_time_s=150)
+def quicknat_scan(tmp_path_factory):
+    """``rsv scan --seed 3`` with the shipped weights, both corrections (the defaults)."""
+    from rsv_drake.cli import main
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+    if not DEFAULT_WEIGHTS.exists():
+        pytest.skip("needs the shipped segmenter weights (rsv train-segmenter --install)")
+    out = tmp_path_factory.mktemp("scan") / "quicknat"
+    assert (
+        main(
+            ["scan", "--seed", "3", "--out", str(out), "--dose-gy", "150"]
+            + ["--uptake-percent", "50", "--teff-days", "5.5"]
+        )
+        == 0
     )
-    return out, report
+    return out, json.loads((out / "report.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def oracle_scan(tmp_path_factory):
+    from rsv_drake.apps.scan.run import run
+    from rsv_drake.scenario import load_scenario
+
+    out = tmp_path_factory.mktemp("scan") / "oracle"
+    scenario = load_scenario(
+        scenario_name="OracleScan",
+        data=f"random_seed: 3\nrecorder: {{directory: '{out}/recording'}}",
+    )
+    return out, run(scenario)
 
 
 @pytest.mark.slow
-def test_scan_completes_both_lobes_with_bounded_force_and_volume(scan):
-    out, r = scan
+def test_quicknat_scan_measures_the_thyroid_within_2_percent(quicknat_scan):
+    out, r = quicknat_scan
     assert r["completed"] and r["ends_found"] == [2, 2]
-    assert abs(r["error_percent"]) < 5.0
+    assert r["segmenter"] == "quicknat" and r["corrections"] == "both"
+    assert abs(r["error_percent"]) <= 2.0, r["error_percent"]
+    for lobe in r["lobes"]:
+        truth = r["ground_truth_lobes_ml"][lobe["side"]]
+        assert abs(lobe["volume_ml"] / truth - 1) <= 0.03, (lobe, truth)
     f = r["force_n"]
     assert f["rms_error"] <= 0.3 and f["max"] <= 15.0
     assert r["force_n_max_whole_scan"] <= 15.0
+    assert r["activity_mbq"] > 0
 
 
 @pytest.mark.slow
-def test_scan_writes_report_sweeps_and_volumes(scan):
-    out, r = scan
-    saved = json.loads((out / "report.json").read_text())
-    assert REPORT_KEYS <= set(saved) and saved["activity_mbq"] is None
-    assert [lobe["side"] for lobe in saved["lobes"]] == ["right", "left"]
-    for lobe in saved["lobes"]:
+def test_quicknat_scan_writes_report_sweeps_and_volumes(quicknat_scan):
+    from rsv_drake.scenario import load_scenario
+
+    out, r = quicknat_scan
+    assert REPORT_KEYS <= set(r)
+    assert [lobe["side"] for lobe in r["lobes"]] == ["right", "left"]
+    for lobe in r["lobes"]:
         seq = read_sequence(out / lobe["sweep_file"])
         assert seq.n_frames == lobe["frames"] > 100
         assert "ProbeToReference" in seq.transforms
@@ -59,12 +89,22 @@ def test_scan_writes_report_sweeps_and_volumes(scan):
     assert union.data.any()
     text = (out / "report.md").read_text()
     assert "Thyroid volume" in text and (out / "figures" / "force.png").exists()
+    # The scenario actually run is in the report, and loads back to the same scenario.
+    again = load_scenario(data=r["scenario"], defaults=None)
+    assert again.random_seed == 3 and type(again.segmenter).__name__ == "QuickNat"
 
 
 @pytest.mark.slow
-def test_second_scan_into_the_same_directory_is_refused(scan):
-    from rsv_drake.errors import RsvError
+def test_oracle_scan_measures_the_thyroid_within_1_percent(oracle_scan):
+    _, result = oracle_scan
+    assert result.completed and result.ends_found == [2, 2]
+    assert abs(result.error_percent) <= 1.0, result.error_percent
+    assert result.force_n["rms_error"] <= 0.3
 
-    out, _ = scan
-    with pytest.raises(RsvError, match="already holds a scan report"):
-        run_scan(ScanOptions(out_dir=out, segmenter="oracle", progress=False))
+
+@pytest.mark.slow
+def test_second_scan_into_the_same_directory_is_refused(quicknat_scan):
+    from rsv_drake.cli import main
+
+    out, _ = quicknat_scan
+    assert main(["scan", "--segmenter", "oracle", "--out", str(out)]) == 2

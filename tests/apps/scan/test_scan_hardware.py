@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rsv_drake.apps.scan.run import ScanOptions, initial_placements, run_scan, start_placement
 from rsv_drake.errors import RsvError
-from rsv_drake.recording.sweep_log import SweepLogWriter, read_sweep_log
+from rsv_drake.recording.sweep_log import read_sweep_log
+from rsv_drake.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 PERIOD = 0.005
 
 
@@ -41,15 +41,10 @@ def _tiny_weights(path: Path) -> Path:
 def test_oracle_is_refused_on_hardware_before_anything_is_written(tmp_path):
     out = tmp_path / "scan"
     with pytest.raises(RsvError, match="oracle segmenter reads the simulation's ground-truth"):
-        run_scan(
-            ScanOptions(
-                out_dir=out,
-                segmenter="oracle",
-                hardware=True,
-                lcm_url="memq://oracle",
-                image_lcm_url="memq://oracle",
-                progress=False,
-            )
+        load_scenario(
+            data=f"robot: !LcmIiwa {{lcm_url: 'memq://oracle'}}\n"
+            f"ultrasound: !LcmImages {{lcm_url: 'memq://oracle'}}\nsegmenter: !Oracle {{}}\n"
+            f"recorder: {{directory: '{out}/recording'}}"
         )
     assert not out.exists()
 
@@ -65,22 +60,17 @@ def test_oracle_on_hardware_is_one_line_on_the_command_line(tmp_path):
     )
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "us.label_truth" in r.stderr
+    assert not (tmp_path / "s").exists()
 
 
 def test_no_robot_is_one_line_and_leaves_no_recording(tmp_path):
+    from rsv_drake.cli import main
+
     out = tmp_path / "scan"
-    with pytest.raises(RsvError, match=r"no IIWA_STATUS on memq://nobody within 0.2 s"):
-        run_scan(
-            ScanOptions(
-                out_dir=out,
-                weights=str(_tiny_weights(tmp_path / "w.pt")),
-                hardware=True,
-                lcm_url="memq://nobody",
-                image_lcm_url="memq://nobody",
-                status_timeout_s=0.2,
-                progress=False,
-            )
-        )
+    weights = _tiny_weights(tmp_path / "w.pt")
+    argv = ["scan", "--hardware", "--lcm-url", "memq://nobody", "--image-lcm-url"]
+    argv += ["memq://nobody", "--status-timeout", "0.2", "--weights", str(weights)]
+    assert main(argv + ["--out", str(out)]) == 2
     assert not (out / "recording").exists()
 
 
@@ -89,21 +79,16 @@ def test_robot_sim_starts_at_the_scans_first_placement():
 
     from rsv_drake.apps.robot_sim import build_robot_sim
     from rsv_drake.hardware.lcm_bus import get_lcm
-    from rsv_drake.phantom import load_phantom
     from rsv_drake.robot.models import make_controller_plant, probe_face_frame
     from rsv_drake.robot.placement import solve_placement_ik
-    from rsv_drake.scenario import load_scenario
 
-    scenario = load_scenario()
-    X_WN = scenario.neck.X_WN.GetDeterministicValue()
-    full = initial_placements(
-        load_phantom(scenario.phantom), X_WN, ScanOptions(out_dir=Path("."), seed=5)
-    )
-    X_left = start_placement(scenario, seed=5, lobes=("left",))
-    assert np.allclose(X_left.GetAsMatrix4(), full[1].GetAsMatrix4())  # same draw per lobe
-    X_WP = start_placement(scenario, seed=5)
-    assert np.allclose(X_WP.GetAsMatrix4(), full[0].GetAsMatrix4())
-    assert not np.allclose(X_WP.translation(), start_placement(scenario, seed=6).translation())
+    scenario = load_scenario(data="random_seed: 5")
+    full = scenario.initial_placements()
+    left = load_scenario(data="random_seed: 5\nscan: {lobes: [left]}").initial_placements()
+    assert np.allclose(left[0].GetAsMatrix4(), full[1].GetAsMatrix4())  # same draw per lobe
+    X_WP = full[0]
+    six = load_scenario(data="random_seed: 6").initial_placements()[0]
+    assert not np.allclose(X_WP.translation(), six.translation())
     rs = build_robot_sim(
         scenario, lcm=get_lcm("memq://placement"), image_rate_hz=0.0, X_WP_init=X_WP
     )
@@ -113,74 +98,71 @@ def test_robot_sim_starts_at_the_scans_first_placement():
     X_fk: RigidTransform = probe_face_frame(plant).CalcPoseInWorld(ctx)
     assert np.linalg.norm(X_fk.translation() - X_WP.translation()) < 5e-4  # IK tolerance
     assert np.allclose(X_fk.rotation().matrix(), X_WP.rotation().matrix(), atol=2e-3)
-    # The configuration the scan's application computes for its first placement.
+    # The configuration the scan computes for its first placement.
     q_app = solve_placement_ik(plant, X_WP, np.asarray(scenario.placement.q_nominal, float))
     assert np.allclose(rs.q_init, q_app)
+
+
+def _lockstep_scan(tmp_path, url: str, extra: str = ""):
+    """The hardware scan diagram of ``rsv scan --hardware`` and robot-sim on one memq queue."""
+    from rsv_drake.apps.lockstep import lockstep_scenario, start_lockstep
+    from rsv_drake.apps.robot_sim import build_robot_sim
+    from rsv_drake.apps.scan.diagram import build_scan
+    from rsv_drake.hardware.lcm_bus import get_lcm
+
+    base = load_scenario(
+        data=f"""
+random_seed: 2
+ultrasound: {{rate_hz: 10.0}}
+recorder: {{directory: '{tmp_path}/recording'}}
+{extra}
+"""
+    )
+    hw = lockstep_scenario(url, base=base)
+    rs = build_robot_sim(hw, lcm=get_lcm(url), X_WP_init=hw.initial_placements()[0])
+    scan = build_scan(hw)
+    sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+    return hw, scan, sim_rs, sim_c
 
 
 @pytest.mark.slow
 def test_lockstep_hardware_scan_stops_on_stale_status_and_keeps_its_recording(tmp_path):
     """Robot-sim "dies" 2 s into the scan (during the seek): HOLD after 3 late periods, STOP
     after 100 ms, the guidance ends the scan, every event is in the recording."""
-    from rsv_drake.apps.lockstep import advance_lockstep, start_lockstep
-    from rsv_drake.apps.robot_sim import build_robot_sim
-    from rsv_drake.apps.scan.diagram import build_scan_diagram
-    from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
-    from rsv_drake.hardware.lcm_bus import get_lcm
-    from rsv_drake.imaging.probe import probe_config_from_overrides
-    from rsv_drake.phantom import load_phantom
+    from rsv_drake.apps.lockstep import advance_lockstep
+    from rsv_drake.guidance.scan_logic import Mode
     from rsv_drake.robot.safety_rules import Action
-    from rsv_drake.scenario import SimUltrasound, load_scenario
-    from rsv_drake.segmentation.inference import ThyroidSegmenter
 
-    url = "memq://scan_lockstep"
-    hw = load_scenario(
-        data=f"robot: !LcmIiwa {{lcm_url: '{url}', image_lcm_url: '{url}', status_timeout_s: 0.5}}"
+    weights = _tiny_weights(tmp_path / "w.pt")
+    hw, scan, sim_rs, sim_c = _lockstep_scan(
+        tmp_path, "memq://scan_lockstep", f"segmenter: !QuickNat {{weights: '{weights}'}}"
     )
-    hw.ultrasound = SimUltrasound(rate_hz=10.0)  # fewer frames: cheaper, still fresh enough
-    placements = initial_placements(
-        load_phantom(hw.phantom),
-        hw.neck.X_WN.GetDeterministicValue(),
-        ScanOptions(out_dir=tmp_path, seed=2),
-    )
-    lcm = get_lcm(url)
-    rs = build_robot_sim(hw, lcm=lcm, X_WP_init=placements[0])
-    writer = SweepLogWriter(tmp_path / "recording")
-    sd = build_scan_diagram(
-        hw,
-        placements_W=placements,
-        guidance=GuidanceParams(),
-        probe=probe_config_from_overrides(hw.ultrasound.probe),
-        writer=writer,
-        network=ThyroidSegmenter(_tiny_weights(tmp_path / "w.pt")),
-    )
-    assert not sd.diagram.HasOutputPort("contact.force_true")  # no ground truth on hardware
-    sim_rs, sim_c = start_lockstep(rs, sd.diagram)
+    assert not scan.ground_truth  # no ground truth on hardware
     stops_at = 2.0
     try:
         advance_lockstep(sim_rs, sim_c, stops_at + 0.5, stops_at)
     finally:
-        writer.close()
+        scan.recorder.writer.close()
     ctx = sim_c.get_context()
-    g_ctx = sd.guidance.GetMyContextFromRoot(ctx)
-    state = sd.guidance.GetOutputPort("state").Eval(g_ctx)
+    g_ctx = scan.guidance.GetMyContextFromRoot(ctx)
+    state = scan.guidance.GetOutputPort("state").Eval(g_ctx)
     assert state.mode is Mode.ABORTED
-    sup = sd.contact.safety.supervisor
+    sup = scan.safety.supervisor
     sup_ctx = sup.GetMyContextFromRoot(ctx)
     events = sup.events(sup_ctx)
     last = sup.last_status_arrival(sup_ctx)
     assert stops_at - 0.01 <= last <= stops_at + 0.01
-    hold = next(e for e in events if e.time > last and e.action >= Action.HOLD)
-    stop = next(e for e in events if e.action == Action.STOP)
+    hold = next(e for e in events if e.time > last and Action[e.get("action")] >= Action.HOLD)
+    stop = next(e for e in events if e.get("action") == "STOP")
     # Lockstep: each rule trips at the first supervisor period at (or past) its limit.
     assert 0.0 <= hold.time - last - 3 * PERIOD <= PERIOD + 1e-9
     assert 0.0 <= stop.time - last - 0.1 <= PERIOD + 1e-9
-    assert "no robot status" in stop.detail
+    assert stop.get("causes")[0].startswith("no robot status")
     aborted = next(e for e in state.events if e.kind == "aborted")
-    assert aborted.detail == "safety STOP: scan ended in seek_first_end"
+    assert aborted.fields == {"safety": "STOP", "mode": "seek_first_end"}
     assert stop.time <= aborted.time <= stop.time + 1 / 30 + 1e-9
     # No further motion commands from the guidance after the abort.
-    X_end = sd.guidance.GetOutputPort("probe.pose_desired").Eval(g_ctx)
+    X_end = scan.guidance.GetOutputPort("probe.pose_desired").Eval(g_ctx)
     assert np.allclose(X_end.GetAsMatrix4(), state.transfer_from)
     log = read_sweep_log(tmp_path / "recording")
     assert log.ignored_bytes == {"frames": 0, "poses": 0, "events": 0}

@@ -8,9 +8,9 @@ from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
 
 
 def test_quick_guidance_is_faster_and_takes_overrides():
-    q, d = quick_guidance(corrections="none"), GuidanceParams()
+    q, d = quick_guidance(lift_m=0.02), GuidanceParams()
     assert q.speed_m_per_s > d.speed_m_per_s and q.presence_window_s < d.presence_window_s
-    assert q.corrections == "none"
+    assert q.lift_m == 0.02
     with pytest.raises(RsvError, match="no field 'speed'"):
         quick_guidance(speed=1.0)
 
@@ -25,7 +25,7 @@ def test_stepper_advances_and_reports_state(tmp_path):
     assert step.mode in (Mode.SETTLE, Mode.SEEK_FIRST_END)
     assert abs(step.force_n - 5.0) < 1.0  # the force ramp is over (0.5 s)
     image, mask = s.frame()
-    assert image.shape == s.probe.shape and mask.shape == image.shape and mask.any()
+    assert image.shape == s.scan.geometry.shape and mask.shape == image.shape and mask.any()
     with pytest.raises(RsvError, match="must be > 0 s"):
         s.advance(0.0)
     log = s.close()
