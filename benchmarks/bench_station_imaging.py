@@ -26,8 +26,9 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMB
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
-from rsv_drake.application import build_contact_diagram, initialize_placement  # noqa: E402
+from rsv_drake.apps.contact_loop import AddContactLoop  # noqa: E402
 from rsv_drake.imaging.contact_coupling import (  # noqa: E402
     coupling_from_pressure,
     face_pressure_profile,
@@ -39,10 +40,11 @@ from rsv_drake.scenario import SimUltrasound, load_scenario  # noqa: E402
 
 
 def _run(scenario, duration: float):
-    cd = build_contact_diagram(scenario)
-    sim = Simulator(cd.diagram)
+    builder = DiagramBuilder()
+    cd = AddContactLoop(builder, scenario)
+    sim = Simulator(builder.Build())
     ctx = sim.get_mutable_context()
-    initialize_placement(cd, ctx)
+    cd.place_arm(ctx)
     sim.Initialize()
     sim.AdvanceTo(0.05)  # JIT and first-call costs outside the timing
     w0, c0 = time.perf_counter(), time.process_time()

@@ -24,6 +24,7 @@ _COMMAND_MODULES = [
     "rsv_drake.segmentation.cli",
     "rsv_drake.apps.hardware_cli",
     "rsv_drake.apps.studies.cli",
+    "rsv_drake.apps.studies.repeatability",
 ]
 
 

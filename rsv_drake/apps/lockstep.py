@@ -115,3 +115,45 @@ def run_contact_lockstep(
     out["image_source"] = rs.image_source
     out["setpoint_n"] = setpoint
     return out
+
+
+def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_hz: float = 30.0):
+    """A hardware scan (``scenario``: ``robot: !LcmIiwa`` on a ``memq://`` queue) against
+    robot-sim in one process, period by period: what ``rsv scan --hardware`` computes, without
+    processes, UDP or a wall clock. Robot-sim simulates the scenario's own simulated twin
+    (:func:`rsv_drake.scenario.as_simulation`: the true probe geometry, whatever calibration
+    the client's image source claims) and starts at the scan's first placement.
+
+    Returns:
+        The :class:`~rsv_drake.apps.scan.run.ScanResult`.
+    """
+    import time
+
+    from rsv_drake.apps.scan.diagram import build_scan
+    from rsv_drake.apps.scan.run import collect, scan_finished
+
+    if not (scenario.hardware and scenario.robot.lcm_url.startswith("memq://")):
+        raise RsvError("a lockstep scan runs robot: !LcmIiwa on an in-memory queue (memq://)")
+    wall0 = time.monotonic()
+    rs = build_robot_sim(
+        scenario,
+        lcm=get_lcm(scenario.robot.lcm_url),
+        image_lcm=get_lcm(getattr(scenario.ultrasound, "lcm_url", scenario.robot.lcm_url)),
+        image_rate_hz=image_rate_hz,
+        X_WP_init=scenario.initial_placements()[0],
+    )
+    scan = build_scan(scenario)
+    try:
+        sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+        t_abort = None
+        plan = scenario.scan
+        while sim_c.get_context().get_time() < plan.max_sim_time_s:
+            t = sim_c.get_context().get_time()
+            advance_lockstep(sim_rs, sim_c, t + 0.5, robot_stops_at_s)
+            done, t_abort = scan_finished(scan, sim_c.get_context(), t_abort)
+            if done:
+                break
+    finally:
+        if scan.recorder is not None:
+            scan.recorder.writer.close()
+    return collect(scan, sim_c.get_context(), None, wall0, t_abort)

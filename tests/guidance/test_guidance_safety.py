@@ -36,7 +36,7 @@ def _drive(logic, s, t0, t1, action=Action.NONE, present=True):
 
 
 def test_hold_freezes_the_sweep_and_it_resumes_without_a_jump():
-    logic = ScanLogic(GuidanceParams(corrections="none"), [X0])
+    logic = ScanLogic(GuidanceParams(), [X0])
     s = logic.initial_state()
     s, _, t = _drive(logic, s, 0.0, 2.0)  # settle 1 s, then seek along -x
     assert s.mode is Mode.SEEK_FIRST_END
@@ -51,12 +51,12 @@ def test_hold_freezes_the_sweep_and_it_resumes_without_a_jump():
     steps = np.abs(np.diff(np.concatenate([[x_held], xs_after])))
     assert steps.max() <= GuidanceParams().speed_m_per_s * DT + 1e-9
     assert s.paused_s == pytest.approx(1.5, abs=DT + 1e-9)
-    kinds = [(e.kind, e.detail) for e in s.events]
-    assert ("paused", "safety HOLD") in kinds and ("resumed", "safety") in kinds
+    kinds = [(e.kind, e.fields) for e in s.events]
+    assert ("paused", {"safety": "HOLD"}) in kinds and ("resumed", {"safety": ""}) in kinds
 
 
 def test_pause_during_settle_extends_the_settling():
-    logic = ScanLogic(GuidanceParams(corrections="none", settle_s=1.0), [X0])
+    logic = ScanLogic(GuidanceParams(settle_s=1.0), [X0])
     s = logic.initial_state()
     s, _, t = _drive(logic, s, 0.0, 0.5)
     s, _, t = _drive(logic, s, t, 2.5, Action.PAUSE)  # no image for a while
@@ -69,7 +69,7 @@ def test_pause_during_settle_extends_the_settling():
 
 @pytest.mark.parametrize("action", [Action.RETRACT, Action.STOP])
 def test_retract_or_stop_ends_the_scan_while_recording(action):
-    logic = ScanLogic(GuidanceParams(corrections="none"), [X0, RigidTransform([0.5, 0.02, 0.1])])
+    logic = ScanLogic(GuidanceParams(), [X0, RigidTransform([0.5, 0.02, 0.1])])
     s = logic.initial_state()
     s, _, t = _drive(logic, s, 0.0, 2.5)  # seek with thyroid present: armed
     s, _, t = _drive(logic, s, t, 3.5, present=False)  # first end (checks every 1 s): record
@@ -80,7 +80,7 @@ def test_retract_or_stop_ends_the_scan_while_recording(action):
     X_abort = logic.desired_pose(s, t)
     kinds = [e.kind for e in s.events]
     assert kinds[-2:] == ["recording_stop", "aborted"]
-    assert s.events[-1].detail == f"safety {action.name}: scan ended in record"
+    assert s.events[-1].fields == {"safety": action.name, "mode": "record"}
     # No further motion, whatever comes next (even the action clearing).
     s, xs, _ = _drive(logic, s, t + DT, t + 3.0)
     assert np.allclose(xs, X_abort.translation()[0]) and s.mode is Mode.ABORTED
@@ -88,9 +88,7 @@ def test_retract_or_stop_ends_the_scan_while_recording(action):
 
 
 def test_system_reads_safety_action_and_stops_advancing():
-    g = ScanGuidance(
-        params=GuidanceParams(corrections="none"), placements=[X0], lateral_spacing_m=1.5e-4
-    )
+    g = ScanGuidance(params=GuidanceParams(), placements=[X0], lateral_spacing_m=1.5e-4)
     builder = DiagramBuilder()
     builder.AddSystem(g)
     sim = Simulator(builder.Build())

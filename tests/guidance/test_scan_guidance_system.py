@@ -9,9 +9,7 @@ from rsv_drake.guidance.scan_logic import GuidanceParams, Mode
 
 def test_system_settles_then_seeks_along_minus_x():
     X0 = RigidTransform([0.5, -0.02, 0.1])
-    g = ScanGuidance(
-        params=GuidanceParams(corrections="none"), placements=[X0], lateral_spacing_m=1.5e-4
-    )
+    g = ScanGuidance(params=GuidanceParams(), placements=[X0], lateral_spacing_m=1.5e-4)
     builder = DiagramBuilder()
     builder.AddSystem(g)
     diagram = builder.Build()

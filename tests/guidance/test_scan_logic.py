@@ -5,9 +5,22 @@ import pytest
 from pydrake.math import RigidTransform
 
 from rsv_drake.errors import RsvError
+from rsv_drake.guidance.lobe_centering import LobeCentering
+from rsv_drake.guidance.rules import correction_setting
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode, Observation, ScanLogic
 
 DY = 0.15e-3
+
+
+def _logic(placements, corrections="none", guidance=None, **centering):
+    """ScanLogic with the paper's setting ``corrections``; ``centering`` sets LobeCentering
+    fields."""
+    rules = correction_setting(corrections)
+    for rule in rules:
+        if isinstance(rule, LobeCentering):
+            for k, v in centering.items():
+                setattr(rule, k, v)
+    return ScanLogic(guidance or GuidanceParams(), placements, rules=rules)
 
 
 def _run(logic, lobes, *, t_end=200.0, dt=1 / 30):
@@ -35,7 +48,7 @@ def _run(logic, lobes, *, t_end=200.0, dt=1 / 30):
 
 
 def test_two_lobes_complete_with_both_ends_and_full_coverage():
-    p = GuidanceParams(corrections="none")
+    p = GuidanceParams()
     placements = [RigidTransform([0.5, -0.02, 0.1]), RigidTransform([0.5, 0.02, 0.1])]
     logic = ScanLogic(p, placements)
     lobes = [(-0.021, 0.027), (-0.030, 0.018)]
@@ -62,7 +75,7 @@ def _lobe_at(trace, t, s):
 
 
 def test_first_motion_goes_along_minus_x_and_lift_off_releases_force():
-    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform([0.5, 0, 0.1])])
+    logic = _logic([RigidTransform([0.5, 0, 0.1])])
     s, trace = _run(logic, [(-0.01, 0.01)])
     seek = [x for (t, m, x, r) in trace if m is Mode.SEEK_FIRST_END]
     assert seek[-1] < seek[0] <= 0
@@ -71,8 +84,7 @@ def test_first_motion_goes_along_minus_x_and_lift_off_releases_force():
 
 
 def test_centering_correction_is_clamped():
-    p = GuidanceParams(corrections="centering", y_corr_max_m=0.004)
-    logic = ScanLogic(p, [RigidTransform()])
+    logic = _logic([RigidTransform()], "centering", y_corr_max_m=0.004)
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
     mask = np.zeros((50, 250), np.uint8)
@@ -85,7 +97,7 @@ def test_centering_correction_is_clamped():
 
 
 def test_none_corrections_never_correct():
-    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform()])
+    logic = _logic([RigidTransform()])
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
     mask = np.zeros((50, 250), np.uint8)
@@ -95,8 +107,10 @@ def test_none_corrections_never_correct():
 
 
 def test_bad_parameters():
-    with pytest.raises(RsvError, match="corrections"):
-        ScanLogic(GuidanceParams(corrections="sideways"), [RigidTransform()])
+    with pytest.raises(RsvError, match="corrections must be one of"):
+        correction_setting("sideways")
+    with pytest.raises(RsvError, match="guidance.step_m must be positive"):
+        ScanLogic(GuidanceParams(step_m=0.0), [RigidTransform()])
     with pytest.raises(RsvError, match="placement"):
         ScanLogic(GuidanceParams(), [])
 
@@ -109,13 +123,8 @@ def test_update_does_not_mutate_input_state():
 
 
 def test_corrections_are_ramped_not_stepped():
-    p = GuidanceParams(
-        corrections="centering",
-        alpha_rate_deg_s=10.0,
-        y_corr_rate_m_s=0.01,
-        centering_max_step_m=0.05,
-    )
-    logic = ScanLogic(p, [RigidTransform()])
+    p = GuidanceParams(alpha_rate_deg_s=10.0, y_corr_rate_m_s=0.01)
+    logic = _logic([RigidTransform()], "centering", p, max_step_m=0.05)
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
     s.last_t = 1.0
@@ -132,7 +141,7 @@ def test_corrections_are_ramped_not_stepped():
 
 def test_ends_are_armed_only_after_the_thyroid_was_seen():
     # Placement 1 cm beyond the lobe's +x pole: seeking along -x must not stop at once.
-    logic = ScanLogic(GuidanceParams(corrections="none"), [RigidTransform([0.5, 0, 0.1])])
+    logic = _logic([RigidTransform([0.5, 0, 0.1])])
     s, trace = _run(logic, [(-0.05, -0.01)])
     assert s.mode is Mode.DONE and s.ends_found == [2]
     rec = [x for (t, m, x, r) in trace if r]
@@ -140,8 +149,7 @@ def test_ends_are_armed_only_after_the_thyroid_was_seen():
 
 
 def _centering_after_one_check(mask, **params):
-    p = GuidanceParams(corrections="centering", **params)
-    logic = ScanLogic(p, [RigidTransform()])
+    logic = _logic([RigidTransform()], "centering", **params)
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
     s.last_t = 1.0
@@ -153,13 +161,13 @@ def test_centering_ignores_slivers_and_limits_each_step():
     # A lobe touching the right border only: its outer (left) edge goes to 6 % of the width.
     mask = np.zeros((50, 250), np.uint8)
     mask[10:30, 150:250] = 1  # 16 % of the image
-    free = _centering_after_one_check(mask, centering_max_step_m=1.0)
+    free = _centering_after_one_check(mask, max_step_m=1.0)
     assert free > 0.005  # what the paper's rule asks for in one go
     assert _centering_after_one_check(mask) == pytest.approx(0.005)  # at most 5 mm per check
     sliver = np.zeros((50, 250), np.uint8)
     sliver[10:20, 240:250] = 1  # 0.8 % of the image: a pole's tip or a false positive
     assert _centering_after_one_check(sliver) == 0.0
-    assert _centering_after_one_check(sliver, centering_min_area_fraction=0.0) != 0.0
+    assert _centering_after_one_check(sliver, min_area_fraction=0.0) != 0.0
 
 
 def test_state_copies_share_the_frozen_events_and_nothing_mutable():
@@ -167,11 +175,11 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     import dataclasses
     import enum
 
-    from rsv_drake.guidance.scan_logic import Event
+    from rsv_drake.events import Event
 
-    logic = ScanLogic(GuidanceParams(), [RigidTransform()])
+    logic = ScanLogic(GuidanceParams(), [RigidTransform()], rules=correction_setting("both"))
     s = logic.initial_state()
-    s.events.append(Event(0.5, "first_end", 0, "x"))
+    s.events.append(Event(0.5, "first_end", 0, {"n_steps": -7.0}))
     s.transfer_from = np.eye(4)
     c = copy.deepcopy(s)
     assert np.array_equal(c.transfer_from, s.transfer_from) and c.mode == s.mode
@@ -182,10 +190,14 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     assert len(s.events) == 1 and s.ends_found == [0] and s.transfer_from[0, 3] == 0.0
     assert c.window is not s.window
     with pytest.raises(dataclasses.FrozenInstanceError):
-        s.events[0].detail = "changed"
+        s.events[0].kind = "changed"
     # Every field that can change in place is a new object in the copy (a field added later
     # that the copy forgets fails here).
-    immutable = (int, float, bool, str, enum.Enum, type(None))
+    immutable = (int, float, bool, str, enum.Enum, type(None), tuple)
+    assert all(  # the rules' states are immutable values
+        dataclasses.is_dataclass(v) and v.__dataclass_params__.frozen or v is None
+        for v in s.rule_states
+    )
     for f in dataclasses.fields(s):
         value = getattr(s, f.name)
         if not isinstance(value, immutable):
@@ -200,8 +212,7 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
 def _centering_run(follows: bool, **params):
     """Seek for 4 s over a lobe touching the right border: anatomy (its image column moves
     with -y_cmd / DY) or a region that keeps its place in the image whatever the probe does."""
-    p = GuidanceParams(corrections="centering", **params)
-    logic = ScanLogic(p, [RigidTransform()])
+    logic = _logic([RigidTransform()], "centering", **params)
     s = logic.initial_state()
     s.mode, s.last_t = Mode.SEEK_FIRST_END, 1.0
     img = np.full((50, 250), 128, np.uint8)
@@ -220,31 +231,30 @@ def test_centering_stops_chasing_a_region_that_does_not_follow_the_probe():
     chased = _centering_run(False)
     assert chased.y_corr_m >= 0.03 and not any(e.kind == "warning" for e in chased.events)
     # with the response check the second correction sees the region stay put and stops
-    s = _centering_run(False, centering_min_response=0.5)
-    assert s.y_corr_m == pytest.approx(0.005) and s.centering_off
+    s = _centering_run(False, min_response=0.5)
+    assert s.y_corr_m == pytest.approx(0.005) and s.rule_states[0].off
     (warning,) = [e for e in s.events if e.kind == "warning"]
-    assert "centering off for this lobe" in warning.detail and "0%" in warning.detail
+    assert warning.get("rule") == "centering"
+    assert "centering off for this lobe" in warning.get("message") and "0%" in warning.describe()
     # anatomy follows the probe: the check never fires and the lobe is centred as before
-    real = _centering_run(True, centering_min_response=0.5)
+    real = _centering_run(True, min_response=0.5)
     plain = _centering_run(True)
-    assert not real.centering_off and real.y_corr_m == plain.y_corr_m > 0.005
-    assert [e.detail for e in real.events] == [e.detail for e in plain.events]
+    assert not real.rule_states[0].off and real.y_corr_m == plain.y_corr_m > 0.005
+    assert [e.fields for e in real.events] == [e.fields for e in plain.events]
 
 
 def test_centering_response_parameters_are_checked():
     for bad in (0.0, 1.5, float("nan")):
-        with pytest.raises(RsvError, match="centering_min_response"):
-            ScanLogic(GuidanceParams(centering_min_response=bad), [RigidTransform()])
-    with pytest.raises(RsvError, match="centering_response_min_move_m"):
-        ScanLogic(GuidanceParams(centering_response_min_move_m=0.0), [RigidTransform()])
+        with pytest.raises(RsvError, match="LobeCentering.min_response"):
+            _logic([RigidTransform()], "centering", min_response=bad)
+    with pytest.raises(RsvError, match="response_min_move_m"):
+        _logic([RigidTransform()], "centering", response_min_move_m=0.0)
 
 
 def test_centering_on_the_largest_body_ignores_a_separate_border_region():
     mask = np.zeros((50, 250), np.uint8)
     mask[10:40, 60:190] = 1  # the lobe, centred
     mask[5:15, 240:250] = 1  # a separate false region in the right band (8 % of the lobe)
-    assert _centering_after_one_check(mask, centering_min_area_fraction=0.0) != 0.0
-    on_lobe = _centering_after_one_check(
-        mask, centering_min_area_fraction=0.0, centering_largest_body=True
-    )
+    assert _centering_after_one_check(mask, min_area_fraction=0.0) != 0.0
+    on_lobe = _centering_after_one_check(mask, min_area_fraction=0.0, largest_body=True)
     assert on_lobe == 0.0

@@ -35,7 +35,7 @@ pytestmark = [
 
 
 def run_in_namespace(out: Path, *args: str) -> dict:
-    script = ROOT / "benchmarks" / "hardware_two_process.py"
+    script = ROOT / "tests" / "fixtures" / "hardware_two_process.py"
     cmd = f"{sys.executable} {script} {out} --no-in-process {' '.join(args)}"
     r = subprocess.run(
         in_namespace_command(cmd),

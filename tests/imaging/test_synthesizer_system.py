@@ -231,7 +231,14 @@ def test_label_truth_equals_the_label_volume_at_the_pixel_centres(imager, phanto
 
 def test_same_seed_same_frame_and_rate_from_the_scenario(imager, phantom):
     s = load_scenario(data="random_seed: 7\nultrasound: {rate_hz: 20}")
-    system = make_synthesizer(s, GeometryId.get_new_id())
+    system = make_synthesizer(
+        s.ultrasound,
+        phantom=s.load_phantom(),
+        X_WN=s.X_WN(),
+        probe_geometry_id=GeometryId.get_new_id(),
+        face_thickness_m=s.probe.face_thickness_m,
+        random_seed=s.random_seed,
+    )
     assert system.imager.seed == 7
     X = (s.neck.X_WN.GetDeterministicValue() @ RigidTransform(skin_pose_N(phantom))).GetAsMatrix4()
     ctx = _run(system, X, t=0.12)

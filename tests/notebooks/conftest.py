@@ -14,23 +14,29 @@ import pytest
 @pytest.fixture(scope="session")
 def quick_scan(tmp_path_factory) -> tuple[Path, dict]:
     """A one-lobe oracle scan with the quick guidance, its report page and Meshcat replay."""
-    from rsv_drake.apps.scan.run import ScanOptions, run_scan
+    from pydrake.geometry import Meshcat
+
+    from rsv_drake.apps.scan.outputs import write_scan
+    from rsv_drake.apps.scan.replay import Replay
+    from rsv_drake.apps.scan.run import run
     from rsv_drake.apps.scan.stepper import quick_guidance
+    from rsv_drake.scenario import load_scenario
 
     out = tmp_path_factory.mktemp("quick_scan") / "scan"
-    report = run_scan(
-        ScanOptions(
-            out_dir=out,
-            segmenter="oracle",
-            seed=3,
-            lobes=("right",),
-            guidance=quick_guidance(),
-            max_sim_time_s=40.0,
-            spacing_mm=0.5,
-            meshcat_html=out / "replay.html",
-            progress=False,
-        )
+    scenario = load_scenario(
+        scenario_name="OracleScan",
+        data=f"""
+random_seed: 3
+scan: {{lobes: [right], max_sim_time_s: 40.0}}
+compounder: {{spacing_mm: 0.5}}
+recorder: {{directory: '{out}/recording'}}
+""",
     )
+    scenario.guidance = quick_guidance()
+    meshcat, replay = Meshcat(), Replay(out / "replay.html")
+    result = run(scenario, meshcat=meshcat, on_built=lambda scan, ctx: replay.start(meshcat))
+    html = replay.finish(meshcat, result)
+    report = write_scan(result, out, extra={"meshcat_html": str(html)})
     return out, report
 
 

@@ -99,13 +99,13 @@ def test_written_sweeps_reload_and_recompound(recording, tmp_path):
 
 
 def test_mask_only_volumes_are_written_without_bmode(recording, tmp_path):
-    """Study scans (ScanOptions.bmode_outputs=False) compound masks only; the masks still land."""
-    from rsv_drake.apps.scan.run import _write_volumes
+    """Study scans (compounder.bmode false) compound masks only; the masks still land."""
+    from rsv_drake.apps.scan.outputs import write_volumes
     from rsv_drake.reconstruction import read_volume, voxel_volume_ml
 
     vols = compound_lobes(lobe_sweeps(recording, X_WN), CFG, spacing_mm=0.3, bmode=False)
     assert vols.bmode == []
-    _write_volumes(vols, ("right", "left"), tmp_path)
+    write_volumes(vols, ("right", "left"), tmp_path)
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["left_thyroid.nrrd", "right_thyroid.nrrd", "thyroid_union.nrrd"]
     back = read_volume(tmp_path / "right_thyroid.nrrd", frame="N")

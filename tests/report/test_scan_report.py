@@ -25,9 +25,9 @@ def _log(tmp_path):
             X[:3, 3] = [0.5 + i * 1e-4, -0.02 if i < 200 else 0.02, 0.1]
             wrench = np.array([0, 0, 0, 0, 0, -(5 + 0.1 * np.sin(i))])  # probe z = world z
             w.add_pose(i * 0.005, i // 200, X, np.zeros(7), wrench, 50 < i < 350)
-        w.add_event(0.5, "rotation", lobe=0, detail="alpha=-5.0 deg")
-        w.add_event(0.7, "centering", lobe=0, detail="right_only y_corr=3.2 mm")
-        w.add_event(0.9, "first_end", lobe=0, detail="")
+        w.add_event(0.5, "rotation", lobe=0, alpha_deg=-5.0)
+        w.add_event(0.7, "centering", lobe=0, case="right_only", y_corr_mm=3.2)
+        w.add_event(0.9, "first_end", lobe=0, n_steps=-7.0)
     return read_sweep_log(tmp_path / "scan")
 
 
@@ -97,12 +97,12 @@ def test_markdown_names_changed_guidance_and_the_machine(tmp_path):
     from rsv_drake.guidance.scan_logic import GuidanceParams
     from rsv_drake.machine import machine_info
 
-    guidance = dataclasses.asdict(GuidanceParams(corrections="shadow", centering_min_response=0.5))
+    guidance = dataclasses.asdict(GuidanceParams(correction_period_s=0.25))
     report = {"volume_ml": 29.8, "lobes": [], "events": [], "guidance": guidance}
     report |= {"machine": machine_info(), "sim_time_s": 24.0, "wall_time_s": 58.1}
     report |= {"code": "0.1.0+g2270401"}
     text = write_markdown(report, {}, tmp_path / "r.md").read_text()
-    assert "Guidance parameters changed from the defaults: centering_min_response=0.5" in text
+    assert "Guidance parameters changed from the defaults: correction_period_s=0.25" in text
     assert f"wall time 58.1 s on {machine_info()['cpu']}" in text and "code 0.1.0+g2270401" in text
     report["guidance"] = dataclasses.asdict(GuidanceParams())  # the defaults: no line
     assert (

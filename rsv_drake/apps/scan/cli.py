@@ -88,18 +88,26 @@ def register(subparsers) -> None:
     p.set_defaults(func=_run)
 
 
+def default_image_source(scenario) -> None:
+    """A scan needs images: a scenario without an image source scans with the simulated
+    scanner (in place)."""
+    from rsv_drake.scenario import SimUltrasound
+
+    if scenario.ultrasound is None:
+        scenario.ultrasound = SimUltrasound()
+
+
 def scenario_from_args(args):
     """The scan's scenario: the file, name and text, then each flag given."""
     from rsv_drake.errors import RsvError
     from rsv_drake.guidance.arguments import apply_guidance_overrides
     from rsv_drake.guidance.rules import correction_setting
     from rsv_drake.reconstruction.dose import DoseConfig
-    from rsv_drake.scenario import Oracle, QuickNat, SimUltrasound, as_hardware
+    from rsv_drake.scenario import Oracle, QuickNat, as_hardware
 
     scenario = load_from_args(args)
     apply_scan_flags(scenario, args)
-    if scenario.ultrasound is None:  # a scan needs images: the simulated scanner by default
-        scenario.ultrasound = SimUltrasound()
+    default_image_source(scenario)
     if args.segmenter == "oracle" and not isinstance(scenario.segmenter, Oracle):
         scenario.segmenter = Oracle()
     elif args.segmenter == "quicknat" and not isinstance(scenario.segmenter, QuickNat):

@@ -98,7 +98,7 @@ def write_scan(
     if sweeps and log is not None:
         _write_sweeps(result, log, out, report)
     if volumes:
-        _write_volumes(result, out / "volumes")
+        write_volumes(result.volumes, result.scenario.scan.lobes, out / "volumes")
         report["volumes"] = {"bmode": "volumes/", "thyroid_union": "volumes/thyroid_union.nrrd"}
     if figures:
         if log is None or not result.volumes.bmode:
@@ -134,10 +134,11 @@ def _write_sweeps(result: ScanResult, log, out: Path, report: dict) -> None:
         entry["plus_config"] = str(paths["config"].relative_to(out))
 
 
-def _write_volumes(result: ScanResult, directory: Path) -> None:
+def write_volumes(vols, sides, directory: Path) -> None:
+    """The lobes' B-mode (when compounded) and mask volumes and their union, as NRRD."""
     from rsv_drake.reconstruction import write_volume
 
-    vols, sides = result.volumes, result.scenario.scan.lobes
+    directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     for side, bm in zip(sides, vols.bmode, strict=False):  # none without B-mode compounding
         write_volume(directory / f"{side}_bmode.nrrd", bm)

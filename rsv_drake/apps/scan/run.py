@@ -217,7 +217,7 @@ def run(
     finally:
         if scan.recorder is not None:
             scan.recorder.writer.close()
-    return _collect(scan, context, pacer, wall0, t_abort)
+    return collect(scan, context, pacer, wall0, t_abort)
 
 
 def _select_image_columns(scan, context) -> None:
@@ -238,23 +238,33 @@ def _select_image_columns(scan, context) -> None:
 
 
 def _advance_until_done(scan, context, advance, chunk: float, progress) -> float | None:
-    """Advance in chunks until the guidance is done, or ``stop_grace_s`` after it aborted, or
-    the time limit; returns the time of the abort (None: no abort)."""
+    """Advance in chunks until the scan is finished (:func:`scan_finished`) or the time limit;
+    returns the time of the abort (None: no abort)."""
     plan = scan.scenario.scan
     g_ctx = scan.guidance.GetMyContextFromRoot(context)
     t_abort = None
     while context.get_time() < plan.max_sim_time_s:
         advance(min(plan.max_sim_time_s, context.get_time() + chunk))
-        state = scan.guidance.GetOutputPort("state").Eval(g_ctx)
         if progress is not None:
+            state = scan.guidance.GetOutputPort("state").Eval(g_ctx)
             progress(_progress(scan, context, state))
-        if state.mode is Mode.DONE:
+        done, t_abort = scan_finished(scan, context, t_abort)
+        if done:
             break
-        if state.mode is Mode.ABORTED:  # give the override time to retract, then stop
-            t_abort = context.get_time() if t_abort is None else t_abort
-            if context.get_time() >= t_abort + plan.stop_grace_s:
-                break
     return t_abort
+
+
+def scan_finished(scan, context, t_abort: float | None) -> tuple[bool, float | None]:
+    """Whether the scan is over: the guidance is done, or ``scan.stop_grace_s`` has passed
+    since it aborted (the override's time to retract). Returns it with the abort's time."""
+    g = scan.guidance
+    mode = g.GetOutputPort("state").Eval(g.GetMyContextFromRoot(context)).mode
+    if mode is Mode.DONE:
+        return True, t_abort
+    if mode is Mode.ABORTED:
+        t_abort = context.get_time() if t_abort is None else t_abort
+        return context.get_time() >= t_abort + scan.scenario.scan.stop_grace_s, t_abort
+    return False, t_abort
 
 
 def _progress(scan, context, state) -> Progress:
@@ -299,7 +309,9 @@ def force_stats(force: np.ndarray, setpoint: float) -> dict:
     }
 
 
-def _collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanResult:
+def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanResult:
+    """The :class:`ScanResult` of a scan diagram's context after the run (``pacer``: the
+    hardware run's, for the link summary; ``wall0``: its ``time.monotonic()`` start)."""
     scenario = scan.scenario
     lobes = scenario.scan.lobes
     state = scan.guidance.GetOutputPort("state").Eval(scan.guidance.GetMyContextFromRoot(context))
@@ -434,8 +446,8 @@ def _link_summary(scan, context, pacer) -> dict:
         "image_source": type(scenario.ultrasound).__name__,
         "image_lcm_url": getattr(scenario.ultrasound, "lcm_url", None),
         "realtime_rate": scenario.simulator_config.target_realtime_rate,
-        "stalls": pacer.slips,
-        "slipped_s": pacer.slipped_s,
+        "stalls": None if pacer is None else pacer.slips,
+        "slipped_s": None if pacer is None else pacer.slipped_s,
     }
     for name in ("us.frames_received", "us.dropped_frames"):
         link[name.split(".")[1]] = int(scan.station.GetOutputPort(name).Eval(st_ctx)[0])

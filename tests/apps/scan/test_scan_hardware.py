@@ -188,7 +188,7 @@ def _namespace_works() -> str | None:
 def _two_process(out: Path, *args: str, timeout: float = 400) -> dict:
     from rsv_drake.apps.two_process import in_namespace_command
 
-    script = ROOT / "benchmarks" / "scan_two_process.py"
+    script = ROOT / "tests" / "fixtures" / "scan_two_process.py"
     cmd = f"{sys.executable} {script} {out} {' '.join(args)}"
     r = subprocess.run(
         in_namespace_command(cmd),

@@ -39,22 +39,15 @@ def test_ablation_jobs_share_placements_across_settings(tmp_path):
 
 
 def test_same_seed_same_placement_whatever_the_corrections():
-    from pydrake.math import RigidTransform
+    from rsv_drake.apps.studies.jobs import scan_job, scan_scenario
+    from rsv_drake.scenario import load_scenario
 
-    from rsv_drake.apps.scan.run import ScanOptions, initial_placements
-    from rsv_drake.phantom import load_phantom
-
-    ph = load_phantom("cirs074")
     seed = ab.placement_seed(0, 5)
-    a = initial_placements(
-        ph, RigidTransform(), ScanOptions(out_dir=".", seed=seed, corrections="none")
-    )
-    b = initial_placements(
-        ph,
-        RigidTransform(),
-        ScanOptions(out_dir=".", seed=seed, corrections="both", lobes=("left",)),
-    )
-    assert np.allclose(a[1].GetAsMatrix4(), b[0].GetAsMatrix4())
+    both_lobes = load_scenario(data=f"random_seed: {seed}").initial_placements()
+    for corrections in ("none", "both"):
+        job = scan_job(name="p005-left", side="left", corrections=corrections, seed=seed)
+        left = scan_scenario(job).initial_placements()
+        assert np.allclose(both_lobes[1].GetAsMatrix4(), left[0].GetAsMatrix4())
 
 
 def _fake_ablation(tmp_path, volumes):
@@ -159,7 +152,7 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
     bad = ["--centering-min-response", "1.5", "--out", str(tmp_path / "c")]
     assert main(["study", *bad]) == 2 and main(["scan", *bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all("centering_min_response must lie in (0, 1]" in e for e in err)
+    assert len(err) == 2 and all("LobeCentering.min_response must lie in (0, 1]" in e for e in err)
     assert not (tmp_path / "c").exists()  # refused before anything ran or was written
     import argparse
 

@@ -180,18 +180,15 @@ def test_runs_line_adds_up_resumed_runs():
 
 
 def test_a_safety_stop_is_stored_without_the_deleted_scratch_path(monkeypatch):
+    from types import SimpleNamespace
+
     from rsv_drake.apps.scan import run as scan_run
-    from rsv_drake.apps.scan.run import ScanStopped
 
-    def stopped(options):
-        raise ScanStopped(
-            stopped_at_s=16.145,
-            cause="safety_stop: probe left the workspace box",
-            frames_recorded=0,
-            recording=options.out_dir / "recording",
-        )
+    def stopped(scenario):
+        why = scan_run.Stopped(16.145, "safety_stop: probe left the workspace box", "record", 0)
+        return SimpleNamespace(stopped=why)
 
-    monkeypatch.setattr(scan_run, "run_scan", stopped)
+    monkeypatch.setattr(scan_run, "run", stopped)
     job = scan_job(name="p028-left-both", side="left", corrections="both", seed=3)
     result, files = run_job(job)
     assert result["status"] == "failed" and result["volume_ml"] is None and files == {}
