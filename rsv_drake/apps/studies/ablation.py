@@ -22,6 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rsv_drake.apps.studies import report as rp
+from rsv_drake.apps.studies.ablation_analysis import (
+    analyse,
+    our_texts,
+    paper_texts,
+    plan,
+    power_blocks,
+)
 from rsv_drake.apps.studies.jobs import (
     ResultStore,
     derive_seed,
@@ -30,7 +37,7 @@ from rsv_drake.apps.studies.jobs import (
     stored_digest,
     union_job,
 )
-from rsv_drake.apps.studies.statistics import paired_tests, summarize, variance_tests
+from rsv_drake.apps.studies.statistics import summarize
 from rsv_drake.errors import RsvError
 
 SETTINGS = ("none", "shadow", "centering", "both")
@@ -236,6 +243,39 @@ def run_ablation(options: AblationOptions) -> dict:
     return data
 
 
+def report_ablation(options: AblationOptions) -> dict:
+    """Rebuild the report from the results stored in ``options.out_dir``, scanning nothing
+    (``rsv ablation --report-only``): the same outputs as :func:`run_ablation` over the
+    placements stored so far. The options must be those of the run that filled the store (they
+    name its jobs); a store with none of their results is a one-line error."""
+    _check(options)
+    truth_ml(options.phantom, options.lobes)
+    scans, unions = ablation_jobs(options)
+    require_stored(options.out_dir, scans)
+    data = collect(options, scans, unions)
+    write_outputs(data, Path(options.out_dir), options.report_format)
+    return data
+
+
+def plan_ablation(options: AblationOptions) -> dict:
+    """The power plan (``rsv ablation --plan``) from the pilot stored in ``options.out_dir``
+    (none yet: the paper's effects only); scans nothing, writes nothing. Returns the collected
+    data (its ``power`` entry is the plan)."""
+    _check(options)
+    truth_ml(options.phantom, options.lobes)
+    scans, unions = ablation_jobs(options)
+    return collect(options, scans, unions)
+
+
+def require_stored(directory, jobs: list[dict]) -> None:
+    if not ResultStore(directory).count_done(jobs):
+        raise RsvError(
+            f"no results of this study in {directory}: give the options of the run that filled "
+            "it (the same counts, --segmenter, --seed, --phantom, guidance and time options), "
+            "or run it without --report-only"
+        )
+
+
 def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> dict:
     """Measurements, summary and tests from the stored results."""
     store = ResultStore(options.out_dir)
@@ -253,14 +293,18 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
             if len(options.lobes) > 1:
                 u = store.result(job_id(unions_by[(i, setting)]))
                 vol = u["volume_ml"] if u and u["status"] == "ok" else None
+                stored = u is not None
             else:
                 r = lobes[options.lobes[0]]
                 vol = r["volume_ml"] if r and r["status"] == "ok" else None
+                stored = r is not None
             row = {
                 "placement": i,
                 "corrections": setting,
                 "volume_ml": vol,
                 "ground_truth_ml": truth,
+                # False: not run yet (a partial store), not a failed scan
+                "stored": stored,
             }
             row["error_percent"] = None if vol is None else 100.0 * (vol / truth - 1.0)
             for side, r in lobes.items():
@@ -279,14 +323,11 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
     }
     summary = {s: summarize(vols[s], truth) for s in options.settings}
     for s in options.settings:
-        summary[s]["n_failed"] = sum(v is None for v in vols[s])
-    ref = "both" if "both" in options.settings else options.settings[-1]
-    tests = {
-        "variances": variance_tests(vols, ref),
-        "paired_abs_errors_vs_reference": {
-            s: paired_tests(abs_err[s], abs_err[ref]) for s in options.settings if s != ref
-        },
-    }
+        mine = [r for r in rows if r["corrections"] == s]
+        summary[s]["n_failed"] = sum(r["volume_ml"] is None and r["stored"] for r in mine)
+        summary[s]["n_missing"] = sum(not r["stored"] for r in mine)
+    analysis = analyse(vols, abs_err, seed=options.seed)
+    pilot_vols, pilot_errs = pilot(rows, options.settings)
     return {
         "study": "ablation",
         "phantom": phantom,
@@ -297,8 +338,9 @@ def collect(options: AblationOptions, scans: list[dict], unions: list[dict]) -> 
         "settings": list(options.settings),
         "ground_truth_ml": truth,
         "summary": summary,
-        "findings": findings(summary),
-        "tests": tests,
+        "findings": analysis.pop("findings"),
+        "tests": analysis,
+        "power": power_plan(pilot_vols, pilot_errs),
         "paper": {
             "table_i": {s: {"mean_ml": m, "sd_ml": sd} for s, (m, sd) in PAPER_TABLE_I.items()},
             "ground_truth_ml": PAPER_GROUND_TRUTH_ML,
@@ -327,26 +369,27 @@ def _scan_times(store: ResultStore, scans: list[dict]) -> dict:
     }
 
 
-def findings(summary: dict) -> dict:
-    """The paper's claims, checked on our summary (None when a setting is missing)."""
+def power_plan(vols: dict[str, list], abs_err: dict[str, list]) -> dict:
+    """:func:`~.ablation_analysis.plan` with Table I as the paper's effects."""
+    return plan(vols, abs_err, paper_table=PAPER_TABLE_I, paper_truth_ml=PAPER_GROUND_TRUTH_ML)
 
-    def sd(s):
-        return summary.get(s, {}).get("sd_ml")
 
-    def err(s):
-        return summary.get(s, {}).get("mean_abs_error_percent")
-
-    def cmp(a, b):
-        return None if a is None or b is None else bool(a < b)
-
-    sds = {s: sd(s) for s in SETTINGS if sd(s) is not None}
-    return {
-        "both_lowest_sd": (min(sds, key=sds.get) == "both") if len(sds) == 4 else None,
-        "centering_worse_than_none_sd": cmp(sd("none"), sd("centering")),
-        "centering_worse_than_none_error": cmp(err("none"), err("centering")),
-        "shadow_better_than_none_sd": cmp(sd("shadow"), sd("none")),
-        "both_better_than_shadow_sd": cmp(sd("both"), sd("shadow")),
+def pilot(rows: list[dict], settings) -> tuple[dict[str, list], dict[str, list]]:
+    """The pilot among collected measurements: (volumes, |errors|) per setting over the
+    placements whose every setting is stored (a run's first placements, or all of a finished
+    run), in placement order."""
+    done = sorted(
+        i
+        for i in {r["placement"] for r in rows}
+        if all(r["stored"] for r in rows if r["placement"] == i)
+    )
+    by = {(r["placement"], r["corrections"]): r for r in rows}
+    vols = {s: [by[(i, s)]["volume_ml"] for i in done] for s in settings}
+    errs = {
+        s: [None if (e := by[(i, s)]["error_percent"]) is None else abs(e) for i in done]
+        for s in settings
     }
+    return vols, errs
 
 
 def write_outputs(data: dict, out: Path, report_format: str = "md") -> dict[str, Path]:
@@ -403,18 +446,6 @@ def report_blocks(data: dict, paths: dict) -> list:
                 100 * abs(pm / PAPER_GROUND_TRUTH_ML - 1),
             ]
         )
-    tv = data["tests"]["variances"]
-    test_rows = [["all settings, equal variances", "Brown-Forsythe", tv["all_groups_p"]]]
-    for k, v in tv["vs_reference"].items():
-        test_rows.append(
-            [f"variance {k} vs {tv['reference']}", "Brown-Forsythe", v["brown_forsythe_p"]]
-        )
-        test_rows.append([f"variance {k} vs {tv['reference']}", "F test", v["f_test_p"]])
-    for k, v in data["tests"]["paired_abs_errors_vs_reference"].items():
-        test_rows.append(
-            [f"|error| {k} vs {tv['reference']} ({v['n_pairs']} pairs)", "paired t", v["t_test_p"]]
-        )
-        test_rows.append([f"|error| {k} vs {tv['reference']}", "Wilcoxon", v["wilcoxon_p"]])
     what = "thyroid" if len(data["lobes"]) == 2 else f"{' + '.join(data['lobes'])} lobe"
     blocks = [
         ("h", "Motion-correction ablation (Table I)", 1),
@@ -440,11 +471,24 @@ def report_blocks(data: dict, paths: dict) -> list:
             ],
             rows,
         ),
-        ("h", "Tests", 2),
-        ("table", ["comparison", "test", "p"], test_rows),
-        ("h", "The paper's findings here", 2),
-        ("table", ["finding", "holds"], [[k, v] for k, v in data["findings"].items()]),
     ]
+    if any(s[k].get("n_missing") for k in data["settings"]):
+        blocks.append(
+            (
+                "p",
+                "Not every result is in the store yet (missing: "
+                + ", ".join(f"{k} {s[k]['n_missing']}" for k in data["settings"])
+                + "): this report covers the placements stored so far.",
+            )
+        )
+    blocks += rp.comparison_blocks(data["tests"])
+    blocks += rp.findings_blocks(
+        data["findings"],
+        paper_texts(PAPER_TABLE_I, PAPER_GROUND_TRUTH_ML, data["settings"]),
+        our_texts(data["tests"], data["findings"]),
+    )
+    if "power" in data:
+        blocks += power_blocks(data["power"])
     if data["segmenter"] == "oracle":
         blocks.append(
             (

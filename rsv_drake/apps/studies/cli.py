@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from rsv_drake.arguments import seed_argument
+from rsv_drake.errors import RsvError
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 
 
@@ -38,6 +39,12 @@ def _common(p, default_out: str) -> None:
     p.add_argument("--max-sim-time", type=float, default=240.0, help="per lobe scan (s)")
     add_guidance_arguments(p)
     p.add_argument("--format", choices=["md", "html"], default="md", help="report format")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rebuild the report, JSON and CSV from the results stored in --out, running no "
+        "job (give the options of the run that filled it)",
+    )
     p.add_argument("--json", help="also copy the JSON result here")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
@@ -81,6 +88,12 @@ def register(subparsers) -> None:
         help="lobes per placement (both: per-thyroid volumes)",
     )
     _common(a, "out/ablation")
+    a.add_argument(
+        "--plan",
+        action="store_true",
+        help="print the placements each finding needs (power), from the pilot stored in --out "
+        "(a run's first placements) and from the paper's effects; runs and writes nothing",
+    )
     a.set_defaults(func=_ablation)
 
     s = subparsers.add_parser(
@@ -108,23 +121,32 @@ def _copy_json(data: dict, path: str | None) -> None:
 
 
 def _errors(data: dict) -> int:
-    errs = data["run"]["job_errors"]
+    errs = data["run"]["job_errors"] if "run" in data else []
     for jid, e in errs[:10]:
         print(f"job {jid} raised {e} (not stored; a rerun retries it)")
     return 1 if errs else 0
 
 
 def _ablation(args) -> int:
-    from rsv_drake.apps.studies.ablation import SETTING_NAMES, AblationOptions, run_ablation
-
-    data = run_ablation(
-        AblationOptions(
-            placements=args.placements,
-            settings=tuple(args.corrections),
-            lobes=tuple(args.lobes),
-            **_shared_options(args),
-        )
+    from rsv_drake.apps.studies.ablation import (
+        SETTING_NAMES,
+        AblationOptions,
+        plan_ablation,
+        report_ablation,
+        run_ablation,
     )
+
+    if args.plan and args.report_only:
+        raise RsvError("--plan and --report-only exclude each other: --plan writes nothing")
+    options = AblationOptions(
+        placements=args.placements,
+        settings=tuple(args.corrections),
+        lobes=tuple(args.lobes),
+        **_shared_options(args),
+    )
+    if args.plan:
+        return _print_plan(plan_ablation(options), args)
+    data = (report_ablation if args.report_only else run_ablation)(options)
     print(f"ground truth {data['ground_truth_ml']:.2f} ml ({data['phantom']}, {data['segmenter']})")
     for k, e in data["summary"].items():
         if e["n"]:
@@ -135,22 +157,44 @@ def _ablation(args) -> int:
             )
         else:
             print(f"  {SETTING_NAMES[k]:30s} no volume ({e['n_failed']} failed)")
-    _print_run(data["run"], f"{args.out}/ablation.{args.format}")
+    _print_run(data, f"{args.out}/ablation.{args.format}")
     _copy_json(data, args.json)
     return _errors(data)
 
 
-def _print_run(run: dict, report: str) -> None:
+def _print_plan(data: dict, args) -> int:
+    from rsv_drake.apps.studies.ablation_analysis import power_blocks
+    from rsv_drake.apps.studies.report import markdown
+
+    p = data["power"]
+    print(f"rsv ablation --plan: {args.out}, {data['segmenter']}, seed {data['seed']}")
+    print(markdown(power_blocks(p, heading=False)), end="")
+    if p["n_pilot"] < 2:
+        print(
+            f"The store holds {p['n_pilot']} complete placements: the pilot's effects need at "
+            "least 2 (10 for figures worth planning on). Run the pilot with the options of the "
+            f"full run, e.g. rsv ablation --placements 10 --out {args.out} "
+            f"--segmenter {data['segmenter']} --seed {data['seed']}; the full run reuses its "
+            "scans (placement i's seed depends on --seed and i only)."
+        )
+    return 0
+
+
+def _print_run(data: dict, report: str) -> None:
     from rsv_drake.machine import describe_machine
 
+    if "run" not in data:  # --report-only
+        print(f"report {report} (from the stored results; nothing run)")
+        return
+    run = data["run"]
     print(f"wall time {run['wall_time_s']:.0f} s; report {report}")
     print(f"machine: {describe_machine(run['machine'])}")
 
 
 def _study(args) -> int:
-    from rsv_drake.apps.studies.study import GROUP_NAMES, StudyOptions, run_study
+    from rsv_drake.apps.studies.study import GROUP_NAMES, StudyOptions, report_study, run_study
 
-    data = run_study(
+    data = (report_study if args.report_only else run_study)(
         StudyOptions(
             group_sizes={"experts": args.experts, "non_experts": args.non_experts},
             repetitions=args.repetitions,
@@ -169,6 +213,6 @@ def _study(args) -> int:
         imp = data["improvement_percent"].get(g)
         if imp is not None:
             print(f"  {GROUP_NAMES[g]:12s} mean error improvement with the robot {imp:.0f} %")
-    _print_run(data["run"], f"{args.out}/study.{args.format}")
+    _print_run(data, f"{args.out}/study.{args.format}")
     _copy_json(data, args.json)
     return _errors(data)

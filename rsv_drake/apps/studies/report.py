@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.apps.studies.statistics import format_p
+
 
 def fmt(value, digits: int = 2) -> str:
     """A number for a table (``-`` for missing)."""
@@ -31,6 +33,97 @@ def fmt(value, digits: int = 2) -> str:
             return f"{value:.2e}"
         return f"{value:.{digits}f}"
     return str(value)
+
+
+def interval_text(effect: dict | None) -> str:
+    """An effect and its interval, ``estimate [low, high]``, or why it has none."""
+    if effect is None:
+        return "-"
+    if effect["estimate"] is None:
+        return "not computed"
+    if effect["low"] is None:
+        return f"{effect['estimate']:.3g} (no interval)"
+    return f"{effect['estimate']:.3g} [{effect['low']:.3g}, {effect['high']:.3g}]"
+
+
+def _method(effect: dict | None) -> str:
+    if not effect or not effect["method"]:
+        return "-"
+    return effect["method"].split(", seed")[0]  # each comparison's seed is in the JSON
+
+
+def comparison_blocks(analysis: dict) -> list:
+    """The comparisons table of a study's analysis (``tests`` in its JSON): per comparison the
+    effect with its interval, the test, its raw and Holm-adjusted p-values, and why a test or
+    interval was not computed, with the caveats."""
+    rows = []
+    for c in analysis["comparisons"]:
+        t, e = c["test"], c["effect"]
+        notes = [t["not_run"], *t["notes"]]
+        if e:
+            notes += [e["not_computed"] and f"interval: {e['not_computed']}", *e["notes"]]
+        rows.append(
+            [
+                c["label"],
+                e["name"] if e else "-",
+                interval_text(e),
+                _method(e),
+                t["test"],
+                "not run" if t["p"] is None else format_p(t["p"]),
+                format_p(c["p_holm"]),
+                "; ".join(n for n in notes if n) or "-",
+            ]
+        )
+    ran, planned = analysis["family_size"], analysis["family_planned"]
+    text = (
+        f"Effect sizes with {analysis['confidence']:.0%} intervals; one test per comparison, "
+        f"chosen before the data; p-values two-sided, raw and Holm-adjusted over the family of "
+        f"the {ran} tests that ran ({planned} planned). A test that the sample sizes or its "
+        "assumptions do not allow is not run, and says why."
+    )
+    return [
+        ("h", "Comparisons", 2),
+        ("p", text),
+        (
+            "table",
+            [
+                "comparison",
+                "effect",
+                "estimate [95 % CI]",
+                "interval",
+                "test",
+                "p",
+                "Holm p",
+                "not run / notes",
+            ],
+            rows,
+        ),
+    ]
+
+
+def findings_blocks(findings: dict, paper: dict[str, str], ours: dict[str, str]) -> list:
+    """The findings table: per finding the claim, the paper's figures, ours, the verdict and why.
+
+    Args:
+        findings: name -> {"claim", "verdict", "why", ...} (:func:`~.statistics.decide`).
+        paper: name -> the paper's figures for it.
+        ours: name -> our effects for it.
+    """
+    rows = [
+        [k, f["claim"], paper.get(k, "-"), ours.get(k, "-"), f["verdict"], f["why"]]
+        for k, f in findings.items()
+    ]
+    return [
+        ("h", "The paper's findings here", 2),
+        (
+            "p",
+            "A finding holds when its tests' Holm-adjusted p-values are below 0.05 and its "
+            "intervals lie on the claimed side; it does not hold when both show the opposite; "
+            "otherwise it is not shown here (too few values, a test not run, or an effect too "
+            "small for this many). The paper reports means and SDs but no tests.",
+        ),
+        ("table", ["finding", "claim", "paper", "ours", "verdict", "why"], rows),
+    ]
 
 
 def run_line(run: dict, counts: str) -> str:
@@ -136,6 +229,11 @@ def review_blocks(review: dict) -> list:
     ]
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: a literal | (as in |error|) must not end the cell."""
+    return str(text).replace("|", "\\|")
+
+
 def _md(blocks: list) -> str:
     out = []
     for b in blocks:
@@ -145,9 +243,9 @@ def _md(blocks: list) -> str:
             out.append(f"{b[1]}\n")
         elif b[0] == "table":
             header, rows = b[1], b[2]
-            out.append("| " + " | ".join(header) + " |")
+            out.append("| " + " | ".join(_cell(h) for h in header) + " |")
             out.append("|" + "|".join("---" for _ in header) + "|")
-            out.extend("| " + " | ".join(fmt(c) for c in r) + " |" for r in rows)
+            out.extend("| " + " | ".join(_cell(fmt(c)) for c in r) + " |" for r in rows)
             out.append("")
         elif b[0] == "img":
             out.append(f"![{b[1]}]({b[2]})\n")
@@ -177,6 +275,11 @@ def _html(blocks: list, title: str) -> str:
                 f"{html.escape(b[1])}</figcaption></figure>"
             )
     return "\n".join(out) + "</body></html>\n"
+
+
+def markdown(blocks: list) -> str:
+    """The blocks as Markdown (what ``.md`` reports hold)."""
+    return _md(blocks)
 
 
 def write_report(blocks: list, path: Path, title: str) -> Path:

@@ -24,7 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from rsv_drake.apps.studies import report as rp
-from rsv_drake.apps.studies.ablation import check_weights, execute, prepare_out_dir, truth_ml
+from rsv_drake.apps.studies.ablation import (
+    check_weights,
+    execute,
+    prepare_out_dir,
+    require_stored,
+    truth_ml,
+)
 from rsv_drake.apps.studies.jobs import (
     ResultStore,
     conventional_job,
@@ -43,12 +49,8 @@ from rsv_drake.apps.studies.operators import (
     operator_model_dict,
     parameters_table,
 )
-from rsv_drake.apps.studies.statistics import (
-    independent_tests,
-    paired_tests,
-    summarize,
-    variance_tests,
-)
+from rsv_drake.apps.studies.statistics import summarize
+from rsv_drake.apps.studies.study_analysis import analyse, paper_texts
 from rsv_drake.errors import RsvError
 
 METHODS = ("conventional", "robotic")
@@ -154,8 +156,7 @@ def study_jobs(options: StudyOptions, phantom: str) -> tuple[list[dict], list[di
     return jobs, unions
 
 
-def run_study(options: StudyOptions) -> dict:
-    """Run (or resume) the study and write its report; returns the ``study.json`` data."""
+def _check(options: StudyOptions) -> None:
     if options.repetitions < 1:
         raise RsvError(f"--repetitions must be at least 1, got {options.repetitions}")
     if any(int(n) < 0 for n in options.group_sizes.values()) or not any(
@@ -166,6 +167,11 @@ def run_study(options: StudyOptions) -> dict:
         raise RsvError(f"--methods must be among {', '.join(METHODS)}")
     if options.report_format not in ("md", "html"):
         raise RsvError(f"--format must be md or html, got {options.report_format!r}")
+
+
+def run_study(options: StudyOptions) -> dict:
+    """Run (or resume) the study and write its report; returns the ``study.json`` data."""
+    _check(options)
     if "robotic" in options.methods:
         check_weights(options.segmenter, options.weights)
     truth, phantom = truth_ml(options.phantom, ("right", "left"))
@@ -175,6 +181,18 @@ def run_study(options: StudyOptions) -> dict:
     data = collect(options, jobs, unions, truth, phantom)
     data["run"] = run
     write_outputs(data, out, options.report_format)
+    return data
+
+
+def report_study(options: StudyOptions) -> dict:
+    """Rebuild the report from the results stored in ``options.out_dir``, running no job
+    (``rsv study --report-only``); the options must be those of the run that filled it."""
+    _check(options)
+    truth, phantom = truth_ml(options.phantom, ("right", "left"))
+    jobs, unions = study_jobs(options, phantom)
+    require_stored(options.out_dir, jobs)
+    data = collect(options, jobs, unions, truth, phantom)
+    write_outputs(data, Path(options.out_dir), options.report_format)
     return data
 
 
@@ -239,32 +257,14 @@ def collect(options, jobs, unions, truth: float, phantom: str) -> dict:
         except KeyError:
             improvement[g] = None
 
-    def abs_err(g, m):
-        by = {
-            (r["operator"], r["repetition"]): r["error_percent"]
-            for r in rows
-            if r["group"] == g and r["method"] == m
-        }
-        return by
-
-    tests = {"robotic_vs_conventional": {}, "experts_vs_non_experts": {}}
-    if set(METHODS) <= set(options.methods):
-        for g in groups:
-            c, r = abs_err(g, "conventional"), abs_err(g, "robotic")
-            keys = sorted(set(c) & set(r))
-            a = [None if c[k] is None else abs(c[k]) for k in keys]
-            b = [None if r[k] is None else abs(r[k]) for k in keys]
-            tests["robotic_vs_conventional"][g] = {
-                "paired_abs_errors": paired_tests(a, b),
-                "variances": variance_tests(
-                    {m: values(g, m) for m in METHODS}, reference="robotic"
-                )["vs_reference"]["conventional"],
-            }
-    if len(groups) == 2:
-        for m in options.methods:
-            tests["experts_vs_non_experts"][m] = {
-                "volumes": independent_tests(values("experts", m), values("non_experts", m)),
-            }
+    analysis = analyse(
+        rows, methods=options.methods, repetitions=options.repetitions, seed=options.seed
+    )
+    gaps = {}
+    for m in options.methods:
+        a = summary.get("experts", {}).get(m, {}).get("mean_ml")
+        b = summary.get("non_experts", {}).get(m, {}).get("mean_ml")
+        gaps[m] = None if a is None or b is None else abs(a - b)
     return {
         "study": "user study",
         "phantom": phantom,
@@ -276,47 +276,14 @@ def collect(options, jobs, unions, truth: float, phantom: str) -> dict:
         "ground_truth_ml": truth,
         "summary": summary,
         "improvement_percent": improvement,
-        "findings": findings(summary, tests),
-        "tests": tests,
+        "expert_gap_ml": gaps,
+        "findings": analysis.pop("findings"),
+        "tests": analysis,
         "operator_parameters": parameters_table(),
         "paper": {"table_ii": PAPER_TABLE_II, "ground_truth_ml": 30.01},
         "measurements": rows,
         **stored_digest(store, jobs),
     }
-
-
-def findings(summary: dict, tests: dict) -> dict:
-    """The paper's claims checked on our summary (None where a group or method is missing).
-
-    The robot "removes the expert/non-expert gap" when the groups' mean robotic volumes differ
-    less than their conventional ones and not significantly (Welch p > 0.05).
-    """
-
-    def get(g, m, k):
-        return summary.get(g, {}).get(m, {}).get(k)
-
-    out = {}
-    for g in GROUPS:
-        ec, er = (
-            get(g, "conventional", "mean_abs_error_percent"),
-            get(g, "robotic", "mean_abs_error_percent"),
-        )
-        out[f"robot_beats_conventional_{g}"] = None if ec is None or er is None else bool(er < ec)
-        sc, sr = get(g, "conventional", "sd_ml"), get(g, "robotic", "sd_ml")
-        out[f"robot_smaller_sd_{g}"] = None if sc is None or sr is None else bool(sr < sc)
-    gaps = {}
-    for m in METHODS:
-        a, b = get("experts", m, "mean_ml"), get("non_experts", m, "mean_ml")
-        gaps[m] = None if a is None or b is None else abs(a - b)
-    out["expert_gap_ml"] = gaps
-    p = tests.get("experts_vs_non_experts", {}).get("robotic", {}).get("volumes", {})
-    p = p.get("welch_t_p")
-    out["robot_removes_expert_gap"] = (
-        None
-        if None in gaps.values()
-        else bool(gaps["robotic"] < gaps["conventional"] and (p is None or p > 0.05))
-    )
-    return out
 
 
 def write_outputs(data: dict, out: Path, report_format: str = "md") -> dict[str, Path]:
@@ -343,6 +310,17 @@ def write_outputs(data: dict, out: Path, report_format: str = "md") -> dict[str,
         report_blocks(data, paths), out / f"study.{report_format}", "User study"
     )
     return paths
+
+
+def _our_texts(analysis: dict, findings: dict) -> dict[str, str]:
+    by_id = {c["id"]: c for c in analysis["comparisons"]}
+    return {
+        name: "; ".join(
+            f"{by_id[c]['effect']['name']} {rp.interval_text(by_id[c]['effect'])}"
+            for c in f["comparisons"]
+        )
+        for name, f in findings.items()
+    }
 
 
 def report_blocks(data: dict, paths: dict) -> list:
@@ -389,37 +367,6 @@ def report_blocks(data: dict, paths: dict) -> list:
             *(str(PAPER_TABLE_II[g]["improvement_percent"]) for g in groups),
         ]
     )
-    test_rows = []
-    for g, t in data["tests"]["robotic_vs_conventional"].items():
-        pt = t["paired_abs_errors"]
-        test_rows.append(
-            [
-                f"{GROUP_NAMES[g]}: |error| robotic vs conventional ({pt['n_pairs']} pairs)",
-                "paired t",
-                pt["t_test_p"],
-            ]
-        )
-        test_rows.append(
-            [f"{GROUP_NAMES[g]}: |error| robotic vs conventional", "Wilcoxon", pt["wilcoxon_p"]]
-        )
-        test_rows.append(
-            [
-                f"{GROUP_NAMES[g]}: variance conventional vs robotic",
-                "Brown-Forsythe",
-                t["variances"]["brown_forsythe_p"],
-            ]
-        )
-    for m, t in data["tests"]["experts_vs_non_experts"].items():
-        test_rows.append(
-            [f"{m}: volumes experts vs non-experts", "Welch t", t["volumes"]["welch_t_p"]]
-        )
-        test_rows.append(
-            [f"{m}: volumes experts vs non-experts", "Mann-Whitney", t["volumes"]["mann_whitney_p"]]
-        )
-    find = [
-        [k, v if not isinstance(v, dict) else ", ".join(f"{a}: {rp.fmt(b)}" for a, b in v.items())]
-        for k, v in data["findings"].items()
-    ]
     params = [
         [r["method"], r["parameter"], r["experts"], r["non_experts"]]
         for r in data["operator_parameters"]
@@ -434,10 +381,19 @@ def report_blocks(data: dict, paths: dict) -> list:
             f"{data['repetitions']} repetitions of each method. Volume: mean +/- SD (ml).",
         ),
         ("table", header, table),
-        ("h", "Tests", 2),
-        ("table", ["comparison", "test", "p"], test_rows),
-        ("h", "The paper's findings here", 2),
-        ("table", ["finding", "holds"], find),
+        *rp.comparison_blocks(data["tests"]),
+        (
+            "p",
+            "The tests take an operator's repetitions as independent values, as the paper's "
+            "analysis would; where operators differ (the conventional method's personal caliper "
+            "bias) that overstates the evidence, which the intervals, resampling operators, do "
+            "not.",
+        ),
+        *rp.findings_blocks(
+            data["findings"],
+            paper_texts(PAPER_TABLE_II),
+            _our_texts(data["tests"], data["findings"]),
+        ),
         ("h", "Operator models (assumptions; rsv_drake/apps/studies/operators.py)", 2),
         ("table", ["method", "parameter", "experts", "non-experts"], params),
     ]

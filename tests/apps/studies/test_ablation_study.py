@@ -57,11 +57,18 @@ def test_same_seed_same_placement_whatever_the_corrections():
     assert np.allclose(a[1].GetAsMatrix4(), b[0].GetAsMatrix4())
 
 
-def _fake_ablation(tmp_path, volumes):
-    opts = ab.AblationOptions(out_dir=tmp_path, placements=3, segmenter="oracle", phantom="cirs074")
+def _fake_ablation(tmp_path, volumes, placements: int = 3, stored: int | None = None):
+    """A store of the ablation's results: the given thyroid volume per setting and placement
+    (None: failed), for the first ``stored`` placements (default all)."""
+    opts = ab.AblationOptions(
+        out_dir=tmp_path, placements=placements, segmenter="oracle", phantom="cirs074"
+    )
     scans, unions = ab.ablation_jobs(opts)
     store = ResultStore(tmp_path)
+    stored = placements if stored is None else stored
     for j in scans:
+        if j["tags"]["placement"] >= stored:
+            continue
         store.save(
             job_id(j),
             j,
@@ -69,6 +76,8 @@ def _fake_ablation(tmp_path, volumes):
             {},
         )
     for u in unions:
+        if u["tags"]["placement"] >= stored:
+            continue
         v = volumes[u["tags"]["corrections"]][u["tags"]["placement"]]
         store.save(job_id(u), u, {"status": "ok" if v else "failed", "volume_ml": v}, {})
     return opts, scans, unions
@@ -90,10 +99,13 @@ def test_ablation_summary_report_and_findings(tmp_path):
     assert s["shadow"]["mean_abs_error_percent"] == pytest.approx(
         np.mean([abs(v / truth - 1) * 100 for v in vols["shadow"]])
     )
+    # three placements: the SDs are ordered as in the paper, but nothing is shown by them
     f = data["findings"]
-    assert f["both_lowest_sd"] and f["centering_worse_than_none_sd"]
-    assert f["shadow_better_than_none_sd"] and f["both_better_than_shadow_sd"]
-    assert data["tests"]["paired_abs_errors_vs_reference"]["none"]["n_pairs"] == 2
+    assert {v["verdict"] for v in f.values()} == {"not shown"}
+    assert all("test not run: too few" in v["why"] for v in f.values())
+    tests = {c["id"]: c for c in data["tests"]["comparisons"]}
+    assert tests["abs_error:none-both"]["test"]["n"] == [2]
+    assert tests["sd:shadow/both"]["effect"]["not_computed"].startswith("too few placements")
     assert data["scans_to_review"]["scans"] == []  # every fake lobe scan completed, nothing cut
     paths = ab.write_outputs(data, tmp_path, "html")
     html = paths["report"].read_text()
@@ -140,13 +152,137 @@ def test_study_jobs_and_improvement(tmp_path):
     assert s["experts"]["conventional"]["mean_ml"] == pytest.approx(24.0)
     assert s["non_experts"]["robotic"]["n"] == 21
     assert data["improvement_percent"]["experts"] == pytest.approx(100 * (20 - 10 / 3) / 20)
+    assert data["expert_gap_ml"]["conventional"] == pytest.approx(6.0)
+    # every measurement the same within a group and method: every test is degenerate, every
+    # finding not shown, however large the differences
     f = data["findings"]
-    assert f["robot_beats_conventional_experts"] and f["robot_beats_conventional_non_experts"]
-    assert f["expert_gap_ml"]["conventional"] == pytest.approx(6.0)
-    assert f["robot_removes_expert_gap"]
+    assert {v["verdict"] for v in f.values()} == {"not shown"}
+    assert "degenerate" in f["robot_beats_conventional_experts"]["why"]
+    assert "degenerate" in f["robot_smaller_sd_non_experts"]["why"]
     paths = st.write_outputs(data, tmp_path)
     md = paths["report"].read_text()
     assert "23.75 +/- 4.83" in md and "24.00 +/- 0.00" in md and "caliper_bias_mm" in md
+
+
+def test_two_placements_run_no_test_and_show_no_finding(tmp_path):
+    # the issue's `rsv ablation --placements 2`: two values per setting made Brown-Forsythe
+    # print p = 1.26e-57 and the findings say "yes"
+    vols = {
+        "none": [31.93, 28.41],
+        "shadow": [30.22, 30.30],
+        "centering": [29.10, 33.70],
+        "both": [30.01, 30.20],
+    }
+    opts, scans, unions = _fake_ablation(tmp_path, vols, placements=2)
+    data = ab.collect(opts, scans, unions)
+    tests = data["tests"]
+    assert tests["family_size"] == 0 and tests["family_planned"] == 10
+    for c in tests["comparisons"]:
+        assert c["test"]["p"] is None and c["p_holm"] is None and c["test"]["not_run"]
+        if c["kind"] != "abs_error":
+            assert "degenerate" in c["test"]["not_run"]  # two values: no spread of |x - median|
+    assert {f["verdict"] for f in data["findings"].values()} == {"not shown"}
+    assert len(data["findings"]) == 5
+    md = ab.write_outputs(data, tmp_path)["report"].read_text()
+    assert "| not shown |" in md and "| yes |" not in md and "| 0.00 |" not in md
+    # the paper's figures stay beside ours
+    assert "SD shadow 1.69 vs both 1.00 ml (ratio 1.69)" in md
+    # power from this pilot of two placements, and at the paper's effect
+    p = data["power"]
+    assert p["n_pilot"] == 2 and p["family_size"] == 10 and p["alpha"] == pytest.approx(0.005)
+    rows = {r["id"]: r for r in p["rows"]}
+    from rsv_drake.apps.studies import power as pw
+
+    assert rows["sd:shadow/both"]["paper_effect"] == pytest.approx(1.69)
+    assert rows["sd:shadow/both"]["n_paper_f"] == pw.n_for_sd_ratio(1.69, 0.005)
+    ours = np.std(vols["centering"], ddof=1) / np.std(vols["none"], ddof=1)
+    assert rows["sd:centering/none"]["pilot_effect"] == pytest.approx(ours)
+    assert "Power: placements needed" in md
+
+
+def test_enough_placements_show_what_the_data_show(tmp_path):
+    # 16 placements with the paper's SDs (shadow and both tight, none and centering wide): the
+    # tight-vs-wide findings hold; centering vs none (same SD here) is not shown
+    rng = np.random.default_rng(0)
+    n = 16
+    base = rng.standard_normal(n)
+    other = rng.standard_normal(n)
+    vols = {
+        "none": list(30 + 4.0 * base),
+        "shadow": list(30 + 0.5 * rng.standard_normal(n)),
+        "centering": list(30 + 4.0 * other),
+        "both": list(30 + 0.1 * rng.standard_normal(n)),
+    }
+    opts, scans, unions = _fake_ablation(tmp_path, vols, placements=n)
+    data = ab.collect(opts, scans, unions)
+    f = data["findings"]
+    assert f["both_lowest_sd"]["verdict"] == "holds"
+    assert f["shadow_better_than_none_sd"]["verdict"] == "holds"
+    assert f["both_better_than_shadow_sd"]["verdict"] == "holds"
+    assert f["centering_worse_than_none_sd"]["verdict"] == "not shown"
+    tests = data["tests"]
+    assert tests["family_size"] == 10
+    c = {c["id"]: c for c in tests["comparisons"]}["sd:shadow/both"]
+    assert c["p_holm"] >= c["test"]["p"] and c["effect"]["low"] > 1
+    # reproducible: the bootstrap seeds come from --seed and the comparison
+    again = ab.collect(opts, scans, unions)
+    assert again["tests"] == tests
+
+
+def test_report_only_rebuilds_from_the_store_and_plan_reads_the_pilot(tmp_path, capsys):
+    vols = {s: [30.0 + i + k for i in range(4)] for k, s in enumerate(ab.SETTINGS)}
+    _fake_ablation(tmp_path, vols, placements=4, stored=2)
+    common = ["--segmenter", "oracle", "--phantom", "cirs074", "--out", str(tmp_path)]
+    assert main(["ablation", "--placements", "4", "--report-only", *common]) == 0
+    out = capsys.readouterr().out
+    assert "nothing run" in out and not (tmp_path / "runs.jsonl").exists()
+    data = json.loads((tmp_path / "ablation.json").read_text())
+    assert data["summary"]["none"]["n_missing"] == 2 and data["summary"]["none"]["n_failed"] == 0
+    assert "Not every result is in the store yet" in (tmp_path / "ablation.md").read_text()
+    # --plan: the two stored placements are the pilot; nothing is written
+    (tmp_path / "ablation.md").unlink()
+    assert main(["ablation", "--plan", *common]) == 0
+    out = capsys.readouterr().out
+    assert "the 2 placements of this store" in out and "| both_lowest_sd |" in out
+    assert not (tmp_path / "ablation.md").exists()
+    # no pilot yet: the paper's effects, and what the pilot needs
+    empty = tmp_path / "empty"
+    assert main(["ablation", "--plan", "--segmenter", "oracle", "--out", str(empty)]) == 0
+    out = capsys.readouterr().out
+    assert "holds 0 complete placements" in out and "rsv ablation --placements 10" in out
+    assert not empty.exists()
+    # a store without this run's results, and --plan with --report-only: one line, exit 2
+    assert main(["ablation", "--report-only", "--segmenter", "oracle", "--out", str(empty)]) == 2
+    assert "no results of this study in" in capsys.readouterr().err
+    assert main(["ablation", "--plan", "--report-only", *common]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+
+
+def test_study_findings_hold_on_a_clear_simulated_difference(tmp_path):
+    opts = st.StudyOptions(out_dir=tmp_path, segmenter="oracle")
+    jobs, unions = st.study_jobs(opts, "cirs074")
+    store = ResultStore(tmp_path)
+    rng = np.random.default_rng(0)
+    for j in jobs:
+        if j["kind"] == "conventional":  # experts 2 x 12 ml, non-experts 2 x 9 ml, wide
+            mean = 12.0 if j["tags"]["group"] == "experts" else 9.0
+            r = {"status": "ok", "volume_ml": rng.normal(mean, 1.5), "length_truncated": False}
+            r |= {"length_mm": 50.0, "width_mm": 25.0, "depth_mm": 20.0}
+            store.save(job_id(j), j, r, {})
+    for u in unions:  # robotic: 31 ml, tight, the same for both groups
+        v = rng.normal(31.0, 0.4)
+        store.save(
+            job_id(u), u, {"status": "ok", "volume_ml": v, "lobe_volumes_ml": [v / 2] * 2}, {}
+        )
+    data = st.collect(opts, jobs, unions, 30.0, "cirs074")
+    f = data["findings"]
+    assert {v["verdict"] for v in f.values()} == {"holds"}, f
+    tests = data["tests"]
+    assert tests["family_size"] == tests["family_planned"] == 7
+    gap = {c["id"]: c for c in tests["comparisons"]}["gap_reduction"]
+    assert gap["effect"]["n"] == [5, 7] and gap["effect"]["low"] > 0  # operators resampled
+    md = st.write_outputs(data, tmp_path)["report"].read_text()
+    assert "| holds |" in md and "gap 5.19 ml conventional, 1.00 ml robotic" in md
 
 
 def test_cli_errors_are_one_line(capsys, tmp_path):
