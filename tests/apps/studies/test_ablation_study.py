@@ -254,6 +254,8 @@ def test_report_only_rebuilds_from_the_store_and_plan_reads_the_pilot(tmp_path, 
     # a store without this run's results, and --plan with --report-only: one line, exit 2
     assert main(["ablation", "--report-only", "--segmenter", "oracle", "--out", str(empty)]) == 2
     assert "no results of this study in" in capsys.readouterr().err
+    assert main(["study", "--report-only", "--out", str(empty)]) == 2
+    assert "no results of this study in" in capsys.readouterr().err
     assert main(["ablation", "--plan", "--report-only", *common]) == 2
     assert "exclude each other" in capsys.readouterr().err
 
