@@ -105,6 +105,16 @@ def _present(values) -> np.ndarray:
     return a[np.isfinite(a)]
 
 
+def _note(effect, n, most: int, what: str) -> str | None:
+    """Why a comparison has no sample size (None: it has one)."""
+    if effect is None:
+        return f"no pilot effect (needs 2 placements with {what})"
+    if n is None:
+        null = 1.0 if what == "SDs" else 0.0
+        return "no effect" if np.isclose(effect, null) else f"more than {most} placements"
+    return None
+
+
 def comparisons(settings) -> list[tuple[str, str, str, str]]:
     """(id, kind, a, b) of the comparisons the settings allow, the omnibus first."""
     out = [(OMNIBUS_ID, "sd_all", "", "")] if len(settings) > 2 else []
@@ -281,6 +291,7 @@ def plan(
                 row[f"n_{which}_bf"] = (
                     None if r is None else pw.n_for_brown_forsythe(r, alpha, power)
                 )
+                row[f"note_{which}"] = _note(r, row[f"n_{which}_bf"], pw.N_MAX_SIMULATED, "SDs")
         else:
             xa, xb = _arr(abs_err[a]), _arr(abs_err[b])
             d = (xa - xb)[np.isfinite(xa) & np.isfinite(xb)]
@@ -288,12 +299,16 @@ def plan(
             ours = float(d.mean()) if d.size else None
             row.update(test="paired t", pilot_effect=ours, null=0.0, pilot_sd_diff=sd_d)
             for which, delta in (("paper", row["paper_effect"]), ("pilot", ours)):
-                row[f"n_{which}_f"] = (
-                    None
-                    if delta is None or sd_d is None
-                    else pw.n_for_paired_t(delta, sd_d, alpha, power)
-                )
+                n = None
+                if delta is not None and sd_d:
+                    n = pw.n_for_paired_t(delta, sd_d, alpha, power)
+                row[f"n_{which}_f"] = n
                 row[f"n_{which}_bf"] = None
+                row[f"note_{which}"] = (
+                    "needs the pilot's SD of the paired differences (2 placements or more)"
+                    if not sd_d
+                    else _note(delta, n, pw.N_MAX, "|errors|")
+                )
         rows[cid] = row
     findings = {}
     for f in FINDINGS:
@@ -306,17 +321,14 @@ def plan(
                 r = rows[cid]
                 e = r[f"{which}_effect"]
                 key = f"n_{which}_bf" if r["kind"] == "sd" else f"n_{which}_f"
-                if e is None:
-                    notes.append(f"{cid}: no pilot effect")
+                if r[f"note_{which}"]:
+                    notes.append(f"{cid}: {r[f'note_{which}']}")
                     ns.append(None)
                 elif (direction == "greater") != (e > r["null"]):
-                    notes.append(f"{cid}: the {which} effect {e:.3g} points the other way")
+                    notes.append(f"{cid}: the {which}'s effect {e:.3g} points the other way")
                     ns.append(None)
                 else:
                     ns.append(r[key])
-                    if r[key] is None:
-                        most = pw.N_MAX_SIMULATED if r["kind"] == "sd" else pw.N_MAX
-                        notes.append(f"{cid}: more than {most} placements")
             entry[f"n_{which}"] = None if None in ns else max(ns)
             entry[f"why_{which}"] = "; ".join(notes)
         findings[f.name] = entry
@@ -377,26 +389,21 @@ def our_texts(analysis: dict, findings: dict) -> dict[str, str]:
     }
 
 
-def _n(value, effect, most: int) -> str:
-    if effect is None:
-        return "-"
-    return f"> {most}" if value is None else str(value)
-
-
 def power_blocks(p: dict, *, heading: bool = True) -> list:
     """The power section: placements each finding needs, at the paper's and the pilot's
     effects, with the formulas used."""
     rows = []
     for r in p["rows"]:
         sd = r["kind"] == "sd"
-        most = pw.N_MAX
 
-        def ns(which, r=r, sd=sd, most=most):
-            e = r[f"{which}_effect"]
-            if e is None:
-                return "-"
-            f = _n(r[f"n_{which}_f"], e, most)
-            return f"{f} / {_n(r[f'n_{which}_bf'], e, pw.N_MAX_SIMULATED)}" if sd else f
+        def ns(which, r=r, sd=sd):
+            if r[f"note_{which}"] and (r[f"{which}_effect"] is None or not sd):
+                return r[f"note_{which}"]
+            f = "-" if r[f"n_{which}_f"] is None else str(r[f"n_{which}_f"])
+            if not sd:
+                return f
+            bf = r[f"note_{which}"] or str(r[f"n_{which}_bf"])
+            return f"{f} / {bf}"
 
         rows.append(
             [
@@ -411,9 +418,10 @@ def power_blocks(p: dict, *, heading: bool = True) -> list:
     finding_rows = [
         [
             name,
-            "not reachable" if e["n_paper"] is None else e["n_paper"],
-            "not reachable" if e["n_pilot"] is None else e["n_pilot"],
-            "; ".join(w for w in (e["why_paper"], e["why_pilot"]) if w) or "-",
+            "-" if e["n_paper"] is None else e["n_paper"],
+            "-" if e["n_pilot"] is None else e["n_pilot"],
+            "; ".join(f"{who}: {e[f'why_{who}']}" for who in ("paper", "pilot") if e[f"why_{who}"])
+            or "-",
         ]
         for name, e in p["findings"].items()
     ]
