@@ -391,7 +391,9 @@ def our_texts(analysis: dict, findings: dict) -> dict[str, str]:
 
 def power_blocks(p: dict, *, heading: bool = True) -> list:
     """The power section: placements each finding needs, at the paper's and the pilot's
-    effects, with the formulas used."""
+    effects, with the formulas used; none without comparisons (one setting)."""
+    if not p["rows"]:
+        return []
     rows = []
     for r in p["rows"]:
         sd = r["kind"] == "sd"

@@ -55,7 +55,9 @@ def _method(effect: dict | None) -> str:
 def comparison_blocks(analysis: dict) -> list:
     """The comparisons table of a study's analysis (``tests`` in its JSON): per comparison the
     effect with its interval, the test, its raw and Holm-adjusted p-values, and why a test or
-    interval was not computed, with the caveats."""
+    interval was not computed, with the caveats; none without comparisons (one setting)."""
+    if not analysis["comparisons"]:
+        return []
     rows = []
     for c in analysis["comparisons"]:
         t, e = c["test"], c["effect"]
@@ -109,6 +111,8 @@ def findings_blocks(findings: dict, paper: dict[str, str], ours: dict[str, str])
         paper: name -> the paper's figures for it.
         ours: name -> our effects for it.
     """
+    if not findings:
+        return []
     rows = [
         [k, f["claim"], paper.get(k, "-"), ours.get(k, "-"), f["verdict"], f["why"]]
         for k, f in findings.items()
