@@ -482,6 +482,16 @@ def report_blocks(data: dict, paths: dict) -> list:
             )
         )
     blocks += rp.comparison_blocks(data["tests"])
+    if data["tests"]["comparisons"]:
+        blocks.append(
+            (
+                "p",
+                "The settings are scanned from the same placements: the intervals resample "
+                "placements, all settings of one together. Brown-Forsythe treats the settings "
+                "as independent samples, which is conservative where a placement's settings "
+                "are positively correlated.",
+            )
+        )
     blocks += rp.findings_blocks(
         data["findings"],
         paper_texts(PAPER_TABLE_I, PAPER_GROUND_TRUTH_ML, data["settings"]),
