@@ -19,7 +19,7 @@ _COMMAND_MODULES = [
     "rsv_drake.reconstruction.cli",
     "rsv_drake.bench_cli",
     "rsv_drake.phantom.cli",
-    "rsv_drake.imaging.cli",
+    "rsv_drake.apps.image_cli",
     "rsv_drake.apps.scan.cli",
     "rsv_drake.segmentation.cli",
     "rsv_drake.apps.hardware_cli",

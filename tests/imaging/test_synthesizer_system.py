@@ -20,7 +20,6 @@ from pydrake.systems.analysis import Simulator
 
 from rsv_drake.cli import main
 from rsv_drake.errors import DefinitionError, RsvError
-from rsv_drake.imaging.cli import contact_sheet, skin_pose_N
 from rsv_drake.imaging.contact_coupling import (
     column_indentation,
     coupling_from_pressure,
@@ -34,6 +33,7 @@ from rsv_drake.imaging.probe import (
     probe_config_from_overrides,
 )
 from rsv_drake.imaging.synthesizer_system import UltrasoundImageSynthesizer, make_synthesizer
+from rsv_drake.imaging.views import contact_sheet, skin_pose_N
 from rsv_drake.phantom.neck import NeckGeometry
 from rsv_drake.robot import contact_analysis
 from rsv_drake.robot.contact_analysis import ContactPatch
