@@ -112,6 +112,27 @@ def _pixel_to_index(grid: Grid, mats: np.ndarray) -> np.ndarray:
     return np.einsum("ij,njk->nik", grid.frame_to_index(), mats)
 
 
+def _kernel_geometry(
+    grid: Grid | None, mats: np.ndarray, lattice_offset
+) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' matrices and integer offset: PLUS's (origin subtracted, offset 0) or, with
+    ``lattice_offset``, the pixel-to-lattice matrices as given and the grid's lattice offset."""
+    if lattice_offset is None:
+        return np.ascontiguousarray(_pixel_to_index(grid, mats)), np.zeros(3, dtype=np.int64)
+    from rsv_drake.reconstruction.lattice import lattice_offset as grid_lattice_offset
+
+    K = np.asarray(lattice_offset, dtype=np.int64)
+    if grid is None or K.shape != (3,):
+        raise RsvError("lattice compounding needs the lattice grid and its int64[3] offset")
+    on = grid_lattice_offset(grid)
+    if on is None or not np.array_equal(on, K):
+        raise RsvError(
+            f"grid origin {grid.origin_mm} mm is not lattice point {K.tolist()} at spacing "
+            f"{grid.spacing_mm} mm: build the grid with lattice_grid"
+        )
+    return np.ascontiguousarray(mats), K
+
+
 def reconstruct(
     frames: np.ndarray,
     image_to_reference: np.ndarray,
@@ -120,6 +141,8 @@ def reconstruct(
     valid: np.ndarray | None = None,
     memory_budget_bytes: float | None = None,
     frame: str = "Reference",
+    *,
+    lattice_offset: np.ndarray | None = None,
 ) -> Volume:
     """Compound tracked frames into a volume.
 
@@ -131,6 +154,11 @@ def reconstruct(
         grid: output grid; None computes PLUS's automatic extent.
         valid: (N,) frames to use (False: skipped and counted); poses with NaN are skipped too.
         memory_budget_bytes: refuse grids whose buffers exceed this (default 4 GB).
+        lattice_offset: None for PLUS's geometry. An int64[3] K: ``image_to_reference`` holds
+            pixel -> lattice coordinate matrices (:func:`~rsv_drake.reconstruction.lattice.
+            pixel_to_lattice`) and ``grid`` is the lattice grid whose voxel (0, 0, 0) is lattice
+            point K (:func:`~rsv_drake.reconstruction.lattice.lattice_grid`): a pixel's voxel
+            is then the same whichever lattice grid holds it.
 
     Returns:
         A uint8 :class:`Volume`; ``info`` has frames_used, frames_skipped, pixels_inserted,
@@ -150,18 +178,49 @@ def reconstruct(
         ok &= keep
     mats = np.asarray(image_to_reference, dtype=float)
     n, h, w = frames.shape
-    if grid is None:
+    if grid is None and lattice_offset is None:
         grid = _grid_from_settings(settings, mats, ok, (h, w), frame)
+    index_mats, offset = _kernel_geometry(grid, mats, lattice_offset)
     check_memory(grid, 3.0, memory_budget_bytes)
     nx, ny, nz = grid.shape_xyz
     out = np.zeros(grid.n_voxels, dtype=np.uint8)
     acc = np.zeros(grid.n_voxels, dtype=np.uint16)
+    inserted, overflow = paste_into(frames, index_mats, offset, ok, settings, out, acc, grid)
+    return finish_paste(
+        out,
+        acc,
+        grid,
+        settings,
+        frames_used=int(ok.sum()),
+        frames_skipped=int(n - ok.sum()),
+        pixels_inserted=inserted,
+        accumulation_overflows=overflow,
+    )
+
+
+def paste_into(
+    frames: np.ndarray,
+    index_mats: np.ndarray,
+    offset: np.ndarray,
+    use: np.ndarray,
+    settings: ReconstructionSettings,
+    out: np.ndarray,
+    acc: np.ndarray,
+    grid: Grid,
+) -> tuple[int, int]:
+    """Paste frames into the flat buffers ``out`` and ``acc`` of ``grid`` with the settings'
+    interpolation, compounding, clipping, fan and pixel rejection (the kernel call of
+    :func:`reconstruct`, shared with the online compounder); returns (pixels inserted,
+    accumulation overflows)."""
+    n, h, w = frames.shape
+    nx, ny, nz = grid.shape_xyz
     fan, fan_on = _fan_params(settings)
     thr = settings.pixel_rejection_threshold
     inserted, overflow = kernels.paste_frames(
         np.ascontiguousarray(frames),
-        np.ascontiguousarray(_pixel_to_index(grid, mats)),
-        ok,
+        np.ascontiguousarray(index_mats),
+        np.asarray(offset, dtype=np.int64),
+        np.asarray(use, dtype=bool),
         settings.interpolation == "LINEAR",
         _MODES[settings.compounding],
         settings.optimization == "FULL",
@@ -176,14 +235,30 @@ def reconstruct(
         ny,
         nz,
     )
+    return int(inserted), int(overflow)
+
+
+def finish_paste(
+    out: np.ndarray,
+    acc: np.ndarray,
+    grid: Grid,
+    settings: ReconstructionSettings,
+    *,
+    frames_used: int,
+    frames_skipped: int,
+    pixels_inserted: int,
+    accumulation_overflows: int,
+) -> Volume:
+    """The volume of pasted flat buffers: the settings' hole filling, then counts in ``info``."""
+    nx, ny, nz = grid.shape_xyz
     holes = 0
     if settings.fill_holes and settings.hole_filling:
         out, holes = fill_holes_plus(out, acc, grid, settings)
     info = {
-        "frames_used": int(ok.sum()),
-        "frames_skipped": int(n - ok.sum()),
-        "pixels_inserted": int(inserted),
-        "accumulation_overflows": int(overflow),
+        "frames_used": int(frames_used),
+        "frames_skipped": int(frames_skipped),
+        "pixels_inserted": int(pixels_inserted),
+        "accumulation_overflows": int(accumulation_overflows),
         "holes_filled": int(holes),
         "voxels_hit": int(np.count_nonzero(acc)),
         "accumulation": acc.reshape(nz, ny, nx),
@@ -287,6 +362,8 @@ def reconstruct_labels(
     valid: np.ndarray | None = None,
     fill_radius_voxels: float = 2.0,
     memory_budget_bytes: float | None = None,
+    *,
+    lattice_offset: np.ndarray | None = None,
 ) -> Volume:
     """Compound label images (tissue ids) with the geometry of :func:`reconstruct`.
 
@@ -294,7 +371,8 @@ def reconstruct_labels(
     nearest each voxel; ``"majority"`` keeps the label with most pixel votes per voxel (a tie
     takes the latest nearest pixel's label, which does not bias volumes either way). Voxels no
     pixel hit take the label of the nearest hit voxel within ``fill_radius_voxels`` (0: no
-    filling); farther ones stay 0.
+    filling); farther ones stay 0. ``lattice_offset``: as in :func:`reconstruct` (pixel-to-lattice
+    matrices on a lattice grid).
 
     Returns:
         A uint8 (or the labels' dtype) :class:`Volume` with ``info["voxels_hit"]``.
@@ -307,7 +385,8 @@ def reconstruct_labels(
     if labels.size and (labels.min() < 0 or labels.max() > 65535):
         raise RsvError("label values must lie in 0..65535")
     n, h, w = labels.shape
-    mats = _pixel_to_index(grid, np.asarray(image_to_reference, dtype=float))
+    mats = np.asarray(image_to_reference, dtype=float)
+    mats, offset = _kernel_geometry(grid, mats, lattice_offset)
     fan, fan_on = _fan_params(settings)
     clip = _clip_bounds(settings, w, h)
     nx, ny, nz = grid.shape_xyz
@@ -320,6 +399,7 @@ def reconstruct_labels(
         kernels.paste_frames(
             np.ascontiguousarray(labels.astype(np.uint16)),
             mats,
+            offset,
             ok,
             False,
             kernels.MODE_LATEST,
@@ -342,35 +422,16 @@ def reconstruct_labels(
         lut[ids] = np.arange(len(ids))
         counts = np.zeros((len(ids), grid.n_voxels), dtype=np.uint16)
         latest = np.zeros(grid.n_voxels, dtype=np.uint16)
-        kernels.vote_frames(
-            np.ascontiguousarray(labels),
-            lut,
-            mats,
-            ok,
-            clip,
-            fan,
-            fan_on,
+        vote_into(labels, lut, mats, offset, ok, settings, counts, latest, grid)
+        return finish_votes(
             counts,
             latest,
-            nx,
-            ny,
-            nz,
+            ids,
+            grid,
+            fill_radius_voxels,
+            frames_used=int(ok.sum()),
+            frames_skipped=int(n - ok.sum()),
         )
-        best = np.argmax(counts, axis=0)
-        top = counts.max(axis=0)
-        hit = top > 0
-        out = ids[best].astype(np.uint16)
-        out[~hit] = 0
-        if len(ids) > 1:
-            # a tie takes the latest pixel's label: breaking ties by label id would bias volumes
-            if len(ids) == 2:
-                second = counts.min(axis=0)
-            else:
-                second = np.partition(counts, len(ids) - 2, axis=0)[len(ids) - 2]
-            tie = hit & (second == top)
-            if tie.any():
-                out[tie] = latest[tie]
-        del counts, latest
     else:
         raise RsvError(f"label compounding method {method!r}: use majority or nearest")
     out = out.reshape(nz, ny, nx)
@@ -382,5 +443,98 @@ def reconstruct_labels(
         "voxels_hit": int(hit.sum()),
         "holes_filled": filled,
         "method": method,
+    }
+    return Volume(data=out.astype(out_dtype), grid=grid, info=info)
+
+
+def vote_into(
+    labels: np.ndarray,
+    lut: np.ndarray,
+    index_mats: np.ndarray,
+    offset: np.ndarray,
+    use: np.ndarray,
+    settings: ReconstructionSettings,
+    counts: np.ndarray,
+    latest: np.ndarray,
+    grid: Grid,
+) -> int:
+    """Add the label votes of frames to the flat buffers ``counts`` (rows ``lut[label]``) and
+    ``latest`` of ``grid``, with the settings' clipping and fan (the kernel call of
+    :func:`reconstruct_labels`, shared with the online compounder); returns the pixels voted."""
+    n, h, w = labels.shape
+    nx, ny, nz = grid.shape_xyz
+    fan, fan_on = _fan_params(settings)
+    return int(
+        kernels.vote_frames(
+            np.ascontiguousarray(labels),
+            np.asarray(lut, dtype=np.int64),
+            np.ascontiguousarray(index_mats),
+            np.asarray(offset, dtype=np.int64),
+            np.asarray(use, dtype=bool),
+            _clip_bounds(settings, w, h),
+            fan,
+            fan_on,
+            counts,
+            latest,
+            nx,
+            ny,
+            nz,
+        )
+    )
+
+
+def majority_labels(
+    counts: np.ndarray, latest: np.ndarray, ids: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The label with most votes per voxel and whether any pixel voted there.
+
+    Args:
+        counts: (len(ids), V) votes per label row and voxel; latest: (V,) the last pixel's label.
+        ids: the label value of each row.
+
+    Returns:
+        (V,) uint16 labels (0 where no pixel voted; a tie takes the latest pixel's label: breaking
+        ties by label id would bias volumes) and (V,) bool hit.
+    """
+    best = np.argmax(counts, axis=0)
+    top = counts.max(axis=0)
+    hit = top > 0
+    out = ids[best].astype(np.uint16)
+    out[~hit] = 0
+    if len(ids) > 1:
+        if len(ids) == 2:
+            second = counts.min(axis=0)
+        else:
+            second = np.partition(counts, len(ids) - 2, axis=0)[len(ids) - 2]
+        tie = hit & (second == top)
+        if tie.any():
+            out[tie] = latest[tie]
+    return out, hit
+
+
+def finish_votes(
+    counts: np.ndarray,
+    latest: np.ndarray,
+    ids: np.ndarray,
+    grid: Grid,
+    fill_radius_voxels: float,
+    *,
+    frames_used: int,
+    frames_skipped: int,
+) -> Volume:
+    """The label volume of majority votes on ``grid``: :func:`majority_labels`, then
+    :func:`fill_label_holes` (shared by :func:`reconstruct_labels` and the online compounder)."""
+    nx, ny, nz = grid.shape_xyz
+    out, hit = majority_labels(counts, latest, ids)
+    out = out.reshape(nz, ny, nx)
+    hit = hit.reshape(nz, ny, nx)
+    filled = fill_label_holes(out, hit, fill_radius_voxels)
+    out_dtype = np.uint8 if ids.max(initial=0) < 256 else np.uint16
+    info = {
+        "frames_used": int(frames_used),
+        "frames_skipped": int(frames_skipped),
+        "voxels_hit": int(hit.sum()),
+        "holes_filled": filled,
+        "method": "majority",
     }
     return Volume(data=out.astype(out_dtype), grid=grid, info=info)

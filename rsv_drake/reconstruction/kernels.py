@@ -102,6 +102,7 @@ def _row_range(y, w, clip, fan, fan_on):
 def paste_frames(
     frames,
     mats,
+    offset,
     use,
     linear,
     mode,
@@ -121,7 +122,14 @@ def paste_frames(
 
     Args:
         frames: (N, H, W) pixel values (any integer type that fits ``out``).
-        mats: (N, 4, 4) image pixel (column, row, 0, 1) -> continuous voxel index (i, j, k).
+        mats: (N, 4, 4) image pixel (column, row, 0, 1) -> continuous coordinate (i, j, k) on the
+            lattice of the grid's voxels.
+        offset: int64[3], the lattice point of the grid's voxel (0, 0, 0): a pixel at continuous
+            coordinate q lands in voxel ``floor(q + 1/2) - offset`` (nearest neighbour; the splat
+            corners are ``floor(q) - offset`` and one more, with weights from ``q - floor(q)``).
+            Zero with matrices that already subtract the grid's origin (PLUS's arithmetic);
+            a lattice grid's ``K`` with pixel-to-lattice matrices, so that a pixel's voxel does not
+            depend on which grid it is pasted into.
         use: (N,) bool, frames to insert.
         linear: trilinear splat (True) or nearest neighbour.
         mode: MODE_MEAN, MODE_MAXIMUM or MODE_LATEST.
@@ -137,6 +145,9 @@ def paste_frames(
     inserted = 0
     overflow = 0
     nxy = nx * ny
+    o0 = offset[0]
+    o1 = offset[1]
+    o2 = offset[2]
     fdx_f = np.zeros(8, dtype=np.int64)
     fdx_d = np.zeros(8, dtype=np.float64)
     for f in range(n):
@@ -166,13 +177,13 @@ def paste_frames(
                     q2 = m[2, 3] + y * m[2, 1] + x * m[2, 0]
                 if not linear:
                     if fixed:
-                        i = (p0 + FIX_HALF) >> FIX_BITS
-                        j = (p1 + FIX_HALF) >> FIX_BITS
-                        k = (p2 + FIX_HALF) >> FIX_BITS
+                        i = ((p0 + FIX_HALF) >> FIX_BITS) - o0
+                        j = ((p1 + FIX_HALF) >> FIX_BITS) - o1
+                        k = ((p2 + FIX_HALF) >> FIX_BITS) - o2
                     else:
-                        i = int(np.floor(q0 + 0.5))
-                        j = int(np.floor(q1 + 0.5))
-                        k = int(np.floor(q2 + 0.5))
+                        i = int(np.floor(q0 + 0.5)) - o0
+                        j = int(np.floor(q1 + 0.5)) - o1
+                        k = int(np.floor(q2 + 0.5)) - o2
                     if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
                         continue
                     idx = k * nxy + j * nx + i
@@ -216,6 +227,10 @@ def paste_frames(
                     has_x = dx != 0
                     has_y = dy != 0
                     has_z = dz != 0
+                # the weights come from the lattice coordinate; the offset only moves the corners
+                i0 -= o0
+                j0 -= o1
+                k0 -= o2
                 i1 = i0 + (1 if has_x else 0)
                 j1 = j0 + (1 if has_y else 0)
                 k1 = k0 + (1 if has_z else 0)
@@ -334,8 +349,11 @@ def count_values(values, counts):
 
 
 @njit(cache=True)
-def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, latest, nx, ny, nz):
+def vote_frames(frames, lut, mats, offset, use, clip, fan, fan_on, counts, latest, nx, ny, nz):
     """Nearest-neighbour label votes: ``counts[lut[label], voxel] += 1`` per pixel.
+
+    A pixel at continuous coordinate q (``mats``) votes in voxel ``floor(q + 1/2) - offset``, as
+    in :func:`paste_frames`.
 
     ``lut`` maps a label value to its row in ``counts`` (-1: not voted). Counts saturate at 65535.
     ``latest[voxel]`` is set to the label of the last pixel voted into it (frame order, then
@@ -344,6 +362,9 @@ def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, latest, nx, n
     n, h, w = frames.shape
     nxy = nx * ny
     inserted = 0
+    o0 = offset[0]
+    o1 = offset[1]
+    o2 = offset[2]
     for f in range(n):
         if not use[f]:
             continue
@@ -356,9 +377,9 @@ def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, latest, nx, n
                 row = lut[frames[f, y, x]]
                 if row < 0:
                     continue
-                i = int(np.floor(m[0, 3] + y * m[0, 1] + x * m[0, 0] + 0.5))
-                j = int(np.floor(m[1, 3] + y * m[1, 1] + x * m[1, 0] + 0.5))
-                k = int(np.floor(m[2, 3] + y * m[2, 1] + x * m[2, 0] + 0.5))
+                i = int(np.floor(m[0, 3] + y * m[0, 1] + x * m[0, 0] + 0.5)) - o0
+                j = int(np.floor(m[1, 3] + y * m[1, 1] + x * m[1, 0] + 0.5)) - o1
+                k = int(np.floor(m[2, 3] + y * m[2, 1] + x * m[2, 0] + 0.5)) - o2
                 if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
                     continue
                 idx = k * nxy + j * nx + i
@@ -367,6 +388,79 @@ def vote_frames(frames, lut, mats, use, clip, fan, fan_on, counts, latest, nx, n
                 latest[idx] = frames[f, y, x]
                 inserted += 1
     return inserted
+
+
+@njit(cache=True)
+def compose_poses_mm(X_NW, X_WP, out):
+    """``out[n] = X_NW @ X_WP[n]`` (metres in), translation then scaled to mm (PLUS's unit).
+
+    Each entry is summed term by term in a fixed order, so a pose's result is the same bits
+    whether it is composed alone (as it arrives) or in a stack of thousands (after the scan);
+    numpy's matmul and einsum over stacks give no such promise.
+    """
+    for n in range(X_WP.shape[0]):
+        for r in range(4):
+            for c in range(4):
+                out[n, r, c] = (
+                    (X_NW[r, 0] * X_WP[n, 0, c] + X_NW[r, 1] * X_WP[n, 1, c])
+                    + X_NW[r, 2] * X_WP[n, 2, c]
+                ) + X_NW[r, 3] * X_WP[n, 3, c]
+        for r in range(3):
+            out[n, r, 3] = out[n, r, 3] * 1e3
+
+
+@njit(cache=True)
+def lattice_matrices(X_NP_mm, calib, spacing, out):
+    """``out[n] = diag(1 / spacing, 1) @ X_NP_mm[n] @ calib``: pixel -> lattice coordinate
+    (``calib``: the Image-to-Probe calibration, mm).
+
+    Summed term by term in a fixed order per frame, as :func:`compose_poses_mm`.
+    """
+    for n in range(X_NP_mm.shape[0]):
+        for r in range(4):
+            for c in range(4):
+                X = X_NP_mm[n]
+                s = ((X[r, 0] * calib[0, c] + X[r, 1] * calib[1, c]) + X[r, 2] * calib[2, c]) + X[
+                    r, 3
+                ] * calib[3, c]
+                if r < 3:
+                    s = s / spacing[r]
+                out[n, r, c] = s
+
+
+@njit(cache=True)
+def frame_boxes(mats, corners, lo, hi):
+    """Per frame, the lattice box of its image corners (``corners``: (C, 2) pixel (x, y)),
+    rounded as the kernels round and grown by one voxel: ``lo[n]``, ``hi[n]`` (inclusive)."""
+    for n in range(mats.shape[0]):
+        for a in range(3):
+            mn = np.inf
+            mx = -np.inf
+            for c in range(corners.shape[0]):
+                x = corners[c, 0]
+                y = corners[c, 1]
+                q = mats[n, a, 3] + y * mats[n, a, 1] + x * mats[n, a, 0]
+                if q < mn:
+                    mn = q
+                if q > mx:
+                    mx = q
+            lo[n, a] = int(np.floor(mn + 0.5)) - 1
+            hi[n, a] = int(np.floor(mx + 0.5)) + 1
+
+
+@njit(cache=True)
+def majority_mask(counts, latest, out):
+    """Voxels where label 1 wins a two-label vote (rows 0 and 1 of ``counts``), with the tie rule
+    of majority label compounding (a tie takes the latest pixel's label); returns their number."""
+    n = 0
+    for v in range(latest.shape[0]):
+        c0 = counts[0, v]
+        c1 = counts[1, v]
+        win = c1 > c0 or (c1 == c0 and c1 > 0 and latest[v] == 1)
+        out[v] = win
+        if win:
+            n += 1
+    return n
 
 
 _STICKS = np.array(
