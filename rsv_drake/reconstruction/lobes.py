@@ -9,6 +9,12 @@ MEAN, pixel rejection keeping dark uncoupled columns out) and the thyroid masks 
 by majority vote, never blended). Both lobes' masks are united in one grid in N and counted:
 V = d1 d2 d3 N.
 
+Each lobe is compounded on its tight box of the lattice of N (voxel centres at integer multiples
+of the spacing; :mod:`~rsv_drake.reconstruction.lattice`), not on a PLUS automatic grid: a pixel's
+voxel then does not depend on the other frames, so the online
+:class:`~rsv_drake.reconstruction.incremental.IncrementalCompounder` reaches the very same
+volumes frame by frame, and the lobes unite exactly (arrays placed side by side, no resampling).
+
 Sweeps are written as PLUS sequence files (``ProbeToReference`` per frame, mm; Reference = N) with
 a PLUS XML configuration holding the Image-to-Probe calibration, so ``rsv compound`` and PLUS /
 3D Slicer reconstruct them the same way.
@@ -18,12 +24,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.imaging.probe import ProbeConfig
 from rsv_drake.recording.sweep_log import SweepLog
+
+if TYPE_CHECKING:
+    from rsv_drake.reconstruction.plus_config import ReconstructionSettings
 
 LOBE_SIDES = {0: "right", 1: "left"}
 
@@ -72,13 +82,14 @@ def lobe_sweeps(
 
     if log.pose_times.size < 2:
         raise RsvError("the recording holds fewer than two probe poses: nothing to compound")
+    from rsv_drake.reconstruction.lattice import poses_in_frame_mm
+
     X_NW = np.linalg.inv(np.asarray(X_WN, float))
     order = np.argsort(log.pose_times, kind="stable")
     t_pose = log.pose_times[order]
     keep = np.concatenate([[True], np.diff(t_pose) > 0])
     t_pose = t_pose[keep]
-    X_NP = np.einsum("ij,njk->nik", X_NW, log.X_WP[order][keep])
-    X_NP[:, :3, 3] *= 1e3  # mm, as PLUS
+    X_NP = poses_in_frame_mm(X_NW, log.X_WP[order][keep])  # mm, as PLUS
     out = []
     for lobe in np.unique(log.frame_lobes):
         idx = log.lobe_frames(int(lobe))
@@ -163,57 +174,112 @@ class ScanVolumes:
     lobe_ml: list[float]
     volume_ml: float
     dropped_ml: list[float] = field(default_factory=list)  # per lobe: bodies apart from the lobe
+    sides: list[str] = field(default_factory=list)  # per lobe: its side (LobeSweep.side)
+    frames: list[int] = field(default_factory=list)  # per lobe: frames compounded
+    # per lobe: frames left out, by reason (LobeSweep.dropped: outside tracked range, no mask)
+    dropped_frames: list[dict[str, int]] = field(default_factory=list)
 
 
-def compound_lobes(
-    sweeps: list[LobeSweep],
-    config: ProbeConfig,
-    *,
-    spacing_mm: float = 0.3,
-    pixel_rejection: float = 4.0,
-    bmode: bool = True,
-    keep_largest_component: bool = True,
-    memory_budget_bytes: float | None = None,
-) -> ScanVolumes:
-    """Compound each lobe (B-mode and mask) and unite the lobes' masks in one grid in N.
+def lobe_settings(spacing_mm: float, pixel_rejection: float | None) -> ReconstructionSettings:
+    """The reconstruction settings of a lobe: nearest neighbour, MEAN, double precision, in N."""
+    from rsv_drake.reconstruction import ReconstructionSettings
 
-    ``keep_largest_component``: keep only each lobe mask's largest connected body
-    (:func:`~rsv_drake.reconstruction.largest_component`); the volume dropped is in
-    ``dropped_ml``.
-    """
-    from rsv_drake.reconstruction import (
-        ReconstructionSettings,
-        auto_grid,
-        largest_component,
-        reconstruct,
-        reconstruct_labels,
-        union_volumes,
-        voxel_volume_ml,
-    )
-
-    calib = image_to_probe_mm(config)
-    settings = ReconstructionSettings(
-        spacing_mm=(spacing_mm,) * 3,
+    return ReconstructionSettings(
+        spacing_mm=(float(spacing_mm),) * 3,
         interpolation="NEAREST_NEIGHBOR",
         compounding="MEAN",
         optimization="NONE",
         pixel_rejection_threshold=pixel_rejection,
         reference_frame="N",
     )
-    bmodes, masks, lobe_ml, dropped_ml = [], [], [], []
+
+
+def require_lobe_frames(side: str, n_frames: int) -> None:
+    """Refuse a lobe with fewer than two frames: its sweep found no lobe."""
+    if n_frames < 2:
+        raise RsvError(
+            f"the {side} lobe has {n_frames} recorded frames: the sweep found "
+            "no lobe; check the placement and the segmenter"
+        )
+
+
+def finish_scan(
+    bmodes: list,
+    masks: list,
+    *,
+    keep_largest_component: bool,
+    memory_budget_bytes: float | None,
+    sides: list[str],
+    frames: list[int],
+    dropped_frames: list[dict[str, int]],
+) -> ScanVolumes:
+    """From compounded lobe masks (holes filled) to the scan's volumes: each lobe's largest body
+    (if asked), the exact union of the lobes, the counts (shared by the offline and the online
+    compounding)."""
+    from rsv_drake.reconstruction import largest_component, union_volumes, voxel_volume_ml
+
+    kept, lobe_ml, dropped_ml = [], [], []
+    for vol in masks:
+        dropped = 0.0
+        if keep_largest_component:
+            vol, dropped = largest_component(vol)
+        kept.append(vol)
+        lobe_ml.append(voxel_volume_ml(vol))
+        dropped_ml.append(dropped)
+    union = union_volumes(kept, memory_budget_bytes=memory_budget_bytes)
+    return ScanVolumes(
+        bmodes,
+        kept,
+        union,
+        lobe_ml,
+        voxel_volume_ml(union),
+        dropped_ml,
+        sides=list(sides),
+        frames=[int(n) for n in frames],
+        dropped_frames=[dict(d) for d in dropped_frames],
+    )
+
+
+def compound_lobes(
+    sweeps: list[LobeSweep],
+    config: ProbeConfig | None,
+    *,
+    spacing_mm: float = 0.3,
+    pixel_rejection: float = 4.0,
+    bmode: bool = True,
+    keep_largest_component: bool = True,
+    memory_budget_bytes: float | None = None,
+    image_to_probe: np.ndarray | None = None,
+) -> ScanVolumes:
+    """Compound each lobe (B-mode and mask) on its lattice box and unite the lobes' masks in N.
+
+    ``keep_largest_component``: keep only each lobe mask's largest connected body
+    (:func:`~rsv_drake.reconstruction.largest_component`); the volume dropped is in
+    ``dropped_ml``. ``image_to_probe``: the 4x4 Image-to-Probe calibration (pixel -> probe
+    frame, mm) of a real frame grabber; None computes the simulated probe's from ``config``
+    (:func:`image_to_probe_mm`).
+    """
+    from rsv_drake.reconstruction import reconstruct, reconstruct_labels
+    from rsv_drake.reconstruction.lattice import lattice_box, lattice_grid, pixel_to_lattice
+
+    if image_to_probe is None:
+        if config is None:
+            raise RsvError("compound_lobes needs the probe's ProbeConfig or its image_to_probe")
+        calib = image_to_probe_mm(config)
+    else:
+        calib = np.asarray(image_to_probe, dtype=float)
+    settings = lobe_settings(spacing_mm, pixel_rejection)
+    bmodes, masks = [], []
     for sw in sweeps:
-        if sw.masks.shape[0] < 2:
-            raise RsvError(
-                f"the {sw.side} lobe has {sw.masks.shape[0]} recorded frames: the sweep found "
-                "no lobe; check the placement and the segmenter"
-            )
+        require_lobe_frames(sw.side, sw.masks.shape[0])
         if bmode and sw.images is None:
             raise RsvError(
                 f"the {sw.side} sweep was read without images: compound it with bmode=False, or "
                 "read it with images=True"
             )
-        mats = sw.X_NP_mm @ calib
-        grid = auto_grid(mats, np.ones(len(mats), bool), sw.masks.shape[1:], settings, frame="N")
+        mats = pixel_to_lattice(sw.X_NP_mm, calib, settings.spacing_mm)
+        lo, hi = lattice_box(mats, sw.masks.shape[1:])
+        grid = lattice_grid(lo, hi, settings.spacing_mm, frame="N")
         if bmode:
             bmodes.append(
                 reconstruct(
@@ -223,21 +289,26 @@ def compound_lobes(
                     grid=grid,
                     memory_budget_bytes=memory_budget_bytes,
                     frame="N",
+                    lattice_offset=lo,
                 )
             )
-        vol = reconstruct_labels(
-            sw.masks,
-            mats,
-            grid,
-            settings,
-            method="majority",
-            memory_budget_bytes=memory_budget_bytes,
+        masks.append(
+            reconstruct_labels(
+                sw.masks,
+                mats,
+                grid,
+                settings,
+                method="majority",
+                memory_budget_bytes=memory_budget_bytes,
+                lattice_offset=lo,
+            )
         )
-        dropped = 0.0
-        if keep_largest_component:
-            vol, dropped = largest_component(vol)
-        masks.append(vol)
-        lobe_ml.append(voxel_volume_ml(vol))
-        dropped_ml.append(dropped)
-    union = union_volumes(masks, memory_budget_bytes=memory_budget_bytes)
-    return ScanVolumes(bmodes, masks, union, lobe_ml, voxel_volume_ml(union), dropped_ml)
+    return finish_scan(
+        bmodes,
+        masks,
+        keep_largest_component=keep_largest_component,
+        memory_budget_bytes=memory_budget_bytes,
+        sides=[sw.side for sw in sweeps],
+        frames=[sw.masks.shape[0] for sw in sweeps],
+        dropped_frames=[sw.dropped for sw in sweeps],
+    )

@@ -92,18 +92,67 @@ def union_volumes(
 
     Where volumes disagree the larger label value wins; with binary thyroid masks this is the
     logical OR. All volumes must be in the same frame (the phantom frame in the paper).
+
+    Volumes on one lattice (same spacing and direction, origins whole voxels apart: the lobes of
+    :func:`~rsv_drake.reconstruction.lobes.compound_lobes`, also after a NRRD round trip) are
+    united exactly when ``grid`` is None: each array is placed into the bounding box of all at
+    its integer offset, every voxel kept. Other volumes are resampled (nearest neighbour) onto
+    ``grid`` or :func:`union_grid`, which can move a voxel by up to half a voxel.
     """
     if not volumes:
         raise RsvError("union of lobes needs at least one volume")
     frames = {v.grid.frame for v in volumes}
     if len(frames) > 1:
         raise RsvError(f"volumes are in different frames {sorted(frames)}; resample them first")
+    if grid is None:
+        from rsv_drake.reconstruction.lattice import common_lattice_offsets
+
+        offsets = common_lattice_offsets([v.grid for v in volumes])
+        if offsets is not None:
+            return _lattice_union(volumes, offsets, memory_budget_bytes)
     grid = grid or union_grid(volumes)
     out = None
     for v in volumes:
         r = resample_labels(v, grid, memory_budget_bytes).data
         out = r if out is None else np.maximum(out, r)
     return Volume(data=out, grid=grid, info={"n_volumes": len(volumes)})
+
+
+def _lattice_union(
+    volumes: list[Volume], offsets: list[np.ndarray], memory_budget_bytes: float | None
+) -> Volume:
+    """Unite volumes whose voxels lie on one lattice: ``offsets`` are their origins in voxels
+    from the first volume's (see :func:`~rsv_drake.reconstruction.lattice.
+    common_lattice_offsets`)."""
+    from rsv_drake.reconstruction.lattice import lattice_grid, lattice_offset
+
+    starts = np.array(offsets, dtype=np.int64)
+    shapes = np.array([v.grid.shape_xyz for v in volumes], dtype=np.int64)
+    ends = starts + shapes - 1
+    lo, hi = starts.min(axis=0), ends.max(axis=0)
+    g0 = volumes[0].grid
+    K0 = lattice_offset(g0)
+    if K0 is not None:  # on the frame's own lattice (origin K * spacing): say so exactly
+        grid = lattice_grid(K0 + lo, K0 + hi, g0.spacing_mm, frame=g0.frame)
+    else:
+        sp = np.asarray(g0.spacing_mm, dtype=float)
+        origin = np.asarray(g0.origin_mm, float) + np.asarray(g0.direction, float) @ (sp * lo)
+        grid = Grid(
+            tuple(int(n) for n in hi - lo + 1),
+            g0.spacing_mm,
+            tuple(origin.tolist()),
+            direction=np.asarray(g0.direction, float).copy(),
+            frame=g0.frame,
+        )
+    dtype = np.result_type(*[v.data.dtype for v in volumes])
+    check_memory(grid, np.dtype(dtype).itemsize, memory_budget_bytes)
+    nx, ny, nz = grid.shape_xyz
+    out = np.zeros((nz, ny, nx), dtype=dtype)
+    for k, v in zip(starts - lo, volumes, strict=True):
+        vz, vy, vx = v.data.shape
+        box = out[k[2] : k[2] + vz, k[1] : k[1] + vy, k[0] : k[0] + vx]
+        np.maximum(box, v.data, out=box)
+    return Volume(data=out, grid=grid, info={"n_volumes": len(volumes), "exact": True})
 
 
 def ellipsoid_volume_ml(
