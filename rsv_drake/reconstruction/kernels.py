@@ -449,18 +449,34 @@ def frame_boxes(mats, corners, lo, hi):
 
 
 @njit(cache=True)
-def majority_mask(counts, latest, out):
-    """Voxels where label 1 wins a two-label vote (rows 0 and 1 of ``counts``), with the tie rule
-    of majority label compounding (a tie takes the latest pixel's label); returns their number."""
+def _thyroid_wins(c0, c1, last):
+    # majority of a two-label vote; a tie takes the latest pixel's label (reconstruct_labels)
+    return c1 > c0 or (c1 == c0 and c1 > 0 and last == 1)
+
+
+@njit(cache=True)
+def majority_count_box(counts, latest, lo, hi):
+    """Voxels of the box [lo, hi] (inclusive (i, j, k) indices) where label 1 wins the
+    two-label vote held in ``counts`` ((2, nz, ny, nx): label 0 and 1) and ``latest``."""
     n = 0
-    for v in range(latest.shape[0]):
-        c0 = counts[0, v]
-        c1 = counts[1, v]
-        win = c1 > c0 or (c1 == c0 and c1 > 0 and latest[v] == 1)
-        out[v] = win
-        if win:
-            n += 1
+    for k in range(lo[2], hi[2] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            for i in range(lo[0], hi[0] + 1):
+                if _thyroid_wins(counts[0, k, j, i], counts[1, k, j, i], latest[k, j, i]):
+                    n += 1
     return n
+
+
+@njit(cache=True)
+def majority_mask_box(counts, latest, lo, hi, out):
+    """``out[k - lo[2], j - lo[1], i - lo[0]]`` = label 1 wins voxel (i, j, k) of the box, as
+    :func:`majority_count_box` counts it."""
+    for k in range(lo[2], hi[2] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            for i in range(lo[0], hi[0] + 1):
+                out[k - lo[2], j - lo[1], i - lo[0]] = _thyroid_wins(
+                    counts[0, k, j, i], counts[1, k, j, i], latest[k, j, i]
+                )
 
 
 _STICKS = np.array(

@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     from rsv_drake.reconstruction.plus_config import ReconstructionSettings
 
 LOBE_SIDES = {0: "right", 1: "left"}
+# compounded lobe masks: voxels no pixel hit take the nearest hit voxel's label within this
+LABEL_FILL_RADIUS_VOXELS = 2.0
 
 
 def image_to_probe_mm(config: ProbeConfig) -> np.ndarray:
@@ -299,6 +301,7 @@ def compound_lobes(
                 grid,
                 settings,
                 method="majority",
+                fill_radius_voxels=LABEL_FILL_RADIUS_VOXELS,
                 memory_budget_bytes=memory_budget_bytes,
                 lattice_offset=lo,
             )
