@@ -11,6 +11,10 @@ Public API (import from here):
   :func:`ellipsoid_volume_ml`, :func:`label_extents_mm`: volumetry;
   :func:`marinelli_activity_mbq`: radioiodine activity.
 - :func:`write_volume`, :func:`read_volume`: NRRD / NIfTI / MetaImage via SimpleITK.
+- :func:`pixel_to_lattice`, :func:`lattice_box`, :func:`lattice_grid`: grids on the lattice of the
+  reconstruction frame, which compounding can grow frame by frame.
+- :class:`IncrementalCompounder`: the scan's volumes compounded online, equal to the offline ones;
+  :class:`Compounder` (with :class:`CompounderConfig`, :func:`AddCompounder`) its Drake system.
 
 Submodules import lazily so that importing this package does not compile the numba kernels.
 """
@@ -47,6 +51,13 @@ _EXPORTS = {
     "marinelli_activity_mbq": "dose",
     "write_volume": "volume_io",
     "read_volume": "volume_io",
+    "pixel_to_lattice": "lattice",
+    "lattice_box": "lattice",
+    "lattice_grid": "lattice",
+    "IncrementalCompounder": "incremental",
+    "Compounder": "compounder",
+    "CompounderConfig": "compounder",
+    "AddCompounder": "compounder",
 }
 
 __all__ = sorted(_EXPORTS)
