@@ -27,6 +27,7 @@ from pydrake.systems.primitives import ConstantVectorSource, SharedPointerSystem
 from rsv_drake.errors import DefinitionError
 from rsv_drake.guidance.scan_guidance import AddScanGuidance, ScanGuidance
 from rsv_drake.imaging.calibration import ImageGeometry
+from rsv_drake.reconstruction.compounder import AddCompounder, Compounder
 from rsv_drake.recording.recorder import AddRecorder, Recorder
 from rsv_drake.robot.estimator import AddProbeStateEstimator
 from rsv_drake.robot.impedance import AddImpedanceController
@@ -61,7 +62,7 @@ class ScanDiagram:
     guidance: ScanGuidance
     safety: SafetyLayer | None
     recorder: Recorder | None
-    compounder: object
+    compounder: Compounder
     logs: dict  # name -> VectorLogSink: "force" (true in simulation, else measured),
     # "force_estimated", "recording"
     ground_truth: bool  # the station is simulated: the force log is the true contact force
@@ -225,11 +226,7 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
 
 
 def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, guidance):
-    """The online Compounder, when the package has it (None: compounding after the run)."""
-    try:
-        from rsv_drake.reconstruction.compounder import AddCompounder
-    except ImportError:
-        return None
+    """The online Compounder, fed as the Recorder is (the same ports, periods and offsets)."""
     compounder = AddCompounder(
         builder,
         scenario.compounder,
@@ -238,6 +235,7 @@ def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, 
         frame_period_s=FRAME_PERIOD_S,
         frame_offset_s=RECORD_OFFSET_S,
         pose_period_s=scenario.controller.control_period_s,
+        sides=list(scenario.scan.lobes),
     )
     for name in ("us.image", "us.image_time"):
         builder.Connect(station.GetOutputPort(name), compounder.GetInputPort(name))

@@ -24,7 +24,6 @@ import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from rsv_drake.errors import RsvError
 from rsv_drake.events import Event
 from rsv_drake.guidance.scan_logic import Mode
 from rsv_drake.machine import code_version, machine_info
@@ -41,7 +40,7 @@ class Progress:
     mode: Mode
     frames_recorded: int  # frames the compounder (or the recorder) took so far
     safety: str  # the supervisor's action name ("" without one)
-    lobe_volume_ml: float | None  # the running volume of this lobe (None: no online compounder)
+    lobe_volume_ml: float  # the running volume of the lobe being compounded (ml)
 
 
 @dataclass
@@ -274,10 +273,8 @@ def _progress(scan, context, state) -> Progress:
         sup = scan.safety.supervisor
         value = sup.GetOutputPort("action").Eval(sup.GetMyContextFromRoot(context))[0]
         action = Action(int(value)).name
-    lobe_ml = None
-    if scan.compounder is not None:
-        c_ctx = scan.compounder.GetMyContextFromRoot(context)
-        lobe_ml = float(scan.compounder.GetOutputPort("lobe_volume_ml").Eval(c_ctx)[0])
+    c_ctx = scan.compounder.GetMyContextFromRoot(context)
+    lobe_ml = float(scan.compounder.GetOutputPort("lobe_volume_ml").Eval(c_ctx)[0])
     return Progress(
         t=context.get_time(),
         lobe=lobes[min(state.lobe, len(lobes) - 1)],
@@ -289,11 +286,11 @@ def _progress(scan, context, state) -> Progress:
 
 
 def _frames_recorded(scan, context) -> int:
+    """Frames the compounder took so far (the recorder's, where there is one)."""
     if scan.recorder is not None:
         return scan.recorder.writer.frames_written
-    if scan.compounder is not None:
-        return int(scan.compounder.frames_taken(scan.compounder.GetMyContextFromRoot(context)))
-    return 0
+    c = scan.compounder
+    return int(c.compounding(c.GetMyContextFromRoot(context)).frames_inserted)
 
 
 def force_stats(force: np.ndarray, setpoint: float) -> dict:
@@ -357,13 +354,10 @@ def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanRe
 
 
 def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
-    """The compounded volumes (the online Compounder's, or compounded from the recording),
-    the ground truth and the error, and the activity of the scenario's dose."""
+    """The Compounder's volumes, the ground truth and the error, and the activity of the
+    scenario's dose."""
     scenario = scan.scenario
-    if scan.compounder is not None:
-        vols = scan.compounder.volumes(scan.compounder.GetMyContextFromRoot(context))
-    else:
-        vols = _compound_recording(scan)
+    vols = scan.compounder.volumes(scan.compounder.GetMyContextFromRoot(context))
     result.volumes = vols
     for i, side in enumerate(lobes):
         result.lobes.append(
@@ -391,34 +385,6 @@ def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
         result.activity_mbq, _ = marinelli_activity_mbq(
             result.volume_ml, d.dose_gy, d.uptake_percent, d.teff_days
         )
-
-
-def _compound_recording(scan):
-    """The lobes compounded from the recording after the run (no online compounder)."""
-    from pathlib import Path
-
-    from rsv_drake.reconstruction.lobes import compound_lobes, lobe_sweeps
-    from rsv_drake.recording.sweep_log import read_sweep_log
-
-    scenario = scan.scenario
-    if scenario.recorder is None:
-        raise RsvError("this build compounds from the recording: keep the scenario's recorder")
-    log = read_sweep_log(Path(scenario.recorder.directory))
-    c = scenario.compounder
-    sweeps = lobe_sweeps(
-        log, scenario.X_WN().GetAsMatrix4(), sides=scenario.scan.lobes, images=c.bmode
-    )
-    vols = compound_lobes(
-        sweeps,
-        scan.geometry.image_to_probe_mm,
-        spacing_mm=c.spacing_mm,
-        pixel_rejection=c.pixel_rejection,
-        bmode=c.bmode,
-        keep_largest_component=c.keep_largest_component,
-    )
-    vols.frames = [int(len(sw.times)) for sw in sweeps]
-    vols.dropped_frames = [sw.dropped for sw in sweeps]
-    return vols
 
 
 def _safety_summary(scan, context) -> dict:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -128,7 +127,7 @@ def scan_scenario(job: dict, *, recording_dir: str | None = None):
         scenario.recorder = RecorderConfig(directory=recording_dir, sync_period_s=math.inf)
     # an oracle scan reads the image only where its rules look: the same frames there, bit for
     # bit, and no others
-    columns = "consumed" if oracle and scenario.recorder is None else "all"
+    columns = "consumed" if oracle and scenario.recorder is None else "all"  # (recording: all)
     scenario.ultrasound = SimUltrasound(image_columns=columns)
     scenario.validate()
     return scenario
@@ -136,50 +135,44 @@ def scan_scenario(job: dict, *, recording_dir: str | None = None):
 
 def _run_scan_job(job: dict) -> tuple[dict, dict]:
     from rsv_drake.apps.scan.run import run
-    from rsv_drake.reconstruction.compounder import has_online_compounder
 
     base = {"status": "ok", "side": job["side"], "corrections": job["corrections"]}
-    scratch = None if has_online_compounder() else Path(tempfile.mkdtemp(prefix="rsv-study-"))
+    scenario = scan_scenario(job)
     try:
-        scenario = scan_scenario(job, recording_dir=None if scratch is None else str(scratch))
-        try:
-            result = run(scenario)
-        except RsvError as exc:
-            if "weights" in str(exc).lower() and job["segmenter"] == "quicknat":
-                raise  # a setup problem of the whole study, not an outcome of this scan
-            return {**base, "status": "failed", "error": str(exc), "volume_ml": None}, {}
-        if result.stopped is not None:
-            return {
-                **base,
-                "status": "failed",
-                "error": result.stopped.summary(),
-                "volume_ml": None,
-            }, {}
-        lobe = result.lobes[0]
-        kinds: dict[str, int] = {}
-        for e in result.events:
-            kinds[e.kind] = kinds.get(e.kind, 0) + 1
-        out = {
+        result = run(scenario)
+    except RsvError as exc:
+        if "weights" in str(exc).lower() and job["segmenter"] == "quicknat":
+            raise  # a setup problem of the whole study, not an outcome of this scan
+        return {**base, "status": "failed", "error": str(exc), "volume_ml": None}, {}
+    if result.stopped is not None:
+        return {
             **base,
-            "volume_ml": float(lobe.volume_ml),
-            # left out of the lobe by the largest-body cut (compounder.keep_largest_component)
-            "dropped_ml": float(lobe.dropped_ml),
-            "ground_truth_ml": float(result.ground_truth_ml),
-            "error_percent": float(result.error_percent),
-            "completed": bool(result.completed),
-            "frames": int(lobe.frames),
-            "dropped_frames": lobe.dropped_frames,
-            "ends_found": list(result.ends_found),
-            "event_counts": kinds,
-            "placement_W": np.asarray(result.placements_W[0]).tolist(),
-            "force_n": result.force_n,
-            "sim_time_s": float(result.sim_time_s),
-            "timing": {"wall_time_s": float(result.wall_time_s)},
-        }
-        return out, {"mask.nrrd": _volume_bytes(result.volumes.masks[0])}
-    finally:
-        if scratch is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
+            "status": "failed",
+            "error": result.stopped.summary(),
+            "volume_ml": None,
+        }, {}
+    lobe = result.lobes[0]
+    kinds: dict[str, int] = {}
+    for e in result.events:
+        kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    out = {
+        **base,
+        "volume_ml": float(lobe.volume_ml),
+        # left out of the lobe by the largest-body cut (compounder.keep_largest_component)
+        "dropped_ml": float(lobe.dropped_ml),
+        "ground_truth_ml": float(result.ground_truth_ml),
+        "error_percent": float(result.error_percent),
+        "completed": bool(result.completed),
+        "frames": int(lobe.frames),
+        "dropped_frames": lobe.dropped_frames,
+        "ends_found": list(result.ends_found),
+        "event_counts": kinds,
+        "placement_W": np.asarray(result.placements_W[0]).tolist(),
+        "force_n": result.force_n,
+        "sim_time_s": float(result.sim_time_s),
+        "timing": {"wall_time_s": float(result.wall_time_s)},
+    }
+    return out, {"mask.nrrd": _volume_bytes(result.volumes.masks[0])}
 
 
 def _volume_bytes(volume) -> bytes:

@@ -185,6 +185,7 @@ def test_a_safety_stop_is_stored_without_the_deleted_scratch_path(monkeypatch):
     from rsv_drake.apps.scan import run as scan_run
 
     def stopped(scenario):
+        assert scenario.recorder is None  # a study scan records nothing
         why = scan_run.Stopped(16.145, "safety_stop: probe left the workspace box", "record", 0)
         return SimpleNamespace(stopped=why)
 
