@@ -25,6 +25,7 @@ _COMMAND_MODULES = [
     "rsv_drake.apps.hardware_cli",
     "rsv_drake.apps.studies.cli",
     "rsv_drake.apps.studies.repeatability",
+    "rsv_drake.apps.studies.centering_options",
 ]
 
 

@@ -1,6 +1,7 @@
-"""Centering options of ours against the paper's rule on the same ablation scans.
+"""``rsv centering-options``: centering options of ours against the paper's rule on the same
+ablation or study scans.
 
-    python benchmarks/centering_options.py --scans p000-left-both p028-left-both
+    rsv centering-options --scans p000-left-both p028-left-both
         [--segmenter quicknat] [--variants paper largest_body min_response] [--json FILE]
 
 Each scan is an ablation job (``rsv ablation``'s placements, seeds and operator model, named
@@ -13,10 +14,8 @@ the scans that completed under every variant.
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
-import sys
 import tempfile
 from pathlib import Path
 
@@ -27,15 +26,22 @@ VARIANTS = {
 }
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "centering-options",
+        help="rerun ablation or study scans under each centering option of ours",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument(
         "--scans", nargs="+", required=True, help="ablation job names, pNNN-SIDE-SETTING"
     )
     p.add_argument("--segmenter", default="quicknat", choices=["quicknat", "oracle"])
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--json", help="also write the rows here")
-    args = p.parse_args(argv)
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
     from rsv_drake.apps.studies.ablation import AblationOptions, ablation_jobs, truth_ml
     from rsv_drake.apps.studies.executors import single_thread_worker
     from rsv_drake.apps.studies.jobs import run_job
@@ -47,32 +53,26 @@ def main(argv=None) -> int:
     study = re.compile(r"[EN]\d+-r\d+-(right|left)")
     bad = [s for s in args.scans if not (ablation.fullmatch(s) or study.fullmatch(s))]
     if bad:
-        print(
-            f"centering_options: not ablation or study scan names: {bad} "
-            "(e.g. p028-left-both, N7-r1-right)"
+        raise RsvError(
+            f"not ablation or study scan names: {bad} (e.g. p028-left-both, N7-r1-right)"
         )
-        return 2
     single_thread_worker()
     with tempfile.TemporaryDirectory() as tmp:
-        try:
-            jobs = {}
-            wanted = [int(s[1:4]) for s in args.scans if ablation.fullmatch(s)]
-            if wanted:
-                opts = AblationOptions(
-                    out_dir=Path(tmp), placements=1 + max(wanted), segmenter=args.segmenter
-                )
-                jobs |= {j["name"]: j for j in ablation_jobs(opts)[0]}
-            if any(study.fullmatch(s) for s in args.scans):
-                sopts = StudyOptions(out_dir=Path(tmp), segmenter=args.segmenter)
-                scans = study_jobs(sopts, truth_ml(None, ("right", "left"))[1])[0]
-                jobs |= {j["name"]: j for j in scans if j["kind"] == "scan"}
-        except RsvError as exc:
-            print(f"centering_options: {exc}")
-            return 2
+        # the jobs of the named scans, built against a scratch store
+        jobs = {}
+        wanted = [int(s[1:4]) for s in args.scans if ablation.fullmatch(s)]
+        if wanted:
+            opts = AblationOptions(
+                out_dir=Path(tmp), placements=1 + max(wanted), segmenter=args.segmenter
+            )
+            jobs |= {j["name"]: j for j in ablation_jobs(opts)[0]}
+        if any(study.fullmatch(s) for s in args.scans):
+            sopts = StudyOptions(out_dir=Path(tmp), segmenter=args.segmenter)
+            scans = study_jobs(sopts, truth_ml(None, ("right", "left"))[1])[0]
+            jobs |= {j["name"]: j for j in scans if j["kind"] == "scan"}
         missing = [s for s in args.scans if s not in jobs]
         if missing:
-            print(f"centering_options: no such scans: {missing}")
-            return 2
+            raise RsvError(f"no such scans: {missing}")
         print(f"machine: {describe_machine()}; segmenter {args.segmenter}")
         rows = []
         for name in args.scans:
@@ -109,7 +109,3 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
