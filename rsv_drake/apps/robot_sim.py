@@ -110,18 +110,15 @@ def build_robot_sim(
         station.GetOutputPort("iiwa.position_measured"), receiver.GetInputPort("position_measured")
     )
     builder.Connect(receiver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
-    if station.HasInputPort("iiwa.position"):
-        builder.Connect(receiver.GetOutputPort("position"), station.GetInputPort("iiwa.position"))
 
     status = builder.AddNamedSystem("iiwa.status_sender", IiwaStatusSender(n))
     clock = builder.AddNamedSystem("clock", _Clock())
     builder.Connect(clock.get_output_port(), status.GetInputPort("time_measured"))
-    commanded = (
-        receiver.GetOutputPort("position")
-        if receiver.HasOutputPort("position")
-        else station.GetOutputPort("iiwa.position_measured")
+    # Torque only: no position is commanded; the status reports the measured one, as the
+    # real driver does in that mode.
+    builder.Connect(
+        station.GetOutputPort("iiwa.position_measured"), status.GetInputPort("position_commanded")
     )
-    builder.Connect(commanded, status.GetInputPort("position_commanded"))
     for name in ("position_measured", "velocity_estimated", "torque_commanded", "torque_external"):
         builder.Connect(station.GetOutputPort(f"iiwa.{name}"), status.GetInputPort(name))
     # Drake's simulated driver measures the torque it commands.
