@@ -41,7 +41,7 @@ compounder: {{bmode: false}}
     hw = lockstep_scenario("memq://calibration", base=base)
     default = hw.ultrasound.geometry().image_to_probe_mm
     hw.ultrasound.image_to_probe = [float(v) for v in _calibration(default).ravel()]
-    return tmp, hw, default, run_scan_lockstep(hw)
+    return tmp, hw, default, run_scan_lockstep(hw, image_rate_hz=10.0)  # fewer frames: cheaper
 
 
 def _offline(scenario, tmp, calibration):
