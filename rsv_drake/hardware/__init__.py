@@ -1,1 +1,2 @@
-"""Hardware side of the station: LCM buses, image transport and the ``rsv robot-sim`` process."""
+"""The hardware side of the station: LCM buses, ultrasound frames over LCM (``!LcmImages``) and
+real-time pacing that slips after a stall."""
