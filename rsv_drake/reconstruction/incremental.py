@@ -49,7 +49,8 @@ from rsv_drake.reconstruction.lobes import (
 _LABEL_IDS = np.array([0, 1], dtype=np.uint8)
 _LUT = np.array([0, 1], dtype=np.int64)
 _ONE = np.ones(1, dtype=bool)
-# accumulators grow by half their extent, at least this many voxels, on the side that overflows
+# accumulators grow on the side that overflows by a quarter of their extent, at least this many
+# voxels: a few dozen reallocations over a sweep, buffers at most ~1.25x the box along the sweep
 GROW_MIN_VOXELS = 16
 
 
@@ -101,7 +102,7 @@ class _LobeAccumulator:
             hi = self.lo + np.asarray(self.grid.shape_xyz, dtype=np.int64) - 1
             if np.all(flo >= self.lo) and np.all(fhi <= hi):
                 return
-            grow = np.maximum(GROW_MIN_VOXELS, (hi - self.lo + 1) // 2)
+            grow = np.maximum(GROW_MIN_VOXELS, (hi - self.lo + 1) // 4)
             new_lo = np.where(flo < self.lo, flo - grow, self.lo)
             new_hi = np.where(fhi > hi, fhi + grow, hi)
         grid = lattice_grid(new_lo, new_hi, self.spacing, frame="N")

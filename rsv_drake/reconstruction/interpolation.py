@@ -99,15 +99,19 @@ def interpolate_pose(
 
 def check_rigid(poses: np.ndarray) -> None:
     """Raise RsvError unless every (M, 4, 4) pose is finite with an orthonormal rotation."""
-    poses = np.asarray(poses, dtype=float)
+    from rsv_drake.reconstruction import kernels
+
+    poses = np.ascontiguousarray(poses, dtype=float)
     if not np.all(np.isfinite(poses)):
         raise RsvError("tracked poses contain NaN; mark those samples INVALID")
-    rot = poses[:, :3, :3]
-    err = np.abs(np.einsum("nji,njk->nik", rot, rot) - np.eye(3)).max(axis=(1, 2))
-    if np.any(err > _ORTHO_TOL) or np.any(np.linalg.det(rot) < 0):
-        bad = int(np.argmax((err > _ORTHO_TOL) | (np.linalg.det(rot) < 0)))
+    err = np.empty(poses.shape[0])
+    det = np.empty(poses.shape[0])
+    kernels.rigid_errors(poses, err, det)
+    bad = (err > _ORTHO_TOL) | (det < 0)
+    if bad.any():
+        i = int(np.argmax(bad))
         raise RsvError(
-            f"tracked pose {bad} has a non-orthonormal rotation (error {err[bad]:.2g}); "
+            f"tracked pose {i} has a non-orthonormal rotation (error {err[i]:.2g}); "
             "only rigid transforms can be interpolated"
         )
 

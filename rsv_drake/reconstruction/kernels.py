@@ -449,6 +449,27 @@ def frame_boxes(mats, corners, lo, hi):
 
 
 @njit(cache=True)
+def rigid_errors(poses, err, det):
+    """Per pose, ``err[n] = max |R^T R - I|`` and ``det[n] = det R`` of its rotation block."""
+    for n in range(poses.shape[0]):
+        R = poses[n]
+        e = 0.0
+        for i in range(3):
+            for k in range(3):
+                s = R[0, i] * R[0, k] + R[1, i] * R[1, k] + R[2, i] * R[2, k]
+                if i == k:
+                    s -= 1.0
+                if abs(s) > e:
+                    e = abs(s)
+        err[n] = e
+        det[n] = (
+            R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+            - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+            + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0])
+        )
+
+
+@njit(cache=True)
 def _thyroid_wins(c0, c1, last):
     # majority of a two-label vote; a tie takes the latest pixel's label (reconstruct_labels)
     return c1 > c0 or (c1 == c0 and c1 > 0 and last == 1)

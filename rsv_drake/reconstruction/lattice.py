@@ -18,6 +18,7 @@ order for another stack size), so the online and the offline paths get the same 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -31,8 +32,12 @@ LATTICE_TOL_VOXELS = 1e-6
 
 def spacing3(spacing_mm) -> np.ndarray:
     """A spacing (scalar or 3 values, mm) as a float64[3], refusing non-positive values."""
-    sp = np.array(np.broadcast_to(np.asarray(spacing_mm, dtype=float), (3,)))
-    if not (np.all(np.isfinite(sp)) and np.all(sp > 0)):
+    sp = np.array(spacing_mm, dtype=float)  # a copy; np.broadcast_to costs ~80 us per frame
+    if sp.ndim == 0:
+        sp = np.full(3, float(sp))
+    if sp.shape != (3,):
+        raise RsvError(f"spacing must be one value or three (mm), got {sp.tolist()}")
+    if not all(math.isfinite(v) and v > 0 for v in sp.tolist()):
         raise RsvError(f"spacing {sp.tolist()} mm must be positive")
     return sp
 

@@ -170,6 +170,10 @@ def write_plus_config(config: ProbeConfig, path: Path, spacing_mm: float = 0.3) 
 
 @dataclass
 class ScanVolumes:
+    """A scan's volumes: per lobe (in lobe order) the B-mode and mask on the lobe's lattice box,
+    their exact union in N, and the counts (``compound_lobes`` after the scan, the same from the
+    online ``IncrementalCompounder``)."""
+
     bmode: list  # per lobe: Volume (uint8 B-mode)
     masks: list  # per lobe: Volume (0/1 thyroid)
     union: object  # Volume: both lobes' masks in one grid in N
