@@ -20,6 +20,7 @@ from rsv_drake.reconstruction.grid import Grid, Volume, check_memory, grid_from_
 from rsv_drake.reconstruction.plus_config import ReconstructionSettings
 
 _MODES = {"MEAN": kernels.MODE_MEAN, "MAXIMUM": kernels.MODE_MAXIMUM, "LATEST": kernels.MODE_LATEST}
+_NO_TALLY = np.zeros(0, dtype=np.int64)
 _HF_KINDS = {
     "STICK": 0,
     "NEAREST_NEIGHBOR": 1,
@@ -457,10 +458,13 @@ def vote_into(
     counts: np.ndarray,
     latest: np.ndarray,
     grid: Grid,
+    tally: np.ndarray | None = None,
 ) -> int:
     """Add the label votes of frames to the flat buffers ``counts`` (rows ``lut[label]``) and
     ``latest`` of ``grid``, with the settings' clipping and fan (the kernel call of
-    :func:`reconstruct_labels`, shared with the online compounder); returns the pixels voted."""
+    :func:`reconstruct_labels`, shared with the online compounder); returns the pixels voted.
+    ``tally``: for a two-label vote, an int64[1] that gets the change in the number of voxels
+    label 1 wins (see :func:`~rsv_drake.reconstruction.kernels.vote_frames`)."""
     n, h, w = labels.shape
     nx, ny, nz = grid.shape_xyz
     fan, fan_on = _fan_params(settings)
@@ -479,6 +483,7 @@ def vote_into(
             nx,
             ny,
             nz,
+            _NO_TALLY if tally is None else tally,
         )
     )
 

@@ -22,8 +22,9 @@ for bit, whatever the interleaving of the two streams:
 
 Running figures (:meth:`~IncrementalCompounder.lobe_volume_ml`,
 :meth:`~IncrementalCompounder.volume_ml`) count the majority of the votes so far (the same tie
-rule, before hole filling): each lobe's count is updated as a frame is voted, over that frame's
-box only; the overlap of lobes is counted on demand and cached per number of frames inserted.
+rule, before hole filling): the vote kernel itself adds the change of each voxel it votes into
+to the lobe's count, so a lobe's figure costs no pass over the grid; the overlap of lobes is
+counted on demand, on the common part of their boxes, and cached per number of frames inserted.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ class _LobeAccumulator:
         self.dropped = {"outside tracked range": 0, "no mask": 0}
         self.pixels_inserted = 0
         self.overflows = 0
-        self.thyroid_voxels = 0  # running: voxels thyroid wins by majority of the votes so far
+        self._tally = np.zeros(1, dtype=np.int64)  # voxels thyroid wins in the votes so far
         self.times: list[float] = []  # image times of the frames voted
         self.poses: list[np.ndarray] = []  # their probe poses in N (mm)
 
@@ -139,15 +140,9 @@ class _LobeAccumulator:
                 f"the {self.side} lobe's frames changed size ({self.shape_hw} -> "
                 f"{frame.shape_hw}): one sweep needs one image size"
             )
-        from rsv_drake.reconstruction import kernels
-
         flo, fhi = frame_lattice_boxes(mats, frame.shape_hw)
         flo, fhi = flo[0], fhi[0]
         self._ensure(flo, fhi)
-        # the frame's votes land inside its own box: the running count changes only there
-        counts4, latest3 = self._views()
-        blo, bhi = flo - self.lo, fhi - self.lo
-        before = kernels.majority_count_box(counts4, latest3, blo, bhi)
         vote_into(
             frame.mask[None],
             _LUT,
@@ -158,6 +153,7 @@ class _LobeAccumulator:
             self.counts,
             self.latest,
             self.grid,
+            self._tally,
         )
         if self.bmode:
             inserted, overflow = paste_into(
@@ -172,7 +168,6 @@ class _LobeAccumulator:
             )
             self.pixels_inserted += inserted
             self.overflows += overflow
-        self.thyroid_voxels += kernels.majority_count_box(counts4, latest3, blo, bhi) - before
         if self.box_lo is None:
             self.box_lo, self.box_hi = flo.copy(), fhi.copy()
         else:
@@ -181,6 +176,11 @@ class _LobeAccumulator:
         self.frames += 1
         self.times.append(frame.time)
         self.poses.append(X_NP_mm)
+
+    @property
+    def thyroid_voxels(self) -> int:
+        """Voxels where thyroid wins the votes so far (majority, ties to the latest pixel)."""
+        return int(self._tally[0])
 
     def _views(self) -> tuple[np.ndarray, np.ndarray]:
         nx, ny, nz = self.grid.shape_xyz
@@ -422,8 +422,8 @@ class IncrementalCompounder:
     def lobe_volume_ml(self, lobe: int | None = None) -> float:
         """Running volume of a lobe (default: the lobe of the latest frame), ml: the voxels that
         thyroid wins by majority of the votes so far (ties: the latest pixel), before hole
-        filling; 0 before its first frame is compounded. Kept up to date frame by frame (each
-        frame recounts only its own box), so a query costs nothing."""
+        filling; 0 before its first frame is compounded. Kept up to date by the votes
+        themselves, so a query costs nothing."""
         lobe = self._current_lobe if lobe is None else int(lobe)
         acc = self._lobes.get(lobe)
         if acc is None:

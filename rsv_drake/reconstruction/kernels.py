@@ -349,11 +349,16 @@ def count_values(values, counts):
 
 
 @njit(cache=True)
-def vote_frames(frames, lut, mats, offset, use, clip, fan, fan_on, counts, latest, nx, ny, nz):
+def vote_frames(
+    frames, lut, mats, offset, use, clip, fan, fan_on, counts, latest, nx, ny, nz, tally
+):
     """Nearest-neighbour label votes: ``counts[lut[label], voxel] += 1`` per pixel.
 
     A pixel at continuous coordinate q (``mats``) votes in voxel ``floor(q + 1/2) - offset``, as
-    in :func:`paste_frames`.
+    in :func:`paste_frames`. ``tally``: an empty int64 array, or for a two-label vote (rows 0
+    and 1) a one-element one to which the change in the number of voxels where label 1 wins
+    (majority, ties to the latest pixel) is added: the running volume of a growing compounding
+    at no extra pass over the grid.
 
     ``lut`` maps a label value to its row in ``counts`` (-1: not voted). Counts saturate at 65535.
     ``latest[voxel]`` is set to the label of the last pixel voted into it (frame order, then
@@ -365,6 +370,8 @@ def vote_frames(frames, lut, mats, offset, use, clip, fan, fan_on, counts, lates
     o0 = offset[0]
     o1 = offset[1]
     o2 = offset[2]
+    track = tally.shape[0] > 0
+    before = False
     for f in range(n):
         if not use[f]:
             continue
@@ -383,9 +390,15 @@ def vote_frames(frames, lut, mats, offset, use, clip, fan, fan_on, counts, lates
                 if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
                     continue
                 idx = k * nxy + j * nx + i
+                if track:
+                    before = _thyroid_wins(counts[0, idx], counts[1, idx], latest[idx])
                 if counts[row, idx] < 65535:
                     counts[row, idx] += 1
                 latest[idx] = frames[f, y, x]
+                if track:
+                    after = _thyroid_wins(counts[0, idx], counts[1, idx], latest[idx])
+                    if after != before:
+                        tally[0] += 1 if after else -1
                 inserted += 1
     return inserted
 
@@ -476,22 +489,10 @@ def _thyroid_wins(c0, c1, last):
 
 
 @njit(cache=True)
-def majority_count_box(counts, latest, lo, hi):
-    """Voxels of the box [lo, hi] (inclusive (i, j, k) indices) where label 1 wins the
-    two-label vote held in ``counts`` ((2, nz, ny, nx): label 0 and 1) and ``latest``."""
-    n = 0
-    for k in range(lo[2], hi[2] + 1):
-        for j in range(lo[1], hi[1] + 1):
-            for i in range(lo[0], hi[0] + 1):
-                if _thyroid_wins(counts[0, k, j, i], counts[1, k, j, i], latest[k, j, i]):
-                    n += 1
-    return n
-
-
-@njit(cache=True)
 def majority_mask_box(counts, latest, lo, hi, out):
-    """``out[k - lo[2], j - lo[1], i - lo[0]]`` = label 1 wins voxel (i, j, k) of the box, as
-    :func:`majority_count_box` counts it."""
+    """``out[k - lo[2], j - lo[1], i - lo[0]]``: label 1 wins voxel (i, j, k) of the box
+    [lo, hi] (inclusive) in the two-label vote held in ``counts`` ((2, nz, ny, nx): label 0 and
+    1) and ``latest``, with the tie rule of majority label compounding."""
     for k in range(lo[2], hi[2] + 1):
         for j in range(lo[1], hi[1] + 1):
             for i in range(lo[0], hi[0] + 1):
