@@ -108,3 +108,31 @@ def test_second_scan_into_the_same_directory_is_refused(quicknat_scan):
 
     out, _ = quicknat_scan
     assert main(["scan", "--segmenter", "oracle", "--out", str(out)]) == 2
+
+
+@pytest.mark.slow
+def test_the_live_compounding_equals_the_offline_reconstruction_of_the_recording(quicknat_scan):
+    """The Compounder in the diagram compounded the frames as they came; the recording
+    compounded afterwards with the scenario's settings gives the same masks, voxel for voxel."""
+    import numpy as np
+
+    from rsv_drake.reconstruction.lobes import compound_lobes, lobe_sweeps
+    from rsv_drake.recording.sweep_log import read_sweep_log
+    from rsv_drake.scenario import load_scenario
+
+    out, r = quicknat_scan
+    s = load_scenario(data=r["scenario"], defaults=None)
+    log = read_sweep_log(out / "recording")
+    sweeps = lobe_sweeps(log, s.X_WN().GetAsMatrix4(), sides=s.scan.lobes, images=False)
+    offline = compound_lobes(
+        sweeps,
+        s.ultrasound.geometry().image_to_probe_mm,
+        spacing_mm=s.compounder.spacing_mm,
+        bmode=False,
+    )
+    for side, mask, ml in zip(s.scan.lobes, offline.masks, offline.lobe_ml, strict=True):
+        live = read_volume(out / "volumes" / f"{side}_thyroid.nrrd", frame="N")
+        assert np.array_equal(live.data, mask.data)
+        assert np.allclose(live.grid.origin_mm, mask.grid.origin_mm, rtol=0, atol=1e-9)
+        assert next(lobe for lobe in r["lobes"] if lobe["side"] == side)["volume_ml"] == ml
+    assert r["volume_ml"] == offline.volume_ml
