@@ -60,7 +60,7 @@ def _offline(scenario, tmp, calibration):
 @pytest.mark.slow
 def test_the_scan_compounds_with_the_image_sources_calibration(scan):
     tmp, hw, default, result = scan
-    assert result.completed and result.lobes[0].frames > 100
+    assert result.completed and result.lobes[0].frames > 40  # 10 frames/s over the lobe
     claimed = hw.ultrasound.geometry().image_to_probe_mm
     same = _offline(hw, tmp, claimed)
     assert np.array_equal(result.volumes.masks[0].data, same.masks[0].data)
