@@ -1,0 +1,133 @@
+"""The shipped QuickNAT weights on held-out phantom frames: Dice >= 0.92, presence >= 0.98.
+
+The frames are those of ``rsv eval-segmenter`` with its defaults, fewer of them: the random test
+variants of cirs074 (``make_eval_sources``, seed stream ``TEST_VARIANT_STREAM``) at the weights'
+training seed, frames drawn with ``default_rng([seed, EVAL_STREAM, i])`` for phantom ``i``. A
+source draws its frames one after another from that generator, so the frames here are the first
+``FRAMES_PER_PHANTOM`` of each phantom's 200 in the full evaluation.
+
+Dice is :func:`rsv_drake.segmentation.evaluate.evaluate_frames`'s: the mean over frames that
+contain thyroid of each frame's Dice, over all phantoms' frames together (the ``dice`` key of
+``rsv eval-segmenter --json``, its "all" row); presence accuracy is the fraction of all frames
+whose predicted presence matches the truth.
+
+Held out: ``test_frames_are_held_out`` rebuilds what ``rsv train-segmenter`` with its defaults
+(the command in the weights' provenance, ``rsv train-segmenter --install``) trained on and
+selected the model with, from the training configuration stored in the weights file, and checks
+that no test phantom is one of them and that no test frame generator starts in the state of a
+generator training or validation drew frames or batches from. That these are the shipped weights'
+phantoms was checked once: ``make_sources(0)`` reproduces the class weights and edge weight stored
+in the file (64 training frames) and the stored best validation figures (96 frames) exactly.
+
+Measured (seed 0 unless said; Dice / presence): the full evaluation, 600 frames, 0.9596 / 0.9900;
+these 120 frames 0.9696 / 0.9917 (1 wrong); the same 120-frame reduction at eval seeds 1-5 (other
+test phantoms) 0.949-0.965 / 0.975-0.992, seed 4 below 0.98 (3 wrong). Dice has a wide margin;
+presence does not: over 1920 held-out frames it is 0.9865, so 120 frames hold about 1.6 errors
+while 3 fail the claim, and another held-out draw of this size fails about one time in five.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+DICE_MIN = 0.92  # the claim: Dice on held-out phantom frames
+PRESENCE_MIN = 0.98  # the claim: thyroid-presence accuracy on held-out phantom frames
+FRAMES_PER_PHANTOM = 40  # rsv eval-segmenter: 200; 120 frames, about a minute of CPU
+
+pytestmark = pytest.mark.skipif(
+    not DEFAULT_WEIGHTS.is_file(),
+    reason=f"shipped weights {DEFAULT_WEIGHTS} are absent (rsv train-segmenter --install)",
+)
+
+
+def _train_config():
+    from rsv_drake.segmentation.config import TrainConfig
+    from rsv_drake.segmentation.weights import read_weights
+
+    return TrainConfig(**json.loads(read_weights(DEFAULT_WEIGHTS).meta["config"]))
+
+
+def _cli_defaults(command: str):
+    from rsv_drake.cli import build_parser
+
+    return build_parser().parse_args([command])
+
+
+def _state(entropy: list[int]) -> tuple[int, ...]:
+    # SeedSequence ignores trailing zeros ([s, k, 0] == [s, k]): compare states, not lists.
+    return tuple(np.random.SeedSequence(entropy).generate_state(4).tolist())
+
+
+def _definition(phantom) -> dict:
+    return {k: v for k, v in phantom.definition.resolved.items() if k != "name"}
+
+
+@pytest.mark.slow  # builds 16 phantoms and imports torch: 15 s on a busy 2-core machine
+def test_frames_are_held_out():
+    from rsv_drake.segmentation.cli import EVAL_STREAM
+    from rsv_drake.segmentation.data import make_eval_sources, make_sources
+    from rsv_drake.segmentation.train import CLASS_FREQ_STREAM, POOL_STREAM, VAL_STREAM
+
+    cfg = _train_config()
+    tr = _cli_defaults("train-segmenter")
+    ev = _cli_defaults("eval-segmenter")
+    train_src, val_src = make_sources(
+        cfg.seed,
+        tr.train_phantoms,
+        tr.val_phantoms,
+        tr.random_train_variants,
+        tr.random_val_variants,
+    )
+    test = make_eval_sources(cfg.seed, ev.phantoms, ev.random_variants)
+    seen = train_src.phantoms + val_src.phantoms
+    assert len(seen) == len(tr.train_phantoms) + tr.random_train_variants + tr.random_val_variants
+    assert len(test) == len(ev.phantoms) + ev.random_variants > 0
+    for name, src in test.items():
+        (ph,) = src.phantoms
+        assert name not in {p.name for p in seen}
+        assert all(_definition(ph) != _definition(p) for p in seen), name
+
+    # Every generator training drew frames or batches from (train.py's module docstring).
+    chunks = math.ceil(cfg.pool_size / cfg.pool_chunk)
+    used = {_state([cfg.seed, k]) for k in range(cfg.steps)}
+    used |= {_state([cfg.seed, POOL_STREAM, k]) for k in range(chunks)}
+    used |= {_state([cfg.seed, VAL_STREAM]), _state([cfg.seed, CLASS_FREQ_STREAM])}
+    assert len(used) == cfg.steps + chunks + 2
+    assert not used & {_state([cfg.seed, EVAL_STREAM, i]) for i in range(len(test))}
+
+
+@pytest.mark.slow
+def test_shipped_weights_on_held_out_frames():
+    from rsv_drake.segmentation.cli import EVAL_STREAM
+    from rsv_drake.segmentation.data import make_eval_sources
+    from rsv_drake.segmentation.evaluate import evaluate_frames
+    from rsv_drake.segmentation.inference import ThyroidSegmenter
+    from rsv_drake.segmentation.system import DEFAULT_MIN_AREA_PX
+
+    seed = _train_config().seed  # rsv eval-segmenter's default seed
+    ev = _cli_defaults("eval-segmenter")
+    seg = ThyroidSegmenter(threads=ev.threads)
+    sources = make_eval_sources(seed, ev.phantoms, ev.random_variants)
+    rows = {}
+    for i, (name, src) in enumerate(sources.items()):
+        images, masks = src(np.random.default_rng([seed, EVAL_STREAM, i]), FRAMES_PER_PHANTOM)
+        rows[name] = evaluate_frames(seg.predict, images, masks, DEFAULT_MIN_AREA_PX)
+    # The pooled figures of rsv eval-segmenter: per-frame means over all phantoms' frames.
+    with_thyroid = sum(r["frames_with_thyroid"] for r in rows.values())
+    frames = sum(r["frames"] for r in rows.values())
+    dice = sum(r["dice"] * r["frames_with_thyroid"] for r in rows.values()) / with_thyroid
+    presence = sum(r["presence_accuracy"] * r["frames"] for r in rows.values()) / frames
+    table = "; ".join(
+        f"{n}: dice {r['dice']:.4f} over {r['frames_with_thyroid']}, "
+        f"presence {r['presence_accuracy']:.4f} over {r['frames']}"
+        for n, r in rows.items()
+    )
+    assert frames == FRAMES_PER_PHANTOM * len(rows) and 0 < with_thyroid < frames, table
+    assert dice >= DICE_MIN, f"dice {dice:.4f} < {DICE_MIN} ({table})"
+    assert presence >= PRESENCE_MIN, f"presence {presence:.4f} < {PRESENCE_MIN} ({table})"
