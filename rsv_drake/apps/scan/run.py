@@ -356,8 +356,15 @@ def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanRe
 def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
     """The Compounder's volumes, the ground truth and the error, and the activity of the
     scenario's dose."""
+    from rsv_drake.reconstruction.lobes import require_lobe_frames
+
     scenario = scan.scenario
-    vols = scan.compounder.volumes(scan.compounder.GetMyContextFromRoot(context))
+    c_ctx = scan.compounder.GetMyContextFromRoot(context)
+    taken = set(scan.compounder.compounding(c_ctx).lobes)
+    for i, side in enumerate(lobes):
+        if i not in taken:  # the scan ended (time limit) before this lobe recorded a frame
+            require_lobe_frames(side, 0)
+    vols = scan.compounder.volumes(c_ctx)
     result.volumes = vols
     for i, side in enumerate(lobes):
         result.lobes.append(
