@@ -83,7 +83,7 @@ def write_scan(
     if recording is not None:
         report["recording"] = str(_relative(recording, out))
     if result.stopped is not None:
-        write_json(report, out / "stopped.json")
+        write_json({**report, **report["stopped"]}, out / "stopped.json")
         raise ScanStopped(
             stopped_at_s=result.stopped.stopped_at_s,
             cause=result.stopped.cause,
