@@ -8,12 +8,15 @@ our components owns next to its code. Tagged unions choose implementations:
   to ``rsv robot-sim``) over LCM (:mod:`rsv_drake.station`);
 - ``ultrasound``, the image source: ``!SimUltrasound {...}`` (the simulated scanner; an untagged
   mapping means this one), ``!LcmImages {...}`` (frames over LCM: robot-sim or a scanner
-  bridge), ``!FrameGrabber {...}`` (an OpenCV capture), or ``null`` (no images: contact runs).
-  Each carries its own Image-to-Probe calibration and pixel spacing (its ``geometry()``);
+  bridge), ``!FrameGrabber {...}`` (an OpenCV capture), ``!IgtlImages {...}`` (frames and
+  tracked poses over OpenIGTLink: PlusServer, or ``rsv robot-sim --igtl``), or ``null`` (no
+  images: contact runs). Each carries its own Image-to-Probe calibration and pixel spacing (its
+  ``geometry()``);
 - ``segmenter: !QuickNat {weights, threads, ...}`` or ``!Oracle {}`` (simulation only);
 - ``corrections``: a list of rules, ``[!ShadowPrevention {...}, !LobeCentering {...}]`` (the
   paper's both, the default), each with its parameters (:mod:`rsv_drake.guidance.rules`);
-- ``safety``, ``recorder``, ``compounder`` and ``dose``: a mapping, or ``null`` for none.
+- ``safety``, ``recorder``, ``compounder``, ``dose`` and ``igtl`` (the live scan served over
+  OpenIGTLink to 3D Slicer): a mapping, or ``null`` for none.
 
 Named scenarios live in ``rsv_drake/scenarios.yaml``; every one starts from its ``Defaults``
 entry (YAML merge keys ``<<: *defaults``). :func:`load_scenario` takes a file, a name and YAML
@@ -41,6 +44,8 @@ from rsv_drake.guidance.lobe_centering import LobeCentering
 from rsv_drake.guidance.placement import ScanPlan
 from rsv_drake.guidance.scan_logic import GuidanceParams
 from rsv_drake.guidance.shadow_prevention import ShadowPrevention
+from rsv_drake.hardware.igtl_images import IgtlImages
+from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
 from rsv_drake.hardware.lcm_images import LcmImages
 from rsv_drake.imaging.frame_grabber import FrameGrabber
 from rsv_drake.imaging.synthesizer_system import SimUltrasound
@@ -69,6 +74,8 @@ __all__ = [
     "SimUltrasound",
     "LcmImages",
     "FrameGrabber",
+    "IgtlImages",
+    "IgtlPublisherConfig",
     "QuickNat",
     "Oracle",
     "NeckConfig",
@@ -149,7 +156,7 @@ class Scenario:
     phantom: str = "cirs074"  # phantom definition: a name in phantom/ or a YAML path
     neck: NeckConfig = field(default_factory=NeckConfig)
     # The image source; null: no images (pure-contact runs).
-    ultrasound: SimUltrasound | LcmImages | FrameGrabber | None = None
+    ultrasound: SimUltrasound | LcmImages | FrameGrabber | IgtlImages | None = None
     placement: PlacementConfig = field(default_factory=PlacementConfig)  # contact runs' pose
     controller: ControllerParams = field(default_factory=ControllerParams)
     safety: SafetyConfig | None = field(default_factory=SafetyConfig)  # null: no supervisor
@@ -160,6 +167,8 @@ class Scenario:
     recorder: RecorderConfig | None = field(default_factory=RecorderConfig)  # null: no recording
     compounder: CompounderConfig = field(default_factory=CompounderConfig)
     dose: DoseConfig | None = None  # the radioiodine prescription; null: no activity
+    # The live scan served over OpenIGTLink (3D Slicer's OpenIGTLinkIF); null: not served.
+    igtl: IgtlPublisherConfig | None = None
     visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
 
     def load_phantom(self):
@@ -241,6 +250,8 @@ class Scenario:
         self.compounder.validate()
         if self.dose is not None:
             self.dose.validate()
+        if self.igtl is not None:
+            self.igtl.validate()
         if self.hardware and getattr(self.segmenter, "needs_ground_truth", False):
             raise DefinitionError(ORACLE_ON_HARDWARE)
         us = self.ultrasound

@@ -10,7 +10,9 @@ backends (STATION_INPUTS, STATION_OUTPUTS), so everything above it is written on
   status; in simulation the driver's status time, sampled at the status period);
 - with an image source (the scenario's ``ultrasound``): ``us.image`` (numpy uint8, rows =
   depth), ``us.image_time`` (1, s; -1 before the first frame), ``us.frames_received`` and
-  ``us.dropped_frames`` (1: the image link's counters; a simulated scanner drops none).
+  ``us.dropped_frames`` (1: the image link's counters; a simulated scanner drops none); on
+  hardware also whatever further ``us.*`` ports the source's ``add_to`` returns (``!IgtlImages``:
+  ``us.tracked_pose``, an external tracker's probe pose, and its time).
 
 The simulation backend (``robot: !SimIiwa``) is a MultibodyPlant (iiwa14 + probe + compliant
 neck) with SceneGraph, hydroelastic contact under SAP, Drake's SimIiwaDriver in torque mode and,
@@ -446,7 +448,13 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
 
     if scenario.ultrasound is not None:
         ports = scenario.ultrasound.add_to(builder, poll_period_s=kIiwaLcmStatusPeriod)
-        for name in IMAGE_OUTPUTS:
+        missing = [name for name in IMAGE_OUTPUTS if name not in ports]
+        if missing:
+            raise DefinitionError(
+                f"ultrasound !{type(scenario.ultrasound).__name__}.add_to returned no {missing}"
+            )
+        # The four every source has first, then what this one adds (us.tracked_pose, ...).
+        for name in IMAGE_OUTPUTS + tuple(n for n in ports if n not in IMAGE_OUTPUTS):
             builder.ExportOutput(ports[name], name)
 
     diagram = builder.Build()

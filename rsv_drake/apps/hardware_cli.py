@@ -14,6 +14,7 @@ from rsv_drake.apps.scenario_args import (
     load_from_args,
 )
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.igtl_images import PLUS_SERVER_PORT
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
 
@@ -51,6 +52,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--image-rate", type=float, default=30.0, help="fallback frame rate (Hz; 0: no frames)"
     )
     p.add_argument("--realtime-rate", type=float, default=1.0, help="pacing (1 = real time)")
+    igtl = p.add_argument_group(
+        "OpenIGTLink",
+        "With --igtl the frames go out as a PlusServer sends them (IMAGE Image_Reference with "
+        "its image-to-reference matrix, TRANSFORM ProbeToReference), instead of on US_IMAGE: "
+        "scan with `ultrasound: !IgtlImages {}` in the scenario.",
+    )
+    igtl.add_argument("--igtl", action="store_true", help="serve the frames over OpenIGTLink")
+    igtl.add_argument(
+        "--igtl-port",
+        type=int,
+        default=PLUS_SERVER_PORT,
+        help=f"port to serve on (default {PLUS_SERVER_PORT}, PlusServer's)",
+    )
+    igtl.add_argument(
+        "--igtl-host",
+        default="127.0.0.1",
+        help="interface to listen on (default 127.0.0.1: this computer only)",
+    )
     g = p.add_argument_group(
         "start where rsv scan starts",
         "With --seed the arm starts at the operator placement that `rsv scan --seed N` (with the "
@@ -81,6 +100,16 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
 
     if args.image_rate < 0:
         raise RsvError("--image-rate must be >= 0 Hz")
+    igtl = None
+    if args.igtl:
+        from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
+
+        igtl = IgtlPublisherConfig(host=args.igtl_host, port=args.igtl_port)
+        igtl.validate()
+        if args.image_rate == 0:
+            raise RsvError("--igtl serves frames: give an --image-rate > 0")
+    elif args.igtl_port != PLUS_SERVER_PORT or args.igtl_host != "127.0.0.1":
+        raise RsvError("--igtl-port and --igtl-host go with --igtl")
     scenario = load_from_args(args)
     apply_scan_flags(scenario, args)
     X_WP_init = None
@@ -97,6 +126,7 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
         image_rate_hz=args.image_rate,
         realtime_rate=args.realtime_rate,
         X_WP_init=X_WP_init,
+        igtl=igtl,
     )
     print(
         f"robot-sim: simulated {summary['sim_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "

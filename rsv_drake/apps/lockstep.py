@@ -154,6 +154,6 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
             if done:
                 break
     finally:
-        if scan.recorder is not None:
-            scan.recorder.writer.close()
+        scan.close()
+        rs.close()
     return collect(scan, sim_c.get_context(), None, wall0, t_abort)

@@ -7,7 +7,11 @@ robot's LCM interface. Commands ``lcmt_iiwa_command`` are read from ``IIWA_COMMA
 ``kIiwaLcmStatusPeriod`` (IiwaStatusSender, stamped with this process's simulation time).
 Ultrasound frames from the station's UltrasoundImageSynthesizer (the scenario's phantom, contact
 aware) go out on ``US_IMAGE`` (``lcmt_image``, see :mod:`rsv_drake.hardware.lcm_images`) on
-their own bus.
+their own bus; or, with ``igtl`` (``rsv robot-sim --igtl``), over OpenIGTLink as a PlusServer
+sends them (:class:`~rsv_drake.hardware.igtl_publisher.IgtlPublisher`: IMAGE ``Image_Reference``
+with its image-to-reference matrix and TRANSFORM ``ProbeToReference``, the true probe pose in
+the phantom frame N, stamped with the host's UTC time of the frame), for ``ultrasound:
+!IgtlImages {}``.
 
 The arm starts at rest in the scenario's placement configuration (the probe face on the
 undeformed skin over the lobe, as the operator places it), the same configuration that the
@@ -19,6 +23,7 @@ a stall instead of catching up (:mod:`rsv_drake.hardware.pacing`), as a real rob
 
 from __future__ import annotations
 
+import copy
 import signal
 import sys
 import time
@@ -39,6 +44,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.igtl_publisher import AddIgtlPublisher, IgtlPublisher, IgtlPublisherConfig
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
 from rsv_drake.hardware.pacing import SlippingPacer
@@ -63,7 +69,15 @@ class RobotSim:
     diagram: Diagram
     station: Diagram
     q_init: np.ndarray  # the placement configuration (rad) the arm starts in
-    image_source: str  # "station" (the station's ultrasound synthesizer) or "none"
+    # "station" (the station's ultrasound synthesizer on US_IMAGE), "station (OpenIGTLink)" or
+    # "none"
+    image_source: str
+    igtl: IgtlPublisher | None = None  # the OpenIGTLink server of the frames
+
+    def close(self) -> None:
+        """Stop the OpenIGTLink server's threads and close its sockets (idempotent)."""
+        if self.igtl is not None:
+            self.igtl.close()
 
 
 def build_robot_sim(
@@ -74,6 +88,7 @@ def build_robot_sim(
     image_rate_hz: float = 30.0,
     add_lcm_interface: bool = True,
     X_WP_init: RigidTransform | None = None,
+    igtl: IgtlPublisherConfig | None = None,
 ) -> RobotSim:
     """The robot-sim diagram for ``scenario`` (``!SimIiwa`` or ``!LcmIiwa``: the plant is the same).
 
@@ -86,6 +101,8 @@ def build_robot_sim(
         add_lcm_interface: add an LcmInterfaceSystem (leave False when another diagram in the
             same process already services ``lcm``).
         X_WP_init: the probe pose the arm starts at (default: the scenario's placement).
+        igtl: serve the frames over OpenIGTLink with this server (IMAGE and TRANSFORM only, as
+            a PlusServer) instead of on US_IMAGE; close it after the run (``RobotSim.close``).
     """
     sim = as_simulation(scenario, image_rate_hz=image_rate_hz)
     if image_rate_hz <= 0:
@@ -137,8 +154,24 @@ def build_robot_sim(
     )
     builder.Connect(status.get_output_port(), status_pub.get_input_port())
 
-    image_source = "none"
-    if sim.ultrasound is not None:
+    image_source, publisher = "none", None
+    if sim.ultrasound is not None and igtl is not None:
+        image_source = "station (OpenIGTLink)"
+        plus = copy.deepcopy(igtl)
+        plus.mask_device = plus.force_device = ""  # a PlusServer has no segmenter or force
+        publisher = AddIgtlPublisher(
+            builder,
+            plus,
+            image=station.GetOutputPort("us.image"),
+            image_time=station.GetOutputPort("us.image_time"),
+            pose=station.GetOutputPort("probe.pose_true"),  # the tracker of a simulated world
+            image_to_probe_mm=sim.ultrasound.geometry().image_to_probe_mm,
+            X_WN=sim.X_WN(),
+            frame_period_s=kIiwaLcmStatusPeriod,  # every frame, one status period after it
+            frame_offset_s=0.0,
+            pose_period_s=kIiwaLcmStatusPeriod,
+        )
+    elif sim.ultrasound is not None:
         image_source = "station"
         pub = builder.AddNamedSystem(
             "us.image_publisher",
@@ -157,7 +190,7 @@ def build_robot_sim(
     )
     diagram = builder.Build()
     diagram.set_name("robot_sim")
-    return RobotSim(diagram, station, q_init, image_source)
+    return RobotSim(diagram, station, q_init, image_source, publisher)
 
 
 def place_arm(rs: RobotSim, context) -> None:
@@ -179,10 +212,12 @@ def run_robot_sim(
     realtime_rate: float = 1.0,
     progress: bool = True,
     X_WP_init: RigidTransform | None = None,
+    igtl: IgtlPublisherConfig | None = None,
 ) -> dict:
     """Run robot-sim in this process until ``duration_s`` or SIGINT / SIGTERM.
 
-    ``X_WP_init``: where the arm starts (see :func:`build_robot_sim`).
+    ``X_WP_init``: where the arm starts; ``igtl``: serve the frames over OpenIGTLink (see
+    :func:`build_robot_sim`).
 
     Returns:
         A summary: simulated time (s), wall time (s), status messages sent, image source.
@@ -199,12 +234,13 @@ def run_robot_sim(
         image_lcm=get_lcm(image_lcm_url),
         image_rate_hz=image_rate_hz,
         X_WP_init=X_WP_init,
+        igtl=igtl,
     )
     simulator = Simulator(rs.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     place_arm(rs, context)
-    if rs.image_source == "station":  # compile the image kernels before serving the bus
+    if rs.image_source != "none":  # compile the image kernels before serving the bus
         synth = rs.station.GetSubsystemByName("ultrasound")
         st_ctx = rs.station.GetMyContextFromRoot(context)
         synth.compute_frame(
@@ -222,9 +258,10 @@ def run_robot_sim(
         pacer = SlippingPacer(simulator)
         wall0 = time.perf_counter()
         if progress:
+            frames = IMAGE_CHANNEL if rs.igtl is None else f"OpenIGTLink {igtl.host}:{rs.igtl.port}"
             print(
-                f"robot-sim: serving {STATUS_CHANNEL}/{COMMAND_CHANNEL}/{IMAGE_CHANNEL} on "
-                f"{lcm_url} (images: {rs.image_source})",
+                f"robot-sim: serving {STATUS_CHANNEL}/{COMMAND_CHANNEL} on {lcm_url}, frames on "
+                f"{frames} (images: {rs.image_source})",
                 file=sys.stderr,
                 flush=True,
             )
@@ -243,6 +280,7 @@ def run_robot_sim(
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        rs.close()
     if progress:
         print(file=sys.stderr)
     wall = time.perf_counter() - wall0
@@ -255,4 +293,14 @@ def run_robot_sim(
         "image_source": rs.image_source,
         "lcm_url": lcm_url,
         "image_lcm_url": image_lcm_url,
+        "igtl": None
+        if rs.igtl is None
+        else {
+            "host": igtl.host,
+            "port": rs.igtl.port,
+            "frames_submitted": rs.igtl.server.frames_submitted,
+            "frames_sent": rs.igtl.server.frames_sent,
+            "frames_dropped": rs.igtl.server.frames_dropped,
+            "clients_total": rs.igtl.server.clients_total,
+        },
     }

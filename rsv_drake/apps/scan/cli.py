@@ -57,6 +57,13 @@ def register(subparsers) -> None:
         "--no-safety", action="store_true", help="leave the safety supervisor out (safety: null)"
     )
     p.add_argument(
+        "--igtl-port",
+        type=int,
+        metavar="PORT",
+        help="serve the live scan over OpenIGTLink on 127.0.0.1:PORT for 3D Slicer (igtl.port; "
+        "PORT 0: any free port)",
+    )
+    p.add_argument(
         "--keep-all-components",
         action="store_true",
         help="keep every connected body of a lobe mask (compounder.keep_largest_component)",
@@ -127,6 +134,12 @@ def scenario_from_args(args):
         scenario.scan.max_sim_time_s = args.max_sim_time
     if args.no_safety:
         scenario.safety = None
+    if args.igtl_port is not None:
+        from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
+
+        if scenario.igtl is None:
+            scenario.igtl = IgtlPublisherConfig()
+        scenario.igtl.port = args.igtl_port
     dose_args = (args.dose_gy, args.uptake_percent, args.teff_days)
     if any(a is not None for a in dose_args):
         if not all(a is not None for a in dose_args):

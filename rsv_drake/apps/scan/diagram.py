@@ -6,12 +6,16 @@
       us.image, mask, force -> ScanGuidance -> SafetySupervisor + SafetyOverride -> controller
       frames, masks, poses, events -> Recorder (crash-safe files)      [scenario.recorder]
       frames, masks, poses -> Compounder (lobe volumes as they grow)   [scenario.compounder]
+      frames, masks, poses, force -> IgtlPublisher (3D Slicer)          [scenario.igtl]
 
 Nothing here asks which station it has: the station has the same ports on both backends. Only
 the scenario says whether ground truth exists (``robot: !SimIiwa``): then the sim-only
 ``ContactMetrics`` reads the true contact force for the report. With safety (the default) the
 supervisor's ``action`` drives the guidance (PAUSE / HOLD stop its motion clock, RETRACT / STOP
 end the scan) and its events go to the recorder beside the guidance's.
+
+Some systems own threads and sockets (the OpenIGTLink publisher and receiver) or open files (the
+recorder): :meth:`ScanDiagram.close` releases them all after the run.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from pydrake.systems.primitives import ConstantVectorSource, SharedPointerSystem
 
 from rsv_drake.errors import DefinitionError
 from rsv_drake.guidance.scan_guidance import AddScanGuidance, ScanGuidance
+from rsv_drake.hardware.igtl_publisher import AddIgtlPublisher, IgtlPublisher
 from rsv_drake.imaging.calibration import ImageGeometry
 from rsv_drake.reconstruction.compounder import AddCompounder, Compounder
 from rsv_drake.recording.recorder import AddRecorder, Recorder
@@ -66,6 +71,15 @@ class ScanDiagram:
     logs: dict  # name -> VectorLogSink: "force" (true in simulation, else measured),
     # "force_estimated", "recording"
     ground_truth: bool  # the station is simulated: the force log is the true contact force
+    igtl: IgtlPublisher | None = None  # the OpenIGTLink server of the live scan
+
+    def close(self) -> None:
+        """Release what the run holds: close the recording, and stop every system's threads and
+        sockets (each system of the diagram, nested ones too, that has a ``close()``: the
+        OpenIGTLink publisher, an ``!IgtlImages`` receiver). Idempotent."""
+        if self.recorder is not None:
+            self.recorder.writer.close()
+        close_systems(self.diagram)
 
     def place_arm(self, context: Context) -> None:
         """Simulation: the arm at rest at the first placement (``context``: the root's). On
@@ -188,6 +202,23 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
         builder, scenario, geometry, station, segmenter, estimator, guidance
     )
 
+    igtl = None
+    if scenario.igtl is not None:
+        igtl = AddIgtlPublisher(
+            builder,
+            scenario.igtl,
+            image=station.GetOutputPort("us.image"),
+            image_time=station.GetOutputPort("us.image_time"),
+            pose=estimator.GetOutputPort("probe.pose"),
+            mask=segmenter.GetOutputPort("thyroid_mask"),
+            force=estimator.GetOutputPort("probe.contact_force"),
+            image_to_probe_mm=geometry.image_to_probe_mm,
+            X_WN=scenario.X_WN(),
+            frame_period_s=FRAME_PERIOD_S,
+            frame_offset_s=RECORD_OFFSET_S,  # the frames and poses the recorder takes
+            pose_period_s=period,
+        )
+
     ground_truth = not scenario.hardware
     logs = {}
     if ground_truth:
@@ -222,7 +253,18 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
         compounder=compounder,
         logs=logs,
         ground_truth=ground_truth,
+        igtl=igtl,
     )
+
+
+def close_systems(diagram: Diagram) -> None:
+    """Call ``close()`` on every system of ``diagram`` (recursively) that has one: the systems
+    that own threads or sockets (context-independent resources) release them so."""
+    for system in diagram.GetSystems():
+        if isinstance(system, Diagram):
+            close_systems(system)
+        elif callable(getattr(system, "close", None)):
+            system.close()
 
 
 def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, guidance):

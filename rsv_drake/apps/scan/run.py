@@ -214,8 +214,7 @@ def run(
             advance, chunk = simulator.AdvanceTo, 0.5
         t_abort = _advance_until_done(scan, context, advance, chunk, progress)
     finally:
-        if scan.recorder is not None:
-            scan.recorder.writer.close()
+        scan.close()  # the recording, and the threads and sockets of the OpenIGTLink links
     return collect(scan, context, pacer, wall0, t_abort)
 
 
@@ -415,8 +414,9 @@ def _link_summary(scan, context, pacer) -> dict:
         "stalls": None if pacer is None else pacer.slips,
         "slipped_s": None if pacer is None else pacer.slipped_s,
     }
-    for name in ("us.frames_received", "us.dropped_frames"):
-        link[name.split(".")[1]] = int(scan.station.GetOutputPort(name).Eval(st_ctx)[0])
+    for name in ("us.frames_received", "us.dropped_frames", "us.link_disconnects"):
+        if scan.station.HasOutputPort(name):
+            link[name.split(".")[1]] = int(scan.station.GetOutputPort(name).Eval(st_ctx)[0])
     return link
 
 

@@ -193,6 +193,6 @@ class ScanStepper:
         from rsv_drake.recording.sweep_log import read_sweep_log
 
         if not self.closed:
-            self.writer.close()
+            self.scan.close()  # the recording, and an OpenIGTLink server's threads
             self.closed = True
         return read_sweep_log(self.out_dir / "recording")
