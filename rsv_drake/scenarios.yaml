@@ -65,8 +65,9 @@ OracleScan:
 # One of everything (after Drake's hardware_sim): the LCM iiwa on an in-process queue (answered
 # by rsv robot-sim in the same process: rsv_drake.apps.lockstep), frames from a recorded video
 # file, QuickNAT, every correction rule with every option of ours, the safety supervisor, the
-# recorder, the compounder (B-mode too) and a dose. The tests write the video and point
-# ultrasound.source at it; for your own recording give its path and calibration.
+# recorder, the compounder (B-mode too), a dose and the live scan served over OpenIGTLink (on
+# any free port of 127.0.0.1). The tests write the video and point ultrasound.source at it; for
+# your own recording give its path and calibration.
 OneOfEverything:
   <<: *defaults
   robot: !LcmIiwa
@@ -96,3 +97,5 @@ OneOfEverything:
     dose_gy: 150.0
     uptake_percent: 50.0
     teff_days: 5.5
+  igtl:
+    port: 0

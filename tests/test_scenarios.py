@@ -62,7 +62,8 @@ def test_every_scan_scenario_builds_and_steps(name, tmp_path):
 @pytest.mark.slow
 def test_one_of_everything_steps_against_robot_sim_in_lockstep(tmp_path):
     """LCM iiwa on memq:// answered by robot-sim in the same process, frames from a video file,
-    QuickNAT, every correction rule with its options, safety, recorder, compounder, dose."""
+    QuickNAT, every correction rule with its options, safety, recorder, compounder, dose and the
+    OpenIGTLink publisher."""
     import cv2
 
     from rsv_drake.apps.lockstep import advance_lockstep, start_lockstep
@@ -95,8 +96,9 @@ def test_one_of_everything_steps_against_robot_sim_in_lockstep(tmp_path):
     try:
         advance_lockstep(sim_rs, sim_c, 0.3)
     finally:
-        scan.recorder.writer.close()
+        scan.close()
     ctx = sim_c.get_context()
+    assert scan.igtl.frames_published(scan.igtl.GetMyContextFromRoot(ctx)) >= 5
     st = scan.station
     st_ctx = st.GetMyContextFromRoot(ctx)
     assert st.GetOutputPort("us.frames_received").Eval(st_ctx)[0] >= 5  # from the file

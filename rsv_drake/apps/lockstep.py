@@ -17,6 +17,8 @@ from pydrake.systems.analysis import Simulator
 from rsv_drake.apps.hardware_contact import build_hardware_contact, summarize_hardware_contact
 from rsv_drake.apps.robot_sim import build_robot_sim, place_arm
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.igtl_images import IgtlImages
+from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
 from rsv_drake.hardware.lcm_bus import get_lcm
 from rsv_drake.scenario import SimUltrasound, as_hardware, load_scenario
 
@@ -124,6 +126,9 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
     (:func:`rsv_drake.scenario.as_simulation`: the true probe geometry, whatever calibration
     the client's image source claims) and starts at the scan's first placement.
 
+    With ``ultrasound: !IgtlImages`` robot-sim serves its frames over OpenIGTLink on that
+    source's host and port (:func:`robot_sim_igtl`), as ``rsv robot-sim --igtl`` does.
+
     Returns:
         The :class:`~rsv_drake.apps.scan.run.ScanResult`.
     """
@@ -141,6 +146,7 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
         image_lcm=get_lcm(getattr(scenario.ultrasound, "lcm_url", scenario.robot.lcm_url)),
         image_rate_hz=image_rate_hz,
         X_WP_init=scenario.initial_placements()[0],
+        igtl=robot_sim_igtl(scenario.ultrasound),
     )
     scan = build_scan(scenario)
     try:
@@ -157,3 +163,17 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
         scan.close()
         rs.close()
     return collect(scan, sim_c.get_context(), None, wall0, t_abort)
+
+
+def robot_sim_igtl(ultrasound) -> IgtlPublisherConfig | None:
+    """The OpenIGTLink server robot-sim runs for a client's ``!IgtlImages`` source: its host,
+    port, device names and time stamps (None for any other source)."""
+    if not isinstance(ultrasound, IgtlImages):
+        return None
+    return IgtlPublisherConfig(
+        host=ultrasound.host,
+        port=ultrasound.port,
+        image_device=ultrasound.image_device,
+        transform_device=ultrasound.transform_device,
+        time_stamps=ultrasound.time_stamps,
+    )

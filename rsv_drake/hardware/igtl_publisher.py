@@ -175,7 +175,7 @@ class _Client:
         self.queue: collections.deque[_Bundle] = collections.deque()
         self.max_frames = max_frames
         self.ready = threading.Condition()
-        self.closed = False
+        self.sending = False  # a frame popped from the queue is being sent
         self.thread: threading.Thread | None = None
 
 
@@ -203,6 +203,7 @@ class IgtlServer:
         self._listener: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._accepting = False
         self._client_joined = threading.Condition()
         self.clients_total = self.disconnects = 0
         self.frames_submitted = self.frames_sent = self.frames_dropped = 0
@@ -245,6 +246,7 @@ class IgtlServer:
         listener.listen(8)
         listener.settimeout(0.1)
         self._stop.clear()
+        self._accepting = True
         self._listener = listener
         self._thread = threading.Thread(
             target=self._accept, name=f"rsv-igtl-server-{self.port}", daemon=True
@@ -279,14 +281,19 @@ class IgtlServer:
                 client.ready.notify()
 
     def close(self, timeout_s: float = 2.0) -> None:
-        """Stop listening, disconnect every client, join the threads (idempotent)."""
-        self._stop.set()
+        """Stop listening, send what is queued (for up to ``timeout_s``), disconnect every
+        client and join the threads (idempotent)."""
+        self._accepting = False
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
         if self._listener is not None:
             self._listener.close()
             self._listener = None
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self._queued():
+            time.sleep(0.005)
+        self._stop.set()
         with self._lock:
             clients = list(self._clients)
         for client in clients:
@@ -299,12 +306,17 @@ class IgtlServer:
             if client.thread is not None:
                 client.thread.join(timeout_s)
 
+    def _queued(self) -> bool:
+        """Whether a connected client has frames not yet sent (or one in the sending)."""
+        with self._lock:
+            return any(c.queue or c.sending for c in self._clients)
+
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
             setattr(self, name, getattr(self, name) + n)
 
     def _accept(self) -> None:
-        while not self._stop.is_set():
+        while self._accepting:
             try:
                 sock, address = self._listener.accept()
             except TimeoutError:
@@ -336,11 +348,13 @@ class IgtlServer:
                     if not client.queue:
                         client.ready.wait(0.05)
                     bundle = client.queue.popleft() if client.queue else None
+                    client.sending = bundle is not None
                 readable, _, _ = select.select([sock], [], [], 0)
                 if readable and not sock.recv(65536):
                     raise ConnectionResetError("the client closed the connection")
                 if bundle is not None:
                     sock.sendall(bundle.packed())
+                    client.sending = False
                     self._count("frames_sent")
         except OSError as exc:  # closed, reset, or no progress for send_timeout_s
             if not self._stop.is_set():
@@ -350,7 +364,6 @@ class IgtlServer:
             with self._lock:
                 if client in self._clients:
                     self._clients.remove(client)
-            client.closed = True
             sock.close()
 
 
@@ -415,7 +428,8 @@ class IgtlPublisher(LeafSystem):
     (s) and ``probe.contact_force`` (N, along the probe axis) 1-vectors; ``probe.pose`` a
     RigidTransform X_WP. Poses are sampled by a periodic publish event (``pose_period_s``,
     offset 0) and a forced one, frames polled by a periodic publish event (``frame_period_s``,
-    ``frame_offset_s``): a frame is sent when its time is newer than the last one sent.
+    ``frame_offset_s``): a frame is sent when its time is newer than the last one sent (a
+negative time, the stations' mark of no frame yet, is never sent).
 
     Args:
         config: server and device names (:class:`IgtlPublisherConfig`).
@@ -505,7 +519,7 @@ class IgtlPublisher(LeafSystem):
     def _send_frame(self, context) -> EventStatus:
         stream = self._get(context)
         t_image = float(self._image_time.Eval(context)[0])
-        if not t_image > stream.last_image_time:
+        if not (t_image >= 0.0 and t_image > stream.last_image_time):  # -1: no frame yet
             return EventStatus.DidNothing()
         image = self._image.Eval(context)
         X_WP = stream.pose_at(t_image)
