@@ -429,7 +429,7 @@ class IgtlPublisher(LeafSystem):
     RigidTransform X_WP. Poses are sampled by a periodic publish event (``pose_period_s``,
     offset 0) and a forced one, frames polled by a periodic publish event (``frame_period_s``,
     ``frame_offset_s``): a frame is sent when its time is newer than the last one sent (a
-negative time, the stations' mark of no frame yet, is never sent).
+    negative time, the stations' mark of no frame yet, is never sent).
 
     Args:
         config: server and device names (:class:`IgtlPublisherConfig`).
