@@ -43,8 +43,11 @@ class SlippingPacer:
     def advance_to(self, t_target: float) -> None:
         """Advance to ``t_target`` (s), slipping whenever the lag exceeds ``max_lag_s``."""
         ctx = self._sim.get_context()
-        while ctx.get_time() < t_target - 1e-12:
-            self._sim.AdvanceTo(min(t_target, ctx.get_time() + self._step))
+        while ctx.get_time() < t_target:
+            t_next = ctx.get_time() + self._step
+            # The last step lands on t_target exactly: a time left a rounding error short of it
+            # would make a caller's `while t < t_end: advance_to(t_end)` loop forever.
+            self._sim.AdvanceTo(t_target if t_next > t_target - 1e-9 else t_next)
             if self._rate > 0:
                 lag = (time.perf_counter() - self._w0) - (ctx.get_time() - self._t0) / self._rate
                 if lag > self._max_lag:
