@@ -322,7 +322,7 @@ def decode_image(message) -> tuple[np.ndarray, np.ndarray]:
         frame = np.rint(rgb @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.uint8)
     if message.world_coordinate_system == "lps":
         matrix = _LPS_TO_RAS @ matrix  # as Slicer shows it
-    return np.ascontiguousarray(frame), matrix
+    return np.array(frame, dtype=np.uint8), matrix  # a copy: the body's bytes are read-only
 
 
 def rigid_from_mm(matrix_mm: np.ndarray) -> RigidTransform:
@@ -482,7 +482,10 @@ class IgtlClientLink:
             self._stop.wait(self._reconnect)
 
     def _receive(self, sock: socket.socket) -> None:
-        wanted = {self._image_device: "IMAGE", self._transform_device: "TRANSFORM"}
+        wanted = {self._image_device: "IMAGE"}
+        if self._transform_device:
+            wanted[self._transform_device] = "TRANSFORM"
+        crc_warned = False
         while not self._stop.is_set():
             wire = read_message(sock, self._stop)
             if wire is None:
@@ -491,6 +494,15 @@ class IgtlClientLink:
                 continue  # other devices, STATUS keep-alives, ...
             if not wire.crc_ok:
                 self.bad_messages += 1
+                if not crc_warned:
+                    crc_warned = True
+                    logger.warning(
+                        "OpenIGTLink %s %s from %s:%d fails its CRC check: dropped (and counted)",
+                        wire.message_type,
+                        wire.device,
+                        self.host,
+                        self.port,
+                    )
                 continue
             try:
                 message = unpack(wire)

@@ -219,3 +219,49 @@ def test_frames_replaced_before_the_loop_took_them_count_as_dropped_and_it_recon
             sim.AdvanceTo(0.04)
     receiver.close()
     assert not our_threads()
+
+
+def test_a_corrupt_message_is_dropped_and_a_foreign_stream_is_a_counted_disconnect(capfd):
+    """A raw server sends a frame whose CRC fails, a good one, then bytes that are no
+    OpenIGTLink header: one bad message, one frame, one disconnect, no traceback."""
+    import socket
+    import threading
+
+    images, image_to_ref, probe_to_ref, _ = synthetic_sweep(2, SHAPE, SPACING)
+    good = [
+        _plus_messages(images[k], image_to_ref[k], probe_to_ref[k], stamp=k, pose_stamp=k)[0].pack()
+        for k in range(2)
+    ]
+    corrupt = bytearray(good[0])
+    corrupt[-1] ^= 0xFF  # a pixel flipped after the CRC was computed
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    sent = threading.Event()
+
+    def serve():
+        conn, _ = listener.accept()
+        with conn:
+            conn.sendall(bytes(corrupt) + good[1])
+            sent.wait(5)
+            conn.sendall(b"GET / HTTP/1.1\r\n" + b"x" * 60)  # not OpenIGTLink
+            try:
+                conn.recv(1)  # until the receiver hangs up
+            except ConnectionResetError:
+                pass
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    diagram, sim, receiver = _diagram(_source(port, time_stamps="loop_clock", transform_device=""))
+    sim.Initialize()
+    link = receiver.link
+    assert wait_until(lambda: link.frames_in == 1 and link.bad_messages == 1)
+    sim.AdvanceTo(0.01)
+    assert np.array_equal(diagram.GetOutputPort("us.image").Eval(sim.get_context()), images[1])
+    sent.set()
+    assert wait_until(lambda: link.disconnects == 1)
+    receiver.close()
+    thread.join(5)
+    listener.close()
+    assert not our_threads()
+    err = capfd.readouterr().err
+    assert "Traceback" not in err
