@@ -2,7 +2,8 @@
 
 Public API (import from here):
 
-- :func:`read_sequence`, :func:`write_sequence`, :class:`Sequence`: PLUS sequence files.
+- :func:`read_sequence`, :func:`write_sequence`, :class:`Sequence`: PLUS sequence files;
+  :func:`parse_orientation`, :func:`convert_orientation`: PLUS's ultrasound image orientations.
 - :func:`read_plus_config`, :class:`PlusConfig`, :class:`ReconstructionSettings`.
 - :func:`interpolate_poses`: linear translation + slerp rotation at image timestamps.
 - :func:`reconstruct`, :func:`reconstruct_labels`, :func:`compound_sweep`: compounding.
@@ -27,6 +28,8 @@ _EXPORTS = {
     "Sequence": "sequence_io",
     "read_sequence": "sequence_io",
     "write_sequence": "sequence_io",
+    "convert_orientation": "sequence_io",
+    "parse_orientation": "sequence_io",
     "PlusConfig": "plus_config",
     "ReconstructionSettings": "plus_config",
     "HoleFillingElement": "plus_config",

@@ -2,13 +2,30 @@
 
 Formats: MetaImage sequence files (``.igs.mha``, ``.seq.mha``, ``.mha``; raw or zlib-compressed,
 ``ElementDataFile = LOCAL`` or a detached raw file) read and written; NRRD sequence files
-(``.seq.nrrd``, ``.igs.nrrd``; raw or gzip) read. These are the files PLUS and 3D Slicer
+(``.seq.nrrd``, ``.igs.nrrd``, ``.nhdr``; raw or gzip) read. These are the files PLUS and 3D Slicer
 (SlicerIGSIO) write and open.
 
-Layout: ``DimSize = W H N`` (columns, rows, frames), first index fastest. In memory the frames are
-``(N, H, W)`` (frame, row = depth, column = lateral), matching PLUS's pixel convention (i = column,
-j = row). Per-frame fields ``Seq_Frame0000_<From>To<To>Transform`` (16 numbers, row-major, mm),
-``..._<From>To<To>TransformStatus`` (OK / INVALID), ``..._Timestamp`` (s) and ``..._ImageStatus``.
+Layout: ``DimSize = W H N`` (columns, rows, frames), first index fastest; also the 4-D form
+``W H 1 N`` (``Kinds = domain domain domain list``, 2-D frames in a 3-D domain) and a single frame
+``W H``. In memory the frames are ``(N, H, W)`` (frame, row = depth, column = lateral), matching
+PLUS's pixel convention (i = column, j = row). Per-frame fields
+``Seq_Frame0000_<From>To<To>Transform`` (16 numbers, row-major, mm),
+``..._<From>To<To>TransformStatus`` (OK / INVALID), ``..._Timestamp`` (s) and the image status.
+
+Field names: IGSIO's MetaImage writer names the image status ``ImageStatus`` and the orientation
+``UltrasoundImageOrientation``; its NRRD writer names them ``Status`` and
+``ultrasound image orientation`` (key/value lines ``name:=value``). Both spellings are read in
+either format (header names compared without case and spaces).
+
+Image orientation (PLUS's ``US_IMAGE_ORIENTATION``): the first letter says where image x (the
+columns) points, M toward the probe's marked side or U toward the unmarked side; the second where
+image y (the rows) points, F far (row 0 at the transducer face) or N near; a third letter (A / D,
+ascending or descending) orders the slices of 3-D images and changes nothing for 2-D frames.
+PLUS holds every B-mode image as MF in memory: the reader flips the pixels from the file's
+orientation to MF (U: columns reversed, N: rows reversed), as IGSIO's readers do, so
+:attr:`Sequence.frames` are always MF and an Image-to-Probe calibration applies to them unchanged;
+the writer flips them back to the orientation asked for. RF orientations (FM, FU, NM, NU: scan
+lines in rows) and AMF are refused: they are not B-mode frames.
 
 Robustness (a documented, counted skip rather than a crash): a tracked transform that contains NaN,
 has a last row other than ``0 0 0 1``, or (for transforms whose source frame is not ``Image``, which
@@ -29,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from rsv_drake.atomic_files import replaced_on_success
-from rsv_drake.errors import FileFormatError
+from rsv_drake.errors import FileFormatError, RsvError
 
 _MET_TYPES = {
     "MET_UCHAR": np.uint8,
@@ -59,6 +76,111 @@ _NRRD_TYPES = {
 _FRAME_KEY = re.compile(r"^Seq_Frame(\d+)_(.+)$")
 _TRANSFORM_FIELD = re.compile(r"^(\w+?)Transform$")
 _ORTHO_TOL = 1e-3
+# per-frame image status: IGSIO's MetaImage writer says ImageStatus, its NRRD writer Status
+_IMAGE_STATUS_FIELDS = ("ImageStatus", "Status")
+
+# PLUS's B-mode orientations (igsio US_IMAGE_ORIENTATION); the module docstring says what the
+# letters mean. Only the first two letters move pixels of a 2-D frame.
+B_MODE_ORIENTATIONS = (
+    "MF", "MFA", "MFD", "MN", "MNA", "MND", "UF", "UFA", "UFD", "UN", "UNA", "UND",
+)  # fmt: skip
+_RF_ORIENTATIONS = ("FM", "FU", "NM", "NU", "AMF")
+
+
+def parse_orientation(text: str) -> str:
+    """A PLUS image orientation code, upper-cased (``"uf"`` -> ``"UF"``).
+
+    Raises:
+        RsvError: for RF orientations (FM, FU, NM, NU, AMF) and codes PLUS does not define.
+    """
+    code = str(text).strip().upper()
+    if code in B_MODE_ORIENTATIONS:
+        return code
+    if code in _RF_ORIENTATIONS:
+        raise RsvError(
+            f"image orientation {code} orders RF data (scan lines in image rows), not B-mode "
+            "frames; use a B-mode orientation: MF, MN, UF or UN (or MFA, UFA, ...)"
+        )
+    raise RsvError(
+        f"image orientation {text!r} is not one PLUS defines; use MF, MN, UF or UN, or a "
+        f"three-letter form ({', '.join(o for o in B_MODE_ORIENTATIONS if len(o) == 3)})"
+    )
+
+
+def orientation_flips(orientation: str) -> tuple[bool, bool]:
+    """(columns reversed, rows reversed) between ``orientation`` and PLUS's MF."""
+    code = parse_orientation(orientation)
+    return code[0] == "U", code[1] == "N"
+
+
+def convert_orientation(frames: np.ndarray, source: str, target: str = "MF") -> np.ndarray:
+    """Frames ``(N, H, W)`` (or one ``(H, W)`` frame) stored in orientation ``source``, re-stored
+    in ``target``: columns reversed where the first letters differ (M / U), rows where the second
+    letters differ (F / N), as PLUS converts between a file's orientation and its MF memory."""
+    fx0, fy0 = orientation_flips(source)
+    fx1, fy1 = orientation_flips(target)
+    out = np.asarray(frames)
+    if fx0 != fx1:
+        out = out[..., ::-1]
+    if fy0 != fy1:
+        out = out[..., ::-1, :]
+    return np.ascontiguousarray(out)
+
+
+def _norm_key(key: str) -> str:
+    return key.replace(" ", "").replace("_", "").lower()
+
+
+def _header_value(header: dict[str, str], name: str) -> str | None:
+    """A global header field by name, compared without case, spaces and underscores (IGSIO's
+    MetaImage ``UltrasoundImageOrientation`` is its NRRD ``ultrasound image orientation``)."""
+    want = _norm_key(name)
+    for key, value in header.items():
+        if _norm_key(key) == want:
+            return value
+    return None
+
+
+def _frame_layout(path, sizes: list[int], kinds: list[str] | None, name: str) -> list[int]:
+    """(W, H, N) of a sequence whose axes have ``sizes`` and ``kinds`` (domain / list / time).
+
+    Accepts 2-D frames as ``W H N`` (domain domain list), ``W H 1 N`` (domain domain domain
+    list, the 4-D form) and one frame ``W H`` (or ``W H 1``)."""
+    if kinds is None:  # as IGSIO: without Kinds the last of three or more axes is the frame list
+        kinds = ["domain"] * len(sizes)
+        if len(sizes) >= 3:
+            kinds[-1] = "list"
+    kinds = [k.lower() for k in kinds]
+    if len(kinds) != len(sizes):
+        raise FileFormatError(
+            f"{path}: {name} has {len(sizes)} sizes but the kinds name {len(kinds)} axes "
+            f"({' '.join(kinds)}); the header is inconsistent"
+        )
+    if "vector" in kinds or "rgb-color" in kinds:
+        raise FileFormatError(
+            f"{path}: pixels have several components ({name} {' '.join(map(str, sizes))}, "
+            f"kinds {' '.join(kinds)}); only grey images are read: convert to one channel"
+        )
+    domains = [s for s, k in zip(sizes, kinds, strict=True) if k == "domain"]
+    lists = [s for s, k in zip(sizes, kinds, strict=True) if k in ("list", "time")]
+    other = sorted({k for k in kinds if k not in ("domain", "list", "time")})
+    if other or len(lists) > 1 or (lists and kinds[-1] not in ("list", "time")):
+        raise FileFormatError(
+            f"{path}: axes of kinds {' '.join(kinds)} are not a sequence of frames "
+            "(expected domain domain [domain] list)"
+        )
+    if len(domains) == 3 and domains[2] != 1:
+        what = "3-D frames" if lists else "a 3-D volume, not a sequence of frames"
+        raise FileFormatError(
+            f"{path}: {name} {' '.join(map(str, sizes))} holds {what} ({domains[2]} slices); "
+            "only sequences of 2-D frames are read (read volumes with rsv volume)"
+        )
+    if len(domains) not in (2, 3):
+        raise FileFormatError(
+            f"{path}: {name} {' '.join(map(str, sizes))} has {len(domains)} spatial axes; "
+            "a frame has 2"
+        )
+    return [domains[0], domains[1], lists[0] if lists else 1]
 
 
 @dataclass
@@ -66,12 +188,17 @@ class Sequence:
     """A tracked ultrasound sweep.
 
     Attributes:
-        frames: (N, H, W) image data (rows = depth, columns = lateral), usually uint8.
+        frames: (N, H, W) image data (rows = depth, columns = lateral), usually uint8, always in
+            PLUS's MF orientation (columns toward the probe's marked side, row 0 at the face),
+            whatever orientation the file stored them in.
         timestamps: (N,) seconds.
         transforms: ``"ProbeToTracker"`` (without the ``Transform`` suffix) -> (N, 4, 4) mm.
         statuses: same keys -> (N,) bool, True where the transform is OK.
-        image_status: (N,) bool, True where the frame's ImageStatus is OK (or absent).
-        orientation: UltrasoundImageOrientation (e.g. ``"MF"``, ``"MFA"``).
+        image_status: (N,) bool, True where the frame's image status (``ImageStatus`` or
+            ``Status``) is OK (or absent).
+        orientation: the orientation the file stored the pixels in (``UltrasoundImageOrientation``,
+            e.g. ``"MF"``, ``"MFA"``, ``"UF"``; ``"MF"`` when absent), and the one
+            :func:`write_sequence` stores them in unless told otherwise.
         spacing: ElementSpacing (x, y, z) as written in the file.
         header: the global header fields (strings), in file order, without per-frame fields.
         frame_fields: per-frame fields other than transforms, statuses, timestamps, image status:
@@ -167,11 +294,16 @@ def _read_metaimage(path: Path, blob: bytes) -> Sequence:
     if header.get("ObjectType", "Image") != "Image":
         raise FileFormatError(f"{path}: ObjectType {header['ObjectType']} is not Image")
     dims = _ints(path, header, "DimSize")
-    ndims = int(header.get("NDims", len(dims)))
-    if len(dims) != ndims or ndims not in (2, 3):
-        raise FileFormatError(f"{path}: NDims={ndims} but DimSize has {len(dims)} values")
-    if ndims == 2:
-        dims = dims + [1]
+    try:
+        ndims = int(header.get("NDims", len(dims)))
+    except ValueError:
+        raise FileFormatError(f"{path}: NDims = {header['NDims']!r} is not an integer") from None
+    if len(dims) != ndims or ndims not in (2, 3, 4):
+        raise FileFormatError(
+            f"{path}: NDims={ndims} but DimSize has {len(dims)} values (sequences have 2 to 4)"
+        )
+    kinds = header["Kinds"].split() if header.get("Kinds", "").strip() else None
+    dims = _frame_layout(path, dims, kinds, "DimSize")
     etype = header.get("ElementType", "")
     if etype not in _MET_TYPES:
         raise FileFormatError(f"{path}: unsupported ElementType {etype!r}")
@@ -205,7 +337,7 @@ def _read_metaimage(path: Path, blob: bytes) -> Sequence:
         except zlib.error as exc:
             raise FileFormatError(f"{path}: corrupt zlib image data ({exc})") from exc
     pixels = _frames_from_bytes(path, raw, dims, dtype, compressed)
-    spacing = tuple(_floats(path, header, "ElementSpacing", [1.0, 1.0, 1.0]) + [1.0])[:3]
+    spacing = tuple((_floats(path, header, "ElementSpacing", [1.0, 1.0, 1.0]) + [1.0] * 3)[:3])
     return _assemble(path, pixels, fields, spacing, header)
 
 
@@ -226,10 +358,12 @@ def _read_nrrd(path: Path, blob: bytes) -> Sequence:
     fields, data_start = _split_header(path, blob, term)
     header = dict(fields)
     dims = _ints(path, header, "sizes")
-    if len(dims) == 2:
-        dims = dims + [1]
-    if len(dims) != 3:
-        raise FileFormatError(f"{path}: NRRD sizes must have 2 or 3 values, got {dims}")
+    if "dimension" in header and header["dimension"].strip() != str(len(dims)):
+        raise FileFormatError(
+            f"{path}: NRRD dimension {header['dimension']} but sizes has {len(dims)} values"
+        )
+    kinds = header["kinds"].split() if header.get("kinds", "").strip() else None
+    dims = _frame_layout(path, dims, kinds, "sizes")
     ntype = header.get("type", "")
     if ntype not in _NRRD_TYPES:
         raise FileFormatError(f"{path}: unsupported NRRD type {ntype!r}")
@@ -259,7 +393,6 @@ def _read_nrrd(path: Path, blob: bytes) -> Sequence:
         if len(vecs) >= 2:
             sp = [float(np.linalg.norm([float(v) for v in s.split(",")])) for s in vecs[:2]]
             spacing = (sp[0], sp[1], 1.0)
-    header.setdefault("UltrasoundImageOrientation", header.get("UltrasoundImageOrientation", "MF"))
     return _assemble(path, pixels, fields, spacing, header)
 
 
@@ -304,8 +437,9 @@ def _assemble(path, pixels, fields, spacing, header_all) -> Sequence:
             if v is not None:
                 timestamps[i] = _float_or_nan(v)
     image_status = np.ones(n, dtype=bool)
-    if "ImageStatus" in per_frame:
-        image_status = np.array([(v or "OK").upper() == "OK" for v in per_frame.pop("ImageStatus")])
+    for key in _IMAGE_STATUS_FIELDS:
+        if key in per_frame:
+            image_status &= [(v or "OK").strip().upper() == "OK" for v in per_frame.pop(key)]
     transforms: dict[str, np.ndarray] = {}
     statuses: dict[str, np.ndarray] = {}
     repairs: dict[str, int] = {}
@@ -340,7 +474,18 @@ def _assemble(path, pixels, fields, spacing, header_all) -> Sequence:
         statuses[name] = ok
     for key in [k for k in per_frame if k.endswith("TransformStatus")]:
         per_frame.pop(key)  # status without a transform: nothing to attach it to
-    orientation = header_all.get("UltrasoundImageOrientation", "MF")
+    orientation = _header_value(header_all, "UltrasoundImageOrientation") or "MF"
+    try:
+        orientation = parse_orientation(orientation)
+    except RsvError as exc:
+        raise FileFormatError(f"{path}: {exc}") from None
+    image_type = (_header_value(header_all, "UltrasoundImageType") or "BRIGHTNESS").strip()
+    if image_type.upper().startswith("RF"):
+        raise FileFormatError(
+            f"{path}: UltrasoundImageType {image_type} holds RF data, not B-mode frames; "
+            "export B-mode (BRIGHTNESS) images"
+        )
+    pixels = convert_orientation(pixels, orientation, "MF")
     seq = Sequence(
         frames=pixels,
         timestamps=timestamps,
@@ -397,14 +542,19 @@ def _floats(path, header, key, default) -> list[float]:
 # writing
 
 
-def write_sequence(path: str | Path, seq: Sequence, compress: bool = True) -> Path:
+def write_sequence(
+    path: str | Path, seq: Sequence, compress: bool = True, *, orientation: str | None = None
+) -> Path:
     """Write ``seq`` as a PLUS MetaImage sequence file (``.igs.mha`` / ``.seq.mha``).
 
     The header follows PLUS's own writer (field order, ``Kinds = domain domain list``, per-frame
     fields, ``ElementDataFile = LOCAL`` last), so the file opens in PLUS and 3D Slicer.
+    ``orientation``: the orientation to store the (MF) frames in (default ``seq.orientation``);
+    the pixels are flipped from MF to it and the field says it, as PLUS writes.
     Refuses to overwrite an existing file.
     """
     path = Path(path)
+    orientation = parse_orientation(orientation or seq.orientation or "MF")
     if not (path.name.endswith(".mha")):
         raise FileFormatError(f"{path}: write sequences as .igs.mha or .seq.mha")
     if path.exists():
@@ -417,6 +567,7 @@ def write_sequence(path: str | Path, seq: Sequence, compress: bool = True) -> Pa
     if dtype not in inv:
         raise FileFormatError(f"frame dtype {frames.dtype} has no MetaImage ElementType")
     n, h, w = frames.shape
+    frames = convert_orientation(frames, "MF", orientation)
     data = frames.astype(dtype.newbyteorder("<"), copy=False).tobytes()
     if compress:
         data = zlib.compress(data, 6)
@@ -440,7 +591,7 @@ def write_sequence(path: str | Path, seq: Sequence, compress: bool = True) -> Pa
         "Kinds = domain domain list",
         "Offset = 0 0 0",
         "TransformMatrix = 1 0 0 0 1 0 0 0 1",
-        f"UltrasoundImageOrientation = {seq.orientation or 'MF'}",
+        f"UltrasoundImageOrientation = {orientation}",
         "UltrasoundImageType = BRIGHTNESS",
     ]
     for i in range(n):
