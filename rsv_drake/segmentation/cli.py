@@ -1,4 +1,4 @@
-"""``rsv train-segmenter`` and ``rsv eval-segmenter``.
+"""``rsv train-segmenter``, ``eval-segmenter``, ``segment`` and ``fit-segmenter-domain``.
 
 train-segmenter: synthesizes labelled frames from random probe poses over the shipped phantoms
 and random variants (:mod:`rsv_drake.segmentation.data`), trains QuickNAT with resumable
@@ -8,6 +8,11 @@ weights). ``--source toy`` trains on noisy ellipses instead (a smoke run of the 
 eval-segmenter: Dice on frames with thyroid and presence accuracy on held-out phantoms, one row
 per phantom, with ``--json OUT`` keys ``dice`` and ``presence_accuracy`` (pooled over all frames)
 and ``per_phantom``.
+
+segment: QuickNAT on every frame of a recorded PLUS sweep, in the training geometry
+(:mod:`rsv_drake.segmentation.sweep_segmentation`), written as a label sweep with the sweep's
+transforms and timestamps. fit-segmenter-domain: the training-domain statistics beside a weights
+file (:mod:`rsv_drake.segmentation.domain`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from rsv_drake.arguments import seed_argument
 
 DEFAULT_OUT = Path("out/segmenter")
 EVAL_STREAM = 2_000_003  # rng stream of evaluation frames
+DOMAIN_STREAM = 2_000_011  # rng stream of the frames the training domain is fitted to
+DOMAIN_HELDOUT_STREAM = 2_000_017  # ... and of the held-out frames that check it
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -91,6 +98,47 @@ def register(subparsers) -> None:
     e.add_argument("--source", choices=("synth", "toy"), default="synth")
     e.add_argument("--json", type=Path, default=None)
     e.set_defaults(func=_eval)
+
+    g = subparsers.add_parser(
+        "segment",
+        help="segment the thyroid in every frame of a recorded sweep (QuickNAT) into a mask sweep",
+        description="Run the shipped QuickNAT on every frame of a PLUS sweep and write the masks "
+        "as a label sweep (.igs.mha) with the sweep's transforms and timestamps. Frames are "
+        "resampled to the geometry the network was trained on (38 mm wide, 37-55 mm deep) and "
+        "the masks mapped back; frames outside its training domain are left empty and counted.",
+    )
+    g.add_argument("sweep", help="B-mode sequence file (.igs.mha, .seq.mha, .seq.nrrd)")
+    g.add_argument("--out", required=True, help="mask sweep to write (.igs.mha)")
+    g.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    g.add_argument(
+        "--plus-config", help="PLUS XML configuration with the Image-to-Probe calibration"
+    )
+    g.add_argument(
+        "--pixel-spacing-mm",
+        type=float,
+        nargs=2,
+        metavar=("LATERAL", "AXIAL"),
+        help="pixel size when the sweep has no calibration",
+    )
+    g.add_argument(
+        "--keep-out-of-domain",
+        action="store_true",
+        help="segment frames outside the training domain too (their masks are not thyroid)",
+    )
+    g.add_argument("--threads", type=int, default=2)
+    g.add_argument("--json", help="write the figures (per frame and in total) as JSON")
+    g.set_defaults(func=_segment)
+
+    f = subparsers.add_parser(
+        "fit-segmenter-domain",
+        help="fit the training-domain statistics that rsv segment checks frames against",
+    )
+    f.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    f.add_argument("--frames", type=int, default=400, help="training-like frames to fit to")
+    f.add_argument("--held-out", type=int, default=100, help="further frames to check the fit")
+    f.add_argument("--out", type=Path, default=None, help="default: <weights>.domain.json")
+    f.add_argument("--json", type=Path, default=None)
+    f.set_defaults(func=_fit_domain)
 
 
 def _train(args) -> int:
@@ -213,6 +261,172 @@ def _eval(args) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def _load_segmenter(weights: Path | None, threads: int):
+    """(segmenter, its weights path, its domain statistics or None)."""
+    from rsv_drake.segmentation.domain import load_domain
+    from rsv_drake.segmentation.inference import ThyroidSegmenter
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+    weights = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    seg = ThyroidSegmenter(weights, threads=threads)
+    return seg, weights, load_domain(weights)
+
+
+def segment_sweep_file(
+    sweep,
+    *,
+    config=None,
+    weights=None,
+    pixel_spacing_mm=None,
+    keep_out_of_domain=False,
+    threads=2,
+    seq=None,
+):
+    """Read (unless ``seq`` is given) and segment a sweep file: (Sequence, SweepSegmentation).
+    The code path of ``rsv segment``, shared with ``rsv volumetry``."""
+    from rsv_drake.reconstruction.sequence_io import read_sequence
+    from rsv_drake.segmentation.sweep_segmentation import segment_sweep
+
+    if seq is None:
+        seq = read_sequence(sweep)
+    seg, wpath, domain = _load_segmenter(weights, threads)
+    result = segment_sweep(
+        seq,
+        seg,
+        static=config.transforms if config is not None else None,
+        pixel_spacing_mm=pixel_spacing_mm,
+        domain=domain,
+        keep_out_of_domain=keep_out_of_domain,
+        weights=str(wpath),
+        progress=True,
+    )
+    return seq, result
+
+
+def _segment(args) -> int:
+    from rsv_drake.errors import RsvError
+    from rsv_drake.reconstruction.plus_config import read_plus_config
+    from rsv_drake.segmentation.sweep_segmentation import write_mask_sweep
+
+    out = Path(args.out)
+    if not out.name.endswith(".mha"):
+        raise RsvError(f"--out {out}: write the mask sweep as .igs.mha")
+    if out.exists():
+        raise RsvError(f"{out} exists; choose a new --out (files are never overwritten)")
+    if Path(args.sweep).resolve() == out.resolve():
+        raise RsvError("--out names the input sweep; choose another file")
+    config = read_plus_config(args.plus_config) if args.plus_config else None
+    print(f"rsv segment: reading {args.sweep}", file=sys.stderr)
+    seq, result = segment_sweep_file(
+        args.sweep,
+        config=config,
+        weights=args.weights,
+        pixel_spacing_mm=args.pixel_spacing_mm,
+        keep_out_of_domain=args.keep_out_of_domain,
+        threads=args.threads,
+    )
+    write_mask_sweep(out, seq, result.masks)
+    summary = result.summary()
+    plan = result.plan
+    h, w = plan.frame_shape_hw
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["by_status"].items()))
+    ood = summary["out_of_domain_fraction"]
+    domain = (
+        "training domain not checked"
+        if ood is None
+        else f"{100 * ood:.1f} % of frames outside the training domain"
+    )
+    print(
+        f"rsv segment: {summary['frames']} frames of {w} x {h} pixels of {plan.pixel_mm[0]:.4g} x "
+        f"{plan.pixel_mm[1]:.4g} mm ({result.spacing_source}); {len(plan.windows)} window(s) "
+        f"per frame; {counts}; {summary['frames_with_thyroid']} frames with thyroid; {domain}; "
+        f"wrote {out}"
+    )
+    for line in result.warnings:
+        print(f"rsv segment: warning: {line}")
+    if args.json:
+        payload = {
+            "sweep": str(args.sweep),
+            "out": str(out),
+            **summary,
+            "per_frame": [
+                {
+                    "status": r.status,
+                    "mask_px": r.mask_px,
+                    "domain_distance": r.domain_distance,
+                    "network_px_out_of_domain": r.network_px_out_of_domain,
+                }
+                for r in result.frames
+            ],
+        }
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(payload, indent=2) + "\n")
+    return 0
+
+
+def _fit_domain(args) -> int:
+    import numpy as np
+
+    from rsv_drake.errors import RsvError
+    from rsv_drake.segmentation.data import make_sources
+    from rsv_drake.segmentation.domain import domain_path, fit_domain
+    from rsv_drake.segmentation.inference import preprocess
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, read_weights, sha256_of
+
+    weights = Path(args.weights) if args.weights is not None else DEFAULT_WEIGHTS
+    out = Path(args.out) if args.out is not None else domain_path(weights)
+    if out.exists():
+        raise RsvError(f"{out} exists; remove it first or give another --out")
+    if args.frames < 1 or args.held_out < 0:
+        raise RsvError("--frames must be positive and --held-out non-negative")
+    wf = read_weights(weights)
+    try:
+        seed = int(json.loads(wf.meta.get("config", "{}")).get("seed", 0))
+    except (TypeError, ValueError):
+        seed = 0
+    train_src, _ = make_sources(seed)
+
+    def draw(stream, n):
+        rng = np.random.default_rng([seed, stream])
+        xs = []
+        for i in range(n):
+            img, _ = train_src.frame(rng)
+            xs.append(preprocess(img, wf.input_size))
+            if (i + 1) % 50 == 0:
+                print(f"fit-segmenter-domain: {i + 1} of {n} frames", file=sys.stderr)
+        return np.stack(xs) if xs else np.zeros((0, *wf.input_size), np.float32)
+
+    fit_x = draw(DOMAIN_STREAM, args.frames)
+    held_x = draw(DOMAIN_HELDOUT_STREAM, args.held_out)
+    meta = {
+        "command": "rsv fit-segmenter-domain",
+        "weights": weights.name,
+        "weights_sha256": sha256_of(weights),
+        "seed": seed,
+        "frames": args.frames,
+        "source": "training source (rsv_drake.segmentation.data.make_sources)",
+        "input_size": list(wf.input_size),
+    }
+    domain = fit_domain(fit_x, meta=meta)
+    held = [domain.distance(x) for x in held_x]
+    domain.meta["held_out"] = {
+        "frames": len(held),
+        "outside": int(sum(d > domain.threshold for d in held)),
+        "max_distance": float(max(held)) if held else None,
+    }
+    domain.save(out)
+    print(
+        f"fit-segmenter-domain: {args.frames} frames, distances median "
+        f"{domain.fit_distances['q50']:.2f}, max {domain.fit_distances['max']:.2f}; threshold "
+        f"{domain.threshold:.2f}; held-out frames outside {domain.meta['held_out']['outside']} "
+        f"of {len(held)}; wrote {out}"
+    )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(domain.to_dict() | {"out": str(out)}, indent=2) + "\n")
     return 0
 
 

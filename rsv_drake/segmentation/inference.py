@@ -244,7 +244,12 @@ class ThyroidSegmenter:
 
     def scores(self, image: np.ndarray) -> np.ndarray:
         """Class scores (logits) at the network size, (num_classes, h, w) float32."""
-        x = torch.from_numpy(preprocess(image, self.input_size))[None, None].to(self.device)
+        return self.scores_of_input(preprocess(image, self.input_size))
+
+    def scores_of_input(self, x: np.ndarray) -> np.ndarray:
+        """Class scores of a network input already made by :func:`preprocess` ((h, w) float32
+        in [0, 1] at ``input_size``)."""
+        x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))[None, None].to(self.device)
         if self._channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
