@@ -22,6 +22,7 @@ _COMMAND_MODULES = [
     "rsv_drake.apps.image_cli",
     "rsv_drake.apps.scan.cli",
     "rsv_drake.segmentation.cli",
+    "rsv_drake.apps.volumetry",
     "rsv_drake.apps.hardware_cli",
     "rsv_drake.apps.studies.cli",
     "rsv_drake.apps.studies.repeatability",

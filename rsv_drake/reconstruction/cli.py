@@ -1,4 +1,5 @@
-"""``rsv compound``, ``rsv volume``, ``rsv dose`` and the ``rsv bench compound`` benchmark.
+"""``rsv compound`` (B-mode or ``--labels``), ``rsv volume``, ``rsv dose`` and the
+``rsv bench compound`` benchmark.
 
 Heavy imports (numba kernels, SimpleITK) happen inside the commands so ``rsv --help`` stays fast.
 """
@@ -50,6 +51,24 @@ def register(subparsers) -> None:
         type=float,
         default=4.0,
         help="refuse grids needing more memory than this (default 4)",
+    )
+    p.add_argument(
+        "--labels",
+        action="store_true",
+        help="the sweep holds label images (thyroid masks): compound them by majority vote, "
+        "keep the largest connected body and report the volume",
+    )
+    p.add_argument(
+        "--keep-all-components",
+        action="store_true",
+        help="with --labels: keep every connected body, not only the largest",
+    )
+    p.add_argument(
+        "--grid",
+        choices=("plus", "lattice"),
+        default="plus",
+        help="plus: PLUS's automatic grid (default); lattice: the reference frame's lattice, "
+        "on which a scan compounds",
     )
     p.add_argument("--out", required=True, help="output volume (.nrrd, .nii.gz, .mha)")
     p.add_argument("--json", help="write figures (frames used and skipped, grid) as JSON")
@@ -131,18 +150,28 @@ def _compound(args) -> int:
     if args.reference_frame:
         changes["reference_frame"] = args.reference_frame
     settings = replace(settings, **changes)
+    if args.labels:
+        return _compound_labels(args, seq, config, settings, out)
+    if args.keep_all_components:
+        raise RsvError("--keep-all-components applies to --labels only")
     print(
         f"rsv compound: {seq.n_frames} frames of {seq.frames.shape[2]} x {seq.frames.shape[1]}, "
         f"{settings.interpolation} {settings.compounding} at {settings.spacing_mm[0]:g} mm",
         file=sys.stderr,
     )
-    vol = compound_sweep(
-        seq,
-        config,
-        settings,
-        offset_s=args.time_offset,
-        memory_budget_bytes=args.memory_budget_gb * 1024**3,
-    )
+    if args.grid == "lattice":
+        from rsv_drake.reconstruction.sweep import compound_bmode_sweep, sweep_geometry
+
+        geometry = sweep_geometry(seq, config, settings, grid="lattice", offset_s=args.time_offset)
+        vol = compound_bmode_sweep(seq, settings, geometry, args.memory_budget_gb * 1024**3)
+    else:
+        vol = compound_sweep(
+            seq,
+            config,
+            settings,
+            offset_s=args.time_offset,
+            memory_budget_bytes=args.memory_budget_gb * 1024**3,
+        )
     write_volume(out, vol)
     info = {k: v for k, v in vol.info.items() if k != "accumulation"}
     g = vol.grid
@@ -158,6 +187,64 @@ def _compound(args) -> int:
         f"rsv compound: wrote {out} ({g.shape_xyz[0]} x {g.shape_xyz[1]} x {g.shape_xyz[2]} voxels "
         f"in frame {g.frame}); frames used {info['frames_used']}, skipped "
         f"{info['frames_skipped']}, holes filled {info['holes_filled']}"
+    )
+    _write_json(args.json, payload)
+    return 0
+
+
+def _compound_labels(args, seq, config, settings, out) -> int:
+    from rsv_drake.errors import RsvError
+    from rsv_drake.reconstruction.sweep import compound_label_sweep
+    from rsv_drake.reconstruction.volume_io import write_volume
+
+    blending = {
+        "--method": args.method,
+        "--compounding": args.compounding,
+        "--fill-holes": args.fill_holes,
+        "--pixel-rejection": args.pixel_rejection,
+    }
+    given = [k for k, v in blending.items() if v is not None]
+    if given:
+        raise RsvError(
+            f"{', '.join(given)} do not apply to --labels: label images are compounded by "
+            "majority vote, never blended; leave them out"
+        )
+    print(
+        f"rsv compound: {seq.n_frames} label frames of {seq.frames.shape[2]} x "
+        f"{seq.frames.shape[1]}, majority vote at {settings.spacing_mm[0]:g} mm on the "
+        f"{args.grid} grid",
+        file=sys.stderr,
+    )
+    vol = compound_label_sweep(
+        seq,
+        config,
+        settings,
+        grid=args.grid,
+        offset_s=args.time_offset,
+        keep_largest_component=not args.keep_all_components,
+        memory_budget_bytes=args.memory_budget_gb * 1024**3,
+    )
+    write_volume(out, vol)
+    info = dict(vol.info)
+    g = vol.grid
+    payload = {
+        "out": str(out),
+        "frame": g.frame,
+        "shape_xyz": list(g.shape_xyz),
+        "spacing_mm": list(g.spacing_mm),
+        "origin_mm": list(g.origin_mm),
+        **info,
+    }
+    kept = "every body kept"
+    if not args.keep_all_components:
+        kept = (
+            f"largest body kept, {info['dropped_components']} other bodies of "
+            f"{info['dropped_ml']:.3f} ml dropped"
+        )
+    print(
+        f"rsv compound: wrote {out} ({g.shape_xyz[0]} x {g.shape_xyz[1]} x {g.shape_xyz[2]} voxels "
+        f"in frame {g.frame}); labelled volume {info['volume_ml']:.3f} ml; {kept}; frames used "
+        f"{info['frames_used']}, skipped {info['frames_skipped']}"
     )
     _write_json(args.json, payload)
     return 0
