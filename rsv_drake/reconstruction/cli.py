@@ -127,6 +127,7 @@ def _compound(args) -> int:
         raise RsvError(f"{out} exists; choose a new --out (files are never overwritten)")
     if Path(args.sweep).resolve() == out.resolve():
         raise RsvError("--out names the input sweep; choose another file")
+    _check_label_options(args)
     print(f"rsv compound: reading {args.sweep}", file=sys.stderr)
     seq = read_sequence(args.sweep)
     config = read_plus_config(args.plus_config) if args.plus_config else None
@@ -152,8 +153,6 @@ def _compound(args) -> int:
     settings = replace(settings, **changes)
     if args.labels:
         return _compound_labels(args, seq, config, settings, out)
-    if args.keep_all_components:
-        raise RsvError("--keep-all-components applies to --labels only")
     print(
         f"rsv compound: {seq.n_frames} frames of {seq.frames.shape[2]} x {seq.frames.shape[1]}, "
         f"{settings.interpolation} {settings.compounding} at {settings.spacing_mm[0]:g} mm",
@@ -192,11 +191,13 @@ def _compound(args) -> int:
     return 0
 
 
-def _compound_labels(args, seq, config, settings, out) -> int:
+def _check_label_options(args) -> None:
     from rsv_drake.errors import RsvError
-    from rsv_drake.reconstruction.sweep import compound_label_sweep
-    from rsv_drake.reconstruction.volume_io import write_volume
 
+    if not args.labels:
+        if args.keep_all_components:
+            raise RsvError("--keep-all-components applies to --labels only")
+        return
     blending = {
         "--method": args.method,
         "--compounding": args.compounding,
@@ -209,6 +210,12 @@ def _compound_labels(args, seq, config, settings, out) -> int:
             f"{', '.join(given)} do not apply to --labels: label images are compounded by "
             "majority vote, never blended; leave them out"
         )
+
+
+def _compound_labels(args, seq, config, settings, out) -> int:
+    from rsv_drake.reconstruction.sweep import compound_label_sweep
+    from rsv_drake.reconstruction.volume_io import write_volume
+
     print(
         f"rsv compound: {seq.n_frames} label frames of {seq.frames.shape[2]} x "
         f"{seq.frames.shape[1]}, majority vote at {settings.spacing_mm[0]:g} mm on the "

@@ -69,3 +69,55 @@ def ellipsoid_fn(center_mm, semi_axes_mm, label: int = 1):
         return np.where(r <= 1.0, label, 0).astype(np.uint8)
 
     return fn
+
+
+def scan_like_lobe_sweep(
+    n_frames: int = 81,
+    shape_hw: tuple[int, int] = (80, 60),
+    pixel_mm: tuple[float, float] = (0.5, 0.4),
+    step_mm: float = 0.5,
+    tilt_deg: float = 8.0,
+    seed: int = 0,
+):
+    """A lobe sweep as a scan records it, with known anatomy: (LobeSweep, Image-to-Probe (4, 4)).
+
+    The probe moves along N x (``step_mm`` per frame) looking down N -z, rocking up to
+    ``tilt_deg`` about its x axis; its masks show an ellipsoid lobe (semi-axes 12, 8, 6 mm at
+    N (0, 0, -14) mm) and, apart from it, a sphere of radius 2.5 mm (a structure segmented as
+    thyroid); its images are speckle, brighter inside the lobe.
+    """
+    from rsv_drake.reconstruction.lobes import LobeSweep
+
+    h, w = shape_hw
+    du, dv = pixel_mm
+    calib = np.array(
+        [
+            [0.0, 0.0, 1.0, 0.0],
+            [du, 0.0, 0.0, -0.5 * w * du + 0.5 * du],
+            [0.0, dv, 0.0, 0.5 * dv],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    poses = np.zeros((n_frames, 4, 4))
+    for i in range(n_frames):
+        a = np.radians(tilt_deg * np.sin(i / 9.0))
+        c, s = np.cos(a), np.sin(a)
+        rot_x = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        down = np.diag([1.0, -1.0, -1.0])  # probe z into the tissue = N -z
+        poses[i, :3, :3] = down @ rot_x
+        poses[i, :3, 3] = (-0.5 * (n_frames - 1) * step_mm + i * step_mm, 0.3, 0.0)
+        poses[i, 3, 3] = 1.0
+    mats = poses @ calib
+    lobe = ellipsoid_fn((0.0, 0.0, -14.0), (12.0, 8.0, 6.0))
+    blob = ellipsoid_fn((3.0, 10.5, -26.0), (2.5, 2.5, 2.5))
+
+    def label(pts):
+        return np.maximum(lobe(pts), blob(pts))
+
+    masks = slice_labels(label, mats, h, w)
+    rng = np.random.default_rng(seed)
+    images = rng.integers(20, 90, (n_frames, h, w)).astype(np.uint8)
+    images[masks > 0] += 60
+    times = 10.0 + np.arange(n_frames) / 30.0
+    sweep = LobeSweep(0, "right", times, images, masks, poses, {})
+    return sweep, calib

@@ -1,0 +1,173 @@
+"""Segmenting recorded sweeps: the training geometry, windows, mapping back, the training domain."""
+
+import cv2
+import numpy as np
+import pytest
+
+from rsv_drake.reconstruction import Sequence
+from rsv_drake.segmentation.sweep_segmentation import (
+    plan_segmentation,
+    segment_frame,
+    segment_sweep,
+    sweep_pixel_spacing,
+    training_geometry,
+)
+
+TRAIN_PX = (0.038 / 254 * 1e3, 0.05)  # the preset's (lateral, axial) pixel, mm
+
+
+def _dice(a, b):
+    a, b = a.astype(bool), b.astype(bool)
+    return 2.0 * (a & b).sum() / max(a.sum() + b.sum(), 1)
+
+
+@pytest.fixture(scope="module")
+def segmenter():
+    from rsv_drake.segmentation.inference import ThyroidSegmenter
+
+    return ThyroidSegmenter(threads=2)
+
+
+@pytest.fixture(scope="module")
+def domain():
+    from rsv_drake.segmentation.domain import load_domain
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+    d = load_domain(DEFAULT_WEIGHTS)
+    assert d is not None, "the shipped weights come with their training-domain statistics"
+    return d
+
+
+@pytest.fixture(scope="module")
+def neck_frame():
+    """A synthesized neck frame of the preset geometry (900 x 254) with a lobe in view."""
+    from rsv_drake.phantom import load_phantom
+    from rsv_drake.segmentation.data import SynthesizedSweepSource
+
+    img, mask = SynthesizedSweepSource([load_phantom("cirs074")]).frame(
+        np.random.default_rng([7, 4])
+    )
+    assert mask.mean() > 0.1  # a lobe fills about 12 % of this frame
+    return img
+
+
+def test_training_geometry_is_the_probe_preset():
+    g = training_geometry()
+    assert g.width_mm == pytest.approx(38.0)
+    assert g.depth_mm == pytest.approx(45.0)
+    assert g.depth_range_mm == pytest.approx((37.0, 55.0))
+    assert g.pixel_mm == pytest.approx(TRAIN_PX)
+
+
+def test_plans_for_other_geometries():
+    same = plan_segmentation((900, 254), TRAIN_PX)
+    assert (same.lateral, same.depth, len(same.windows)) == ("matches", "matches", 1)
+    assert same.windows[0] == type(same.windows[0])(0, 254, 0, 900)
+    assert same.min_component_px == 200 and same.notes == ()
+    # the IGSIO spine sweep's frames: 70 x 48.7 mm -> three overlapping 38 mm windows
+    spine = plan_segmentation((616, 820), (0.0854, 0.0790))
+    assert spine.lateral == "tiled" and spine.depth == "matches"
+    cols = [(w.c0, w.c1) for w in spine.windows]
+    assert cols == [(0, 445), (188, 633), (375, 820)]  # 445 px = 38 mm; overlaps >= 25 %
+    assert spine.min_component_px == 222  # 1.5 mm^2, as the live segmenter's 200 pixels
+    # 70 mm deep: the top 45 mm segmented, nothing below
+    deep = plan_segmentation((700, 254), (0.1496, 0.1))
+    assert deep.depth == "cut" and deep.segmented_rows == 450
+    assert "not (no thyroid is marked there)" in deep.notes[0]
+    # 20 mm wide, 30 mm deep: centred in a 38 mm window, padded to 37 mm
+    small = plan_segmentation((300, 200), (0.1, 0.1))
+    assert small.lateral == "padded" and small.depth == "padded"
+    assert small.windows[0] == type(small.windows[0])(-90, 290, 0, 370)
+
+
+def test_training_geometry_frame_is_predict(segmenter, neck_frame):
+    """A frame of the training geometry is one window: exactly the live segmenter's mask."""
+    plan = plan_segmentation(neck_frame.shape, TRAIN_PX)
+    mask, r = segment_frame(neck_frame, plan, segmenter)
+    assert np.array_equal(mask, segmenter.predict(neck_frame))
+    assert r.status == "segmented" and r.mask_px == int(mask.sum()) > 10_000
+
+
+def test_other_spacing_and_extent_map_back(segmenter, domain, neck_frame):
+    """The same anatomy recorded at 0.1 x 0.1 mm, 10 mm of black either side and 25 mm more
+    depth: windows in millimetres find the mask of the preset frame again (Dice >= 0.95),
+    where squashing the whole frame into the network does not."""
+    direct, _ = segment_frame(neck_frame, plan_segmentation(neck_frame.shape, TRAIN_PX), segmenter)
+    core = cv2.resize(neck_frame, (380, 450), interpolation=cv2.INTER_AREA)  # 38 x 45 mm at 0.1
+    frame = np.zeros((700, 580), np.uint8)  # 58 mm wide, 70 mm deep
+    frame[:450, 100:480] = core
+    frame[450:, 100:480] = core[-250:]  # tissue below 45 mm too
+    plan = plan_segmentation(frame.shape, (0.1, 0.1))
+    assert plan.lateral == "tiled" and plan.depth == "cut" and len(plan.windows) == 2
+    mask, r = segment_frame(frame, plan, segmenter, domain)
+    assert r.status == "segmented"
+    back = cv2.resize(mask[:450, 100:480], (254, 900), interpolation=cv2.INTER_NEAREST)
+    dice = _dice(back, direct)
+    assert dice >= 0.95
+    assert not mask[450:].any()  # below the trained depth: never thyroid
+    squashed = segmenter.predict(frame)[:450, 100:480]
+    squashed = cv2.resize(squashed, (254, 900), interpolation=cv2.INTER_NEAREST)
+    assert _dice(squashed, direct) < dice - 0.05  # measured 0.90 against 0.99
+    print(f"windows: Dice {dice:.3f}; whole frame squashed: {_dice(squashed, direct):.3f}")
+
+
+def test_frames_outside_the_training_domain_are_not_thyroid(segmenter, domain, neck_frame):
+    """A frame of bright speckle-free blobs (not a neck): far outside the domain, left empty,
+    what the network marked counted; a neck frame lies inside."""
+    plan = plan_segmentation(neck_frame.shape, TRAIN_PX)
+    from rsv_drake.segmentation.inference import preprocess
+
+    assert domain.distance(preprocess(neck_frame, segmenter.input_size)) <= domain.threshold
+    rng = np.random.default_rng(3)
+    other = cv2.GaussianBlur(rng.integers(0, 256, (900, 254)).astype(np.uint8), (0, 0), 12)
+    other = cv2.normalize(other, None, 0, 255, cv2.NORM_MINMAX)
+    mask, r = segment_frame(other, plan, segmenter, domain)
+    assert r.status == "out of domain" and r.domain_distance > 2 * domain.threshold
+    assert mask.sum() == 0
+    kept, r2 = segment_frame(other, plan, segmenter, domain, keep_out_of_domain=True)
+    assert r2.status == "out of domain" and kept.sum() == r2.mask_px
+    assert r.network_px_out_of_domain >= 0
+
+
+def test_sweep_statuses_and_pixel_spacing(segmenter, domain, neck_frame):
+    n = 3
+    frames = np.stack([neck_frame, np.zeros_like(neck_frame), neck_frame])
+    calib = np.diag([TRAIN_PX[0], TRAIN_PX[1], 1.0, 1.0])
+    seq = Sequence(
+        frames=frames,
+        timestamps=np.arange(n) / 30,
+        transforms={"ProbeToReference": np.tile(np.eye(4), (n, 1, 1))},
+        image_status=np.array([True, True, False]),
+    )
+    with pytest.raises(ValueError, match="no pixel spacing"):
+        sweep_pixel_spacing(seq)
+    sp, source = sweep_pixel_spacing(seq, {"ImageToProbe": calib})
+    assert sp == pytest.approx(TRAIN_PX) and source == "Image-to-Probe calibration"
+    assert sweep_pixel_spacing(seq, pixel_spacing_mm=(0.2, 0.1))[0] == (0.2, 0.1)
+    out = segment_sweep(seq, segmenter, static={"ImageToProbe": calib}, domain=domain)
+    assert [r.status for r in out.frames] == ["segmented", "blank", "invalid image"]
+    assert out.masks[0].sum() > 0 and not out.masks[1:].any()
+    s = out.summary()
+    assert s["out_of_domain_fraction"] == 0.0 and s["frames_with_thyroid"] == 1
+
+
+@pytest.mark.slow
+def test_igsio_spine_sweep_is_outside_the_training_domain(shared_dir, segmenter, domain):
+    """A spine phantom holds no thyroid: every frame lies outside the training domain (distances
+    far beyond the threshold), no mask is written, and the warning says what the network
+    would have marked."""
+    from rsv_drake.reconstruction import read_plus_config, read_sequence
+
+    d = shared_dir / "conformance" / "igsio"
+    if not d.is_dir():
+        pytest.skip(f"{d} is absent: IGSIO conformance data not available")
+    seq = read_sequence(d / "SpinePhantomFreehand.igs.mha")
+    cfg = read_plus_config(d / "Config_VolumeReconstruction_SpinePhantom_NN_MEAN.xml")
+    out = segment_sweep(seq, segmenter, static=cfg.transforms, domain=domain)
+    assert out.plan.lateral == "tiled" and len(out.plan.windows) == 3
+    assert out.out_of_domain_fraction == 1.0
+    assert min(r.domain_distance for r in out.frames) > 3 * domain.threshold
+    assert not out.masks.any()
+    s = out.summary()
+    assert s["network_px_out_of_domain_mean"] > 1000
+    assert any("outside the segmenter's training domain" in w for w in out.warnings)
