@@ -288,15 +288,17 @@ def segment_sweep_file(
     """Read (unless ``seq`` is given) and segment a sweep file: (Sequence, SweepSegmentation).
     The code path of ``rsv segment``, shared with ``rsv volumetry``."""
     from rsv_drake.reconstruction.sequence_io import read_sequence
-    from rsv_drake.segmentation.sweep_segmentation import segment_sweep
+    from rsv_drake.segmentation.sweep_segmentation import segment_sweep, sweep_pixel_spacing
 
     if seq is None:
         seq = read_sequence(sweep)
+    static = config.transforms if config is not None else None
+    sweep_pixel_spacing(seq, static, pixel_spacing_mm)  # refuse before loading the network
     seg, wpath, domain = _load_segmenter(weights, threads)
     result = segment_sweep(
         seq,
         seg,
-        static=config.transforms if config is not None else None,
+        static=static,
         pixel_spacing_mm=pixel_spacing_mm,
         domain=domain,
         keep_out_of_domain=keep_out_of_domain,
