@@ -224,7 +224,7 @@ class FrameResult:
     mask_px: int = 0
     domain_distance: float | None = None  # the largest over the frame's windows
     windows_out_of_domain: int = 0
-    network_px_out_of_domain: int = 0  # pixels the network marked in windows not used
+    network_px_out_of_domain: int = 0  # frame pixels the network marked in windows not used
 
 
 def segment_frame(
@@ -252,6 +252,8 @@ def segment_frame(
         return np.zeros((h, w), np.uint8), FrameResult("blank")
     acc = np.zeros((h, w), dtype=np.float32)
     cnt = np.zeros((h, w), dtype=np.uint16)
+    acc_out = np.zeros((h, w), dtype=np.float32)  # windows outside the domain, for the count
+    cnt_out = np.zeros((h, w), dtype=np.uint16)
     result = FrameResult("segmented")
     for win in plan.windows:
         crop = _crop(frame, win)
@@ -270,12 +272,15 @@ def segment_frame(
         part = d[r0 - win.r0 : r1 - win.r0, c0 - win.c0 : c1 - win.c0]
         if not inside:
             result.windows_out_of_domain += 1
-            result.network_px_out_of_domain += int((part > 0).sum())
+            acc_out[r0:r1, c0:c1] += part
+            cnt_out[r0:r1, c0:c1] += 1
             if not keep_out_of_domain:
                 continue
         acc[r0:r1, c0:c1] += part
         cnt[r0:r1, c0:c1] += 1
     if result.windows_out_of_domain:
+        seen = cnt_out > 0
+        result.network_px_out_of_domain = int((acc_out[seen] / cnt_out[seen] > 0).sum())
         n = len(plan.windows)
         result.status = (
             "out of domain" if result.windows_out_of_domain == n else "partly out of domain"

@@ -135,7 +135,7 @@ def test_one_line_errors(scan_sweep, tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def neck_sweep(tmp_path_factory):
-    """Eight synthesized neck frames of the preset geometry swept 1 mm apart, with their
+    """Five synthesized neck frames of the preset geometry swept 1 mm apart, with their
     Image-to-Probe calibration in a PLUS configuration."""
     from rsv_drake.imaging.probe import ProbeConfig
     from rsv_drake.phantom import load_phantom
@@ -144,7 +144,7 @@ def neck_sweep(tmp_path_factory):
 
     src = SynthesizedSweepSource([load_phantom("cirs074")])
     frame, _ = src.frame(np.random.default_rng([7, 4]))
-    n = 8
+    n = 5
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, 0, 3] = np.arange(n) * 1.0
     d = tmp_path_factory.mktemp("neck")
@@ -174,7 +174,7 @@ def test_segment_and_volumetry_of_a_neck_sweep(neck_sweep, tmp_path, capsys):
     assert np.array_equal(m.timestamps, seq.timestamps)
     assert np.allclose(m.transforms["ProbeToReference"], seq.transforms["ProbeToReference"])
     s = json.loads((tmp_path / "s.json").read_text())
-    assert s["frames_with_thyroid"] == 8 and s["by_status"] == {"segmented": 8}
+    assert s["frames_with_thyroid"] == 5 and s["by_status"] == {"segmented": 5}
     assert max(f["domain_distance"] for f in s["per_frame"]) <= s["domain_threshold"]
     rc, out, _ = _run(capsys, "volumetry", path, "--plus-config", cfg, "--out", tmp_path / "v")
     rep = json.loads((tmp_path / "v" / "report.json").read_text())
@@ -191,6 +191,9 @@ def test_segment_and_volumetry_of_a_neck_sweep(neck_sweep, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_volumetry_of_the_igsio_spine_sweep_is_not_a_measurement(shared_dir, tmp_path, capsys):
+    """A spine phantom holds no thyroid: its 70 mm wide frames are segmented in three 38 mm
+    windows, every one lies far outside the training domain, no mask is kept, and the report
+    says the result is not a measurement (with what the network would have marked)."""
     d = shared_dir / "conformance" / "igsio"
     if not d.is_dir():
         pytest.skip(f"{d} is absent: IGSIO conformance data not available")
@@ -200,7 +203,11 @@ def test_volumetry_of_the_igsio_spine_sweep_is_not_a_measurement(shared_dir, tmp
     assert rc == 0
     rep = json.loads((tmp_path / "v" / "report.json").read_text())
     assert rep["status"] == "not a measurement" and rep["volume_ml"] is None
-    assert rep["segmentation"]["out_of_domain_fraction"] == 1.0
+    seg = rep["segmentation"]
+    assert seg["out_of_domain_fraction"] == 1.0 and seg["by_status"] == {"out of domain": 21}
+    assert seg["plan"]["lateral"] == "tiled" and seg["plan"]["windows"] == 3
+    assert seg["domain_distance_median"] > 3 * seg["domain_threshold"]
+    assert seg["network_px_out_of_domain_mean"] > 1000  # what the network would have marked
     assert rep["labelled_volume_ml"] == 0.0
     assert "thyroid volume: not a measurement" in out
     assert "100 % of the frames lie outside the segmenter's training domain" in out

@@ -149,25 +149,3 @@ def test_sweep_statuses_and_pixel_spacing(segmenter, domain, neck_frame):
     assert out.masks[0].sum() > 0 and not out.masks[1:].any()
     s = out.summary()
     assert s["out_of_domain_fraction"] == 0.0 and s["frames_with_thyroid"] == 1
-
-
-@pytest.mark.slow
-def test_igsio_spine_sweep_is_outside_the_training_domain(shared_dir, segmenter, domain):
-    """A spine phantom holds no thyroid: every frame lies outside the training domain (distances
-    far beyond the threshold), no mask is written, and the warning says what the network
-    would have marked."""
-    from rsv_drake.reconstruction import read_plus_config, read_sequence
-
-    d = shared_dir / "conformance" / "igsio"
-    if not d.is_dir():
-        pytest.skip(f"{d} is absent: IGSIO conformance data not available")
-    seq = read_sequence(d / "SpinePhantomFreehand.igs.mha")
-    cfg = read_plus_config(d / "Config_VolumeReconstruction_SpinePhantom_NN_MEAN.xml")
-    out = segment_sweep(seq, segmenter, static=cfg.transforms, domain=domain)
-    assert out.plan.lateral == "tiled" and len(out.plan.windows) == 3
-    assert out.out_of_domain_fraction == 1.0
-    assert min(r.domain_distance for r in out.frames) > 3 * domain.threshold
-    assert not out.masks.any()
-    s = out.summary()
-    assert s["network_px_out_of_domain_mean"] > 1000
-    assert any("outside the segmenter's training domain" in w for w in out.warnings)
