@@ -5,8 +5,8 @@ settings) to the thyroid's volume in ml:
 
 1. masks: a mask sweep given with ``--mask`` (checked to belong to the sweep frame for frame:
    count, size, timestamps, poses), or ``rsv segment``'s code on the B-mode frames
-   (:func:`rsv_drake.segmentation.cli.segment_sweep_file`: QuickNAT in its training geometry,
-   frames outside its training domain left empty and counted);
+   (:func:`rsv_drake.segmentation.sweep_segmentation.segment_sweep_file`: QuickNAT in its
+   training geometry, frames outside its training domain left empty and counted);
 2. the B-mode frames and the masks compounded on one grid (PLUS's automatic grid, or with
    ``--grid lattice`` the reference frame's lattice, on which a scan compounds), the masks by
    majority vote with holes filled within two voxels, the largest connected body kept
@@ -377,7 +377,7 @@ def _volumetry(args) -> int:
         check_mask_sweep(seq, mask_seq, bmode_name=str(sweep), mask_name=str(args.mask))
         source = f"mask sweep {args.mask}"
     else:
-        from rsv_drake.segmentation.cli import segment_sweep_file
+        from rsv_drake.segmentation.sweep_segmentation import segment_sweep_file
 
         print("rsv volumetry: segmenting every frame (rsv segment)", file=sys.stderr)
         _, segmentation = segment_sweep_file(

@@ -24,8 +24,10 @@ ascending or descending) orders the slices of 3-D images and changes nothing for
 PLUS holds every B-mode image as MF in memory: the reader flips the pixels from the file's
 orientation to MF (U: columns reversed, N: rows reversed), as IGSIO's readers do, so
 :attr:`Sequence.frames` are always MF and an Image-to-Probe calibration applies to them unchanged;
-the writer flips them back to the orientation asked for. RF orientations (FM, FU, NM, NU: scan
-lines in rows) and AMF are refused: they are not B-mode frames.
+the writer flips them back to the orientation asked for. IGSIO's conversion table lists pairs
+(UF to MF, MN to MF, ...) and fails on some three-letter ones (UFA to MF); here every B-mode code
+converts by its first two letters, which gives IGSIO's result wherever IGSIO has one. RF
+orientations (FM, FU, NM, NU: scan lines in rows) and AMF are refused: they are not B-mode frames.
 
 Robustness (a documented, counted skip rather than a crash): a tracked transform that contains NaN,
 has a last row other than ``0 0 0 1``, or (for transforms whose source frame is not ``Image``, which

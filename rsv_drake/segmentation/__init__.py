@@ -5,5 +5,6 @@ Modules (import them directly; this package imports nothing heavy, torch loads w
 files with checksums), ``inference`` (``ThyroidSegmenter``: frame -> mask on the CPU), ``system``
 (``Segmenter`` and ``OracleSegmenter`` LeafSystems), ``config`` / ``train`` (training loop over a
 ``FrameSource``), ``data`` (the synthesized-sweep source), ``evaluate``, ``toy``, ``bench``,
-``cli``.
+``sweep_segmentation`` (recorded PLUS sweeps segmented in the training geometry: ``rsv segment``),
+``domain`` (is a frame like the training frames?), ``cli``.
 """

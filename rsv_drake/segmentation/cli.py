@@ -264,54 +264,10 @@ def _eval(args) -> int:
     return 0
 
 
-def _load_segmenter(weights: Path | None, threads: int):
-    """(segmenter, its weights path, its domain statistics or None)."""
-    from rsv_drake.segmentation.domain import load_domain
-    from rsv_drake.segmentation.inference import ThyroidSegmenter
-    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
-
-    weights = Path(weights) if weights is not None else DEFAULT_WEIGHTS
-    seg = ThyroidSegmenter(weights, threads=threads)
-    return seg, weights, load_domain(weights)
-
-
-def segment_sweep_file(
-    sweep,
-    *,
-    config=None,
-    weights=None,
-    pixel_spacing_mm=None,
-    keep_out_of_domain=False,
-    threads=2,
-    seq=None,
-):
-    """Read (unless ``seq`` is given) and segment a sweep file: (Sequence, SweepSegmentation).
-    The code path of ``rsv segment``, shared with ``rsv volumetry``."""
-    from rsv_drake.reconstruction.sequence_io import read_sequence
-    from rsv_drake.segmentation.sweep_segmentation import segment_sweep, sweep_pixel_spacing
-
-    if seq is None:
-        seq = read_sequence(sweep)
-    static = config.transforms if config is not None else None
-    sweep_pixel_spacing(seq, static, pixel_spacing_mm)  # refuse before loading the network
-    seg, wpath, domain = _load_segmenter(weights, threads)
-    result = segment_sweep(
-        seq,
-        seg,
-        static=static,
-        pixel_spacing_mm=pixel_spacing_mm,
-        domain=domain,
-        keep_out_of_domain=keep_out_of_domain,
-        weights=str(wpath),
-        progress=True,
-    )
-    return seq, result
-
-
 def _segment(args) -> int:
     from rsv_drake.errors import RsvError
     from rsv_drake.reconstruction.plus_config import read_plus_config
-    from rsv_drake.segmentation.sweep_segmentation import write_mask_sweep
+    from rsv_drake.segmentation.sweep_segmentation import segment_sweep_file, write_mask_sweep
 
     out = Path(args.out)
     if not out.name.endswith(".mha"):

@@ -499,3 +499,50 @@ def write_mask_sweep(path: str | Path, seq: Sequence, masks: np.ndarray) -> Path
         spacing=seq.spacing,
     )
     return write_sequence(path, out)
+
+
+def load_segmenter(weights: str | Path | None = None, threads: int | None = 2):
+    """(ThyroidSegmenter, its weights path, its training-domain statistics or None); default
+    the shipped weights."""
+    from rsv_drake.segmentation.domain import load_domain
+    from rsv_drake.segmentation.inference import ThyroidSegmenter
+    from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS
+
+    weights = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+    seg = ThyroidSegmenter(weights, threads=threads)
+    return seg, weights, load_domain(weights)
+
+
+def segment_sweep_file(
+    sweep: str | Path | None,
+    *,
+    config=None,
+    weights: str | Path | None = None,
+    pixel_spacing_mm: tuple[float, float] | None = None,
+    keep_out_of_domain: bool = False,
+    threads: int | None = 2,
+    seq: Sequence | None = None,
+) -> tuple[Sequence, SweepSegmentation]:
+    """Read (unless ``seq`` is given) and segment a sweep file with the shipped (or given)
+    weights and their domain statistics: (Sequence, SweepSegmentation). The code path of
+    ``rsv segment``, shared with ``rsv volumetry``; ``config`` is a PLUS configuration (its
+    static transforms give the calibration). The pixel spacing is checked before the network
+    loads."""
+    from rsv_drake.reconstruction.sequence_io import read_sequence
+
+    if seq is None:
+        seq = read_sequence(sweep)
+    static = config.transforms if config is not None else None
+    sweep_pixel_spacing(seq, static, pixel_spacing_mm)  # refuse before loading the network
+    seg, wpath, domain = load_segmenter(weights, threads)
+    result = segment_sweep(
+        seq,
+        seg,
+        static=static,
+        pixel_spacing_mm=pixel_spacing_mm,
+        domain=domain,
+        keep_out_of_domain=keep_out_of_domain,
+        weights=str(wpath),
+        progress=True,
+    )
+    return seq, result

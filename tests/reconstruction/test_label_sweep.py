@@ -143,3 +143,25 @@ def test_compound_labels_refuses_blending_options(scan_sweep, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "--compounding do not apply to --labels" in err and "\n" not in err
     assert not (tmp_path / "x.nrrd").exists()
+
+
+def test_compound_bmode_on_the_lattice_is_the_scans_bmode(scan_sweep, tmp_path):
+    paths, scan = scan_sweep
+    out = tmp_path / "bmode.nrrd"
+    rc = main(
+        [
+            "compound",
+            str(paths["bmode"]),
+            "--plus-config",
+            str(paths["config"]),
+            "--grid",
+            "lattice",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    vol, ref = read_volume(out), scan.bmode[0]
+    assert vol.grid.shape_xyz == ref.grid.shape_xyz
+    assert np.allclose(vol.grid.origin_mm, ref.grid.origin_mm)
+    assert np.array_equal(vol.data, ref.data)
