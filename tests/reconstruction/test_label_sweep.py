@@ -164,4 +164,5 @@ def test_compound_bmode_on_the_lattice_is_the_scans_bmode(scan_sweep, tmp_path):
     vol, ref = read_volume(out), scan.bmode[0]
     assert vol.grid.shape_xyz == ref.grid.shape_xyz
     assert np.allclose(vol.grid.origin_mm, ref.grid.origin_mm)
-    assert np.array_equal(vol.data, ref.data)
+    # the file keeps poses to 10 digits: a pixel on a voxel boundary may round the other way
+    assert (vol.data != ref.data).mean() <= 1e-4
