@@ -24,7 +24,9 @@ What lies outside the training is never turned into thyroid, and the result says
 
 Pixel spacing comes from the sweep's Image-to-Probe calibration (a PLUS configuration or a
 per-frame ``ImageToProbe`` transform; any Image-to-X chain gives it), its ``ElementSpacing`` when
-that is not PLUS's ``1 1 1``, or the caller.
+that is not PLUS's ``1 1 1``, or the caller. The image region is the configuration's clip
+rectangle (PLUS's ClipRectangleOrigin / Size: where a scanner's frame holds the ultrasound image);
+its top row is the transducer face, and nothing outside it is segmented.
 """
 
 from __future__ import annotations
@@ -97,34 +99,40 @@ class SegmentationPlan:
 
     frame_shape_hw: tuple[int, int]
     pixel_mm: tuple[float, float]  # (lateral, axial)
-    windows: tuple[Window, ...]
+    windows: tuple[Window, ...]  # in frame pixels
     lateral: str  # "matches", "padded" or "tiled"
     depth: str  # "matches", "padded" or "cut"
     min_component_px: int  # smallest mask component kept, in this frame's pixels
     notes: tuple[str, ...]  # what was done, in words
+    region: tuple[int, int, int, int] = (0, 0, 0, 0)  # image region (c0, r0, c1, r1) segmented
 
     @property
-    def frame_mm(self) -> tuple[float, float]:
-        h, w = self.frame_shape_hw
-        return (w * self.pixel_mm[0], h * self.pixel_mm[1])
+    def region_mm(self) -> tuple[float, float]:
+        """(width, depth) of the image region in mm."""
+        c0, r0, c1, r1 = self.region
+        return ((c1 - c0) * self.pixel_mm[0], (r1 - r0) * self.pixel_mm[1])
 
     @property
-    def segmented_rows(self) -> int:
-        """Frame rows any window covers (rows below are not segmented)."""
-        return min(max(w.r1 for w in self.windows), self.frame_shape_hw[0])
+    def segmented_fraction(self) -> float:
+        """Fraction of the frame's pixels that some window covers inside the region."""
+        c0, r0, c1, r1 = self.region
+        covered = np.zeros(self.frame_shape_hw, dtype=bool)
+        for w in self.windows:
+            covered[max(w.r0, r0) : min(w.r1, r1), max(w.c0, c0) : min(w.c1, c1)] = True
+        return float(covered.mean())
 
     def to_dict(self) -> dict:
-        width, depth = self.frame_mm
+        width, depth = self.region_mm
         return {
             "frame_shape_hw": list(self.frame_shape_hw),
+            "region_px": list(self.region),
             "pixel_mm": [float(v) for v in self.pixel_mm],
             "frame_mm": [float(width), float(depth)],
             "windows": len(self.windows),
             "window_px": [[w.c0, w.c1, w.r0, w.r1] for w in self.windows],
             "lateral": self.lateral,
             "depth": self.depth,
-            "segmented_rows": self.segmented_rows,
-            "unsegmented_fraction": 1.0 - self.segmented_rows / self.frame_shape_hw[0],
+            "segmented_fraction": self.segmented_fraction,
             "min_component_px": self.min_component_px,
             "notes": list(self.notes),
         }
@@ -135,18 +143,41 @@ def plan_segmentation(
     pixel_mm: tuple[float, float],
     geometry: TrainingGeometry | None = None,
     min_component_px_at_training: int | None = None,
+    *,
+    clip_rectangle: tuple[int, int, int, int] | None = None,
 ) -> SegmentationPlan:
     """The windows that cover a frame of ``shape_hw`` pixels of ``pixel_mm`` (lateral, axial)
-    in the training geometry (see the module docstring)."""
+    in the training geometry (see the module docstring).
+
+    ``clip_rectangle``: the ultrasound image inside the frame, (column, row, width, height) in
+    pixels as PLUS's ClipRectangleOrigin and ClipRectangleSize; its top row is depth 0 and
+    nothing outside it is segmented (default: the whole frame)."""
     from rsv_drake.segmentation.inference import DEFAULT_MIN_COMPONENT_PX
 
     g = geometry or training_geometry()
-    h, w = (int(v) for v in shape_hw)
+    fh, fw = (int(v) for v in shape_hw)
     sx, sy = (float(v) for v in pixel_mm)
-    if not (h > 0 and w > 0 and math.isfinite(sx) and math.isfinite(sy) and sx > 0 and sy > 0):
-        raise RsvError(f"frames of {w} x {h} pixels of {sx} x {sy} mm cannot be segmented")
-    width, depth = w * sx, h * sy
+    if not (fh > 0 and fw > 0 and math.isfinite(sx) and math.isfinite(sy) and sx > 0 and sy > 0):
+        raise RsvError(f"frames of {fw} x {fh} pixels of {sx} x {sy} mm cannot be segmented")
     notes = []
+    x0, y0, x1, y1 = 0, 0, fw, fh
+    if clip_rectangle is not None and clip_rectangle[2] > 0 and clip_rectangle[3] > 0:
+        cx, cy, cw, ch = (int(v) for v in clip_rectangle)
+        x0, y0 = max(cx, 0), max(cy, 0)
+        x1, y1 = min(cx + cw, fw), min(cy + ch, fh)
+        if x1 <= x0 or y1 <= y0:
+            raise RsvError(
+                f"clip rectangle {cx} {cy} {cw} {ch} lies outside the {fw} x {fh} frames: fix "
+                "ClipRectangleOrigin / ClipRectangleSize in the configuration"
+            )
+        if (x0, y0, x1, y1) != (0, 0, fw, fh):
+            notes.append(
+                f"only the clip rectangle (columns {x0}-{x1 - 1}, rows {y0}-{y1 - 1}) is "
+                "segmented, its top row taken as the transducer face; outside it nothing is "
+                "marked"
+            )
+    h, w = y1 - y0, x1 - x0
+    width, depth = w * sx, h * sy
     # lateral
     win_px = max(1, round(g.width_mm / sx))
     if abs(width - g.width_mm) <= g.width_tolerance_mm:
@@ -193,16 +224,22 @@ def plan_segmentation(
         else int(min_component_px_at_training)
     )
     min_px = max(1, math.ceil(base * g.pixel_area_mm2 / (sx * sy) - 1e-9)) if base > 0 else 0
-    windows = tuple(Window(c0, c1, rows[0], rows[1]) for c0, c1 in cols)
-    return SegmentationPlan((h, w), (sx, sy), windows, lateral, depth_kind, min_px, tuple(notes))
+    windows = tuple(Window(x0 + c0, x0 + c1, y0 + rows[0], y0 + rows[1]) for c0, c1 in cols)
+    return SegmentationPlan(
+        (fh, fw), (sx, sy), windows, lateral, depth_kind, min_px, tuple(notes), (x0, y0, x1, y1)
+    )
 
 
-def _crop(frame: np.ndarray, win: Window) -> np.ndarray:
-    """The window's pixels as float32, black where it reaches outside the frame."""
-    h, w = frame.shape
+def _inside(win: Window, region: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1): the part of a window inside the image region, in frame pixels."""
+    x0, y0, x1, y1 = region
+    return max(win.r0, y0), min(win.r1, y1), max(win.c0, x0), min(win.c1, x1)
+
+
+def _crop(frame: np.ndarray, win: Window, region: tuple[int, int, int, int]) -> np.ndarray:
+    """The window's pixels as float32, black where it reaches outside the image region."""
     out = np.zeros((win.r1 - win.r0, win.c1 - win.c0), dtype=np.float32)
-    r0, r1 = max(win.r0, 0), min(win.r1, h)
-    c0, c1 = max(win.c0, 0), min(win.c1, w)
+    r0, r1, c0, c1 = _inside(win, region)
     if r1 > r0 and c1 > c0:
         out[r0 - win.r0 : r1 - win.r0, c0 - win.c0 : c1 - win.c0] = frame[r0:r1, c0:c1]
     return out
@@ -256,7 +293,7 @@ def segment_frame(
     cnt_out = np.zeros((h, w), dtype=np.uint16)
     result = FrameResult("segmented")
     for win in plan.windows:
-        crop = _crop(frame, win)
+        crop = _crop(frame, win, plan.region)
         x = preprocess(crop, segmenter.input_size)
         inside = True
         if domain is not None:
@@ -267,8 +304,7 @@ def segment_frame(
         ch, cw = crop.shape
         if d.shape != (ch, cw):
             d = cv2.resize(d, (cw, ch), interpolation=cv2.INTER_LINEAR)
-        r0, r1 = max(win.r0, 0), min(win.r1, h)
-        c0, c1 = max(win.c0, 0), min(win.c1, w)
+        r0, r1, c0, c1 = _inside(win, plan.region)
         part = d[r0 - win.r0 : r1 - win.r0, c0 - win.c0 : c1 - win.c0]
         if not inside:
             result.windows_out_of_domain += 1
@@ -408,19 +444,22 @@ def segment_sweep(
     pixel_spacing_mm: tuple[float, float] | None = None,
     domain: TrainingDomain | None = None,
     keep_out_of_domain: bool = False,
+    clip_rectangle: tuple[int, int, int, int] | None = None,
     weights: str = "",
     progress: bool = False,
 ) -> SweepSegmentation:
     """Segment every frame of a sweep (frames in MF, as :func:`read_sequence` returns them).
 
-    Frames whose image status is INVALID get an empty mask and are not segmented. See the module
-    docstring for the geometry and the training-domain check.
+    Frames whose image status is INVALID get an empty mask and are not segmented.
+    ``clip_rectangle``: the ultrasound image in the frame (column, row, width, height; a PLUS
+    configuration's ClipRectangleOrigin and ClipRectangleSize); None: the whole frame. See the
+    module docstring for the geometry and the training-domain check.
     """
     spacing, source = sweep_pixel_spacing(seq, static, pixel_spacing_mm)
     frames = np.asarray(seq.frames)
     if frames.ndim != 3 or frames.shape[0] == 0:
         raise RsvError(f"the sweep holds no frames to segment (shape {frames.shape})")
-    plan = plan_segmentation(frames.shape[1:], spacing)
+    plan = plan_segmentation(frames.shape[1:], spacing, clip_rectangle=clip_rectangle)
     masks = np.zeros(frames.shape, dtype=np.uint8)
     results: list[FrameResult] = []
     image_ok = np.asarray(seq.image_status, dtype=bool)
@@ -526,13 +565,16 @@ def segment_sweep_file(
     """Read (unless ``seq`` is given) and segment a sweep file with the shipped (or given)
     weights and their domain statistics: (Sequence, SweepSegmentation). The code path of
     ``rsv segment``, shared with ``rsv volumetry``; ``config`` is a PLUS configuration (its
-    static transforms give the calibration). The pixel spacing is checked before the network
-    loads."""
+    static transforms give the calibration, its clip rectangle the image region). The pixel
+    spacing is checked before the network loads."""
     from rsv_drake.reconstruction.sequence_io import read_sequence
 
     if seq is None:
         seq = read_sequence(sweep)
     static = config.transforms if config is not None else None
+    clip = None
+    if config is not None:
+        clip = (*config.settings.clip_rectangle_origin, *config.settings.clip_rectangle_size)
     sweep_pixel_spacing(seq, static, pixel_spacing_mm)  # refuse before loading the network
     seg, wpath, domain = load_segmenter(weights, threads)
     result = segment_sweep(
@@ -542,6 +584,7 @@ def segment_sweep_file(
         pixel_spacing_mm=pixel_spacing_mm,
         domain=domain,
         keep_out_of_domain=keep_out_of_domain,
+        clip_rectangle=clip,
         weights=str(wpath),
         progress=True,
     )

@@ -72,12 +72,19 @@ def test_plans_for_other_geometries():
     assert spine.min_component_px == 222  # 1.5 mm^2, as the live segmenter's 200 pixels
     # 70 mm deep: the top 45 mm segmented, nothing below
     deep = plan_segmentation((700, 254), (0.1496, 0.1))
-    assert deep.depth == "cut" and deep.segmented_rows == 450
+    assert deep.depth == "cut" and deep.windows[0].r1 == 450
+    assert deep.segmented_fraction == pytest.approx(450 / 700)
     assert "not (no thyroid is marked there)" in deep.notes[0]
     # 20 mm wide, 30 mm deep: centred in a 38 mm window, padded to 37 mm
     small = plan_segmentation((300, 200), (0.1, 0.1))
     assert small.lateral == "padded" and small.depth == "padded"
     assert small.windows[0] == type(small.windows[0])(-90, 290, 0, 370)
+    # a scanner frame holding the image in a clip rectangle: depth 0 at its top row
+    clip = plan_segmentation((616, 820), (0.1, 0.1), clip_rectangle=(200, 40, 380, 450))
+    assert clip.region == (200, 40, 580, 490) and clip.lateral == clip.depth == "matches"
+    assert clip.windows[0] == type(clip.windows[0])(200, 580, 40, 490)
+    assert clip.segmented_fraction == pytest.approx(380 * 450 / (616 * 820))
+    assert "only the clip rectangle" in clip.notes[0]
 
 
 def test_training_geometry_frame_is_predict(segmenter, neck_frame):
@@ -109,6 +116,22 @@ def test_other_spacing_and_extent_map_back(segmenter, domain, neck_frame):
     squashed = cv2.resize(squashed, (254, 900), interpolation=cv2.INTER_NEAREST)
     assert _dice(squashed, direct) < dice - 0.05  # measured 0.90 against 0.99
     print(f"windows: Dice {dice:.3f}; whole frame squashed: {_dice(squashed, direct):.3f}")
+
+
+def test_clip_rectangle_is_the_image_region(segmenter, domain, neck_frame):
+    """A scanner frame with the image inside a clip rectangle and bright overlays around it:
+    only the rectangle is segmented, its top row taken as the face."""
+    direct, _ = segment_frame(neck_frame, plan_segmentation(neck_frame.shape, TRAIN_PX), segmenter)
+    frame = np.full((616, 820), 200, np.uint8)  # a bright user interface around the image
+    frame[40:490, 200:580] = cv2.resize(neck_frame, (380, 450), interpolation=cv2.INTER_AREA)
+    plan = plan_segmentation(frame.shape, (0.1, 0.1), clip_rectangle=(200, 40, 380, 450))
+    mask, r = segment_frame(frame, plan, segmenter, domain)
+    assert r.status == "segmented"
+    inside = cv2.resize(mask[40:490, 200:580], (254, 900), interpolation=cv2.INTER_NEAREST)
+    assert _dice(inside, direct) >= 0.95
+    outside = mask.copy()
+    outside[40:490, 200:580] = 0
+    assert not outside.any()
 
 
 def test_frames_outside_the_training_domain_are_not_thyroid(segmenter, domain, neck_frame):
