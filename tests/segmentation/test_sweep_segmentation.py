@@ -172,3 +172,31 @@ def test_sweep_statuses_and_pixel_spacing(segmenter, domain, neck_frame):
     assert out.masks[0].sum() > 0 and not out.masks[1:].any()
     s = out.summary()
     assert s["out_of_domain_fraction"] == 0.0 and s["frames_with_thyroid"] == 1
+
+
+def test_mask_sweep_keeps_the_sweeps_orientation_transforms_and_times(tmp_path):
+    from rsv_drake.reconstruction import read_sequence
+    from rsv_drake.segmentation.sweep_segmentation import write_mask_sweep
+
+    rng = np.random.default_rng(1)
+    n = 4
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = np.arange(n)
+    seq = Sequence(
+        frames=rng.integers(0, 255, (n, 6, 5), dtype=np.uint8),
+        timestamps=0.5 + np.arange(n) / 30,
+        transforms={"ProbeToReference": poses},
+        statuses={"ProbeToReference": np.array([True, False, True, True])},
+        image_status=np.array([True, True, True, False]),
+        orientation="UF",
+    )
+    masks = (rng.random((n, 6, 5)) > 0.5).astype(np.uint8)
+    path = write_mask_sweep(tmp_path / "m.igs.mha", seq, masks)
+    back = read_sequence(path)
+    assert back.orientation == "UF" and np.array_equal(back.frames, masks)  # MF in memory
+    assert np.allclose(back.timestamps, seq.timestamps, atol=1e-6)
+    assert np.array_equal(back.transforms["ProbeToReference"], poses)
+    assert back.statuses["ProbeToReference"].tolist() == [True, False, True, True]
+    assert back.image_status.tolist() == [True, True, True, False]
+    with pytest.raises(ValueError, match="do not match"):
+        write_mask_sweep(tmp_path / "x.igs.mha", seq, masks[:3])
