@@ -26,9 +26,16 @@ from rsv_drake.errors import RsvError
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 
 
-def in_namespace_command(command: str) -> list[str]:
-    """argv that runs the shell ``command`` in a new network namespace with multicast on lo."""
-    return ["unshare", "-n", "sh", "-c", f"{NAMESPACE_SETUP} && {command}"]
+def in_namespace_command(command: str, *, own_processes: bool = False) -> list[str]:
+    """argv that runs the shell ``command`` in a new network namespace with multicast on lo.
+
+    ``own_processes``: also in a new process namespace, whose first process is the shell: the
+    commands in it see only each other (a ``ray stop`` there stops only the Ray it started), and
+    the kernel kills whatever is left when the shell ends, or when ``unshare`` is killed
+    (SIGKILL, as ``subprocess`` sends at its timeout; ``unshare`` ignores SIGTERM).
+    """
+    pids = ["--kill-child", "--pid", "--fork", "--mount-proc"] if own_processes else []
+    return ["unshare", "-n", *pids, "sh", "-c", f"{NAMESPACE_SETUP} && {command}"]
 
 
 def only_loopback() -> bool:

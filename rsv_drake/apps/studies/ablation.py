@@ -154,9 +154,9 @@ def ablation_jobs(options: AblationOptions) -> tuple[list[dict], list[dict]]:
 
 def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     """Run the jobs (scans on the options' executor, unions on a local pool); returns the JSON's
-    ``run`` entry: executor, machine (:func:`rsv_drake.machine.machine_info`), wall time, the
-    first stage's jobs run and resumed (``<noun>_run``, ``<noun>_resumed``), both stages' job
-    errors."""
+    ``run`` entry: executor, for Ray its ``cluster`` (address, nodes, cpus, authentication),
+    machine (:func:`rsv_drake.machine.machine_info`), wall time, the first stage's jobs run and
+    resumed (``<noun>_run``, ``<noun>_resumed``), both stages' job errors."""
     from datetime import UTC, datetime
 
     from rsv_drake.apps.studies.executors import LocalPoolExecutor, make_executor
@@ -168,6 +168,7 @@ def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     done_before = store.count_done(scans)
     finished = False
     ex = make_executor(options.executor, workers=options.workers, address=options.address)
+    cluster = ex.describe()  # a Ray cluster's address, nodes, CPUs and authentication
     try:
         try:
             s1 = run_jobs(scans, store, ex, label=label, progress=options.progress)
@@ -194,6 +195,7 @@ def execute(options, scans, unions, *, label: str, noun: str) -> dict:
                 "finished": finished,
                 "executor": options.executor,
                 "workers": options.workers,
+                **({"cluster": cluster} if cluster else {}),
                 "machine": cpu_tag(),
                 "code": code_version(),
             }
@@ -201,6 +203,7 @@ def execute(options, scans, unions, *, label: str, noun: str) -> dict:
     return {
         "executor": options.executor,
         "workers": options.workers,
+        **({"cluster": cluster} if cluster else {}),
         "machine": machine_info(),
         "wall_time_s": time.monotonic() - t0,
         f"{noun}_run": s1.ran,

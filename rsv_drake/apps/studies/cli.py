@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 from rsv_drake.arguments import seed_argument
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
+
+CLUSTER_HELP = """\
+on a Ray cluster (README, "Studies on a Ray cluster"):
+  head node:     ray start --head --port=6379
+  other nodes:   RAY_AUTH_MODE=token ray start --address=HEAD:6379
+  this command:  rsv ablation --executor ray --address HEAD:6379 --out DIR   (on a node)
+  `ray start --head` turns token authentication on when the head has a token
+  (~/.ray/auth_token; `ray get-auth-token --generate` writes one). rsv sends the
+  token when the cluster asks for it, from where Ray looks: RAY_AUTH_TOKEN, then
+  RAY_AUTH_TOKEN_PATH, then ~/.ray/auth_token; RAY_AUTH_MODE is honoured. Copy the
+  head's token to every node. A missing or refused token, or an address where no
+  cluster answers, is one line before any scan. rsv writes the results and the
+  resumable store under --out on this machine; the nodes need rsv_drake and
+  ray==2.60.0 installed, no shared file system.
+"""
 
 
 def _common(p, default_out: str) -> None:
@@ -26,9 +42,14 @@ def _common(p, default_out: str) -> None:
         "--executor",
         choices=["local", "ray"],
         default="local",
-        help="local process pool (default) or Ray tasks",
+        help="local process pool (default) or Ray tasks (see below)",
     )
-    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument(
+        "--address",
+        help="with --executor ray: a running cluster's head, host:port (the --port of "
+        "`ray start --head`, default 6379), auto (the cluster on this machine) or "
+        "ray://host:10001 (Ray Client); default: start a private local Ray",
+    )
     p.add_argument(
         "--workers",
         type=int,
@@ -64,6 +85,8 @@ def register(subparsers) -> None:
     a = subparsers.add_parser(
         "ablation",
         help="motion-correction ablation (paper Table I): placements x lobes x 4 settings",
+        epilog=CLUSTER_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     a.add_argument("--placements", type=int, default=37, help="operator placements (paper: 37)")
     a.add_argument(
@@ -87,6 +110,8 @@ def register(subparsers) -> None:
         "study",
         help="conventional 2D vs robotic volumetry by simulated experts and non-experts "
         "(paper Table II)",
+        epilog=CLUSTER_HELP.replace("rsv ablation", "rsv study   "),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     s.add_argument("--experts", type=int, default=5, help="simulated experts (paper: 5)")
     s.add_argument("--non-experts", type=int, default=7, help="simulated non-experts (paper: 7)")
@@ -144,6 +169,10 @@ def _print_run(run: dict, report: str) -> None:
     from rsv_drake.machine import describe_machine
 
     print(f"wall time {run['wall_time_s']:.0f} s; report {report}")
+    if run.get("cluster"):
+        from rsv_drake.apps.studies.report import cluster_words
+
+        print(f"Ray cluster {cluster_words(run['cluster'])}")
     print(f"machine: {describe_machine(run['machine'])}")
 
 

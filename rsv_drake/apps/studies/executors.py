@@ -9,9 +9,11 @@ order). Jobs are deterministic for their parameters, so the executor changes onl
   ``max_workers=1`` runs the jobs in this process (no pool).
 - :class:`RayExecutor`: the same function as Ray tasks (``num_cpus=1`` each).
   ``address=None`` starts a private local Ray (``num_cpus`` CPUs, no dashboard, usage statistics
-  off); an address (``auto``, ``ray://host:10001``, ``host:6379``) joins an existing cluster,
-  whose workers must have rsv_drake installed. Files come back through Ray, so workers need no
-  shared filesystem.
+  off); an address (``auto``, ``host:6379``, ``ray://host:10001``) joins a running cluster, whose
+  nodes must have rsv_drake installed. Joining checks first that the address answers and
+  authenticates as the cluster asks (token authentication, :mod:`~.ray_cluster`), each problem
+  one line. Files come back through Ray, so workers need no shared filesystem; each result's
+  ``timing.ray_node`` names the node that computed it.
 
 Interrupting (Ctrl-C, or SIGTERM as a batch scheduler sends at its time limit) stops the
 submission and terminates the workers; results already delivered are kept by the caller.
@@ -119,6 +121,11 @@ class Executor(ABC):
         Returns the jobs that raised (job, error text); the others are all delivered.
         """
 
+    def describe(self) -> dict:
+        """Where the jobs run, for the run's record (a cluster's address, nodes, CPUs,
+        authentication); empty for a local pool."""
+        return {}
+
     def close(self) -> None:  # noqa: B027 - most executors hold nothing to release
         """Release the workers (idempotent)."""
 
@@ -208,6 +215,10 @@ class RayExecutor(Executor):
             raise RsvError("--executor ray needs Ray: pip install 'ray==2.60.0'") from None
         self._ray = ray
         self._started = False
+        if address == "local":  # Ray's word for a new local Ray
+            address = None
+        self.address = address
+        self.authentication: str | None = None
         if not ray.is_initialized():
             kwargs = {
                 "include_dashboard": False,
@@ -215,8 +226,7 @@ class RayExecutor(Executor):
                 "configure_logging": False,
             }
             if address:
-                _check_reachable(address)
-                kwargs["address"] = address
+                kwargs.update(self._join(address))
             else:
                 kwargs["num_cpus"] = num_cpus or usable_cpus()
                 # local workers import rsv_drake the way this process does
@@ -225,15 +235,51 @@ class RayExecutor(Executor):
                 try:
                     ray.init(**kwargs)
                     break
-                except ConnectionError as exc:
-                    raise RsvError(f"cannot reach the Ray cluster at {address!r} ({exc})") from None
                 except Exception as exc:  # noqa: BLE001 - Ray raises a bare Exception here
+                    ray.shutdown()
+                    if address:
+                        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                        raise RsvError(
+                            f"cannot join the Ray cluster at {self.address!r} "
+                            f"({type(exc).__name__}: {first}): run rsv on a node of the "
+                            "cluster (or use ray://head:10001), with the Ray version the "
+                            "cluster runs"
+                        ) from None
                     # a local raylet has 30 s (fixed in Ray) to register: on a loaded machine
                     # it can miss that; start afresh
-                    ray.shutdown()
-                    if address or "timed out during startup" not in str(exc) or attempt == 2:
+                    if "timed out during startup" not in str(exc) or attempt == 2:
                         raise
             self._started = True
+
+    def _join(self, address: str) -> dict:
+        """Checks before joining a running cluster (one line each) and ``ray.init`` arguments."""
+        from rsv_drake.apps.studies import ray_cluster as rc
+
+        if address == "auto":
+            address = rc.resolve_auto()
+        self.address = address
+        rc.check_reachable(address)
+        kwargs = {"address": address}
+        if address.startswith("ray://"):
+            return kwargs  # Ray Client: its server, not the GCS, answers there
+        self.authentication = rc.prepare_authentication(address)
+        host, _ = rc.split_address(address)
+        if _is_loopback(host):
+            # a cluster started on this machine's loopback address (as `ray start --head
+            # --node-ip-address=127.0.0.1` says): this driver's node is that address too
+            kwargs["_node_ip_address"] = host
+        return kwargs
+
+    def describe(self) -> dict:
+        if not self._ray.is_initialized():
+            return {}
+        nodes = [n for n in self._ray.nodes() if n.get("Alive")]
+        return {
+            "address": self.address or "local",
+            "nodes": len(nodes),
+            "cpus": int(self._ray.cluster_resources().get("CPU", 0)),
+            "authentication": self.authentication or _local_auth_mode(),
+        }
 
     @property
     def parallelism(self) -> int | None:
@@ -275,8 +321,30 @@ class RayExecutor(Executor):
 
 
 def _ray_task(fn: JobFn, job: dict):
+    import ray
+
     single_thread_worker()
-    return fn(job)
+    result, files = fn(job)
+    # wall-clock and placement facts live in timing, outside what comparable() compares
+    result.setdefault("timing", {})["ray_node"] = ray.get_runtime_context().get_node_id()
+    return result, files
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _local_auth_mode() -> str:
+    from ray._raylet import AuthenticationMode, get_authentication_mode
+
+    return "token" if get_authentication_mode() == AuthenticationMode.TOKEN else "disabled"
 
 
 def _worker_env() -> dict:
@@ -285,28 +353,6 @@ def _worker_env() -> dict:
         if os.environ.get(name):
             env[name] = os.environ[name]
     return env
-
-
-def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
-    """One line now, instead of Ray's minutes of retries, when ``host:port`` (or
-    ``ray://host:port``) does not answer; ``auto`` and ``local`` are Ray's to resolve."""
-    import socket
-
-    if address in ("auto", "local"):
-        return
-    hostport = address.removeprefix("ray://")
-    host, sep, port = hostport.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise RsvError(
-            f"--address {address!r} is not a Ray address: use host:port, ray://host:port or auto"
-        )
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
-    except OSError as exc:
-        raise RsvError(
-            f"cannot reach the Ray cluster at {address!r} ({exc.strerror or exc}): start it there "
-            "with `ray start --head`, or leave out --address for a private local Ray"
-        ) from None
 
 
 def make_executor(

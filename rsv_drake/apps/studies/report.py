@@ -42,7 +42,19 @@ def run_line(run: dict, counts: str) -> str:
         # Ray runs the scans on the cluster's nodes; the record is of the machine that ran rsv.
         on = "driver on" if run["executor"] == "ray" else "on"
         where = f" ({on} {describe_machine(run['machine'])})"
+    if run.get("cluster"):
+        where = f" {cluster_words(run['cluster'])}{where}"
     return f"Executor {run['executor']}{where}; wall time {run['wall_time_s']:.0f} s; {counts}."
+
+
+def cluster_words(cluster: dict) -> str:
+    """A Ray cluster as words: ``at 127.0.0.1:6390, 2 nodes, 2 CPUs, token authentication``."""
+    nodes, cpus = cluster["nodes"], cluster["cpus"]
+    auth = "token" if cluster["authentication"] == "token" else "no"
+    return (
+        f"at {cluster['address']}, {nodes} node{'s' * (nodes != 1)}, "
+        f"{cpus} CPU{'s' * (cpus != 1)}, {auth} authentication"
+    )
 
 
 def run_blocks(data: dict, counts: Callable[[dict], str], noun: str) -> list:

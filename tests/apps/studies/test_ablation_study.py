@@ -178,7 +178,7 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
 def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_path):
     import socket
 
-    from rsv_drake.apps.studies.executors import _check_reachable
+    from rsv_drake.apps.studies.ray_cluster import check_reachable
 
     a_file = tmp_path / "results.txt"
     a_file.write_text("the user's data\n")
@@ -201,16 +201,15 @@ def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_p
         s.bind(("127.0.0.1", 0))
         free_port = s.getsockname()[1]
     with pytest.raises(RsvError, match="cannot reach the Ray cluster at '127.0.0.1:"):
-        _check_reachable(f"127.0.0.1:{free_port}")
+        check_reachable(f"127.0.0.1:{free_port}")
     with pytest.raises(RsvError, match="not a Ray address"):
-        _check_reachable("garbage")
+        check_reachable("garbage")
     with socket.socket() as listening:
         listening.bind(("127.0.0.1", 0))
         listening.listen()
         port = listening.getsockname()[1]
-        _check_reachable(f"127.0.0.1:{port}")
-        _check_reachable(f"ray://127.0.0.1:{port}")
-    _check_reachable("auto")  # Ray's own to resolve
+        check_reachable(f"127.0.0.1:{port}")
+        check_reachable(f"ray://127.0.0.1:{port}")
 
 
 @pytest.mark.slow
