@@ -9,19 +9,23 @@ from pathlib import Path
 from rsv_drake.arguments import seed_argument
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 
-CLUSTER_HELP = """\
+
+def cluster_help(command: str) -> str:
+    """The --help epilog on running ``rsv COMMAND`` on a Ray cluster."""
+    return f"""\
 on a Ray cluster (README, "Studies on a Ray cluster"):
   head node:     ray start --head --port=6379
   other nodes:   RAY_AUTH_MODE=token ray start --address=HEAD:6379
-  this command:  rsv ablation --executor ray --address HEAD:6379 --out DIR   (on a node)
+  on the head:   rsv {command} --executor ray --address HEAD:6379 --out DIR
   `ray start --head` turns token authentication on when the head has a token
-  (~/.ray/auth_token; `ray get-auth-token --generate` writes one). rsv sends the
-  token when the cluster asks for it, from where Ray looks: RAY_AUTH_TOKEN, then
-  RAY_AUTH_TOKEN_PATH, then ~/.ray/auth_token; RAY_AUTH_MODE is honoured. Copy the
-  head's token to every node. A missing or refused token, or an address where no
-  cluster answers, is one line before any scan. rsv writes the results and the
-  resumable store under --out on this machine; the nodes need rsv_drake and
-  ray==2.60.0 installed, no shared file system.
+  (~/.ray/auth_token; `ray get-auth-token --generate` writes one, and so does any
+  private local Ray). rsv sends the token when the cluster asks for it, from where
+  Ray looks: RAY_AUTH_TOKEN, then RAY_AUTH_TOKEN_PATH, then ~/.ray/auth_token;
+  RAY_AUTH_MODE is honoured. Every node needs the head's token (`ray get-auth-token`
+  on the head prints it). A missing or refused token, or an address where no
+  cluster answers, is one line before any scan. Results and the resumable store
+  are written under --out on the machine running rsv; the nodes need the same
+  rsv_drake and ray==2.60.0 installed, no shared file system.
 """
 
 
@@ -85,7 +89,7 @@ def register(subparsers) -> None:
     a = subparsers.add_parser(
         "ablation",
         help="motion-correction ablation (paper Table I): placements x lobes x 4 settings",
-        epilog=CLUSTER_HELP,
+        epilog=cluster_help("ablation"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     a.add_argument("--placements", type=int, default=37, help="operator placements (paper: 37)")
@@ -110,7 +114,7 @@ def register(subparsers) -> None:
         "study",
         help="conventional 2D vs robotic volumetry by simulated experts and non-experts "
         "(paper Table II)",
-        epilog=CLUSTER_HELP.replace("rsv ablation", "rsv study   "),
+        epilog=cluster_help("study"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     s.add_argument("--experts", type=int, default=5, help="simulated experts (paper: 5)")

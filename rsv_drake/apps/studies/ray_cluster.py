@@ -116,7 +116,8 @@ def resolve_auto() -> str:
     from ray._private.services import canonicalize_bootstrap_address
 
     try:
-        address = canonicalize_bootstrap_address("auto")
+        with _stderr_to_file():  # Ray's C++ note on how it found this machine's IP address
+            address = canonicalize_bootstrap_address("auto")
     except (ConnectionError, ValueError) as exc:
         raise RsvError(
             f"--address auto found no Ray cluster on this machine ({exc}): start one with "

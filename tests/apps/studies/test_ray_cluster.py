@@ -114,6 +114,59 @@ def test_token_availability_and_a_bad_token_path(monkeypatch, tmp_path, fresh_to
         rc.token_available()  # Ray refuses it rather than fall back to ~/.ray/auth_token
 
 
+def test_authentication_follows_what_the_cluster_asks(monkeypatch):
+    """The decisions of prepare_authentication, with the cluster's answers made up."""
+    answers: list[str] = []
+    switched = []
+    monkeypatch.setattr(rc, "_ask_gcs", lambda address, timeout_s: answers.pop(0))
+    monkeypatch.setattr(rc, "_use_token_mode", lambda: switched.append(True))
+    monkeypatch.setattr(rc, "token_available", lambda: True)
+    for name in ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"):
+        monkeypatch.delenv(name, raising=False)
+
+    answers[:] = ["ok"]  # no authentication: none sent
+    assert rc.prepare_authentication("h:1") == "disabled" and not switched
+    answers[:] = ["unauthenticated", "ok"]  # a token required and ours accepted
+    assert rc.prepare_authentication("h:1") == "token" and switched == [True]
+    answers[:] = ["unauthenticated", "unauthenticated"]
+    with pytest.raises(RsvError, match="refused the token from .*auth_token: it is not"):
+        rc.prepare_authentication("h:1")
+    answers[:] = ["unanswered: Timed out while waiting for GCS to become available."]
+    with pytest.raises(RsvError, match=r"no Ray cluster answers at h:1 \(Timed out"):
+        rc.prepare_authentication("h:1")
+    monkeypatch.setattr(rc, "token_available", lambda: False)
+    answers[:] = ["unauthenticated"]
+    with pytest.raises(RsvError, match="requires token authentication and this machine has no"):
+        rc.prepare_authentication("h:1")
+
+    monkeypatch.setenv("RAY_AUTH_MODE", "Disabled")  # honoured, in any case, as Ray does
+    answers[:] = ["unauthenticated"]
+    with pytest.raises(RsvError, match="RAY_AUTH_MODE=Disabled here: unset RAY_AUTH_MODE"):
+        rc.prepare_authentication("h:1")
+    monkeypatch.setenv("RAY_AUTH_MODE", "token")
+    answers[:] = []  # no token: refused before asking (Ray would abort the process)
+    with pytest.raises(RsvError, match="RAY_AUTH_MODE=token but this machine has no Ray token"):
+        rc.prepare_authentication("h:1")
+    monkeypatch.setattr(rc, "token_available", lambda: True)
+    monkeypatch.setenv("RAY_AUTH_TOKEN", "abc")
+    answers[:] = ["unauthenticated"]
+    with pytest.raises(RsvError, match="refused the token from RAY_AUTH_TOKEN "):
+        rc.prepare_authentication("h:1")
+    answers[:] = ["ok"]  # a cluster without authentication takes a token too
+    assert rc.prepare_authentication("h:1") == "token"
+
+
+def test_help_says_how_to_run_on_a_cluster(capsys):
+    for command in ("ablation", "study"):
+        with pytest.raises(SystemExit) as exit_:
+            main([command, "--help"])
+        assert exit_.value.code == 0
+        text = capsys.readouterr().out
+        assert "ray start --head" in text and "RAY_AUTH_MODE=token ray start --address" in text
+        assert f"rsv {command} --executor ray --address HEAD:6379" in text
+        assert "RAY_AUTH_TOKEN_PATH" in text and "~/.ray/auth_token" in text
+
+
 def test_address_forms():
     assert rc.split_address("head:6379") == ("head", 6379)
     assert rc.split_address("ray://10.0.0.1:10001") == ("10.0.0.1", 10001)
@@ -127,7 +180,11 @@ def test_address_forms():
 
 CLUSTER_SCRIPT = """
 set -u
-step() {{ name=$1; shift; "$@" >"$OUT/$name.out" 2>"$OUT/$name.err"; echo $? >"$OUT/$name.rc"; }}
+step() {{
+    name=$1; shift; t0=$(date +%s)
+    "$@" >"$OUT/$name.out" 2>"$OUT/$name.err"; echo $? >"$OUT/$name.rc"
+    echo "$name $(( $(date +%s) - t0 )) s" >>"$OUT/steps.log"
+}}
 step token {ray} get-auth-token --generate
 step head {ray} start --head --node-ip-address=127.0.0.1 --port=6390 --num-cpus=1 \\
     --include-dashboard=false --temp-dir="$RAY_TMP"
