@@ -84,7 +84,11 @@ def _measure(args) -> int:
     env.pop("RAY_AUTH_MODE", None)  # Ray's defaults
     c = args.cpus_per_node
     ablation = ["ablation", "--placements", str(args.placements), "--segmenter", "oracle"]
-    ablation += ["--lobes", *args.lobes, "--corrections", *args.corrections, "--no-progress"]
+    # only what differs from rsv's defaults: the default run is the command users type
+    if args.lobes != ["right", "left"]:
+        ablation += ["--lobes", *args.lobes]
+    if args.corrections != ["none", "shadow", "centering", "both"]:
+        ablation += ["--corrections", *args.corrections]
     if args.phantom:
         ablation += ["--phantom", args.phantom]
     rsv = [sys.executable, "-m", "rsv_drake.cli"]

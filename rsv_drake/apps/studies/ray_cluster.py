@@ -50,10 +50,18 @@ def default_token_path() -> Path:
 def token_source() -> str:
     """Where Ray takes the token from, in Ray's order (the first set wins), as words."""
     if os.environ.get(TOKEN_ENV):
-        return f"{TOKEN_ENV} (which Ray reads before any token file)"
+        return f"{TOKEN_ENV} (Ray reads it before any token file)"
     if os.environ.get(TOKEN_PATH_ENV):
         return f"{TOKEN_PATH_ENV}={os.environ[TOKEN_PATH_ENV]}"
     return str(default_token_path())
+
+
+def _replace_token() -> str:
+    """The fix for a refused token, where it came from, as words."""
+    if os.environ.get(TOKEN_ENV):
+        return f"set {TOKEN_ENV} to the head node's token, or unset it to use a token file"
+    path = os.environ.get(TOKEN_PATH_ENV) or default_token_path()
+    return f"write the head node's token to {path}"
 
 
 def where_to_put_token() -> str:
@@ -211,8 +219,9 @@ def prepare_authentication(address: str, timeout_s: float = 10.0) -> str:
     if mode == "disabled":
         raise RsvError(
             f"the Ray cluster at {address} requires token authentication but "
-            f"{AUTH_MODE_ENV}={os.environ[AUTH_MODE_ENV]} here: unset {AUTH_MODE_ENV} (or set it "
-            f"to token) and make the cluster's token available ({where_to_put_token()})"
+            f"{AUTH_MODE_ENV}={os.environ[AUTH_MODE_ENV]} here: unset {AUTH_MODE_ENV} or set it "
+            f"to token, with the head node's token in {default_token_path()}, {TOKEN_ENV} or "
+            f"{TOKEN_PATH_ENV} ({TOKEN_HELP})"
         )
     if not token_available():
         raise RsvError(
@@ -229,8 +238,8 @@ def prepare_authentication(address: str, timeout_s: float = 10.0) -> str:
 
 def _wrong_token(address: str) -> RsvError:
     return RsvError(
-        f"the Ray cluster at {address} refused the token from {token_source()}: it is not the "
-        f"token the cluster was started with; use the head node's ({TOKEN_HELP})"
+        f"the Ray cluster at {address} refused the token from {token_source()}, not the token "
+        f"it was started with: {_replace_token()} ({TOKEN_HELP})"
     )
 
 

@@ -129,7 +129,7 @@ def test_authentication_follows_what_the_cluster_asks(monkeypatch):
     answers[:] = ["unauthenticated", "ok"]  # a token required and ours accepted
     assert rc.prepare_authentication("h:1") == "token" and switched == [True]
     answers[:] = ["unauthenticated", "unauthenticated"]
-    with pytest.raises(RsvError, match="refused the token from .*auth_token: it is not"):
+    with pytest.raises(RsvError, match="refused the token from .*auth_token, not the token"):
         rc.prepare_authentication("h:1")
     answers[:] = ["unanswered: Timed out while waiting for GCS to become available."]
     with pytest.raises(RsvError, match=r"no Ray cluster answers at h:1 \(Timed out"):
