@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -155,14 +156,15 @@ def _use_token_mode() -> None:
 
 
 @contextlib.contextmanager
-def _stderr_to_file() -> Iterator[Path]:
+def _stderr_to_file() -> Iterator[None]:
     """Ray's C++ client logs each refused or unanswered try on the process's stderr (file
     descriptor 2); keep those lines out of the one-line error this module makes of them."""
+    sys.stderr.flush()  # what Python wrote before stays where it was going
     with tempfile.TemporaryFile(mode="w+b") as log:
         saved = os.dup(2)
         os.dup2(log.fileno(), 2)
         try:
-            yield log
+            yield
         finally:
             os.dup2(saved, 2)
             os.close(saved)
