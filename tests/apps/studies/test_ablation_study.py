@@ -274,6 +274,14 @@ def test_run_line_names_the_machine_and_who_it_was_for_ray():
         "296 scans run."
     )
     assert "(driver on AMD EPYC" in run_line(local | {"executor": "ray"}, "n")
+    cluster = {"address": "10.0.0.1:6379", "nodes": 4, "cpus": 128, "authentication": "token"}
+    assert run_line(local | {"executor": "ray", "cluster": cluster}, "n").startswith(
+        "Executor ray at 10.0.0.1:6379, 4 nodes, 128 CPUs, token authentication (driver on AMD"
+    )
+    one = {"address": "h:1", "nodes": 1, "cpus": 1, "authentication": "disabled"}
+    assert "at h:1, 1 node, 1 CPU, no authentication" in run_line(
+        local | {"executor": "ray", "cluster": one}, "n"
+    )
     # a run entry from before machines were recorded still reports
     assert run_line({"executor": "local", "wall_time_s": 5.0}, "n") == (
         "Executor local; wall time 5 s; n."
