@@ -121,11 +121,12 @@ def _measure(args) -> int:
             cmd = [*rsv, *ablation, "--executor", "ray", "--address", ADDRESS, "--out", str(out)]
             wall = run(cmd)
             data = json.loads((out / "ablation.json").read_text())
-            figures["runs"][nodes] = _figures(data, wall)
+            figures["runs"][nodes] = _figures(data, wall, out)
         run([str(RAY), "stop"], show=False)
         ref = work / "local"
         wall = run([*rsv, *ablation, "--workers", str(2 * c), "--out", str(ref)])
-        figures["runs"]["local"] = _figures(json.loads((ref / "ablation.json").read_text()), wall)
+        local_data = json.loads((ref / "ablation.json").read_text())
+        figures["runs"]["local"] = _figures(local_data, wall, ref)
         scans, _ = ablation_jobs(
             AblationOptions(
                 out_dir=ref,
@@ -157,33 +158,43 @@ def _measure(args) -> int:
 
     n = len(scans)
     print(f"\nmachine: {describe_machine(figures['machine'])}")
-    for key, label in ((1, f"1 node ({c} CPU)"), (2, f"2 nodes ({c} CPU each)")):
+    rows = ((1, f"1 node ({c} CPU)"), (2, f"2 nodes ({c} CPU each)"), ("local", "local pool"))
+    for key, label in rows:
         r = figures["runs"][key]
+        same = f"; {equal[key]}/{n} results equal to the local pool's" if key in equal else ""
         print(
-            f"{label}: {r['jobs']} lobe scans in {r['wall_s']:.0f} s (rsv's wall "
-            f"{r['rsv_wall_s']:.0f} s): {r['jobs_per_min']:.2f} jobs/min; "
-            f"{equal[key]}/{n} results equal to the local pool's"
+            f"{label}: {r['jobs']} lobe scans in {r['wall_s']:.0f} s: {r['jobs_per_min']:.2f} "
+            f"jobs/min; median scan {r['median_scan_s']:.0f} s wall, "
+            f"{r['median_scan_cpu_s']:.0f} s CPU ({100 * r['median_core_share']:.0f} % of a "
+            f"core); load average {r['load_average'][0]:.1f}{same}"
         )
-    r = figures["runs"]["local"]
-    print(f"local pool ({2 * c} workers): {r['jobs_per_min']:.2f} jobs/min")
     speedup = figures["runs"][2]["jobs_per_min"] / figures["runs"][1]["jobs_per_min"]
     eff = speedup / 2
     figures["speedup_2_nodes"], figures["efficiency_2_nodes"] = speedup, eff
     print(f"2 nodes / 1 node: {speedup:.2f}x (efficiency {100 * eff:.0f} %)")
+    # the scans share nothing but the driver, so on nodes whose cores are their own the full
+    # ablation takes whole rounds of scans, one scan per core per round (the last round may be
+    # part-full); the measured efficiency is the figure for nodes that share cores, as here
     est = {}
     for cores in args.cores_per_node:
         for nodes in (1, 2, 4, 8, 16):
-            slots = nodes * cores
-            # whole rounds of scans, each at the measured efficiency
-            t = math.ceil(FULL_SCANS / slots) * args.scan_s / min(1.0, eff)
-            est[f"{nodes}x{cores}"] = t
+            rounds = math.ceil(FULL_SCANS / (nodes * cores))
+            est[f"{nodes}x{cores}"] = {
+                "own_cores_s": rounds * args.scan_s,
+                "measured_efficiency_s": rounds * args.scan_s / min(1.0, eff),
+            }
     figures["full_quicknat_ablation_s"] = est
     print(
-        f"full QuickNAT ablation ({FULL_SCANS} lobe scans, {args.scan_s} s per scan per core, "
-        f"efficiency {100 * min(1.0, eff):.0f} %):"
+        f"full QuickNAT ablation ({FULL_SCANS} lobe scans at {args.scan_s} s per scan per "
+        f"core), minutes; in brackets at the {100 * min(1.0, eff):.0f} % two-node efficiency "
+        "measured here:"
     )
     for cores in args.cores_per_node:
-        cells = [f"{nodes} nodes {est[f'{nodes}x{cores}'] / 60:.0f} min" for nodes in (1, 2, 4, 8)]
+        cells = [
+            f"{nodes} nodes {est[f'{nodes}x{cores}']['own_cores_s'] / 60:.0f} "
+            f"({est[f'{nodes}x{cores}']['measured_efficiency_s'] / 60:.0f})"
+            for nodes in (1, 2, 4, 8)
+        ]
         print(f"  {cores} cores per node: " + ", ".join(cells))
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2, default=str) + "\n")
@@ -191,8 +202,16 @@ def _measure(args) -> int:
     return 0 if ok else 1
 
 
-def _figures(data: dict, wall: float) -> dict:
+def _figures(data: dict, wall: float, out: Path) -> dict:
+    import statistics
+
     jobs = data["run"]["scans_run"]
+    timings = [
+        json.loads(f.read_text())["result"]["timing"]
+        for f in sorted((out / "scans").glob("scan-*.json"))
+    ]
+    cpu = [t["cpu_time_s"] for t in timings if "cpu_time_s" in t]
+    share = [t["cpu_time_s"] / t["wall_time_s"] for t in timings if t.get("cpu_time_s")]
     return {
         "jobs": jobs,
         "wall_s": wall,  # the whole rsv command: start, join, scans, unions, report
@@ -201,6 +220,9 @@ def _figures(data: dict, wall: float) -> dict:
         "cluster": data["run"].get("cluster"),
         "load_average": data["run"]["machine"].get("load_average"),
         "median_scan_s": data.get("scan_wall_time_s", {}).get("median"),
+        "median_scan_cpu_s": statistics.median(cpu) if cpu else None,
+        # how much of a core each scan got: below 1 where other work shared the machine
+        "median_core_share": statistics.median(share) if share else None,
     }
 
 

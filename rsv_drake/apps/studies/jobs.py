@@ -285,8 +285,10 @@ _RUNNERS = {"scan": _run_scan_job, "conventional": _run_conventional_job, "union
 def run_job(job: dict) -> tuple[dict, dict]:
     """Run one job; returns (result, files). Picklable entry point for every executor.
 
-    The result's ``timing`` gets the job's wall time (where the runner gave none), the
-    ``machine`` it ran on (:func:`rsv_drake.machine.cpu_tag`) and the ``code`` that computed it
+    The result's ``timing`` gets the job's wall time (where the runner gave none), the CPU time
+    of the process that ran it (``cpu_time_s``: on a machine shared with other work, CPU time
+    over wall time says how much of a core the job got), the ``machine`` it ran on
+    (:func:`rsv_drake.machine.cpu_tag`) and the ``code`` that computed it
     (:func:`rsv_drake.machine.code_version`): like the wall time, the last bits of a result
     depend on the CPU, and its numbers on the code, so a store filled on several machines or by
     several commits can say so.
@@ -300,10 +302,11 @@ def run_job(job: dict) -> tuple[dict, dict]:
     except KeyError:
         kind = job.get("kind")
         raise RsvError(f"unknown job kind {kind!r}: use scan, conventional or union") from None
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     result, files = runner(job)
     timing = result.setdefault("timing", {})
     timing.setdefault("wall_time_s", time.monotonic() - t0)
+    timing["cpu_time_s"] = time.process_time() - c0
     timing["machine"] = cpu_tag()
     timing["code"] = code_version()
     return result, files

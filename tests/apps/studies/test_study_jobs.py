@@ -120,6 +120,7 @@ def test_results_record_the_machine_and_reports_say_when_several_did(tmp_path, m
     result, _ = run_job({"kind": "scan"})
     assert result["timing"]["machine"] == cpu_tag() and result["timing"]["wall_time_s"] >= 0
     assert result["timing"]["code"] == code_version()
+    assert result["timing"]["cpu_time_s"] >= 0  # the share of a core the job got: CPU / wall
     assert comparable(result) == {"status": "failed"}
     store = ResultStore(tmp_path)
     listed = [{"kind": "scan", "name": f"s{i}"} for i in range(5)]
