@@ -309,7 +309,7 @@ def test_cli_errors_are_one_line(capsys, tmp_path):
 def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_path):
     import socket
 
-    from rsv_drake.apps.studies.executors import _check_reachable
+    from rsv_drake.apps.studies.ray_cluster import check_reachable
 
     a_file = tmp_path / "results.txt"
     a_file.write_text("the user's data\n")
@@ -332,16 +332,15 @@ def test_bad_out_phantom_or_ray_address_is_one_line_before_any_job(capsys, tmp_p
         s.bind(("127.0.0.1", 0))
         free_port = s.getsockname()[1]
     with pytest.raises(RsvError, match="cannot reach the Ray cluster at '127.0.0.1:"):
-        _check_reachable(f"127.0.0.1:{free_port}")
+        check_reachable(f"127.0.0.1:{free_port}")
     with pytest.raises(RsvError, match="not a Ray address"):
-        _check_reachable("garbage")
+        check_reachable("garbage")
     with socket.socket() as listening:
         listening.bind(("127.0.0.1", 0))
         listening.listen()
         port = listening.getsockname()[1]
-        _check_reachable(f"127.0.0.1:{port}")
-        _check_reachable(f"ray://127.0.0.1:{port}")
-    _check_reachable("auto")  # Ray's own to resolve
+        check_reachable(f"127.0.0.1:{port}")
+        check_reachable(f"ray://127.0.0.1:{port}")
 
 
 @pytest.mark.slow
@@ -406,6 +405,14 @@ def test_run_line_names_the_machine_and_who_it_was_for_ray():
         "296 scans run."
     )
     assert "(driver on AMD EPYC" in run_line(local | {"executor": "ray"}, "n")
+    cluster = {"address": "10.0.0.1:6379", "nodes": 4, "cpus": 128, "authentication": "token"}
+    assert run_line(local | {"executor": "ray", "cluster": cluster}, "n").startswith(
+        "Executor ray at 10.0.0.1:6379, 4 nodes, 128 CPUs, token authentication (driver on AMD"
+    )
+    one = {"address": "h:1", "nodes": 1, "cpus": 1, "authentication": "disabled"}
+    assert "at h:1, 1 node, 1 CPU, no authentication" in run_line(
+        local | {"executor": "ray", "cluster": one}, "n"
+    )
     # a run entry from before machines were recorded still reports
     assert run_line({"executor": "local", "wall_time_s": 5.0}, "n") == (
         "Executor local; wall time 5 s; n."
