@@ -1,5 +1,5 @@
-"""End-to-end robotic scans of both lobes, as CI runs them: QuickNAT (the product's default) from
-the command line, and the oracle segmenter in memory; each within what we claim of it."""
+"""The end-to-end robotic scan of both lobes with QuickNAT (the product's default) from the
+command line, within what we claim of it (the oracle's one-lobe scans: test_image_columns)."""
 
 import json
 
@@ -46,19 +46,6 @@ def quicknat_scan(tmp_path_factory):
     return out, json.loads((out / "report.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def oracle_scan(tmp_path_factory):
-    from rsv_drake.apps.scan.run import run
-    from rsv_drake.scenario import load_scenario
-
-    out = tmp_path_factory.mktemp("scan") / "oracle"
-    scenario = load_scenario(
-        scenario_name="OracleScan",
-        data=f"random_seed: 3\nrecorder: {{directory: '{out}/recording'}}",
-    )
-    return out, run(scenario)
-
-
 @pytest.mark.slow
 def test_quicknat_scan_measures_the_thyroid_within_2_percent(quicknat_scan):
     out, r = quicknat_scan
@@ -92,14 +79,6 @@ def test_quicknat_scan_writes_report_sweeps_and_volumes(quicknat_scan):
     # The scenario actually run is in the report, and loads back to the same scenario.
     again = load_scenario(data=r["scenario"], defaults=None)
     assert again.random_seed == 3 and type(again.segmenter).__name__ == "QuickNat"
-
-
-@pytest.mark.slow
-def test_oracle_scan_measures_the_thyroid_within_1_percent(oracle_scan):
-    _, result = oracle_scan
-    assert result.completed and result.ends_found == [2, 2]
-    assert abs(result.error_percent) <= 1.0, result.error_percent
-    assert result.force_n["rms_error"] <= 0.3
 
 
 @pytest.mark.slow
