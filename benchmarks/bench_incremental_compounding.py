@@ -20,10 +20,11 @@ import numpy as np
 
 
 def _scan_geometry():
-    from rsv_drake.apps.scan.run import ScanOptions, prepare_scan
+    """The default scan scenario's Image-to-Probe calibration and X_WN (4x4)."""
+    from rsv_drake.scenario import load_scenario
 
-    setup = prepare_scan(ScanOptions(out_dir="unused"))
-    return setup.probe, setup.X_WN.GetAsMatrix4()
+    scenario = load_scenario(data="ultrasound: {}")
+    return scenario.ultrasound.geometry().image_to_probe_mm, scenario.X_WN().GetAsMatrix4()
 
 
 def _equal(a, b) -> bool:
@@ -44,7 +45,7 @@ def _equal(a, b) -> bool:
 
 def main() -> None:
     from rsv_drake.reconstruction.incremental import IncrementalCompounder
-    from rsv_drake.reconstruction.lobes import compound_lobes, image_to_probe_mm, lobe_sweeps
+    from rsv_drake.reconstruction.lobes import compound_lobes, lobe_sweeps
     from rsv_drake.recording.sweep_log import read_sweep_log
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -66,7 +67,7 @@ def main() -> None:
         offline_s.append(time.perf_counter() - w0)
         offline_cpu.append(time.process_time() - c0)
         inc = IncrementalCompounder(
-            image_to_probe_mm=image_to_probe_mm(probe), X_WN=X_WN, bmode=bmode
+            image_to_probe_mm=probe, X_WN=X_WN, bmode=bmode
         )
         w0, c0 = time.perf_counter(), time.process_time()
         for _, kind, i in events:
