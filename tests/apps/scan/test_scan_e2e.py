@@ -1,5 +1,6 @@
-"""The end-to-end robotic scan of both lobes with QuickNAT (the product's default) from the
-command line, within what we claim of it (the oracle's one-lobe scans: test_image_columns)."""
+"""End-to-end robotic scans of both lobes: QuickNAT (the product's default) from the command
+line, and the oracle segmenter in memory (as the studies run it); each within what we claim of
+it."""
 
 import json
 
@@ -59,6 +60,26 @@ def test_quicknat_scan_measures_the_thyroid_within_2_percent(quicknat_scan):
     assert f["rms_error"] <= 0.3 and f["max"] <= 15.0
     assert r["force_n_max_whole_scan"] <= 15.0
     assert r["activity_mbq"] > 0
+
+
+@pytest.mark.slow
+def test_oracle_scan_measures_the_thyroid_within_1_percent():
+    # The studies' oracle scan: in memory, only the image columns the corrections read. The
+    # whole thyroid against the phantom's ground truth: a lobe's truth has half the isthmus (split
+    # at the midline), the lobe's mask is not split there (issue 22's per-lobe volumes), and a
+    # one-lobe oracle scan of normal_small's right lobe read +3.9 %.
+    from rsv_drake.apps.scan.run import run
+    from rsv_drake.scenario import load_scenario
+
+    scenario = load_scenario(
+        scenario_name="OracleScan",
+        data="random_seed: 3\nrecorder: null\ncompounder: {bmode: false}\n"
+        "ultrasound: {image_columns: consumed}",
+    )
+    result = run(scenario)
+    assert result.completed and result.ends_found == [2, 2]
+    assert abs(result.error_percent) <= 1.0, result.error_percent
+    assert result.force_n["rms_error"] <= 0.3
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ the in-process scan of the same seed.
 """
 
 import json
+import shlex
 import shutil
 import subprocess
 import sys
@@ -189,7 +190,7 @@ def _two_process(out: Path, *args: str, timeout: float = 400) -> dict:
     from rsv_drake.apps.two_process import in_namespace_command
 
     script = ROOT / "tests" / "fixtures" / "scan_two_process.py"
-    cmd = f"{sys.executable} {script} {out} {' '.join(args)}"
+    cmd = shlex.join([sys.executable, str(script), str(out), *args])
     r = subprocess.run(
         in_namespace_command(cmd),
         capture_output=True,
@@ -240,13 +241,13 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
 
     if not DEFAULT_WEIGHTS.exists():
         pytest.skip("needs the shipped segmenter weights (rsv train-segmenter --install)")
-    # One lobe (a shorter run), straight sweeps from the nominal placement, paced at 0.2 of real
-    # time in both processes: a busy 2-core machine keeps that pace (the limits are on the scan's
-    # clock); the in-process scan of the same seed runs after it.
+    # One lobe swept at twice the default speed (a shorter run), straight sweeps from the nominal
+    # placement, paced at 0.2 of real time in both processes: a busy 2-core machine keeps that
+    # pace (the limits are on the scan's clock); the in-process scan of the same seed runs after.
     s = _two_process(
         tmp_path / "scan",
         *("--lobes", "right", "--seed", "3", "--nominal-placement", "--corrections", "none"),
-        *("--realtime-rate", "0.2"),
+        *("--realtime-rate", "0.2", "--scenario-text", "guidance: {speed_m_per_s: 0.01}"),
         timeout=600,
     )
     r = s["two_process"]
