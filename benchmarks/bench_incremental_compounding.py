@@ -66,9 +66,7 @@ def main() -> None:
         offline = compound_lobes(lobe_sweeps(log, X_WN, images=bmode), probe, bmode=bmode)
         offline_s.append(time.perf_counter() - w0)
         offline_cpu.append(time.process_time() - c0)
-        inc = IncrementalCompounder(
-            image_to_probe_mm=probe, X_WN=X_WN, bmode=bmode
-        )
+        inc = IncrementalCompounder(image_to_probe_mm=probe, X_WN=X_WN, bmode=bmode)
         w0, c0 = time.perf_counter(), time.process_time()
         for _, kind, i in events:
             if kind == 0:
