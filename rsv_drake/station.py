@@ -467,6 +467,15 @@ def station_plant(station: Diagram) -> MultibodyPlant:
     return station.GetSubsystemByName("plant")
 
 
+def set_arm_at_rest(station: Diagram, context, q) -> None:
+    """Simulation: the arm at rest at joint angles ``q`` (rad) in ``context`` (the root's)."""
+    plant = station_plant(station)
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    iiwa = plant.GetModelInstanceByName("iiwa")
+    plant.SetPositions(plant_context, iiwa, q)
+    plant.SetVelocities(plant_context, iiwa, np.zeros(len(q)))
+
+
 def neck_geometry_id(station: Diagram):
     """GeometryId of the neck's collision geometry in the station's scene graph."""
     plant = station_plant(station)

@@ -26,7 +26,7 @@ from rsv_drake.robot.placement import solve_placement_ik
 from rsv_drake.robot.pose_source import DesiredPoseSource
 from rsv_drake.robot.safety_override import AddSafety, SafetyLayer
 from rsv_drake.scenario import Scenario
-from rsv_drake.station import MakeStation, station_plant
+from rsv_drake.station import MakeStation, set_arm_at_rest
 
 
 @dataclass
@@ -47,13 +47,8 @@ class ContactLoop:
     def place_arm(self, context: Context) -> None:
         """Simulation: the arm at rest in the placement configuration (``context``: root). On
         hardware the operator has placed the probe: nothing to do."""
-        if not self.ground_truth:
-            return
-        plant = station_plant(self.station)
-        plant_context = plant.GetMyMutableContextFromRoot(context)
-        iiwa = plant.GetModelInstanceByName("iiwa")
-        plant.SetPositions(plant_context, iiwa, self.q_init)
-        plant.SetVelocities(plant_context, iiwa, np.zeros(len(self.q_init)))
+        if self.ground_truth:
+            set_arm_at_rest(self.station, context, self.q_init)
 
 
 def AddContactLoop(  # noqa: N802 - Drake's naming for functions that add systems

@@ -67,7 +67,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from rsv_drake.errors import DefinitionError, RsvError
-from rsv_drake.imaging.calibration import ImageGeometry, image_geometry
+from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
 from rsv_drake.state_values import SharedOnCopy
 
 logger = logging.getLogger(__name__)
@@ -148,14 +148,7 @@ class IgtlImages:
     image_shape: list[int] = field(default_factory=_sim_probe_shape)  # [rows, cols]
 
     def geometry(self) -> ImageGeometry:
-        if len(self.image_shape) != 2:
-            raise DefinitionError("ultrasound.image_shape must be [rows, cols]")
-        return image_geometry(
-            image_to_probe=self.image_to_probe,
-            pixel_spacing_mm=self.pixel_spacing_mm,
-            shape=tuple(self.image_shape),
-            what="ultrasound (IgtlImages)",
-        )
+        return configured_geometry(self, self.image_shape)
 
     def validate(self) -> None:
         check_host_port(self.host, self.port, "ultrasound")

@@ -23,7 +23,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, IMAGE_CHANNEL
-from rsv_drake.imaging.calibration import ImageGeometry, image_geometry
+from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
 
 
 def _sim_probe_spacing_mm() -> list[float]:
@@ -58,14 +58,7 @@ class LcmImages:
     image_shape: list[int] = field(default_factory=_sim_probe_shape)  # [rows, cols]
 
     def geometry(self) -> ImageGeometry:
-        if len(self.image_shape) != 2:
-            raise DefinitionError("ultrasound.image_shape must be [rows, cols]")
-        return image_geometry(
-            image_to_probe=self.image_to_probe,
-            pixel_spacing_mm=self.pixel_spacing_mm,
-            shape=tuple(self.image_shape),
-            what="ultrasound (LcmImages)",
-        )
+        return configured_geometry(self, self.image_shape)
 
     def validate(self) -> None:
         from rsv_drake.hardware.lcm_bus import check_lcm_url

@@ -64,6 +64,20 @@ def centred_image_to_probe_mm(pixel_spacing_mm, width_mm: float) -> np.ndarray:
     return M
 
 
+def configured_geometry(source, shape) -> ImageGeometry:
+    """The geometry of an image source configured by its ``image_to_probe`` and
+    ``pixel_spacing_mm`` fields, for frames of ``shape`` (rows, cols); see
+    :func:`image_geometry`."""
+    if len(shape) != 2:
+        raise DefinitionError("ultrasound.image_shape must be [rows, cols]")
+    return image_geometry(
+        image_to_probe=source.image_to_probe,
+        pixel_spacing_mm=source.pixel_spacing_mm,
+        shape=tuple(shape),
+        what=f"ultrasound ({type(source).__name__})",
+    )
+
+
 def image_geometry(
     *, image_to_probe: list[float], pixel_spacing_mm: list[float], shape: tuple[int, int], what: str
 ) -> ImageGeometry:

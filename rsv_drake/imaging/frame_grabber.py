@@ -23,7 +23,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from rsv_drake.errors import DefinitionError, RsvError
-from rsv_drake.imaging.calibration import ImageGeometry, image_geometry
+from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
 
 
 @dataclass
@@ -59,12 +59,7 @@ class FrameGrabber:
         return h, w
 
     def geometry(self) -> ImageGeometry:
-        return image_geometry(
-            image_to_probe=self.image_to_probe,
-            pixel_spacing_mm=self.pixel_spacing_mm,
-            shape=self.image_shape(),
-            what="ultrasound (FrameGrabber)",
-        )
+        return configured_geometry(self, self.image_shape())
 
     def validate(self) -> None:
         if not (self.latency_s >= 0 and self.period_s > 0):

@@ -40,7 +40,7 @@ from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import solve_placement_ik
 from rsv_drake.robot.safety_override import AddSafety, SafetyLayer
 from rsv_drake.scenario import Scenario
-from rsv_drake.station import MakeStation, station_plant
+from rsv_drake.station import MakeStation, set_arm_at_rest
 
 FRAME_PERIOD_S = 1.0 / 30.0
 # Event offsets within a frame period: the image is produced at 0, then segmented, then guidance
@@ -84,13 +84,8 @@ class ScanDiagram:
     def place_arm(self, context: Context) -> None:
         """Simulation: the arm at rest at the first placement (``context``: the root's). On
         hardware the operator has placed the probe: nothing to do."""
-        if not self.ground_truth:
-            return
-        plant = station_plant(self.station)
-        plant_context = plant.GetMyMutableContextFromRoot(context)
-        iiwa = plant.GetModelInstanceByName("iiwa")
-        plant.SetPositions(plant_context, iiwa, self.q_init)
-        plant.SetVelocities(plant_context, iiwa, np.zeros(len(self.q_init)))
+        if self.ground_truth:
+            set_arm_at_rest(self.station, context, self.q_init)
 
 
 def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDiagram:
