@@ -10,7 +10,6 @@ included; the contact area and face fraction are those at the end.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 
@@ -22,6 +21,7 @@ from pydrake.systems.primitives import VectorLogSink
 
 from rsv_drake.apps.contact_loop import AddContactLoop
 from rsv_drake.errors import RsvError
+from rsv_drake.progress import ProgressLine
 from rsv_drake.robot.contact_analysis import (
     ContactPatch,
     face_pressure_profile,
@@ -140,18 +140,12 @@ def run_contact_experiment(
     simulator.Initialize()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     n_chunks = max(1, int(np.ceil(t_end / 0.5)))
+    line = ProgressLine(enabled=progress)
     for k in range(1, n_chunks + 1):
         simulator.AdvanceTo(min(t_end, k * t_end / n_chunks))
-        if progress:
-            print(
-                f"\rsimulate: t = {context.get_time():5.2f} / {t_end:.2f} s",
-                end="",
-                file=sys.stderr,
-                flush=True,
-            )
+        line.show(f"simulate: t = {context.get_time():5.2f} / {t_end:.2f} s")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-    if progress:
-        print(file=sys.stderr)
+    line.close()
 
     station = loop.station
     st_ctx = station.GetMyContextFromRoot(context)

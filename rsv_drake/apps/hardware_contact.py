@@ -15,7 +15,6 @@ place of the fixed desired pose.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 
@@ -28,6 +27,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from rsv_drake.apps.contact_loop import AddContactLoop, ContactLoop
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.pacing import start_paced
+from rsv_drake.progress import ProgressLine
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter
 from rsv_drake.robot.safety_rules import Action, SafetyLimits
@@ -197,6 +197,7 @@ def run_hardware_contact(
     sup_ctx = supervisor.GetMyContextFromRoot(context)
     wall0 = time.perf_counter()
     t_stop = None
+    line = ProgressLine(enabled=progress)
     try:
         while context.get_time() < t_end - 1e-9:
             pacer.advance_to(min(t_end, context.get_time() + 0.05))
@@ -210,18 +211,14 @@ def run_hardware_contact(
                 f = est.GetOutputPort("probe.contact_force").Eval(
                     est.GetMyContextFromRoot(context)
                 )[0]
-                print(
-                    f"\rhardware-contact: t = {context.get_time():5.2f} / {t_end:.2f} s  "
-                    f"force {f:5.2f} N  safety {action.name}",
-                    end="",
-                    file=sys.stderr,
-                    flush=True,
+                line.show(
+                    f"hardware-contact: t = {context.get_time():5.2f} / {t_end:.2f} s  "
+                    f"force {f:5.2f} N  safety {action.name}"
                 )
     finally:
         if hc.writer is not None:
             hc.writer.close()
-    if progress:
-        print(file=sys.stderr)
+    line.close()
     wall = time.perf_counter() - wall0
     summary = {
         "lcm_url": scenario.robot.lcm_url,

@@ -32,6 +32,7 @@ import numpy as np
 from rsv_drake.arguments import seed_argument
 from rsv_drake.errors import RsvError
 from rsv_drake.imaging.views import contact_sheet, display_image, skin_pose_N
+from rsv_drake.progress import ProgressLine
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -148,14 +149,15 @@ def _run_skin(args: argparse.Namespace) -> dict:
     a, b = args.sweep_mm
     xs_mm = np.linspace(a, b, args.frames)
     tiles, captions, frames = [], [], []
+    line = ProgressLine()
     for k, x_mm in enumerate(xs_mm):
         X_NP = skin_pose_N(phantom, x_m=float(x_mm) * 1e-3, **pose_kw)
         frame = imager.frame_on_skin(X_NP)
         tiles.append(display_image(frame.image, cfg, args.raw))
         captions.append(f"x {x_mm:+.1f} mm")
         frames.append({"x_mm": float(x_mm), "mean_intensity": float(frame.image.mean())})
-        print(f"\rimage: frame {k + 1}/{len(xs_mm)}", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+        line.show(f"image: frame {k + 1}/{len(xs_mm)}")
+    line.close()
     sheet = contact_sheet(tiles, captions, args.columns)
     _write_png(args.out, sheet)
     h, w = sheet.shape

@@ -48,6 +48,7 @@ from rsv_drake.hardware.igtl_publisher import AddIgtlPublisher, IgtlPublisher, I
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
 from rsv_drake.hardware.pacing import SlippingPacer
+from rsv_drake.progress import ProgressLine
 from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import solve_placement_ik
 from rsv_drake.scenario import Scenario, as_simulation
@@ -266,23 +267,20 @@ def run_robot_sim(
                 flush=True,
             )
         t_next_print = 0.0
+        line = ProgressLine(enabled=progress)
         while not stop["now"] and context.get_time() < duration_s:
             pacer.advance_to(min(duration_s, context.get_time() + 0.1))
             if progress and context.get_time() >= t_next_print:
-                print(
-                    f"\rrobot-sim: t = {context.get_time():7.2f} s  stalls {pacer.slips} "
-                    f"({pacer.slipped_s * 1e3:.0f} ms slipped)",
-                    end="",
-                    file=sys.stderr,
-                    flush=True,
+                line.show(
+                    f"robot-sim: t = {context.get_time():7.2f} s  stalls {pacer.slips} "
+                    f"({pacer.slipped_s * 1e3:.0f} ms slipped)"
                 )
                 t_next_print += 1.0
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         rs.close()
-    if progress:
-        print(file=sys.stderr)
+    line.close()
     wall = time.perf_counter() - wall0
     return {
         "sim_time_s": context.get_time(),

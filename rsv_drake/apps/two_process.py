@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 from rsv_drake.errors import RsvError
+from rsv_drake.progress import PROGRESS_EVERY_ENV
 
 NAMESPACE_SETUP = "ip link set lo up && ip route add 224.0.0.0/4 dev lo"
 
@@ -57,6 +58,7 @@ def prepare_processes(caller: str, out_dir) -> tuple[Path, dict, list[str]]:
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    env[PROGRESS_EVERY_ENV] = "0"  # every progress line: the supervisor reads the clock from it
     return out, env, [sys.executable, "-m", "rsv_drake.cli"]
 
 

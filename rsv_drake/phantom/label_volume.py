@@ -11,7 +11,6 @@ transposed, indexed (k, j, i).
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from rsv_drake.atomic_files import replaced_on_success
 from rsv_drake.errors import FileFormatError, RsvError
+from rsv_drake.progress import ProgressLine
 
 SUFFIXES = (".nrrd", ".nhdr", ".mha", ".mhd", ".nii", ".nii.gz")
 MM = 1e-3
@@ -219,6 +219,7 @@ def build_label_volume(phantom, voxel_mm: float = 0.2, *, progress: bool = False
             dependent.append((order, s))
 
     data = np.empty(tuple(shape), dtype=np.uint8)
+    line = ProgressLine(enabled=progress)
     for i, x in enumerate(xs):
         sl = base.copy()
         for order, s in dependent:
@@ -241,8 +242,7 @@ def build_label_volume(phantom, voxel_mm: float = 0.2, *, progress: bool = False
             m = s.contains(pts) & (top[j0:j1, k0:k1] < order)
             sl[j0:j1, k0:k1][m] = s.tissue_id
         data[i] = sl
-        if progress and (i % 50 == 0 or i == shape[0] - 1):
-            print(f"\rlabel volume: slice {i + 1}/{shape[0]}", end="", file=sys.stderr, flush=True)
-    if progress:
-        print(file=sys.stderr)
+        if i % 50 == 0 or i == shape[0] - 1:
+            line.show(f"label volume: slice {i + 1}/{shape[0]}")
+    line.close()
     return LabelVolume(data=data, spacing_m=spacing, origin_m=origin)

@@ -8,7 +8,6 @@ value. A scenario without an image source scans with the simulated scanner.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from rsv_drake.apps.scenario_args import (
@@ -19,6 +18,7 @@ from rsv_drake.apps.scenario_args import (
 )
 from rsv_drake.guidance.arguments import add_guidance_arguments, guidance_overrides
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
+from rsv_drake.progress import ProgressLine
 
 
 def register(subparsers) -> None:
@@ -165,15 +165,12 @@ def scenario_from_args(args):
     return scenario
 
 
-def _progress_line(p) -> None:
+def _progress_text(p) -> str:
     volume = "" if p.lobe_volume_ml is None else f"  lobe {p.lobe_volume_ml:6.2f} ml"
     safety = f"  safety {p.safety}" if p.safety else ""
-    print(
-        f"\rscan: t = {p.t:6.1f} s  lobe {p.lobe:5s}  {p.mode.value:15s} "
-        f"frames {p.frames_recorded}{volume}{safety}",
-        end="",
-        file=sys.stderr,
-        flush=True,
+    return (
+        f"scan: t = {p.t:6.1f} s  lobe {p.lobe:5s}  {p.mode.value:15s} "
+        f"frames {p.frames_recorded}{volume}{safety}"
     )
 
 
@@ -191,18 +188,19 @@ def _run(args) -> int:
             "--meshcat-html replays the simulated station; the hardware station draws nothing"
         )
     meshcat, replay = _meshcat(args)
+    line = ProgressLine()
     try:
         result = run(
             scenario,
             meshcat=meshcat,
-            progress=_progress_line,
+            progress=lambda p: line.show(_progress_text(p)),
             on_built=(lambda scan, ctx: replay.start(meshcat)) if replay else None,
         )
     except BaseException:
-        print(file=sys.stderr)
+        line.close()
         _remove_empty_recording(scenario)
         raise
-    print(file=sys.stderr)
+    line.close()
     extra = {}
     if replay is not None:
         extra["meshcat_html"] = str(replay.finish(meshcat, result))

@@ -8,12 +8,12 @@ line on stderr counts done, failed and remaining jobs with an estimate of the ti
 from __future__ import annotations
 
 import statistics
-import sys
 import time
 from dataclasses import dataclass, field
 
 from rsv_drake.apps.studies.executors import Executor
 from rsv_drake.apps.studies.jobs import ResultStore, job_id, run_job
+from rsv_drake.progress import ProgressLine
 
 
 @dataclass
@@ -75,6 +75,7 @@ class Progress:
         self.durations: dict[str, list[float]] = {}
         self.done = self.failed = 0
         self.t0 = time.monotonic()
+        self.line = ProgressLine(enabled=enabled, every_s=30.0)
 
     def update(self, failed: bool = False, kind: str = "job", seconds: float | None = None) -> None:
         """One more job done: its kind and, if known, its own wall time."""
@@ -87,17 +88,13 @@ class Progress:
             return
         elapsed = time.monotonic() - self.t0
         eta = time_left(self.durations, self.remaining, self.workers, elapsed, self.done)
-        print(
-            f"\r{self.label}: {self.done}/{self.total} done, {self.failed} failed, "
-            f"{_hms(elapsed)} elapsed, about {_hms(eta)} left   ",
-            end="",
-            file=sys.stderr,
-            flush=True,
+        self.line.show(
+            f"{self.label}: {self.done}/{self.total} done, {self.failed} failed, "
+            f"{_hms(elapsed)} elapsed, about {_hms(eta)} left"
         )
 
     def close(self) -> None:
-        if self.enabled and self.total:
-            print(file=sys.stderr, flush=True)
+        self.line.close()
 
 
 def _hms(s: float) -> str:

@@ -161,6 +161,7 @@ def test_progress_line_uses_job_times(capsys):
     bar = Progress("lobe scans", ["scan"] * 5, workers=2)
     bar.update(False, "scan", 100.0)
     bar.update(True, "scan", 60.0)
+    bar.close()  # in a log, the last update is written at the end
     err = capsys.readouterr().err
     assert "lobe scans: 2/5 done, 1 failed" in err
     assert err.rstrip().endswith("about 0:02:00 left")  # 3 scans x 80 s over 2 workers
