@@ -38,13 +38,19 @@ def preprocess(image: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
 
     Training and inference both go through this function, so they see identical inputs.
     """
+    return resize_frame(image, input_size) * np.float32(1.0 / 255.0)
+
+
+def resize_frame(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize a grey frame to (h, w) as :func:`preprocess` does (area averaging when shrinking,
+    bilinear otherwise); float32 grey levels."""
     img = np.asarray(image, dtype=np.float32)
-    h, w = input_size
+    h, w = size
     if img.shape != (h, w):
         shrink = img.shape[0] >= h and img.shape[1] >= w
         interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
         img = cv2.resize(img, (w, h), interpolation=interp)
-    return img * np.float32(1.0 / 255.0)
+    return img
 
 
 def resize_labels(labels: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:

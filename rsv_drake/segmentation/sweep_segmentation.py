@@ -236,12 +236,40 @@ def _inside(win: Window, region: tuple[int, int, int, int]) -> tuple[int, int, i
     return max(win.r0, y0), min(win.r1, y1), max(win.c0, x0), min(win.c1, x1)
 
 
-def _crop(frame: np.ndarray, win: Window, region: tuple[int, int, int, int]) -> np.ndarray:
-    """The window's pixels as float32, black where it reaches outside the image region."""
+def window_pixels(frame: np.ndarray, win: Window, region: tuple[int, int, int, int]) -> np.ndarray:
+    """The window's pixels as float32, black (0) where it reaches outside the image region."""
     out = np.zeros((win.r1 - win.r0, win.c1 - win.c0), dtype=np.float32)
     r0, r1, c0, c1 = _inside(win, region)
     if r1 > r0 and c1 > c0:
         out[r0 - win.r0 : r1 - win.r0, c0 - win.c0 : c1 - win.c0] = frame[r0:r1, c0:c1]
+    return out
+
+
+def training_frames(
+    frame: np.ndarray, plan: SegmentationPlan, shape_hw: tuple[int, int], *, labels: bool = False
+) -> np.ndarray:
+    """A frame's windows in the training geometry: (windows, h, w) uint8 at ``shape_hw``.
+
+    The windows and their padding are the ones :func:`segment_frame` feeds the network, each
+    resampled to ``shape_hw`` as :func:`~rsv_drake.segmentation.inference.preprocess` resamples
+    (``labels=False``: grey levels) or nearest-neighbour (``labels=True``: a label map, returned
+    as 0/1 with label > 0 taken as thyroid). Training on recorded annotated sweeps
+    (:mod:`rsv_drake.segmentation.annotated`) goes through this function, so its frames and masks
+    are what ``rsv segment`` would show the network."""
+    from rsv_drake.segmentation.inference import resize_frame, resize_labels
+
+    frame = np.asarray(frame)
+    if frame.shape != plan.frame_shape_hw:
+        raise RsvError(
+            f"frame of shape {frame.shape} does not match the plan's {plan.frame_shape_hw}"
+        )
+    out = np.empty((len(plan.windows), *shape_hw), dtype=np.uint8)
+    for i, win in enumerate(plan.windows):
+        crop = window_pixels(frame, win, plan.region)
+        if labels:
+            out[i] = resize_labels((crop > 0).astype(np.uint8), shape_hw)
+        else:
+            out[i] = np.clip(np.rint(resize_frame(crop, shape_hw)), 0, 255).astype(np.uint8)
     return out
 
 
@@ -293,7 +321,7 @@ def segment_frame(
     cnt_out = np.zeros((h, w), dtype=np.uint16)
     result = FrameResult("segmented")
     for win in plan.windows:
-        crop = _crop(frame, win, plan.region)
+        crop = window_pixels(frame, win, plan.region)
         x = preprocess(crop, segmenter.input_size)
         inside = True
         if domain is not None:
