@@ -4,10 +4,19 @@ train-segmenter: synthesizes labelled frames from random probe poses over the sh
 and random variants (:mod:`rsv_drake.segmentation.data`), trains QuickNAT with resumable
 checkpoints in ``--out`` and exports the best weights (``--install`` writes the package's shipped
 weights). ``--source toy`` trains on noisy ellipses instead (a smoke run of the pipeline only).
+``--source sequences DIR`` fine-tunes the shipped weights (or ``--init-weights``) on annotated
+recordings (:mod:`rsv_drake.segmentation.annotated`): B-mode + label sequence files as PLUS and
+3D Slicer write them (``X.igs.mha`` + ``X_mask.igs.mha``; ``_label`` and ``_segmentation`` pair
+too; ``rsv scan --out`` writes ``right_bmode.igs.mha`` + ``right_mask.igs.mha``) or image/mask
+PNG pairs (``name.png`` + ``name_mask.png``, or ``images/`` + ``masks/``), label > 0 thyroid;
+pixel spacing from the sweep's calibration or a PLUS configuration beside it
+(``X_config.xml``), else ``--pixel-spacing-mm``. Whole recordings are held out for validation
+(``--val-fraction`` or ``--val-files``); the split is in ``--json`` and the weights' meta.
 
-eval-segmenter: Dice on frames with thyroid and presence accuracy on held-out phantoms, one row
-per phantom, with ``--json OUT`` keys ``dice`` and ``presence_accuracy`` (pooled over all frames)
-and ``per_phantom``.
+eval-segmenter: Dice on frames with thyroid and presence accuracy on held-out phantoms (or, with
+``--source sequences DIR``, on every annotated recording in DIR), one row per phantom (recording),
+with ``--json OUT`` keys ``dice`` and ``presence_accuracy`` (pooled over all frames) and
+``per_phantom``.
 
 segment: QuickNAT on every frame of a recorded PLUS sweep, in the training geometry
 (:mod:`rsv_drake.segmentation.sweep_segmentation`), written as a label sweep with the sweep's
@@ -18,6 +27,7 @@ file (:mod:`rsv_drake.segmentation.domain`).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -38,6 +48,64 @@ def _size(text: str) -> tuple[int, int]:
     return h, w
 
 
+FINETUNE_DEFAULTS = {"steps": 600, "lr": 5e-4, "val_every": 100, "pool_size": 0}
+
+
+def _data_arguments(p) -> None:
+    p.add_argument(
+        "data",
+        nargs="?",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="--source sequences: folder of annotated recordings (also --data DIR)",
+    )
+    p.add_argument("--data", dest="data_opt", type=Path, default=None, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--pixel-spacing-mm",
+        type=float,
+        nargs=2,
+        metavar=("LATERAL", "AXIAL"),
+        help="--source sequences: pixel size of PNGs, or of sweeps without a calibration",
+    )
+    p.add_argument(
+        "--frame-step",
+        type=int,
+        default=1,
+        help="--source sequences: use every k-th frame of each sweep (1: all)",
+    )
+
+
+def _as_tuple(v) -> tuple:
+    return tuple(int(x) for x in v) if isinstance(v, tuple | list) else (v,)
+
+
+def _data_dir(args) -> Path | None:
+    """The DIR of ``--source sequences`` (positional or ``--data``), checked against --source."""
+    from rsv_drake.errors import RsvError
+
+    if args.data is not None and args.data_opt is not None and args.data != args.data_opt:
+        raise RsvError(f"two data folders given ({args.data}, {args.data_opt}): give one")
+    data = args.data if args.data is not None else args.data_opt
+    if args.source == "sequences" and data is None:
+        raise RsvError("--source sequences needs the folder of annotated recordings: DIR")
+    if args.source != "sequences" and data is not None:
+        raise RsvError(f"{data}: a data folder is read with --source sequences only")
+    return data
+
+
+def _load_annotated(data: Path, args, log=sys.stderr):
+    """(pairs, recordings) under ``data``."""
+    from rsv_drake.segmentation.annotated import discover, load_recordings
+
+    pairs = discover(data)
+    print(f"{args.command}: {len(pairs)} annotated file pair(s) in {data}", file=log)
+    recs = load_recordings(
+        pairs, pixel_spacing_mm=args.pixel_spacing_mm, frame_step=args.frame_step, log=log
+    )
+    return pairs, recs
+
+
 def register(subparsers) -> None:
     from rsv_drake.segmentation.config import TrainConfig
 
@@ -49,27 +117,73 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="checkpoint folder")
+    f = FINETUNE_DEFAULTS
     p.add_argument("--seed", type=seed_argument, default=d.seed)
-    p.add_argument("--steps", type=int, default=d.steps)
-    p.add_argument("--width", type=int, default=d.filters, help="QuickNAT filters (paper: 64)")
-    p.add_argument("--kernel", type=int, default=d.kernel, help="dense-conv kernel (paper: 5)")
-    p.add_argument("--input-size", type=_size, default=d.input_size, help="network input HxW")
+    p.add_argument(
+        "--steps", type=int, default=None, help=f"default {d.steps} ({f['steps']} fine-tuning)"
+    )
+    p.add_argument(
+        "--width",
+        type=int,
+        default=None,
+        help=f"QuickNAT filters (paper: 64; default {d.filters}, or the initial weights')",
+    )
+    p.add_argument(
+        "--kernel",
+        type=int,
+        default=None,
+        help=f"dense-conv kernel (paper: 5; default {d.kernel}, or the initial weights')",
+    )
+    p.add_argument(
+        "--input-size",
+        type=_size,
+        default=None,
+        help="network input HxW (default 160x96, or the initial weights')",
+    )
     p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--lr", type=float, default=None, help=f"default {d.lr} ({f['lr']} fine-tuning)")
+    p.add_argument(
+        "--val-every",
+        type=int,
+        default=None,
+        help=f"default {d.val_every} ({f['val_every']} fine-tuning)",
+    )
     p.add_argument("--val-frames", type=int, default=d.val_frames)
     p.add_argument("--patience", type=int, default=d.patience)
     p.add_argument("--threads", type=int, default=d.threads)
     p.add_argument(
         "--pool-size",
         type=int,
-        default=d.pool_size,
-        help="frames synthesized once and reused (0: fresh frames every step)",
+        default=None,
+        help=f"frames synthesized once and reused (0: fresh frames every step; default "
+        f"{d.pool_size}, 0 for --source sequences, whose frames are read once anyway)",
     )
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--export", type=Path, default=None, help="weights file to write")
     p.add_argument("--install", action="store_true", help="write the package's shipped weights")
-    p.add_argument("--source", choices=("synth", "toy"), default="synth")
+    p.add_argument("--source", choices=("synth", "toy", "sequences"), default="synth")
+    _data_arguments(p)
+    p.add_argument(
+        "--init-weights",
+        default=None,
+        help="--source sequences: weights to fine-tune (default: the shipped weights; 'none': "
+        "train from scratch); their width, kernel and input size are used",
+    )
+    p.add_argument(
+        "--val-fraction",
+        type=float,
+        default=0.2,
+        help="--source sequences: fraction of the recordings held out for validation (whole "
+        "recordings, chosen by the SHA-256 of their names; 0: validate on the training ones)",
+    )
+    p.add_argument(
+        "--val-files",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="--source sequences: hold out these recordings instead (paths relative to DIR or "
+        "file names)",
+    )
     p.add_argument("--train-phantoms", nargs="*", default=["cirs074"])
     p.add_argument("--val-phantoms", nargs="*", default=[])
     p.add_argument("--random-train-variants", type=int, default=12)
@@ -79,7 +193,8 @@ def register(subparsers) -> None:
 
     e = subparsers.add_parser(
         "eval-segmenter",
-        help="Dice and presence accuracy of the segmenter on held-out synthetic phantoms",
+        help="Dice and presence accuracy of the segmenter on held-out synthetic phantoms or on "
+        "annotated recordings (--source sequences DIR)",
     )
     e.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
     e.add_argument("--phantoms", nargs="*", default=[], help="named held-out phantoms")
@@ -95,7 +210,8 @@ def register(subparsers) -> None:
     e.add_argument("--frames", type=int, default=200, help="frames per phantom")
     e.add_argument("--min-area-px", type=int, default=None, help="presence rule (pixels)")
     e.add_argument("--threads", type=int, default=2)
-    e.add_argument("--source", choices=("synth", "toy"), default="synth")
+    e.add_argument("--source", choices=("synth", "toy", "sequences"), default="synth")
+    _data_arguments(e)
     e.add_argument("--json", type=Path, default=None)
     e.set_defaults(func=_eval)
 
@@ -149,25 +265,111 @@ def _train(args) -> int:
 
     if args.install and args.export is not None:
         raise RsvError("give either --install or --export, not both")
+    data = _data_dir(args)
+    d = TrainConfig()
+    sequences = args.source == "sequences"
+    if args.init_weights is not None and not sequences:
+        raise RsvError("--init-weights fine-tunes with --source sequences only")
+    ft = FINETUNE_DEFAULTS if sequences else {}
+
+    def pick(name: str, default):
+        v = getattr(args, name)
+        return v if v is not None else ft.get(name, default)
+
+    init_state, init_path, init_sha = None, None, None
+    filters = args.width if args.width is not None else d.filters
+    kernel = args.kernel if args.kernel is not None else d.kernel
+    input_size = args.input_size if args.input_size is not None else d.input_size
+    if sequences and (args.init_weights is None or args.init_weights.lower() != "none"):
+        from rsv_drake.segmentation.weights import read_weights
+
+        init_path = Path(args.init_weights) if args.init_weights else DEFAULT_WEIGHTS
+        wf = read_weights(init_path)
+        hp = wf.hyper_parameters
+        given = {
+            "--width": (args.width, hp.get("filters")),
+            "--kernel": (args.kernel, hp.get("kernel")),
+            "--input-size": (args.input_size, tuple(wf.input_size)),
+        }
+        for flag, (mine, theirs) in given.items():
+            if mine is not None and _as_tuple(mine) != _as_tuple(theirs):
+                raise RsvError(
+                    f"{flag} {mine} differs from the initial weights' {theirs} ({init_path}): "
+                    f"leave {flag} out, or give --init-weights none to train from scratch"
+                )
+        filters, kernel, input_size = int(hp["filters"]), int(hp["kernel"]), wf.input_size
+        init_state, init_sha = wf.state_dict, sha256_of(init_path)
+    extra: dict = {}
+    split = None
+    if sequences:
+        from rsv_drake.segmentation.annotated import AnnotatedFrameSource, split_recordings
+
+        pairs, recs = _load_annotated(data, args)
+        train_names, val_names = split_recordings(
+            [r.name for r in recs], args.val_fraction, args.val_files
+        )
+        by_name = {r.name: r for r in recs}
+        train_src = AnnotatedFrameSource([by_name[n] for n in train_names])
+        val_src = AnnotatedFrameSource([by_name[n] for n in val_names]) if val_names else train_src
+        if not val_names:
+            print(
+                "train-segmenter: warning: no recording held out (--val-fraction 0): validation "
+                "and the choice of the best weights use the training frames",
+                file=sys.stderr,
+            )
+        frames = {r.name: len(r.images) for r in recs}
+        split = {
+            "data": str(data),
+            "train": train_names,
+            "val": val_names,
+            "frames": frames,
+            "train_frames": len(train_src),
+            "val_frames": len(val_src) if val_names else 0,
+            "frame_step": args.frame_step,
+            "pixel_spacing_mm": args.pixel_spacing_mm,
+            "recordings": {r.name: r.info for r in recs},
+        }
+        ident = {
+            "train": train_names,
+            "val": val_names,
+            "frames": frames,
+            "frame_step": args.frame_step,
+            "pixel_spacing_mm": args.pixel_spacing_mm,
+        }
+        data_sha = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
+        extra = {
+            "source": "sequences",
+            "split": json.dumps({k: split[k] for k in ("data", "train", "val", "frames")}),
+            "init_weights": str(init_path) if init_path else None,
+            "init_weights_sha256": init_sha,
+        }
+        print(
+            f"train-segmenter: training on {len(train_names)} recording(s), {len(train_src)} "
+            f"frames; validating on {len(val_names)} held-out recording(s)"
+            + (f", {len(val_src)} frames" if val_names else ""),
+            file=sys.stderr,
+        )
     config = TrainConfig(
         seed=args.seed,
-        steps=args.steps,
+        steps=pick("steps", d.steps),
         batch_size=args.batch_size,
-        filters=args.width,
-        kernel=args.kernel,
-        input_size=args.input_size,
-        lr=args.lr,
-        val_every=args.val_every,
+        filters=filters,
+        kernel=kernel,
+        input_size=input_size,
+        lr=pick("lr", d.lr),
+        val_every=pick("val_every", d.val_every),
         val_frames=args.val_frames,
         patience=args.patience,
         threads=args.threads,
-        pool_size=args.pool_size,
+        pool_size=pick("pool_size", d.pool_size),
+        init_weights_sha256=init_sha,
+        data_sha256=data_sha if sequences else None,
     )
     if args.source == "toy":
         from rsv_drake.segmentation.toy import EllipseFrameSource
 
         train_src = val_src = EllipseFrameSource((450, 254))
-    else:
+    elif args.source == "synth":
         from rsv_drake.segmentation.data import make_sources
 
         train_src, val_src = make_sources(
@@ -178,7 +380,16 @@ def _train(args) -> int:
             args.random_val_variants,
         )
     export = DEFAULT_WEIGHTS if args.install else (args.export or args.out / DEFAULT_WEIGHTS.name)
-    result = train(train_src, val_src, config, args.out, resume=args.resume, export_path=export)
+    result = train(
+        train_src,
+        val_src,
+        config,
+        args.out,
+        resume=args.resume,
+        export_path=export,
+        init_state=init_state,
+        meta=extra,
+    )
     summary = {
         "steps": result.step,
         "finished": result.finished,
@@ -189,6 +400,12 @@ def _train(args) -> int:
         "config": config.to_dict(),
         "source": args.source,
     }
+    if sequences:
+        summary |= {
+            "split": split,
+            "init_weights": str(init_path) if init_path else None,
+            "init_weights_sha256": init_sha,
+        }
     print(
         f"train-segmenter: {result.step} steps, best validation dice "
         f"{result.best_val.get('dice', float('nan')):.4f}, presence accuracy "
@@ -203,11 +420,13 @@ def _train(args) -> int:
 def _eval(args) -> int:
     import numpy as np
 
+    from rsv_drake.errors import RsvError
     from rsv_drake.segmentation.evaluate import evaluate_frames
     from rsv_drake.segmentation.inference import ThyroidSegmenter
     from rsv_drake.segmentation.system import DEFAULT_MIN_AREA_PX
     from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, sha256_of
 
+    data = _data_dir(args)
     weights = args.weights or DEFAULT_WEIGHTS
     seg = ThyroidSegmenter(weights, threads=args.threads)
     seed = args.seed
@@ -217,10 +436,17 @@ def _eval(args) -> int:
         except (TypeError, ValueError):
             seed = 0
     min_area = DEFAULT_MIN_AREA_PX if args.min_area_px is None else args.min_area_px
+    recordings = {}
     if args.source == "toy":
         from rsv_drake.segmentation.toy import EllipseFrameSource
 
         sources = {"toy-ellipses": EllipseFrameSource((450, 254))}
+    elif args.source == "sequences":
+        if args.phantoms:
+            raise RsvError("--phantoms evaluates synthetic phantoms: leave it out with sequences")
+        _, recs = _load_annotated(data, args)
+        recordings = {r.name: r for r in recs}
+        sources = {r.name: None for r in recs}
     else:
         from rsv_drake.segmentation.data import make_eval_sources
 
@@ -228,8 +454,12 @@ def _eval(args) -> int:
     rows = []
     all_imgs, all_masks = [], []
     for i, (name, src) in enumerate(sources.items()):
-        print(f"eval-segmenter: {name}: synthesizing {args.frames} frames", file=sys.stderr)
-        imgs, masks = src(np.random.default_rng([seed, EVAL_STREAM, i]), args.frames)
+        if name in recordings:  # every frame of the recording, in order
+            imgs, masks = recordings[name].images, recordings[name].masks
+            print(f"eval-segmenter: {name}: {len(imgs)} frames", file=sys.stderr)
+        else:
+            print(f"eval-segmenter: {name}: synthesizing {args.frames} frames", file=sys.stderr)
+            imgs, masks = src(np.random.default_rng([seed, EVAL_STREAM, i]), args.frames)
         m = evaluate_frames(seg.predict, imgs, masks, min_area)
         rows.append({"phantom": name} | m)
         all_imgs.append(imgs)
@@ -238,10 +468,11 @@ def _eval(args) -> int:
         seg.predict, np.concatenate(all_imgs), np.concatenate(all_masks), min_area
     )
     head = ("phantom", "frames", "w/ thyroid", "dice", "min dice", "presence")
-    print(f"{head[0]:<24} {head[1]:>6} {head[2]:>10} {head[3]:>7} {head[4]:>8} {head[5]:>9}")
+    nw = max([24] + [len(r["phantom"]) for r in rows])
+    print(f"{head[0]:<{nw}} {head[1]:>6} {head[2]:>10} {head[3]:>7} {head[4]:>8} {head[5]:>9}")
     for r in rows + [{"phantom": "all"} | pooled]:
         print(
-            f"{r['phantom']:<24} {r['frames']:>6} {r['frames_with_thyroid']:>10} "
+            f"{r['phantom']:<{nw}} {r['frames']:>6} {r['frames_with_thyroid']:>10} "
             f"{r['dice']:>7.4f} {r['dice_min']:>8.4f} {r['presence_accuracy']:>9.4f}"
         )
     result = {
@@ -258,6 +489,12 @@ def _eval(args) -> int:
         "seed": seed,
         "source": args.source,
     }
+    if data is not None:
+        result |= {
+            "data": str(data),
+            "frame_step": args.frame_step,
+            "recordings": {k: r.info for k, r in recordings.items()},
+        }
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

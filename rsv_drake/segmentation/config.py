@@ -34,6 +34,8 @@ class TrainConfig:
     log_every: int = 10  # steps between progress lines
     min_area_px: int = 200  # presence rule used in validation (pixels at frame resolution)
     threads: int | None = 2  # torch intra-op threads (None: leave torch's setting)
+    init_weights_sha256: str | None = None  # fine-tuned from these weights (None: from scratch)
+    data_sha256: str | None = None  # the annotated recordings and their split (None: synthetic)
 
     def __post_init__(self) -> None:
         self.input_size = (int(self.input_size[0]), int(self.input_size[1]))

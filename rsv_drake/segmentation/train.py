@@ -199,6 +199,8 @@ def train(
     export_path: Path | str | None = None,
     stop_after: int | None = None,
     log: TextIO | None = sys.stderr,
+    init_state: dict[str, torch.Tensor] | None = None,
+    meta: dict[str, Any] | None = None,
 ) -> TrainResult:
     """Train QuickNAT; checkpoint, validate, stop early, export the best weights.
 
@@ -212,6 +214,10 @@ def train(
         export_path: write the best weights there (plus ``.sha256``) when training finishes.
         stop_after: stop (with a checkpoint) after this many steps in total, as if interrupted.
         log: stream for progress lines (None: silent).
+        init_state: start from these weights (fine-tuning; a state dict of a QuickNAT of the
+            configuration's width and kernel) instead of a random initialisation; ignored on
+            resume (the checkpoint holds the weights). Set ``config.init_weights_sha256``.
+        meta: more entries for the exported weights' meta (e.g. the data and split).
     """
     from rsv_drake.segmentation.weights import save_weights
 
@@ -272,6 +278,16 @@ def train(
         w0 = float(ck["w0"])
         say(f"train-segmenter: resumed {ckpt_path} at step {step}")
     else:
+        if init_state is not None:
+            try:
+                model.load_state_dict(init_state, strict=True)
+            except RuntimeError as exc:
+                raise RsvError(
+                    f"the initial weights do not fit a QuickNAT of width {config.filters} and "
+                    f"kernel {config.kernel} ({str(exc).splitlines()[0][:120]}): take the "
+                    "width and kernel from the weights file"
+                ) from None
+            say("train-segmenter: starting from the given weights (fine-tuning)")
         imgs, msks = train_source(
             np.random.default_rng([config.seed, CLASS_FREQ_STREAM]), config.class_weight_frames
         )
@@ -340,6 +356,11 @@ def train(
         )
         return config.patience > 0 and bad_rounds >= config.patience
 
+    if init_state is not None and not resume:
+        # the starting weights are the first candidate: fine-tuning never exports weights that
+        # validate worse than the ones it started from
+        run_validation()
+        save_checkpoint()
     start = time.monotonic()
     start_step = step
     stopped_early = False
@@ -405,7 +426,7 @@ def train(
             "class_weights": [float(v) for v in class_weights],
             "w0": float(w0),
             "torch": str(torch.__version__),
-        }
+        } | dict(meta or {})
         written = save_weights(export_path, result_model, config.input_size, meta=meta)
         say(f"train-segmenter: wrote {written} (+ .sha256)")
     return TrainResult(
