@@ -147,7 +147,8 @@ def discover(directory: str | Path) -> list[AnnotatedPair]:
             continue
         stem, _ = split
         label_base = _strip_suffix(stem, LABEL_SUFFIXES)
-        if label_base is not None:
+        if label_base is not None:  # X_mask, and X_bmode_mask too
+            label_base = _strip_suffix(label_base, BMODE_SUFFIXES) or label_base
             groups.setdefault((p.parent, label_base), {"image": [], "label": []})["label"].append(p)
             continue
         base = _strip_suffix(stem, BMODE_SUFFIXES) or stem
@@ -413,9 +414,10 @@ def load_recordings(
     pixel_spacing_mm: tuple[float, float] | None = None,
     frame_step: int = 1,
     shape: tuple[int, int] | None = None,
-    log=sys.stderr,
+    progress: bool = True,
 ) -> list[AnnotatedRecording]:
-    """Every pair loaded and grouped by recording, in order."""
+    """Every pair loaded and grouped by recording, in order (``progress``: a line per recording
+    on stderr)."""
     if frame_step < 1:
         raise RsvError(f"--frame-step {frame_step}: give a positive step")
     by_rec: dict[str, list] = {}
@@ -432,11 +434,11 @@ def load_recordings(
         info = infos[0] if len(infos) == 1 else {"files": infos}
         info = info | {"training_frames": len(images)}
         out.append(AnnotatedRecording(name, images, masks, info))
-        if log is not None:
+        if progress:
             with_thyroid = int(np.count_nonzero(masks.reshape(len(masks), -1).any(axis=1)))
             print(
                 f"annotated: {name}: {len(images)} training frames ({with_thyroid} with thyroid)",
-                file=log,
+                file=sys.stderr,
             )
     return out
 

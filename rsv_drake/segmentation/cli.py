@@ -94,14 +94,14 @@ def _data_dir(args) -> Path | None:
     return data
 
 
-def _load_annotated(data: Path, args, log=sys.stderr):
+def _load_annotated(data: Path, args):
     """(pairs, recordings) under ``data``."""
     from rsv_drake.segmentation.annotated import discover, load_recordings
 
     pairs = discover(data)
-    print(f"{args.command}: {len(pairs)} annotated file pair(s) in {data}", file=log)
+    print(f"{args.command}: {len(pairs)} annotated file pair(s) in {data}", file=sys.stderr)
     recs = load_recordings(
-        pairs, pixel_spacing_mm=args.pixel_spacing_mm, frame_step=args.frame_step, log=log
+        pairs, pixel_spacing_mm=args.pixel_spacing_mm, frame_step=args.frame_step
     )
     return pairs, recs
 
@@ -427,6 +427,11 @@ def _eval(args) -> int:
     from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, sha256_of
 
     data = _data_dir(args)
+    recordings = {}
+    if args.source == "sequences":  # read (and refuse) the data before loading the network
+        if args.phantoms:
+            raise RsvError("--phantoms evaluates synthetic phantoms: leave it out with sequences")
+        recordings = {r.name: r for r in _load_annotated(data, args)[1]}
     weights = args.weights or DEFAULT_WEIGHTS
     seg = ThyroidSegmenter(weights, threads=args.threads)
     seed = args.seed
@@ -436,17 +441,12 @@ def _eval(args) -> int:
         except (TypeError, ValueError):
             seed = 0
     min_area = DEFAULT_MIN_AREA_PX if args.min_area_px is None else args.min_area_px
-    recordings = {}
     if args.source == "toy":
         from rsv_drake.segmentation.toy import EllipseFrameSource
 
         sources = {"toy-ellipses": EllipseFrameSource((450, 254))}
     elif args.source == "sequences":
-        if args.phantoms:
-            raise RsvError("--phantoms evaluates synthetic phantoms: leave it out with sequences")
-        _, recs = _load_annotated(data, args)
-        recordings = {r.name: r for r in recs}
-        sources = {r.name: None for r in recs}
+        sources = {name: None for name in recordings}
     else:
         from rsv_drake.segmentation.data import make_eval_sources
 
