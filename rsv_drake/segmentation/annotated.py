@@ -30,7 +30,8 @@ nearest-neighbour. A frame of another spacing thus becomes what a synthesized tr
 
 Held-out split: by recording, never by frame (neighbouring frames of a sweep are near copies).
 :func:`split_recordings` takes explicit names or a fraction; with a fraction the recordings are
-ordered by the SHA-256 of their names (deterministic, and adding a recording moves no other one).
+ordered by the SHA-256 of their names (deterministic, independent of the seed and of the
+order the files are found in; adding a recording moves at most one other).
 """
 
 from __future__ import annotations

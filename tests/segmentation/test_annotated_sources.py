@@ -153,9 +153,11 @@ def test_split_is_by_recording_and_deterministic():
     train, val = split_recordings(names, 0.4)
     assert len(val) == 2 and sorted(train + val) == sorted(names) and not set(train) & set(val)
     assert split_recordings(list(reversed(names)), 0.4) == (train, val)
-    # adding a recording never moves one from training to held-out or back, apart from itself
-    train6, val6 = split_recordings(names + ["scan9/sweeps/left_bmode.igs.mha"], 0.4)
-    assert set(val) <= set(val6) or set(val6) <= set(val) | {"scan9/sweeps/left_bmode.igs.mha"}
+    # adding a recording moves at most one other between training and held-out
+    new = "scan9/sweeps/left_bmode.igs.mha"
+    for extra in ([new], [new, "scan8/a.igs.mha"]):
+        _, val_more = split_recordings(names + extra, 0.4)
+        assert len((set(val) ^ set(val_more)) - set(extra)) <= len(extra)
     assert split_recordings(names, 0.0) == (sorted(names), [])
     assert split_recordings(names, 0.4, ["scan3"])[1] == ["scan3/sweeps/right_bmode.igs.mha"]
     with pytest.raises(RsvError, match="only one recording"):
