@@ -464,3 +464,37 @@ class AnnotatedFrameSource:
     def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         idx = rng.choice(len(self), size=n, replace=n > len(self))
         return self.images[idx], self.masks[idx]
+
+
+class CachedFrames:
+    """``n`` frames drawn once from a (slow) source, then drawn from like a recording."""
+
+    def __init__(self, source, n: int, rng: np.random.Generator):
+        self.images, self.masks = source(rng, int(n))
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        idx = rng.choice(len(self), size=n, replace=n > len(self))
+        return self.images[idx], self.masks[idx]
+
+
+class MixedFrameSource:
+    """FrameSource drawing each frame from ``other`` with probability ``fraction`` and from
+    ``primary`` otherwise (e.g. annotated recordings mixed with the synthesized frames the
+    shipped weights learned from, so fine-tuning keeps what they could do)."""
+
+    def __init__(self, primary, other, fraction: float):
+        if not (0.0 < fraction < 1.0):
+            raise RsvError(f"--mix-synthetic {fraction}: give a fraction between 0 and 1")
+        self.primary, self.other, self.fraction = primary, other, float(fraction)
+
+    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        k = int(rng.binomial(n, self.fraction))
+        parts = [src(rng, m) for src, m in ((self.primary, n - k), (self.other, k)) if m > 0]
+        images = np.concatenate([p[0] for p in parts])
+        masks = np.concatenate([(p[1] > 0).astype(np.uint8) for p in parts])
+        if images.shape[1:] != masks.shape[1:]:
+            raise RsvError(f"mixed frame sources disagree in frame shape: {images.shape}")
+        return images, masks

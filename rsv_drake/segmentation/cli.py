@@ -38,6 +38,7 @@ DEFAULT_OUT = Path("out/segmenter")
 EVAL_STREAM = 2_000_003  # rng stream of evaluation frames
 DOMAIN_STREAM = 2_000_011  # rng stream of the frames the training domain is fitted to
 DOMAIN_HELDOUT_STREAM = 2_000_017  # ... and of the held-out frames that check it
+MIX_STREAM = 2_000_029  # rng stream of the synthetic frames --mix-synthetic mixes in
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -184,6 +185,22 @@ def register(subparsers) -> None:
         help="--source sequences: hold out these recordings instead (paths relative to DIR or "
         "file names)",
     )
+    p.add_argument(
+        "--mix-synthetic",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="--source sequences: draw this fraction of the training and validation frames from "
+        "the synthetic source the shipped weights learned from (--train-phantoms and random "
+        "variants; validation: held-out variants), so fine-tuning keeps the synthetic necks "
+        "(0: annotated frames only)",
+    )
+    p.add_argument(
+        "--mix-synthetic-frames",
+        type=int,
+        default=400,
+        help="synthetic training frames synthesized once for --mix-synthetic",
+    )
     p.add_argument("--train-phantoms", nargs="*", default=["cirs074"])
     p.add_argument("--val-phantoms", nargs="*", default=[])
     p.add_argument("--random-train-variants", type=int, default=12)
@@ -301,7 +318,11 @@ def _train(args) -> int:
         init_state, init_sha = wf.state_dict, sha256_of(init_path)
     extra: dict = {}
     split = None
+    if args.mix_synthetic and not sequences:
+        raise RsvError("--mix-synthetic mixes synthetic frames into --source sequences only")
     if sequences:
+        import numpy as np
+
         from rsv_drake.segmentation.annotated import AnnotatedFrameSource, split_recordings
 
         pairs, recs = _load_annotated(data, args)
@@ -317,14 +338,39 @@ def _train(args) -> int:
                 "and the choice of the best weights use the training frames",
                 file=sys.stderr,
             )
+        n_train, n_val = len(train_src), len(val_src) if val_names else 0
+        if args.mix_synthetic:
+            from rsv_drake.segmentation.annotated import CachedFrames, MixedFrameSource
+            from rsv_drake.segmentation.data import make_sources
+
+            if args.mix_synthetic_frames < 1:
+                raise RsvError("--mix-synthetic-frames must be at least 1")
+            synth_train, synth_val = make_sources(
+                args.seed,
+                args.train_phantoms,
+                args.val_phantoms,
+                args.random_train_variants,
+                args.random_val_variants,
+            )
+            print(
+                f"train-segmenter: synthesizing {args.mix_synthetic_frames} frames to mix in",
+                file=sys.stderr,
+            )
+            cache = CachedFrames(
+                synth_train,
+                args.mix_synthetic_frames,
+                np.random.default_rng([args.seed, MIX_STREAM]),
+            )
+            train_src = MixedFrameSource(train_src, cache, args.mix_synthetic)
+            val_src = MixedFrameSource(val_src, synth_val, args.mix_synthetic)
         frames = {r.name: len(r.images) for r in recs}
         split = {
             "data": str(data),
             "train": train_names,
             "val": val_names,
             "frames": frames,
-            "train_frames": len(train_src),
-            "val_frames": len(val_src) if val_names else 0,
+            "train_frames": n_train,
+            "val_frames": n_val,
             "frame_step": args.frame_step,
             "pixel_spacing_mm": args.pixel_spacing_mm,
             "recordings": {r.name: r.info for r in recs},
@@ -336,17 +382,34 @@ def _train(args) -> int:
             "frame_step": args.frame_step,
             "pixel_spacing_mm": args.pixel_spacing_mm,
         }
+        if args.mix_synthetic:
+            ident["mix_synthetic"] = {
+                "fraction": args.mix_synthetic,
+                "frames": args.mix_synthetic_frames,
+                "train_phantoms": args.train_phantoms,
+                "val_phantoms": args.val_phantoms,
+                "random_train_variants": args.random_train_variants,
+                "random_val_variants": args.random_val_variants,
+            }
+            split["mix_synthetic"] = ident["mix_synthetic"]
         data_sha = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
         extra = {
             "source": "sequences",
-            "split": json.dumps({k: split[k] for k in ("data", "train", "val", "frames")}),
+            "split": json.dumps(
+                {k: split.get(k) for k in ("data", "train", "val", "frames", "mix_synthetic")}
+            ),
             "init_weights": str(init_path) if init_path else None,
             "init_weights_sha256": init_sha,
         }
         print(
-            f"train-segmenter: training on {len(train_names)} recording(s), {len(train_src)} "
+            f"train-segmenter: training on {len(train_names)} recording(s), {n_train} "
             f"frames; validating on {len(val_names)} held-out recording(s)"
-            + (f", {len(val_src)} frames" if val_names else ""),
+            + (f", {n_val} frames" if val_names else "")
+            + (
+                f"; {100 * args.mix_synthetic:.0f} % synthetic frames mixed in"
+                if args.mix_synthetic
+                else ""
+            ),
             file=sys.stderr,
         )
     config = TrainConfig(
