@@ -278,6 +278,26 @@ def test_fine_tune_export_resume_and_evaluate(tmp_path, capsys):
     assert result["frames"] == 12 and result["frames_with_thyroid"] == 9
     assert 0.0 <= result["dice"] <= 1.0 and 0.0 <= result["presence_accuracy"] <= 1.0
     assert "scan0/right_bmode.igs.mha" in capsys.readouterr().out
+    err = _err(capsys, ["train-segmenter", "--source", "toy", "--mix-synthetic", "0.5"])
+    assert "--source sequences only" in err
     # a width other than the initial weights' is refused with the fix
     err = _err(capsys, [*train[:4], "--out", str(tmp_path / "r2"), "--width", "8"])
     assert "--width 8 differs from the initial weights' 16" in err
+
+
+def test_mixed_source_draws_the_fraction_from_each():
+    from rsv_drake.segmentation.annotated import CachedFrames, MixedFrameSource
+    from rsv_drake.segmentation.toy import EllipseFrameSource
+
+    def blank(rng, n):
+        return np.zeros((n, 32, 32), np.uint8), np.zeros((n, 32, 32), np.uint8)
+
+    cache = CachedFrames(EllipseFrameSource((32, 32), p_empty=0.0), 10, np.random.default_rng(0))
+    assert len(cache) == 10
+    mixed = MixedFrameSource(blank, cache, 0.25)
+    x, y = mixed(np.random.default_rng(1), 400)
+    from_cache = np.count_nonzero(x.reshape(400, -1).any(axis=1))
+    assert x.shape == y.shape == (400, 32, 32) and 70 <= from_cache <= 130
+    assert set(np.unique(y)) <= {0, 1}
+    with pytest.raises(RsvError, match="between 0 and 1"):
+        MixedFrameSource(blank, cache, 1.0)
