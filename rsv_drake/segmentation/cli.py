@@ -318,6 +318,11 @@ def _train(args) -> int:
         init_state, init_sha = wf.state_dict, sha256_of(init_path)
     extra: dict = {}
     split = None
+    if args.install and sequences:
+        raise RsvError(
+            "--install writes the shipped weights, which learn from synthesized sweeps: write "
+            "fine-tuned weights with --export FILE and use them with --weights FILE"
+        )
     if args.mix_synthetic and not sequences:
         raise RsvError("--mix-synthetic mixes synthetic frames into --source sequences only")
     if sequences:

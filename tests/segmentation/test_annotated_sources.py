@@ -280,6 +280,7 @@ def test_fine_tune_export_resume_and_evaluate(tmp_path, capsys):
     assert "scan0/right_bmode.igs.mha" in capsys.readouterr().out
     err = _err(capsys, ["train-segmenter", "--source", "toy", "--mix-synthetic", "0.5"])
     assert "--source sequences only" in err
+    assert "--export FILE" in _err(capsys, [*train[:4], "--install"])  # shipped weights kept
     # a width other than the initial weights' is refused with the fix
     err = _err(capsys, [*train[:4], "--out", str(tmp_path / "r2"), "--width", "8"])
     assert "--width 8 differs from the initial weights' 16" in err
@@ -301,3 +302,44 @@ def test_mixed_source_draws_the_fraction_from_each():
     assert set(np.unique(y)) <= {0, 1}
     with pytest.raises(RsvError, match="between 0 and 1"):
         MixedFrameSource(blank, cache, 1.0)
+
+
+def test_wide_deep_frames_are_tiled_and_cut_and_invalid_frames_left_out(tmp_path):
+    """60 mm wide, 70 mm deep at 0.1 mm: two 38 mm windows per frame, the top 45 mm of each; a
+    thyroid below 45 mm is never a training label; INVALID and blank frames are not read."""
+    from rsv_drake.segmentation.sweep_segmentation import plan_segmentation, training_frames
+
+    frame = np.random.default_rng(3).integers(20, 90, size=(700, 600)).astype(np.uint8)
+    mask = np.zeros_like(frame)
+    mask[100:200, 50:100] = 1  # lateral 5-10 mm, depth 10-20 mm: in the first window only
+    mask[500:600, 300:400] = 1  # 50-60 mm deep: below the trained depth
+    plan = plan_segmentation(frame.shape, (0.1, 0.1))
+    ys = training_frames(mask, plan, FRAME_SHAPE, labels=True)
+    xs = training_frames(frame, plan, FRAME_SHAPE)
+    assert plan.lateral == "tiled" and plan.depth == "cut" and ys.shape == xs.shape
+    assert len(ys) == len(plan.windows) == 2
+    h, w = FRAME_SHAPE  # each window: 380 columns (38 mm), 450 rows (45 mm)
+    rows, cols = np.flatnonzero(ys[0].any(axis=1)), np.flatnonzero(ys[0].any(axis=0))
+    assert rows[0] == pytest.approx(10 / 45 * h, abs=1.5) and rows[-1] + 1 == pytest.approx(
+        20 / 45 * h, abs=1.5
+    )
+    assert cols[0] == pytest.approx(5 / 38 * w, abs=1.5) and cols[-1] + 1 == pytest.approx(
+        10 / 38 * w, abs=1.5
+    )
+    assert not ys[1].any()  # the deep rectangle is cut off, the shallow one lies in window 0
+    # a sweep with one INVALID and one blank frame: four of six frames are read
+    imgs, masks = _frames(6, np.random.default_rng(4))
+    imgs[4] = 50
+    status = np.array([True, True, False, True, True, True])
+    for frames, name in ((imgs, "s.igs.mha"), (masks, "s_mask.igs.mha")):
+        seq = Sequence(frames=frames, timestamps=np.arange(6.0), image_status=status)
+        write_sequence(tmp_path / name, seq)
+    (pair,) = discover(tmp_path)
+    xs, _, info = load_pair(pair, pixel_spacing_mm=PX)
+    assert (info["frames_read"], info["frames_used"], info["invalid"], info["blank"]) == (
+        6,
+        4,
+        1,
+        1,
+    )
+    assert len(xs) == 4
