@@ -12,6 +12,7 @@ PNG pairs (``name.png`` + ``name_mask.png``, or ``images/`` + ``masks/``), label
 pixel spacing from the sweep's calibration or a PLUS configuration beside it
 (``X_config.xml``), else ``--pixel-spacing-mm``. Whole recordings are held out for validation
 (``--val-fraction`` or ``--val-files``); the split is in ``--json`` and the weights' meta.
+``--mix-synthetic F`` draws the fraction F of the frames from the synthetic source instead.
 
 eval-segmenter: Dice on frames with thyroid and presence accuracy on held-out phantoms (or, with
 ``--source sequences DIR``, on every annotated recording in DIR), one row per phantom (recording),
@@ -59,7 +60,12 @@ def _data_arguments(p) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="--source sequences: folder of annotated recordings (also --data DIR)",
+        help="--source sequences: folder of annotated recordings, searched with its sub-folders: "
+        "B-mode sweep X.igs.mha (.seq.mha, .mha, .seq.nrrd; or X_bmode.igs.mha) beside its label "
+        "sweep X_mask.igs.mha (or _label, _labels, _labelmap, _segmentation, _seg), or PNG pairs "
+        "name.png + name_mask.png or images/name.png + masks/name.png; label > 0 is thyroid; "
+        "pixel spacing from the sweep's calibration or a PLUS configuration X_config.xml beside "
+        "it (also --data DIR)",
     )
     p.add_argument("--data", dest="data_opt", type=Path, default=None, help=argparse.SUPPRESS)
     p.add_argument(
