@@ -463,6 +463,7 @@ def _train(args) -> int:
         export_path=export,
         init_state=init_state,
         meta=extra,
+        log=sys.stderr,  # the stream now, not the one train.py saw when first imported
     )
     summary = {
         "steps": result.step,
