@@ -49,6 +49,7 @@ _EXPORTS = {
     "largest_component": "volumetry",
     "resample_labels": "volumetry",
     "voxel_volume_ml": "volumetry",
+    "midline_split_ml": "volumetry",
     "ellipsoid_volume_ml": "volumetry",
     "label_extents_mm": "volumetry",
     "marinelli_activity_mbq": "dose",

@@ -200,6 +200,9 @@ class ScanVolumes:
     frames: list[int] = field(default_factory=list)  # per lobe: frames compounded
     # per lobe: frames left out, by reason (LobeSweep.dropped: outside tracked range, no mask)
     dropped_frames: list[dict[str, int]] = field(default_factory=list)
+    # the union split at N's mid-sagittal plane: {"left", "right"} (ml), the phantoms' per-lobe
+    # ground truth's definition (volumetry.midline_split_ml)
+    midline_ml: dict[str, float] = field(default_factory=dict)
 
 
 def lobe_settings(spacing_mm: float, pixel_rejection: float | None) -> ReconstructionSettings:
@@ -238,7 +241,12 @@ def finish_scan(
     """From compounded lobe masks (holes filled) to the scan's volumes: each lobe's largest body
     (if asked), the exact union of the lobes, the counts (shared by the offline and the online
     compounding)."""
-    from rsv_drake.reconstruction import largest_component, union_volumes, voxel_volume_ml
+    from rsv_drake.reconstruction import (
+        largest_component,
+        midline_split_ml,
+        union_volumes,
+        voxel_volume_ml,
+    )
 
     kept, lobe_ml, dropped_ml = [], [], []
     for vol in masks:
@@ -259,6 +267,7 @@ def finish_scan(
         sides=list(sides),
         frames=[int(n) for n in frames],
         dropped_frames=[dict(d) for d in dropped_frames],
+        midline_ml=midline_split_ml(union),
     )
 
 

@@ -59,6 +59,28 @@ def union_grid(volumes: list[Volume], spacing_mm=None) -> Grid:
     return Grid(shape, tuple(sp.tolist()), tuple(lo.tolist()), frame=volumes[0].grid.frame)
 
 
+def midline_split_ml(volume: Volume) -> dict[str, float]:
+    """The labelled volume on each side of the mid-sagittal plane y = 0 of the volume's frame
+    (the phantom frame N: patient left is +y), in ml: ``{"left", "right"}``, summing to
+    :func:`voxel_volume_ml`.
+
+    This is the phantoms' per-lobe ground truth's definition (the gland split at y = 0, each
+    lobe with its half of the isthmus), which a lobe's compounded mask is not: it holds the
+    isthmus and whatever of the other lobe its sweep saw. A voxel that straddles the plane is
+    shared by the fraction of its extent along y on each side (exact on an axis-aligned grid).
+    """
+    g = volume.grid
+    k, j, i = np.nonzero(volume.data)
+    if k.size == 0:
+        return {"left": 0.0, "right": 0.0}
+    m = g.index_to_frame()
+    y = m[1, 0] * i + m[1, 1] * j + m[1, 2] * k + m[1, 3]
+    extent = float(np.abs(m[1, :3]).sum())  # the voxel's extent along y (mm)
+    left = np.clip(0.5 + y / extent, 0.0, 1.0).sum()
+    ml = g.voxel_volume_mm3 / 1000.0
+    return {"left": float(left * ml), "right": float((k.size - left) * ml)}
+
+
 def largest_component(volume: Volume) -> tuple[Volume, float]:
     """Keep the largest 26-connected body of labelled voxels; return it and the ml dropped.
 

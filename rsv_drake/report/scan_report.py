@@ -237,15 +237,24 @@ def _guidance_changes(guidance: dict | None) -> str:
     )
 
 
-LOBE_COLUMNS = ("lobe", "volume (ml)", "dropped apart from the lobe (ml)", "frames", "sweep file")
+LOBE_COLUMNS = (
+    "lobe",
+    "volume (ml)",
+    "on its side of the midline (ml)",
+    "dropped apart from the lobe (ml)",
+    "frames",
+    "sweep file",
+)
 
 
 def _lobe_rows(report: dict) -> list[list]:
-    """Per-lobe table cells: volume, the detached bodies cut from its mask, frames, sweep."""
+    """Per-lobe table cells: volume, the thyroid on its side of the midline, the detached bodies
+    cut from its mask, frames, sweep."""
     return [
         [
             lobe["side"],
             f"{lobe['volume_ml']:.2f}",
+            "-" if lobe.get("midline_ml") is None else f"{lobe['midline_ml']:.2f}",
             f"{lobe.get('dropped_ml', 0.0):.2f}",
             lobe["frames"],
             lobe["sweep_file"],

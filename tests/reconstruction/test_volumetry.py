@@ -8,6 +8,7 @@ from rsv_drake.reconstruction import (
     grid_from_extent,
     label_extents_mm,
     largest_component,
+    midline_split_ml,
     reconstruct_labels,
     resample_labels,
     union_volumes,
@@ -46,6 +47,24 @@ def test_voxel_volume_and_extents_of_a_box():
     assert voxel_volume_ml(v) == pytest.approx(0.1)
     assert voxel_volume_ml(v, ids=[2]) == 0.0
     assert np.allclose(label_extents_mm(v), [10.0, 5.0, 2.0])
+
+
+def test_midline_split_shares_the_voxels_on_the_plane():
+    # voxel centres at multiples of 0.5 mm in y from -10 mm; a box from y = -3 to 6 mm holds the
+    # centres -3.0 ... 5.5: 6 on the right (-y), 11 on the left, and the one at y = 0 shared
+    g = Grid((8, 40, 4), (0.5,) * 3, (0.0, -10.0, 0.0))
+    inside = np.all((g.centers_mm() >= (0, -3.0, 0)) & (g.centers_mm() < (4, 6.0, 2)), axis=-1)
+    v = Volume(data=inside.astype(np.uint8), grid=g)
+    column = 8 * 4 * 0.125 / 1000  # ml per voxel row along y
+    split = midline_split_ml(v)
+    assert split["left"] == pytest.approx(11.5 * column)
+    assert split["right"] == pytest.approx(6.5 * column)
+    assert split["left"] + split["right"] == pytest.approx(voxel_volume_ml(v))
+    # a grid whose y axis runs toward the patient's right: the same points, the same split
+    flipped = Grid((8, 40, 4), (0.5,) * 3, (0.0, 9.5, 0.0), direction=np.diag([1.0, -1.0, 1.0]))
+    w = Volume(data=v.data[:, ::-1, :].copy(), grid=flipped)
+    assert midline_split_ml(w) == pytest.approx(split)
+    assert midline_split_ml(Volume(np.zeros_like(v.data), g)) == {"left": 0.0, "right": 0.0}
 
 
 def test_union_of_lobes_in_one_grid():
@@ -112,6 +131,12 @@ def test_cirs074_lobes_with_perfect_tracking():
     err = voxel_volume_ml(vol) / truth - 1
     print(f"cirs074 thyroid {truth:.2f} ml: voxel-count error {100 * err:+.2f} % at 0.3 mm")
     assert abs(err) < 0.01
+    # split at the mid-sagittal plane, on a grid whose voxels do not sit on it: each lobe as the
+    # ground truth defines it (the gland split at y = 0), within the same 1 %
+    split = midline_split_ml(vol)
+    assert sum(split.values()) == pytest.approx(voxel_volume_ml(vol))
+    for side, ml in ph.ground_truth()["lobes_ml"].items():
+        assert abs(split[side] / ml - 1) < 0.01, (side, split[side], ml)
 
 
 def _resample_reference(volume, grid):

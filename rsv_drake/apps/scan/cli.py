@@ -245,7 +245,12 @@ def _print_summary(report: dict, out: str) -> None:
     what = report["ground_truth_of"]
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     for lobe in report["lobes"]:
-        print(f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames")
+        split = lobe.get("midline_ml")
+        split = "" if split is None else f" ({split:.2f} ml on its side of the midline)"
+        print(
+            f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames"
+            f"{split}"
+        )
         if lobe["dropped_ml"] >= 0.5:
             print(
                 f"  warning: {lobe['dropped_ml']:.2f} ml apart from the {lobe['side']} lobe left "

@@ -66,6 +66,10 @@ class LobeResult:
     volume_ml: float
     dropped_ml: float  # detached bodies the largest-component rule cut off
     dropped_frames: dict[str, int] = field(default_factory=dict)
+    # the scan's thyroid on this lobe's side of N's mid-sagittal plane (ml): the ground truth's
+    # per-lobe definition; volume_ml is what the lobe's sweep compounded (its mask holds the
+    # isthmus and what it saw of the other lobe)
+    midline_ml: float | None = None
 
 
 @dataclass
@@ -117,6 +121,7 @@ class ScanResult:
                     "side": lobe.side,
                     "frames": lobe.frames,
                     "volume_ml": lobe.volume_ml,
+                    "midline_ml": lobe.midline_ml,
                     "dropped_ml": lobe.dropped_ml,
                     "dropped_frames": lobe.dropped_frames,
                 }
@@ -373,6 +378,7 @@ def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
                 volume_ml=float(vols.lobe_ml[i]),
                 dropped_ml=float(vols.dropped_ml[i]),
                 dropped_frames=dict(vols.dropped_frames[i]),
+                midline_ml=vols.midline_ml.get(side),
             )
         )
     truth = scenario.load_phantom().ground_truth()

@@ -36,7 +36,16 @@ def test_consumed_columns_give_the_full_scans_volume_and_events(tmp_path):
     assert part.lobes[0].volume_ml == full.lobes[0].volume_ml
     assert part.lobes[0].frames == full.lobes[0].frames
     assert [e.to_record() for e in part.events] == [e.to_record() for e in full.events]
-    assert full.completed and full.ends_found == [2] and full.volume_ml > 1.0
+    assert full.completed and full.ends_found == [2]
+    # The lobe's mask reaches across the midline (the isthmus, the other lobe's inner edge), so
+    # its volume reads high against the lobe's truth (which splits the gland at the midline); the
+    # scan's thyroid on the lobe's side of the midline is the lobe, within what we claim of the
+    # oracle
+    truth = full.scenario.load_phantom().ground_truth()["lobes_ml"]["right"]
+    lobe = full.lobes[0]
+    assert lobe.volume_ml > lobe.midline_ml
+    assert abs(lobe.midline_ml / truth - 1) <= 0.01, (lobe.midline_ml, truth)
+    assert part.lobes[0].midline_ml == lobe.midline_ml
 
 
 def test_consumed_columns_are_the_shadow_margins_or_none():

@@ -56,6 +56,8 @@ def test_quicknat_scan_measures_the_thyroid_within_2_percent(quicknat_scan):
     for lobe in r["lobes"]:
         truth = r["ground_truth_lobes_ml"][lobe["side"]]
         assert abs(lobe["volume_ml"] / truth - 1) <= 0.03, (lobe, truth)
+        assert abs(lobe["midline_ml"] / truth - 1) <= 0.03, (lobe, truth)
+    assert sum(lobe["midline_ml"] for lobe in r["lobes"]) == pytest.approx(r["volume_ml"])
     f = r["force_n"]
     assert f["rms_error"] <= 0.3 and f["max"] <= 15.0
     assert r["force_n_max_whole_scan"] <= 15.0
@@ -65,9 +67,8 @@ def test_quicknat_scan_measures_the_thyroid_within_2_percent(quicknat_scan):
 @pytest.mark.slow
 def test_oracle_scan_measures_the_thyroid_within_1_percent():
     # The studies' oracle scan: in memory, only the image columns the corrections read. The
-    # whole thyroid against the phantom's ground truth: a lobe's truth has half the isthmus (split
-    # at the midline), the lobe's mask is not split there (issue 22's per-lobe volumes), and a
-    # one-lobe oracle scan of normal_small's right lobe read +3.9 %.
+    # whole thyroid against the phantom's ground truth (one lobe against its own: the
+    # image-columns test).
     from rsv_drake.apps.scan.run import run
     from rsv_drake.scenario import load_scenario
 
