@@ -75,6 +75,7 @@ def test_markdown_has_headline_numbers(tmp_path):
             {
                 "side": "right",
                 "volume_ml": 14.9,
+                "midline_ml": 14.5,
                 "frames": 300,
                 "dropped_ml": 0.25,
                 "sweep_file": "r.igs.mha",
@@ -87,7 +88,7 @@ def test_markdown_has_headline_numbers(tmp_path):
     assert (
         "**29.80 ml**" in text
         and "error -0.67 %" in text
-        and "| right | 14.90 | 0.25 | 300 |" in text
+        and "| right | 14.90 | 14.50 | 0.25 | 300 |" in text
     )
 
 
