@@ -439,14 +439,14 @@ def _validate(ph: Phantom) -> None:
         x0, x1 = ist.x_range
         xs = np.linspace(x0, x1, 34)[1:-1]
         _check_gland_points(ph, "thyroid.isthmus", ist.outline(xs, 64))
-        for side, cap in ist.end_caps(xs, 9).items():
-            lobe = ph.lobes[side]
-            if not lobe.contains_ellipse(cap).all():
-                bad = cap[~lobe.contains_ellipse(cap)][0]
-                raise DefinitionError(
-                    f"thyroid.isthmus does not end inside {lobe.field} (cap point {_mm(bad)}): "
-                    "raise thyroid.isthmus.span_deg, lower its height_mm, or move the lobe"
-                )
+        outside = ist.cap_outside_lobes(ph.lobes)
+        if outside is not None:
+            side, bad = outside
+            raise DefinitionError(
+                f"thyroid.isthmus does not end inside {ph.lobes[side].field} (cap point "
+                f"{_mm(bad)}): raise thyroid.isthmus.span_deg, lower its height_mm, or move "
+                "the lobe"
+            )
     # Vessels and bones entirely inside the gland are caught by their outline.
     for name, y, dep, r in circles[1:]:
         zc = ph.skin_apex_z - dep

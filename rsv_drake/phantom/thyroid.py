@@ -208,32 +208,57 @@ class IsthmusShape:
     def _choose_span(self, lobes: dict[str, LobeShape]) -> float:
         """Smallest half angle whose end caps lie inside both lobes at every height, plus 5 deg.
 
-        Both caps must be inside their lobe's ellipse over the whole band height; of the valid
-        angles the first run is taken and the span set 5 deg (at most half the run) past its
-        start, so the band reaches well into the lobes. Raises DefinitionError if none works.
+        A quick scan (16 heights, 7 points across the band) finds the first run of angles whose
+        caps lie inside, and the span is set 5 deg (at most half the run) past its start, so the
+        band reaches well into the lobes. The validation's own, finer check
+        (:meth:`cap_outside_lobes`) must accept it; where it does not (the quick scan missed a
+        cap point), every angle is tried with that check and the span taken the same way, on an
+        angle it accepted. Raises DefinitionError if no angle works.
         """
         from rsv_drake.errors import DefinitionError
 
+        step = 0.5
+        spans = np.radians(np.arange(20.0, 170.0, step))
         x0, x1 = self.x_range
         xs = np.linspace(x0, x1, 18)[1:-1]
-        spans = np.radians(np.arange(20.0, 170.0, 0.5))
-        ok = np.ones(spans.size, dtype=bool)
-        for i, a in enumerate(spans):
+
+        def quick(a: float) -> bool:
             self.span = float(a)
-            for side, cap in self.end_caps(xs, 7).items():
-                if not lobes[side].contains_ellipse(cap).all():
-                    ok[i] = False
-                    break
-        if not ok.any():
-            raise DefinitionError(
-                "thyroid.isthmus: no span_deg lets the band end inside both lobes at every "
-                "height; lower thyroid.isthmus.height_mm or bring the lobes toward the trachea"
-            )
-        first = int(np.argmax(ok))
-        run = first
-        while run + 1 < ok.size and ok[run + 1]:
-            run += 1
-        return float(spans[first] + min(np.radians(5.0), 0.5 * (spans[run] - spans[first])))
+            caps = self.end_caps(xs, 7).items()
+            return all(lobes[side].contains_ellipse(cap).all() for side, cap in caps)
+
+        def fine(a: float) -> bool:
+            self.span = float(a)
+            return self.cap_outside_lobes(lobes) is None
+
+        for check, on_grid in ((quick, False), (fine, True)):
+            ok = np.array([check(a) for a in spans])
+            if not ok.any():
+                continue
+            first = int(np.argmax(ok))
+            run = first
+            while run + 1 < ok.size and ok[run + 1]:
+                run += 1
+            if on_grid:
+                return float(spans[first + min(int(round(5.0 / step)), (run - first) // 2)])
+            span = float(spans[first] + min(np.radians(5.0), 0.5 * (spans[run] - spans[first])))
+            if fine(span):
+                return span
+        raise DefinitionError(
+            "thyroid.isthmus: no span_deg lets the band end inside both lobes at every "
+            "height; lower thyroid.isthmus.height_mm or bring the lobes toward the trachea"
+        )
+
+    def cap_outside_lobes(self, lobes: dict[str, LobeShape]) -> tuple[str, np.ndarray] | None:
+        """The first end-cap point outside its lobe, as ``(side, point)``, or None when both
+        caps lie inside their lobes over the band's height (32 heights, 9 points across)."""
+        x0, x1 = self.x_range
+        xs = np.linspace(x0, x1, 34)[1:-1]
+        for side, cap in self.end_caps(xs, 9).items():
+            inside = lobes[side].contains_ellipse(cap)
+            if not inside.all():
+                return side, cap[~inside][0]
+        return None
 
     @property
     def x_range(self) -> tuple[float, float]:

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from rsv_drake.errors import DefinitionError
 from rsv_drake.phantom import THYROID_IDS, TISSUE_IDS, load_phantom
 
 T = TISSUE_IDS
@@ -159,6 +160,30 @@ def test_auto_isthmus_span_follows_moved_lobes(tmp_path):
     assert 40 < span < 120
     for side, cap in ph.isthmus.end_caps(np.linspace(*ph.isthmus.x_range, 12)[1:-1], 5).items():
         assert ph.lobes[side].contains_ellipse(cap).all()
+
+
+def test_auto_isthmus_span_passes_the_validation_or_says_what_to_change(tmp_path):
+    # A draw of normal_small (tilted lobes, a taller isthmus) where the span `auto` chose used
+    # to be rejected by the validation's finer check, whose message asked to raise span_deg, a
+    # field this file sets to auto. Now the span chosen is one the validation accepts, or the
+    # message names the fields to change, and changing them as it says works.
+    def variant(height_mm):
+        from rsv_drake.phantom import phantom_dir
+
+        path = tmp_path / f"v{height_mm}.yaml"
+        path.write_text(
+            f"base: {phantom_dir() / 'normal_small.yaml'}\nthyroid:\n"
+            f"  isthmus: {{span_deg: auto, x_mm: 0.7, height_mm: {height_mm}}}\n  lobes:\n"
+            "    left: {x_mm: -0.6, tilt_deg: 41.8, centre_depth_mm: 26.6, width_mm: 18.5}\n"
+            "    right: {x_mm: 2.5, tilt_deg: 23.5, centre_depth_mm: 22.0, width_mm: 21.9}\n"
+        )
+        return load_phantom(path)
+
+    with pytest.raises(DefinitionError, match="lower thyroid.isthmus.height_mm") as err:
+        variant(12.0)
+    assert "raise thyroid.isthmus.span_deg" not in str(err.value)
+    ph = variant(8.0)
+    assert ph.isthmus.cap_outside_lobes(ph.lobes) is None
 
 
 def test_extra_structures_are_painted(tmp_path):
