@@ -19,3 +19,14 @@ def seed_argument(text: str) -> int:
             f"a seed is a whole number from 0 to {SEED_MAX}, got {value}"
         )
     return value
+
+
+def add_pixel_spacing_argument(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--pixel-spacing-mm LATERAL AXIAL``: the pixel size of frames that carry none (mm)."""
+    parser.add_argument(
+        "--pixel-spacing-mm",
+        type=float,
+        nargs=2,
+        metavar=("LATERAL", "AXIAL"),
+        help=help,
+    )

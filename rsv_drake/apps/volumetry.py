@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rsv_drake.arguments import add_pixel_spacing_argument
 from rsv_drake.errors import RsvError
 
 MAX_OUT_OF_DOMAIN_FRACTION = 0.05  # above this a segmentation's volume is not a measurement
@@ -314,13 +315,7 @@ def register(subparsers) -> None:
     p.add_argument("--mask", help="mask sweep of this sweep (rsv segment's or a scan's)")
     p.add_argument("--out", help="output directory (default out/volumetry/<sweep name>)")
     p.add_argument("--weights", type=Path, default=None, help="segmenter weights (default shipped)")
-    p.add_argument(
-        "--pixel-spacing-mm",
-        type=float,
-        nargs=2,
-        metavar=("LATERAL", "AXIAL"),
-        help="pixel size for segmenting when the sweep has no calibration",
-    )
+    add_pixel_spacing_argument(p, "pixel size for segmenting when the sweep has no calibration")
     p.add_argument("--spacing", type=float, help="voxel size in mm (default the config's or 0.5)")
     p.add_argument(
         "--grid",

@@ -33,7 +33,7 @@ import json
 import sys
 from pathlib import Path
 
-from rsv_drake.arguments import seed_argument
+from rsv_drake.arguments import add_pixel_spacing_argument, seed_argument
 
 DEFAULT_OUT = Path("out/segmenter")
 EVAL_STREAM = 2_000_003  # rng stream of evaluation frames
@@ -68,12 +68,8 @@ def _data_arguments(p) -> None:
         "it (also --data DIR)",
     )
     p.add_argument("--data", dest="data_opt", type=Path, default=None, help=argparse.SUPPRESS)
-    p.add_argument(
-        "--pixel-spacing-mm",
-        type=float,
-        nargs=2,
-        metavar=("LATERAL", "AXIAL"),
-        help="--source sequences: pixel size of PNGs, or of sweeps without a calibration",
+    add_pixel_spacing_argument(
+        p, "--source sequences: pixel size of PNGs, or of sweeps without a calibration"
     )
     p.add_argument(
         "--frame-step",
@@ -252,13 +248,7 @@ def register(subparsers) -> None:
     g.add_argument(
         "--plus-config", help="PLUS XML configuration with the Image-to-Probe calibration"
     )
-    g.add_argument(
-        "--pixel-spacing-mm",
-        type=float,
-        nargs=2,
-        metavar=("LATERAL", "AXIAL"),
-        help="pixel size when the sweep has no calibration",
-    )
+    add_pixel_spacing_argument(g, "pixel size when the sweep has no calibration")
     g.add_argument(
         "--keep-out-of-domain",
         action="store_true",
