@@ -232,12 +232,12 @@ class Compounder(LeafSystem):
         compounder = self._compounding(context)
         output.SetAtIndex(0, 0.0 if compounder is None else compounder.volume_ml())
 
-    def volumes(self, context) -> ScanVolumes:
+    def volumes(self, context, lobes: list[int] | None = None) -> ScanVolumes:
         """Finish the compounding of ``context`` (this system's own Context): the volumes
-        ``compound_lobes`` computes from the recording. Idempotent; the compounding goes on if
-        the simulation does."""
+        ``compound_lobes`` computes from the recording (``lobes``: of these lobe indices only).
+        Idempotent; the compounding goes on if the simulation does."""
         self.ValidateContext(context)
-        return self._require(context).finish()
+        return self._require(context).finish(lobes)
 
     def compounding(self, context) -> IncrementalCompounder:
         """The compounding in progress of ``context`` (frames pending, running figures)."""

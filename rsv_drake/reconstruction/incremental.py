@@ -289,7 +289,7 @@ class IncrementalCompounder:
         self._current_lobe: int | None = None
         self._last_frame_time = -math.inf
         self._version = 0  # bumped by every sample taken
-        self._finished: tuple[int, ScanVolumes | None] = (-1, None)
+        self._finished: tuple[int, list[int], ScanVolumes | None] = (-1, [], None)
         self._total: tuple[tuple, int] = ((), 0)
         self.duplicate_frames = 0  # frames not newer than the previous one (skipped)
 
@@ -444,13 +444,15 @@ class IncrementalCompounder:
             self._total = (key, total)
         return self._total[1] * self._voxel_ml()
 
-    def finish(self) -> ScanVolumes:
+    def finish(self, lobes: list[int] | None = None) -> ScanVolumes:
         """The scan's volumes from everything taken so far, as ``compound_lobes`` computes them
         from the recording: frames still waiting for a later pose are left out and counted
-        outside the tracked range. Leaves the compounding as it was (more samples may follow)
-        and returns the same object until one does."""
-        version, result = self._finished
-        if version == self._version and result is not None:
+        outside the tracked range. ``lobes``: only these lobe indices (default: every lobe
+        seen). Leaves the compounding as it was (more samples may follow) and returns the same
+        object until one does."""
+        chosen = sorted(self._lobes) if lobes is None else sorted(set(lobes) & set(self._lobes))
+        version, key, result = self._finished
+        if version == self._version and key == chosen and result is not None:
             return result
         if self._n_poses < 2:
             raise RsvError("the recording holds fewer than two probe poses: nothing to compound")
@@ -458,7 +460,7 @@ class IncrementalCompounder:
         for frame in self._pending:
             waiting[frame.lobe] = waiting.get(frame.lobe, 0) + 1
         bmodes, masks, sides, frames, dropped = [], [], [], [], []
-        for lobe in sorted(self._lobes):
+        for lobe in chosen:
             acc = self._lobes[lobe]
             require_lobe_frames(acc.side, acc.frames)
             bmode, mask = acc.finish()
@@ -479,7 +481,7 @@ class IncrementalCompounder:
             frames=frames,
             dropped_frames=dropped,
         )
-        self._finished = (self._version, result)
+        self._finished = (self._version, chosen, result)
         return result
 
 

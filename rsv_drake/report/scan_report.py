@@ -190,6 +190,14 @@ def plot_volume_slices(
 def summary_lines(report: dict) -> list[str]:
     """The report's headline numbers as Markdown bullets (``- ...``)."""
     lines = []
+    stopped = report.get("stopped")
+    if stopped:
+        done = ", ".join(stopped.get("complete_lobes") or []) or "none"
+        lines.append(
+            f"- **Stopped by the safety supervisor** at t = {stopped['stopped_at_s']:.3f} s "
+            f"({stopped['cause']}); {stopped['frames_recorded']} frames recorded; lobes "
+            f"measured before the stop: {done}"
+        )
     vol, gt = report.get("volume_ml"), report.get("ground_truth_ml")
     lines.append(f"- Thyroid volume: **{vol:.2f} ml**" if vol is not None else "- Volume: n/a")
     if gt is not None:
@@ -257,7 +265,7 @@ def _lobe_rows(report: dict) -> list[list]:
             "-" if lobe.get("midline_ml") is None else f"{lobe['midline_ml']:.2f}",
             f"{lobe.get('dropped_ml', 0.0):.2f}",
             lobe["frames"],
-            lobe["sweep_file"],
+            lobe.get("sweep_file", "-"),
         ]
         for lobe in report.get("lobes", [])
     ]

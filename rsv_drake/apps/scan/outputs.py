@@ -7,8 +7,11 @@ scenario actually run), ``report.md`` and the self-contained ``report.html`` wit
 the image source's Image-to-Probe calibration), ``volumes/`` (NRRD volumes for 3D Slicer) and
 ``recording/`` (the crash-safe raw recording the scenario's recorder wrote during the run).
 
-A scan the safety supervisor ended writes ``stopped.json`` instead and raises
-:class:`ScanStopped`, one line naming the cause; the recording stays.
+A scan the safety supervisor ended writes a partial report instead and raises
+:class:`ScanStopped`, one line naming the cause: ``stopped.json`` (the stop's time, cause and
+frames at its top level, and the report's fields: force statistics, events, the volumes of the
+lobes whose recording ended before the stop), ``report.md`` / ``report.html`` with the force,
+path and corrections figures, those lobes' NRRD volumes, and the recording, which stays.
 """
 
 from __future__ import annotations
@@ -83,7 +86,7 @@ def write_scan(
     if recording is not None:
         report["recording"] = str(_relative(recording, out))
     if result.stopped is not None:
-        write_json({**report, **report["stopped"]}, out / "stopped.json")
+        _write_partial(result, report, recording, out, figures=figures, volumes=volumes)
         raise ScanStopped(
             stopped_at_s=result.stopped.stopped_at_s,
             cause=result.stopped.cause,
@@ -109,6 +112,37 @@ def write_scan(
         report["report"] = str(_write_figures(result, log, report, out))
     write_json(report, out / "report.json")
     return report
+
+
+def _write_partial(
+    result: ScanResult, report: dict, recording: Path | None, out: Path, *, figures, volumes
+) -> None:
+    """A stopped scan's files: what it measured before the stop (see the module docstring).
+    The figures and volumes are extras: ``stopped.json`` is written whatever becomes of them."""
+    from rsv_drake.report import scan_report as sr
+    from rsv_drake.report.scan_report import write_json
+
+    path = out / "stopped.json"
+    write_json({**report, **report["stopped"]}, path)
+    if volumes and result.volumes is not None:
+        write_volumes(result.volumes, result.volumes.sides, out / "volumes")
+        report["volumes"] = {"bmode": "volumes/", "thyroid_union": "volumes/thyroid_union.nrrd"}
+    if figures and recording is not None:
+        from rsv_drake.recording.sweep_log import read_sweep_log
+
+        log = read_sweep_log(recording)
+        figdir = out / "figures"
+        figdir.mkdir(exist_ok=True)
+        figs = {}
+        if log.pose_times.size >= 2:
+            setpoint = result.scenario.controller.force_setpoint_n
+            figs["Contact force"] = sr.plot_force(log, setpoint, figdir / "force.png")
+            figs["Probe path"] = sr.plot_probe_path(log, figdir / "path.png")
+        figs["Corrections"] = sr.plot_corrections(log.events, figdir / "corrections.png")
+        rel = {k: str(v.relative_to(out)) for k, v in figs.items()}
+        sr.write_html(report, rel, out / "report.html")
+        report["report"] = str(sr.write_markdown(report, rel, out / "report.md").relative_to(out))
+    write_json({**report, **report["stopped"]}, path)
 
 
 def _relative(path: Path, base: Path) -> Path:

@@ -24,6 +24,7 @@ import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+from rsv_drake.errors import RsvError
 from rsv_drake.events import Event
 from rsv_drake.guidance.scan_logic import Mode
 from rsv_drake.machine import code_version, machine_info
@@ -51,6 +52,7 @@ class Stopped:
     cause: str  # "<event kind>: <causes>"
     mode_at_stop: str | None
     frames_recorded: int
+    volumes_error: str | None = None  # why the complete lobes could not be compounded
 
     def summary(self) -> str:
         return (
@@ -79,7 +81,9 @@ class ScanResult:
     scenario: Scenario
     completed: bool  # the guidance finished every lobe
     stopped: Stopped | None  # the safety supervisor ended the scan
-    volumes: object | None  # ScanVolumes: per-lobe masks (and B-mode), union; None if stopped
+    # ScanVolumes: per-lobe masks (and B-mode), union; a stopped scan's: its complete lobes only
+    # (None when none was)
+    volumes: object | None
     lobes: list[LobeResult]
     events: list[Event]  # guidance and safety, in time order
     safety: dict  # enabled, events (records), and stale_status when the robot went silent
@@ -160,6 +164,8 @@ class ScanResult:
                 "cause": self.stopped.cause,
                 "mode_at_stop": self.stopped.mode_at_stop,
                 "frames_recorded": self.stopped.frames_recorded,
+                "complete_lobes": [lobe.side for lobe in self.lobes],
+                "volumes_error": self.stopped.volumes_error,
             }
         return out
 
@@ -353,23 +359,37 @@ def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanRe
     )
     if result.stopped is None:
         _add_volumes(result, scan, context, lobes)
+    else:
+        # the lobes whose recording ended (their second end) before the stop are measured; a
+        # failure to compound them must not cost the stop's own report
+        complete = [i for i, n in enumerate(state.ends_found) if n >= 2]
+        try:
+            _add_volumes(result, scan, context, lobes, only=complete)
+        except RsvError as exc:
+            result.volumes, result.lobes = None, []
+            result.stopped.volumes_error = str(exc)
     result.wall_time_s = time.monotonic() - wall0
     return result
 
 
-def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
+def _add_volumes(result: ScanResult, scan, context, lobes, only: list[int] | None = None) -> None:
     """The Compounder's volumes, the ground truth and the error, and the activity of the
-    scenario's dose."""
+    scenario's dose. ``only``: a stopped scan's complete lobes (indices): their volumes, and
+    the thyroid's only when every lobe is among them."""
     from rsv_drake.reconstruction.lobes import require_lobe_frames
 
     scenario = scan.scenario
     c_ctx = scan.compounder.GetMyContextFromRoot(context)
+    if only is not None and not only:
+        return
     taken = set(scan.compounder.compounding(c_ctx).lobes)
     for i, side in enumerate(lobes):
-        if i not in taken:  # the scan ended (time limit) before this lobe recorded a frame
+        if only is None and i not in taken:  # the time limit ended the scan before this lobe
             require_lobe_frames(side, 0)
-    vols = scan.compounder.volumes(c_ctx)
+    vols = scan.compounder.volumes(c_ctx, only)
     result.volumes = vols
+    if only is not None:
+        lobes = [lobes[i] for i in sorted(only)]
     for i, side in enumerate(lobes):
         result.lobes.append(
             LobeResult(
@@ -381,6 +401,8 @@ def _add_volumes(result: ScanResult, scan, context, lobes) -> None:
                 midline_ml=vols.midline_ml.get(side),
             )
         )
+    if only is not None and len(lobes) < len(scenario.scan.lobes):
+        return  # the thyroid was not measured
     truth = scenario.load_phantom().ground_truth()
     everything = set(lobes) == {"right", "left"}
     truth_ml = (
