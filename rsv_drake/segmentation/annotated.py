@@ -444,7 +444,22 @@ def load_recordings(
     return out
 
 
-class AnnotatedFrameSource:
+class _FramePool:
+    """Frames held in memory (``images``, ``masks``): ``pool(rng, n)`` draws ``n`` of them at
+    random (without replacement when ``n`` is at most the number of frames)."""
+
+    images: np.ndarray
+    masks: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        idx = rng.choice(len(self), size=n, replace=n > len(self))
+        return self.images[idx], self.masks[idx]
+
+
+class AnnotatedFrameSource(_FramePool):
     """FrameSource over recordings: ``source(rng, n)`` draws ``n`` frames at random (without
     replacement when ``n`` is at most the number of frames)."""
 
@@ -458,26 +473,12 @@ class AnnotatedFrameSource:
             names = ", ".join(r.name for r in recordings)
             raise RsvError(f"the recordings {names} hold no usable frames (all INVALID or blank)")
 
-    def __len__(self) -> int:
-        return len(self.images)
 
-    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-        idx = rng.choice(len(self), size=n, replace=n > len(self))
-        return self.images[idx], self.masks[idx]
-
-
-class CachedFrames:
+class CachedFrames(_FramePool):
     """``n`` frames drawn once from a (slow) source, then drawn from like a recording."""
 
     def __init__(self, source, n: int, rng: np.random.Generator):
         self.images, self.masks = source(rng, int(n))
-
-    def __len__(self) -> int:
-        return len(self.images)
-
-    def __call__(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-        idx = rng.choice(len(self), size=n, replace=n > len(self))
-        return self.images[idx], self.masks[idx]
 
 
 class MixedFrameSource:
