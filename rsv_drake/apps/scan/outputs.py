@@ -119,7 +119,6 @@ def _write_partial(
 ) -> None:
     """A stopped scan's files: what it measured before the stop (see the module docstring).
     The figures and volumes are extras: ``stopped.json`` is written whatever becomes of them."""
-    from rsv_drake.report import scan_report as sr
     from rsv_drake.report.scan_report import write_json
 
     path = out / "stopped.json"
@@ -131,17 +130,7 @@ def _write_partial(
         from rsv_drake.recording.sweep_log import read_sweep_log
 
         log = read_sweep_log(recording)
-        figdir = out / "figures"
-        figdir.mkdir(exist_ok=True)
-        figs = {}
-        if log.pose_times.size >= 2:
-            setpoint = result.scenario.controller.force_setpoint_n
-            figs["Contact force"] = sr.plot_force(log, setpoint, figdir / "force.png")
-            figs["Probe path"] = sr.plot_probe_path(log, figdir / "path.png")
-        figs["Corrections"] = sr.plot_corrections(log.events, figdir / "corrections.png")
-        rel = {k: str(v.relative_to(out)) for k, v in figs.items()}
-        sr.write_html(report, rel, out / "report.html")
-        report["report"] = str(sr.write_markdown(report, rel, out / "report.md").relative_to(out))
+        report["report"] = str(_write_figures(result, log, report, out, partial=True))
     write_json({**report, **report["stopped"]}, path)
 
 
@@ -181,26 +170,32 @@ def write_volumes(vols, sides, directory: Path) -> None:
     write_volume(directory / "thyroid_union.nrrd", vols.union)
 
 
-def _write_figures(result: ScanResult, log, report: dict, out: Path) -> Path:
+def _write_figures(
+    result: ScanResult, log, report: dict, out: Path, *, partial: bool = False
+) -> Path:
+    """The figures, ``report.html`` and ``report.md`` (returned, relative to ``out``).
+    ``partial`` (a stopped scan): force, path and corrections only, from whatever the
+    recording holds."""
     from rsv_drake.report import scan_report as sr
 
     s = result.scenario
     figdir = out / "figures"
     figdir.mkdir(exist_ok=True)
     setpoint = s.controller.force_setpoint_n
-    figs = {
-        "Contact force": sr.plot_force(log, setpoint, figdir / "force.png"),
-        "Probe path": sr.plot_probe_path(log, figdir / "path.png"),
-        "Corrections": sr.plot_corrections(log.events, figdir / "corrections.png"),
-        "Frames at key events": sr.plot_key_frames(log, figdir / "frames.png"),
-    }
-    vols = result.volumes
-    for side, bm, mk in zip(s.scan.lobes, vols.bmode, vols.masks, strict=False):
-        img = np.transpose(bm.data, (2, 1, 0))  # [z, y, x] -> [x, y, z]
-        mask = np.transpose(mk.data, (2, 1, 0))
-        figs[f"Compounded {side} lobe"] = sr.plot_volume_slices(
-            img, mask, bm.grid.spacing_mm, figdir / f"{side}_slices.png"
-        )
+    figs = {}
+    if log.pose_times.size >= 2:  # a stop in the first moments may leave fewer
+        figs["Contact force"] = sr.plot_force(log, setpoint, figdir / "force.png")
+        figs["Probe path"] = sr.plot_probe_path(log, figdir / "path.png")
+    figs["Corrections"] = sr.plot_corrections(log.events, figdir / "corrections.png")
+    if not partial:
+        figs["Frames at key events"] = sr.plot_key_frames(log, figdir / "frames.png")
+        vols = result.volumes
+        for side, bm, mk in zip(s.scan.lobes, vols.bmode, vols.masks, strict=False):
+            img = np.transpose(bm.data, (2, 1, 0))  # [z, y, x] -> [x, y, z]
+            mask = np.transpose(mk.data, (2, 1, 0))
+            figs[f"Compounded {side} lobe"] = sr.plot_volume_slices(
+                img, mask, bm.grid.spacing_mm, figdir / f"{side}_slices.png"
+            )
     rel = {k: str(v.relative_to(out)) for k, v in figs.items()}
     sr.write_html(report, rel, out / "report.html")
     return sr.write_markdown(report, rel, out / "report.md").relative_to(out)
