@@ -97,6 +97,9 @@ class LcmIiwa:
     lcm_url: str = DEFAULT_LCM_URL
     # Simulator.Initialize() waits this long (wall clock, s) for the first IIWA_STATUS.
     status_timeout_s: float = 10.0
+    # No command within this long (robot time, s) of the first status the client sees:
+    # drake-iiwa-driver aborts on a command within its 0.25 s --start_command_guard.
+    start_guard_s: float = 0.3
 
 
 @dataclass
@@ -390,11 +393,10 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
 
     Status ``lcmt_iiwa_status`` arrives on ``IIWA_STATUS`` (Drake's IiwaStatusReceiver; the
     subscriber makes ``Simulator.Initialize()`` wait up to ``robot.status_timeout_s`` for the
-    first message); commands ``lcmt_iiwa_command`` leave on ``IIWA_COMMAND`` every
-    ``kIiwaLcmStatusPeriod`` (IiwaCommandSender in torque mode), 0.5 ms after the controller's
-    update so that each command carries the torque computed from the latest status. Run the
-    diagram at real time (``Simulator.set_target_realtime_rate(1.0)``) and call
-    ``ResetStatistics()`` after ``Initialize()``.
+    first message); commands ``lcmt_iiwa_command`` (IiwaCommandSender in torque mode) leave on
+    ``IIWA_COMMAND`` only when forced: run the diagram with
+    :class:`~rsv_drake.hardware.status_loop.StatusDrivenLoop`, which advances it on the robot's
+    status stamps and publishes each command as soon as the controller has computed it.
     """
     from drake import lcmt_iiwa_command, lcmt_iiwa_status
     from pydrake.manipulation import (
@@ -403,6 +405,7 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
         ParseIiwaControlMode,
         kIiwaLcmStatusPeriod,
     )
+    from pydrake.systems.framework import TriggerType
     from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 
     from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, STATUS_CHANNEL, add_lcm_bus
@@ -439,9 +442,8 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
             COMMAND_CHANNEL,
             lcmt_iiwa_command,
             lcm,
-            publish_period=kIiwaLcmStatusPeriod,
-            publish_offset=0.0005,
             use_cpp_serializer=True,
+            publish_triggers={TriggerType.kForced},
         ),
     )
     builder.Connect(sender.get_output_port(), command_pub.get_input_port())

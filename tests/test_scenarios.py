@@ -92,7 +92,7 @@ def test_one_of_everything_steps_against_robot_sim_in_lockstep(tmp_path):
         scenario, lcm=get_lcm(url), image_rate_hz=0.0, X_WP_init=scenario.initial_placements()[0]
     )
     scan = build_scan(scenario)
-    sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+    sim_rs, sim_c = start_lockstep(rs, scan.diagram, scenario)
     try:
         advance_lockstep(sim_rs, sim_c, 0.3)
     finally:

@@ -26,7 +26,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from rsv_drake.apps.contact_loop import AddContactLoop, ContactLoop
 from rsv_drake.errors import RsvError
-from rsv_drake.hardware.pacing import start_paced
+from rsv_drake.hardware.status_loop import status_driven_loop
 from rsv_drake.progress import ProgressLine
 from rsv_drake.recording.recorder import Recorder
 from rsv_drake.recording.sweep_log import SweepLogWriter
@@ -151,7 +151,6 @@ def run_hardware_contact(
     settle_s: float = 1.5,
     hold_s: float = 1.0,
     record_dir=None,
-    realtime_rate: float = 1.0,
     stop_grace_s: float = 0.2,
     progress: bool = False,
 ) -> dict:
@@ -162,7 +161,6 @@ def run_hardware_contact(
         settle_s: time after which the force statistics start (s).
         hold_s: time after ``settle_s`` until the end (s).
         record_dir: a new directory for the recording (frames, poses, events), or None.
-        realtime_rate: pacing (1.0 on hardware).
         stop_grace_s: time the loop keeps running after a latched STOP (s).
         progress: print a progress line on stderr.
 
@@ -179,15 +177,10 @@ def run_hardware_contact(
     hc = build_hardware_contact(scenario, record_dir=record_dir)
     simulator = Simulator(hc.diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
-    simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     wall_wait = time.perf_counter()
     try:
-        pacer = start_paced(
-            simulator,
-            lcm_url=scenario.robot.lcm_url,
-            status_timeout_s=scenario.robot.status_timeout_s,
-        )
+        loop = status_driven_loop(simulator, hc.loop.station, scenario)
     except RsvError:
         if hc.writer is not None:
             hc.writer.close()
@@ -200,7 +193,7 @@ def run_hardware_contact(
     line = ProgressLine(enabled=progress)
     try:
         while context.get_time() < t_end - 1e-9:
-            pacer.advance_to(min(t_end, context.get_time() + 0.05))
+            loop.advance_to(min(t_end, context.get_time() + 0.05))
             action = Action(int(supervisor.GetOutputPort("action").Eval(sup_ctx)[0]))
             if t_stop is None and action == Action.STOP:
                 t_stop = context.get_time()
@@ -225,8 +218,7 @@ def run_hardware_contact(
         "wall_s": wall,
         "realtime_rate": float(context.get_time() / wall) if wall > 0 else None,
         "status_wait_s": wait_s,
-        "stalls": pacer.slips,
-        "slipped_s": pacer.slipped_s,
+        "status_loop": loop.summary(),
         "stopped_at_s": t_stop,
     }
     summary.update(

@@ -20,6 +20,7 @@ from rsv_drake.errors import RsvError
 from rsv_drake.hardware.igtl_images import IgtlImages
 from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
 from rsv_drake.hardware.lcm_bus import get_lcm
+from rsv_drake.hardware.status_loop import StatusDrivenLoop, status_driven_loop
 from rsv_drake.scenario import SimUltrasound, as_hardware, load_scenario
 
 PERIOD_S = 0.005  # the iiwa's status period
@@ -38,29 +39,32 @@ def lockstep_scenario(url: str, *, status_timeout_s: float = 0.5, base=None):
     return as_hardware(scenario, lcm_url=url, image_lcm_url=url, status_timeout_s=status_timeout_s)
 
 
-def start_lockstep(rs, client_diagram) -> tuple[Simulator, Simulator]:
-    """Simulators of robot-sim (arm placed, its first status published) and of the client."""
+def start_lockstep(rs, client_diagram, scenario) -> tuple[Simulator, StatusDrivenLoop]:
+    """The Simulator of robot-sim (arm placed, its first statuses published) and the client's
+    :class:`~rsv_drake.hardware.status_loop.StatusDrivenLoop` (``scenario``: the client's, a
+    ``robot: !LcmIiwa`` on ``memq://``), initialized on robot-sim's latest status."""
     sim_rs = Simulator(rs.diagram)
     place_arm(rs, sim_rs.get_mutable_context())
     sim_rs.Initialize()
     sim_rs.AdvanceTo(PERIOD_S)  # the robot's first status is on the queue
     sim_c = Simulator(client_diagram)
-    sim_c.Initialize()
-    return sim_rs, sim_c
+    client = status_driven_loop(sim_c, client_diagram.GetSubsystemByName("station"), scenario)
+    return sim_rs, client
 
 
 def advance_lockstep(
-    sim_rs: Simulator, sim_c: Simulator, t_end_s: float, robot_stops_at_s: float = np.inf
+    sim_rs: Simulator, client: StatusDrivenLoop, t_end_s: float, robot_stops_at_s: float = np.inf
 ) -> None:
-    """Advance both period by period to ``t_end_s``; robot-sim one period ahead of the client,
-    and silent (no longer advanced) after ``robot_stops_at_s``."""
-    k = int(round(sim_c.get_context().get_time() / PERIOD_S))
+    """Advance both period by period to ``t_end_s``: robot-sim publishes the status of each
+    period, then the client answers it (the client's clock is robot-sim's, one period behind
+    from its start); robot-sim is silent (no longer advanced) after ``robot_stops_at_s``."""
+    k = int(round(client.get_context().get_time() / PERIOD_S))
     while k * PERIOD_S < t_end_s - 1e-9:
         k += 1
         t = k * PERIOD_S
         if t <= robot_stops_at_s + 1e-9:
             sim_rs.AdvanceTo(t + PERIOD_S)
-        sim_c.AdvanceTo(t)
+        client.advance_to(t)
 
 
 def run_contact_lockstep(
@@ -96,7 +100,7 @@ def run_contact_lockstep(
     rs = build_robot_sim(hw, lcm=lcm, image_rate_hz=image_rate_hz)
     hc = build_hardware_contact(hw, record_dir=record_dir)
     try:
-        sim_rs, sim_c = start_lockstep(rs, hc.diagram)
+        sim_rs, sim_c = start_lockstep(rs, hc.diagram, hw)
         advance_lockstep(sim_rs, sim_c, t_end_s, robot_stops_at_s)
     finally:
         if hc.writer is not None:
@@ -150,7 +154,7 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
     )
     scan = build_scan(scenario)
     try:
-        sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+        sim_rs, sim_c = start_lockstep(rs, scan.diagram, scenario)
         t_abort = None
         plan = scenario.scan
         while sim_c.get_context().get_time() < plan.max_sim_time_s:
@@ -162,7 +166,7 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
     finally:
         scan.close()
         rs.close()
-    return collect(scan, sim_c.get_context(), None, wall0, t_abort)
+    return collect(scan, sim_c.get_context(), sim_c, wall0, t_abort)
 
 
 def robot_sim_igtl(ultrasound) -> IgtlPublisherConfig | None:

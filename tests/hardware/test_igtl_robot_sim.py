@@ -61,7 +61,7 @@ recorder: {{directory: '{tmp_path}/recording'}}
     assert rs.image_source == "station (OpenIGTLink)"
     scan = build_scan(scenario)
     try:
-        sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+        sim_rs, sim_c = start_lockstep(rs, scan.diagram, scenario)
         advance_lockstep(sim_rs, sim_c, 1.45)  # between robot-sim's frames at 1.4 and 1.5 s
         rs_ctx = rs.igtl.GetMyContextFromRoot(sim_rs.get_context())
         made = rs.igtl.frames_published(rs_ctx)

@@ -86,12 +86,6 @@ def register(subparsers) -> None:
     hw.add_argument(
         "--status-timeout", type=float, help="wait for the first status (s; default 10)"
     )
-    hw.add_argument(
-        "--realtime-rate",
-        type=float,
-        default=1.0,
-        help="pacing (1 on a robot; lower only against robot-sim with the same rate)",
-    )
     p.set_defaults(func=_run)
 
 
@@ -148,8 +142,6 @@ def scenario_from_args(args):
     if scenario.recorder is not None and not scenario.recorder.directory:
         scenario.recorder.directory = str(Path(args.out) / "recording")
     if args.hardware:
-        if not args.realtime_rate > 0:
-            raise RsvError("--realtime-rate must be > 0")
         if args.status_timeout is not None and not args.status_timeout > 0:
             raise RsvError("--status-timeout must be > 0 s")
         scenario = as_hardware(
@@ -157,7 +149,6 @@ def scenario_from_args(args):
             lcm_url=args.lcm_url,
             image_lcm_url=args.image_lcm_url,
             status_timeout_s=args.status_timeout,
-            realtime_rate=args.realtime_rate,
         )
     elif args.lcm_url or args.image_lcm_url or args.status_timeout is not None:
         raise RsvError("--lcm-url, --image-lcm-url and --status-timeout go with --hardware")

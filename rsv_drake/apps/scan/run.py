@@ -210,23 +210,19 @@ def run(
         _select_image_columns(scan, context)
         if on_built is not None:
             on_built(scan, context)
-        pacer = None
+        loop = None
         if scenario.hardware:
-            from rsv_drake.hardware.pacing import start_paced
+            from rsv_drake.hardware.status_loop import status_driven_loop
 
-            pacer = start_paced(
-                simulator,
-                lcm_url=scenario.robot.lcm_url,
-                status_timeout_s=scenario.robot.status_timeout_s,
-            )
-            advance, chunk = pacer.advance_to, 0.1
+            loop = status_driven_loop(simulator, scan.station, scenario)
+            advance, chunk = loop.advance_to, 0.1
         else:
             simulator.Initialize()
             advance, chunk = simulator.AdvanceTo, 0.5
         t_abort = _advance_until_done(scan, context, advance, chunk, progress)
     finally:
         scan.close()  # the recording, and the threads and sockets of the OpenIGTLink links
-    return collect(scan, context, pacer, wall0, t_abort)
+    return collect(scan, context, loop, wall0, t_abort)
 
 
 def _select_image_columns(scan, context) -> None:
@@ -316,9 +312,10 @@ def force_stats(force: np.ndarray, setpoint: float) -> dict:
     }
 
 
-def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanResult:
-    """The :class:`ScanResult` of a scan diagram's context after the run (``pacer``: the
-    hardware run's, for the link summary; ``wall0``: its ``time.monotonic()`` start)."""
+def collect(scan, context, loop, wall0: float, t_abort: float | None) -> ScanResult:
+    """The :class:`ScanResult` of a scan diagram's context after the run (``loop``: the
+    hardware run's :class:`~rsv_drake.hardware.status_loop.StatusDrivenLoop`, for the link
+    summary; ``wall0``: its ``time.monotonic()`` start)."""
     scenario = scan.scenario
     lobes = scenario.scan.lobes
     state = scan.guidance.GetOutputPort("state").Eval(scan.guidance.GetMyContextFromRoot(context))
@@ -352,7 +349,7 @@ def collect(scan, context, pacer, wall0: float, t_abort: float | None) -> ScanRe
         placements_W=[X.GetAsMatrix4() for X in scan.placements_W],
         sim_time_s=context.get_time(),
         wall_time_s=0.0,
-        link=_link_summary(scan, context, pacer) if scenario.hardware else None,
+        link=_link_summary(scan, context, loop) if scenario.hardware else None,
         frames_recorded=frames,
         machine=machine_info(),
         code=code_version(),
@@ -437,17 +434,16 @@ def _safety_summary(scan, context) -> dict:
     return out
 
 
-def _link_summary(scan, context, pacer) -> dict:
-    """Hardware: the LCM URLs, the pacing's stalls and the image link's counters."""
+def _link_summary(scan, context, loop) -> dict:
+    """Hardware: the LCM URLs, the status loop's figures (latency, command periods, the
+    client's lead over the robot's clock) and the image link's counters."""
     scenario = scan.scenario
     st_ctx = scan.station.GetMyContextFromRoot(context)
     link = {
         "lcm_url": scenario.robot.lcm_url,
         "image_source": type(scenario.ultrasound).__name__,
         "image_lcm_url": getattr(scenario.ultrasound, "lcm_url", None),
-        "realtime_rate": scenario.simulator_config.target_realtime_rate,
-        "stalls": None if pacer is None else pacer.slips,
-        "slipped_s": None if pacer is None else pacer.slipped_s,
+        "status_loop": None if loop is None else loop.summary(),
     }
     for name in ("us.frames_received", "us.dropped_frames", "us.link_disconnects"):
         if scan.station.HasOutputPort(name):

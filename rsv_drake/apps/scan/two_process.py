@@ -46,7 +46,7 @@ def run_two_process_scan(
         corrections: the scan's ``--corrections``.
         kill_at_s: scan time (s) at which robot-sim is killed (SIGKILL); None: not killed.
         weights: the scan's ``--weights`` (default: the shipped weights).
-        realtime_rate: both processes' pacing.
+        realtime_rate: robot-sim's pacing (the scan follows the robot's clock).
         max_sim_time_s: the scan's ``--max-sim-time``.
         status_timeout_s: the scan's wait for robot-sim's first status (its start-up).
         timeout_s: wall-clock limit for the whole run (s).
@@ -57,7 +57,7 @@ def run_two_process_scan(
         (None when absent), ``killed`` (scan time and wall time of the kill), ``robot_sim``.
     """
     out, env, rsv = prepare_processes("run_two_process_scan", out_dir)
-    common = ["--seed", str(seed), "--lobes", *lobes, "--realtime-rate", str(realtime_rate)]
+    common = ["--seed", str(seed), "--lobes", *lobes]
     if nominal_placement:
         common.append("--nominal-placement")
     rs_log = open(out / "robot_sim.log", "w")  # noqa: SIM115 - closed below
@@ -66,6 +66,8 @@ def run_two_process_scan(
             *rsv,
             "robot-sim",
             *common,
+            "--realtime-rate",
+            str(realtime_rate),
             "--duration",
             str(max_sim_time_s + status_timeout_s + 30.0),
             "--json",

@@ -122,7 +122,7 @@ recorder: {{directory: '{tmp_path}/recording'}}
     hw = lockstep_scenario(url, base=base)
     rs = build_robot_sim(hw, lcm=get_lcm(url), X_WP_init=hw.initial_placements()[0])
     scan = build_scan(hw)
-    sim_rs, sim_c = start_lockstep(rs, scan.diagram)
+    sim_rs, sim_c = start_lockstep(rs, scan.diagram, hw)
     return hw, scan, sim_rs, sim_c
 
 

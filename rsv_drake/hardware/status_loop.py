@@ -1,0 +1,284 @@
+"""A hardware client whose clock is the robot's: the diagram advances with IIWA_STATUS.
+
+Drake's C++ ``LcmDrivenLoop`` (not bound in pydrake) slaves a diagram's time to a driving
+message; :class:`StatusDrivenLoop` does that for the iiwa's status. For each status it takes the
+newest one waiting (older ones are counted as skipped: a client that fell behind answers the
+robot's present, never a backlog), sets the diagram's time to the robot's stamp (plus a fixed
+``lead_s``, so that the controller's update at the status instant has run), and publishes the
+command at once (the hardware station's command publisher has only a forced trigger). So the
+command for status k leaves as soon as it is computed, before status k+1 is due, and it never
+waits for the client's own wall-clock pacing.
+
+drake-iiwa-driver's rules the loop keeps:
+
+- start guard: no command within ``start_guard_s`` of the first status this client saw (the
+  driver aborts on a command within its 0.25 s ``--start_command_guard`` of its first status;
+  whatever the start order, the robot's first status is no later than ours);
+- command expiry: a command every controller period (5 ms), measured and reported against the
+  driver's 50 ms ``--command_expire``;
+- status at 1 kHz (``--time_step=0.001``) or 5 ms: the controller still updates every control
+  period on the robot's time; the statuses between are read (the latest only).
+
+When no status comes for ``free_run_after_s`` of wall time the diagram runs on the wall clock
+(stamps unchanged), so the safety supervisor sees the robot's silence and holds, then stops;
+when statuses come back the robot's clock is followed again, the client's lead over it grown by
+the silence (reported as ``clock_lead_max_s``).
+
+On an in-memory queue (``memq://``, the lockstep tests) nothing waits on the wall clock: a
+missing status advances the diagram by one ``status_period_s`` at once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from rsv_drake.errors import RsvError
+
+DRIVER_START_GUARD_S = 0.25  # drake-iiwa-driver --start_command_guard
+DRIVER_COMMAND_EXPIRE_S = 0.05  # drake-iiwa-driver --command_expire
+
+
+@dataclass
+class LoopStats:
+    """What the loop measured, per command and per status (wall-clock times: ``perf_counter``)."""
+
+    statuses: int = 0  # statuses that drove an advance
+    skipped: int = 0  # statuses superseded by a newer one before they were read
+    free_runs: int = 0  # advances on the wall clock (no status)
+    commands: int = 0
+    guard_s: float = 0.0
+    first_status_wall: float | None = None
+    first_command_robot_s: float | None = None  # robot time of the first command, since first status
+    # per command: wall time of the status it answers (its arrival), wall time after publishing
+    arrival: list = field(default_factory=list)
+    publish: list = field(default_factory=list)
+    lead: list = field(default_factory=list)  # client clock minus robot clock at each command (s)
+    cpu_s: float = 0.0  # process CPU time spent in the loop (s)
+
+    def summary(self, *, status_period_s: float | None = None) -> dict:
+        """Latency (status arrival to command publish), command periods and the client's lead
+        over the robot's clock, in milliseconds where said (JSON-ready)."""
+        arrival, publish = np.asarray(self.arrival), np.asarray(self.publish)
+        latency = (publish - arrival) * 1e3
+        periods = np.diff(publish) * 1e3
+        lead = np.asarray(self.lead) * 1e3
+
+        def q(a, p):
+            return float(np.percentile(a, p)) if a.size else None
+
+        return {
+            "statuses": self.statuses,
+            "statuses_skipped": self.skipped,
+            "status_period_ms": None if status_period_s is None else 1e3 * status_period_s,
+            "free_runs": self.free_runs,
+            "commands": self.commands,
+            "start_guard_s": self.guard_s,
+            "first_command_after_first_status_s": self.first_command_robot_s,
+            "command_latency_ms": {"p50": q(latency, 50), "p99": q(latency, 99),
+                                   "max": q(latency, 100)},
+            "command_period_ms": {"p50": q(periods, 50), "p99": q(periods, 99),
+                                  "max": q(periods, 100)},
+            "command_periods_over_10ms": int(np.count_nonzero(periods > 10.0)),
+            "command_periods_over_expiry": int(
+                np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
+            ),
+            "clock_lead_ms": {"p50": q(lead, 50), "max": q(lead, 100)},
+            "cpu_s": self.cpu_s,
+        }
+
+
+class StatusDrivenLoop:
+    """Advance a hardware diagram on the robot's status stamps (see the module docstring).
+
+    Args:
+        simulator: the client diagram's Simulator (no real-time pacing: the robot paces it).
+        station: the hardware station (it has ``iiwa.status_subscriber`` and a forced-only
+            ``iiwa.command_publisher``), a subsystem of the simulator's diagram.
+        lcm: the robot's DrakeLcm (the station's bus).
+        status_channel: the status channel (``IIWA_STATUS``).
+        control_period_s: the controller's update period: a command leaves after each update.
+        status_timeout_s: wait for the first status (s, wall clock).
+        start_guard_s: no command before this long after the first status (robot time, s).
+        lead_s: the diagram's time ahead of the status stamp it answers (s; < the status period).
+        free_run_after_s: wall-clock silence after which the diagram runs on the wall clock.
+        in_memory: the bus is a ``memq://`` queue (lockstep: never wait on the wall clock).
+        url: the bus's URL (for messages).
+    """
+
+    def __init__(
+        self,
+        simulator: Simulator,
+        station,
+        lcm,
+        *,
+        status_channel: str,
+        control_period_s: float,
+        status_timeout_s: float,
+        start_guard_s: float = DRIVER_START_GUARD_S + 0.05,
+        lead_s: float = 1e-4,
+        free_run_after_s: float = 0.012,
+        in_memory: bool = False,
+        url: str = "",
+    ):
+        if not 0 < lead_s < 5e-4:
+            raise RsvError(f"lead_s must be in (0, 0.5 ms), got {lead_s}")
+        self._sim = simulator
+        # The robot paces the diagram: the simulator's own real-time pacing would only add
+        # sleeps to the command path.
+        simulator.set_target_realtime_rate(0.0)
+        self._lcm = lcm
+        self._period = float(control_period_s)
+        self._timeout = float(status_timeout_s)
+        self._lead = float(lead_s)
+        self._free_run_after = float(free_run_after_s)
+        self._in_memory = bool(in_memory)
+        self._url = url
+        self._pub = station.GetSubsystemByName("iiwa.command_publisher")
+        self.stats = LoopStats(guard_s=float(start_guard_s))
+        self._latest: tuple[int, float] | None = None  # (utime, arrival wall time)
+        self._received = 0
+        self._taken = 0
+        self._utime0: int | None = None
+        self._offset_s = 0.0  # client clock minus robot clock, beyond lead_s
+        self._last_utimes: list[int] = []
+        self._last_advance_wall = 0.0
+        self._sub = lcm.Subscribe(status_channel, self._on_status)
+
+    def _on_status(self, data: bytes) -> None:
+        from drake import lcmt_iiwa_status
+
+        msg = lcmt_iiwa_status.decode(data)
+        self._received += 1
+        self._latest = (int(msg.utime), time.perf_counter())
+
+    @property
+    def status_period_s(self) -> float | None:
+        """The robot's status period (s), from the stamps seen (None before two)."""
+        u = self._last_utimes
+        if len(u) < 2:
+            return None
+        return float(np.median(np.diff(u))) * 1e-6
+
+    def initialize(self) -> None:
+        """``Initialize()`` the simulator: its status subscriber waits up to ``status_timeout_s``
+        for the first IIWA_STATUS; the robot's clock starts there."""
+        try:
+            self._sim.Initialize()
+        except RuntimeError as exc:
+            if "Timed out" in str(exc):
+                raise RsvError(self._no_status()) from None
+            raise
+        if self._latest is None:  # the subscriber's wait read it before we subscribed
+            self._wait_for_status(self._timeout)
+        if self._latest is None:
+            raise RsvError(self._no_status())
+        self._utime0, arrival = self._latest
+        self._taken = self._received
+        self._last_utimes = [self._utime0]
+        self.stats.first_status_wall = arrival
+        self._last_advance_wall = time.perf_counter()
+
+    def _no_status(self) -> str:
+        return (
+            f"no IIWA_STATUS on {self._url} within {self._timeout} s: start rsv robot-sim (or "
+            "the robot's driver) on the same LCM URL"
+        )
+
+    def _wait_for_status(self, timeout_s: float) -> bool:
+        """Read the bus until a status newer than the last taken one is there, for at most
+        ``timeout_s`` of wall time; then drain what else is waiting (the newest wins)."""
+        deadline = time.perf_counter() + timeout_s
+        while self._received == self._taken:
+            if self._in_memory:
+                if self._lcm.HandleSubscriptions(0) == 0:
+                    return False
+                continue
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return False
+            self._lcm.HandleSubscriptions(max(1, int(left * 1e3)))
+        while self._lcm.HandleSubscriptions(0) > 0:
+            pass
+        return True
+
+    def advance_to(self, t_end: float) -> None:
+        """Follow the robot's statuses until the diagram's time reaches ``t_end`` (s)."""
+        cpu0 = time.process_time()
+        try:
+            while self._sim.get_context().get_time() < t_end - 1e-9:
+                self._step()
+        finally:
+            self.stats.cpu_s += time.process_time() - cpu0
+
+    def _step(self) -> None:
+        context = self._sim.get_context()
+        t_now = context.get_time()
+        got = self._wait_for_status(self._free_run_after)
+        if got:
+            utime, arrival = self._latest
+            self.stats.skipped += self._received - self._taken - 1
+            self._taken = self._received
+            self.stats.statuses += 1
+            self._last_utimes = (self._last_utimes + [utime])[-50:]
+            t_robot = (utime - self._utime0) * 1e-6
+            target = t_robot + self._offset_s + self._lead
+            if target <= t_now + 1e-9:
+                # the robot's clock is behind ours (after a silence, or a stamp repeated):
+                # follow it from here on, the lead grown by the difference
+                step = self.status_period_s or self._period
+                self._offset_s += math.ceil((t_now - target + 1e-9) / step) * step
+                target = t_robot + self._offset_s + self._lead
+        else:
+            self.stats.free_runs += 1
+            t_robot, arrival = None, None
+            step = self.status_period_s or self._period
+            if self._in_memory:
+                target = t_now + step
+            else:
+                target = t_now + max(step, time.perf_counter() - self._last_advance_wall)
+        self._sim.AdvanceTo(target)
+        self._last_advance_wall = time.perf_counter()
+        ticked = math.floor((target + 1e-9) / self._period) > math.floor((t_now + 1e-9) / self._period)
+        if got and ticked and t_robot >= self.stats.guard_s:
+            self._pub.ForcedPublish(self._pub.GetMyContextFromRoot(context))
+            s = self.stats
+            if s.first_command_robot_s is None:
+                s.first_command_robot_s = t_robot
+            s.commands += 1
+            s.arrival.append(arrival)
+            s.publish.append(time.perf_counter())
+            s.lead.append(target - t_robot)
+
+    def get_context(self):
+        """The diagram's context (the simulator's)."""
+        return self._sim.get_context()
+
+    def summary(self) -> dict:
+        return self.stats.summary(status_period_s=self.status_period_s)
+
+
+def status_driven_loop(simulator: Simulator, station, scenario) -> StatusDrivenLoop:
+    """The :class:`StatusDrivenLoop` of a ``robot: !LcmIiwa`` scenario's diagram (its bus, its
+    controller period, its wait for the first status and start guard), initialized: the first
+    status has arrived."""
+    from rsv_drake.hardware.lcm_bus import STATUS_CHANNEL, get_lcm
+
+    robot = scenario.robot
+    loop = StatusDrivenLoop(
+        simulator,
+        station,
+        get_lcm(robot.lcm_url),
+        status_channel=STATUS_CHANNEL,
+        control_period_s=scenario.controller.control_period_s,
+        status_timeout_s=robot.status_timeout_s,
+        start_guard_s=robot.start_guard_s,
+        in_memory=robot.lcm_url.startswith("memq://"),
+        url=robot.lcm_url,
+    )
+    loop.initialize()
+    return loop
