@@ -162,8 +162,9 @@ def AddScanGuidance(  # noqa: N802 - Drake's naming for functions that add syste
     period_s: float,
     offset_s: float,
 ) -> ScanGuidance:
-    """Add a :class:`ScanGuidance` named ``guidance`` reading the station's ``us.image`` and
-    ``us.image_time``, the segmenter's mask and presence and the estimator's contact force.
+    """Add a :class:`ScanGuidance` named ``guidance`` reading the segmenter's mask and presence
+    and the frame they belong to (``segmented.image``, ``segmented.image_time``), and the
+    estimator's contact force.
 
     The caller connects its outputs (the desired pose and force-control flag to the safety
     layer or the controller) and, with a safety supervisor, its ``safety.action`` input."""
@@ -179,8 +180,12 @@ def AddScanGuidance(  # noqa: N802 - Drake's naming for functions that add syste
             offset_s=offset_s,
         ),
     )
+    # the frame the mask belongs to (the segmenter's: on hardware the mask comes later than
+    # the frame, from a worker thread)
     for name in ("us.image", "us.image_time"):
-        builder.Connect(station.GetOutputPort(name), guidance.GetInputPort(name))
+        builder.Connect(
+            segmenter.GetOutputPort(f"segmented.{name[3:]}"), guidance.GetInputPort(name)
+        )
     for name in ("thyroid_mask", "thyroid_present"):
         builder.Connect(segmenter.GetOutputPort(name), guidance.GetInputPort(name))
     builder.Connect(

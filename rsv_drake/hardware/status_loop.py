@@ -53,7 +53,9 @@ class LoopStats:
     commands: int = 0
     guard_s: float = 0.0
     first_status_wall: float | None = None
-    first_command_robot_s: float | None = None  # robot time of the first command, since first status
+    first_command_robot_s: float | None = (
+        None  # robot time of the first command, since first status
+    )
     # per command: wall time of the status it answers (its arrival), wall time after publishing
     arrival: list = field(default_factory=list)
     publish: list = field(default_factory=list)
@@ -79,10 +81,16 @@ class LoopStats:
             "commands": self.commands,
             "start_guard_s": self.guard_s,
             "first_command_after_first_status_s": self.first_command_robot_s,
-            "command_latency_ms": {"p50": q(latency, 50), "p99": q(latency, 99),
-                                   "max": q(latency, 100)},
-            "command_period_ms": {"p50": q(periods, 50), "p99": q(periods, 99),
-                                  "max": q(periods, 100)},
+            "command_latency_ms": {
+                "p50": q(latency, 50),
+                "p99": q(latency, 99),
+                "max": q(latency, 100),
+            },
+            "command_period_ms": {
+                "p50": q(periods, 50),
+                "p99": q(periods, 99),
+                "max": q(periods, 100),
+            },
             "command_periods_over_10ms": int(np.count_nonzero(periods > 10.0)),
             "command_periods_over_expiry": int(
                 np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
@@ -243,7 +251,9 @@ class StatusDrivenLoop:
                 target = t_now + max(step, time.perf_counter() - self._last_advance_wall)
         self._sim.AdvanceTo(target)
         self._last_advance_wall = time.perf_counter()
-        ticked = math.floor((target + 1e-9) / self._period) > math.floor((t_now + 1e-9) / self._period)
+        ticked = math.floor((target + 1e-9) / self._period) > math.floor(
+            (t_now + 1e-9) / self._period
+        )
         if got and ticked and t_robot >= self.stats.guard_s:
             self._pub.ForcedPublish(self._pub.GetMyContextFromRoot(context))
             s = self.stats

@@ -174,9 +174,13 @@ def AddRecorder(  # noqa: N802 - Drake's naming for functions that add systems
             pose_period_s=pose_period_s,
         ),
     )
-    for name in ("us.image", "us.image_time", "iiwa.position_measured"):
-        builder.Connect(station.GetOutputPort(name), rec.GetInputPort(name))
-    builder.Connect(segmenter.GetOutputPort("thyroid_mask"), rec.GetInputPort("thyroid_mask"))
+    builder.Connect(
+        station.GetOutputPort("iiwa.position_measured"), rec.GetInputPort("iiwa.position_measured")
+    )
+    # the frame the mask belongs to (on hardware the mask comes from a worker thread, later)
+    for name in ("thyroid_mask", "segmented.image", "segmented.image_time"):
+        rec_name = name.replace("segmented.", "us.")
+        builder.Connect(segmenter.GetOutputPort(name), rec.GetInputPort(rec_name))
     for name in ("probe.pose", "probe.wrench"):
         builder.Connect(estimator.GetOutputPort(name), rec.GetInputPort(name))
     for name in ("recording", "lobe", "events"):

@@ -36,14 +36,27 @@ DEFAULT_IMAGE_SHAPE = (450, 254)  # (depth, lateral) pixels of the simulated B-m
 
 @dataclass(frozen=True)
 class _MaskState(SharedOnCopy):
-    """The last mask (never modified after it is stored, so Drake's copies of the state share
-    it)."""
+    """The last mask and the frame it segments (never modified after they are stored, so
+    Drake's copies of the state share them)."""
 
     mask: np.ndarray
+    image: np.ndarray  # the B-mode frame the mask belongs to
+    time: float  # its image time (s); -1 before the first
 
 
 class _PeriodicMask(LeafSystem):
-    """Shared plumbing: one abstract input, a periodic mask update, mask and presence outputs."""
+    """Shared plumbing: the segmentation input, the frame and its time, a periodic mask update,
+    and the outputs: the mask, presence, and the frame the mask belongs to.
+
+    In the background (``background=True``, the hardware client) the network runs in a
+    :class:`~rsv_drake.worker.Worker` thread: an update every ``poll_s`` takes the finished mask
+    (with its frame) and hands the newest unsegmented frame to the worker when it is free, so a
+    slow network never delays the robot's control loop; a frame that came and went while the
+    worker was busy is not segmented (counted). With ``modelled_latency_s`` (the in-process
+    lockstep runs) the same structure is deterministic: a job's mask is taken, waited for if
+    need be, at the first update ``modelled_latency_s`` after its submission. The bookkeeping of
+    the background is the system's own (one run: the hardware client's), not the Context's.
+    """
 
     def __init__(
         self,
@@ -53,6 +66,9 @@ class _PeriodicMask(LeafSystem):
         offset_s: float,
         min_area_px: int,
         image_shape: tuple[int, int],
+        background: bool = False,
+        poll_s: float = 0.005,
+        modelled_latency_s: float | None = None,
     ):
         super().__init__()
         if not (np.isfinite(period_s) and period_s > 0):
@@ -65,33 +81,140 @@ class _PeriodicMask(LeafSystem):
         h, w = (int(v) for v in image_shape)
         blank = np.zeros((h, w), dtype=np.uint8)
         self._input = self.DeclareAbstractInputPort(input_name, AbstractValue.Make(blank))
-        self._mask_index = self.DeclareAbstractState(AbstractValue.Make(_MaskState(blank)))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(
-            period_sec=float(period_s), offset_sec=float(offset_s), update=self._update
+        self._image = (
+            self._input
+            if input_name == "us.image"
+            else self.DeclareAbstractInputPort("us.image", AbstractValue.Make(blank))
         )
+        self._image_time = self.DeclareVectorInputPort("us.image_time", 1)
+        self._mask_index = self.DeclareAbstractState(
+            AbstractValue.Make(_MaskState(blank, blank, -1.0))
+        )
+        self._worker = None
+        if background:
+            from rsv_drake.worker import Worker
+
+            self._worker = Worker(f"{type(self).__name__} worker")
+            self._last_seen = self._last_submitted = -np.inf
+            self.frames_seen = self.frames_segmented = 0
+            self._frame_latency: list[float] = []  # image time to mask available (s)
+            if modelled_latency_s is not None and not modelled_latency_s >= 0:
+                raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
+            self._modelled = modelled_latency_s
+            self._due = np.inf  # modelled: when the submitted job's mask is taken
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                period_sec=float(poll_s), offset_sec=float(offset_s), update=self._poll
+            )
+        else:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                period_sec=float(period_s), offset_sec=float(offset_s), update=self._update
+            )
+        ticket = {self.abstract_state_ticket(self._mask_index)}
         self._mask_port = self.DeclareAbstractOutputPort(
             "thyroid_mask",
             lambda: AbstractValue.Make(blank),
             self._calc_mask,
-            prerequisites_of_calc={self.abstract_state_ticket(self._mask_index)},
+            prerequisites_of_calc=ticket,
         )
         self._present_port = self.DeclareVectorOutputPort(
-            "thyroid_present",
+            "thyroid_present", 1, self._calc_present, prerequisites_of_calc=ticket
+        )
+        self.DeclareAbstractOutputPort(
+            "segmented.image",
+            lambda: AbstractValue.Make(blank),
+            lambda c, out: out.set_value(self._last(c).image),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "segmented.image_time",
             1,
-            self._calc_present,
-            prerequisites_of_calc={self.abstract_state_ticket(self._mask_index)},
+            lambda c, out: out.SetAtIndex(0, self._last(c).time),
+            prerequisites_of_calc=ticket,
         )
 
     def _segment(self, frame: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _frame_time(self, context) -> float:
+        if self._image_time.HasValue(context):
+            return float(self._image_time.Eval(context)[0])
+        return float(context.get_time())  # a bare segmenter (tests): the update's time
+
+    def _mask_of(self, frame: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(self._segment(np.asarray(frame)), dtype=np.uint8)
+
+    def _frame_image(self, context, frame: np.ndarray) -> np.ndarray:
+        """The B-mode frame the mask belongs to (the oracle's ``us.image`` may be unconnected:
+        then a blank one)."""
+        if self._image is self._input:
+            return frame
+        if self._image.HasValue(context):
+            return self._image.Eval(context)
+        return np.zeros(np.shape(frame)[:2], np.uint8)
+
     def _update(self, context, state) -> None:
         frame = self._input.Eval(context)
-        mask = np.ascontiguousarray(self._segment(np.asarray(frame)), dtype=np.uint8)
-        state.get_mutable_abstract_state(self._mask_index).set_value(_MaskState(mask))
+        image = self._frame_image(context, frame)
+        value = _MaskState(self._mask_of(frame), image, self._frame_time(context))
+        state.get_mutable_abstract_state(self._mask_index).set_value(value)
+
+    def _job(self, frame: np.ndarray, image: np.ndarray, t: float):
+        return self._mask_of(frame), image, t
+
+    def _poll(self, context, state) -> None:
+        if self._modelled is None:
+            done = self._worker.result()
+        elif self._worker.busy and context.get_time() >= self._due - 1e-9:
+            done = self._worker.result(wait=True)
+        else:
+            done = None
+        if done is not None:
+            mask, image, t = done[0]
+            self.frames_segmented += 1
+            self._frame_latency.append(context.get_time() - t)
+            state.get_mutable_abstract_state(self._mask_index).set_value(_MaskState(mask, image, t))
+        t = self._frame_time(context)
+        if t > self._last_seen:
+            self._last_seen = t
+            self.frames_seen += 1
+        if t > self._last_submitted and t >= 0 and not self._worker.busy:
+            frame = np.array(self._input.Eval(context), copy=True)
+            image = np.array(self._frame_image(context, frame), copy=True)
+            self._worker.submit(self._job, frame, image, t)
+            self._last_submitted = t
+            if self._modelled is not None:
+                self._due = context.get_time() + self._modelled
+
+    def background_summary(self) -> dict | None:
+        """The background's figures: frames seen and segmented, the latency from a frame's time
+        to its mask (ms), the worker's CPU time (None when segmenting inline)."""
+        if self._worker is None:
+            return None
+        lat = np.asarray(self._frame_latency) * 1e3
+        return {
+            "frames_seen": self.frames_seen,
+            "frames_segmented": self.frames_segmented,
+            "frames_not_segmented": self.frames_seen
+            - self.frames_segmented
+            - int(self._worker.busy),
+            "mask_latency_ms": {
+                "p50": float(np.percentile(lat, 50)) if lat.size else None,
+                "p99": float(np.percentile(lat, 99)) if lat.size else None,
+                "max": float(lat.max()) if lat.size else None,
+            },
+            "worker": self._worker.stats.summary(),
+        }
+
+    def close(self) -> None:
+        """Stop the background worker (idempotent)."""
+        if self._worker is not None:
+            self._worker.close()
+
+    def _last(self, context) -> _MaskState:
+        return context.get_abstract_state(self._mask_index).get_value()
 
     def _mask(self, context) -> np.ndarray:
-        return context.get_abstract_state(self._mask_index).get_value().mask
+        return self._last(context).mask
 
     def _calc_mask(self, context, output) -> None:
         output.set_value(self._mask(context))
@@ -115,15 +238,21 @@ class Segmenter(_PeriodicMask):
         name: Segmenter
         input_ports:
         - us.image
+        - us.image_time (optional)
         output_ports:
         - thyroid_mask
         - thyroid_present
+        - segmented.image
+        - segmented.image_time
 
     ``us.image``: abstract numpy uint8 (H, W) (depth x lateral). ``thyroid_mask``: abstract numpy
     uint8 (H, W), 1 on thyroid, the same size as the last segmented frame (frames of any size are
     resized to the network input and the mask back; blank or non-finite frames give an empty mask).
     ``thyroid_present``: BasicVector of size 1, 1.0 when the mask has at least ``min_area_px``
-    pixels, else 0.0. Before the first update both report an empty (H, W) = ``image_shape`` mask.
+    pixels, else 0.0. ``segmented.image`` and ``segmented.image_time``: the frame the mask
+    belongs to and its ``us.image_time`` (the update's time when that input is not connected):
+    what the recorder, the compounder and the guidance pair with the mask. Before the first
+    update both report an empty (H, W) = ``image_shape`` mask, time -1.
 
     Args:
         segmenter: a ready :class:`ThyroidSegmenter`; default: one built from ``weights``.
@@ -133,6 +262,10 @@ class Segmenter(_PeriodicMask):
         min_area_px: presence rule, minimum mask area in pixels.
         image_shape: (H, W) of the input port's model value and of the initial mask.
         threads: torch threads for the default segmenter (None: torch's default).
+        background: run the network in a worker thread (see :class:`_PeriodicMask`): the
+            hardware client's mode; inline (False) the mask of a frame is there at once.
+        modelled_latency_s: in the background, take each mask this long after its frame was
+            handed over (deterministic: the lockstep runs); None: as soon as it is done.
     """
 
     def __init__(
@@ -145,6 +278,8 @@ class Segmenter(_PeriodicMask):
         min_area_px: int = DEFAULT_MIN_AREA_PX,
         image_shape: tuple[int, int] = DEFAULT_IMAGE_SHAPE,
         threads: int | None = None,
+        background: bool = False,
+        modelled_latency_s: float | None = None,
     ):
         super().__init__(
             "us.image",
@@ -152,6 +287,8 @@ class Segmenter(_PeriodicMask):
             offset_s=offset_s,
             min_area_px=min_area_px,
             image_shape=image_shape,
+            background=background,
+            modelled_latency_s=modelled_latency_s,
         )
         if segmenter is None:
             from rsv_drake.segmentation.inference import ThyroidSegmenter
@@ -185,9 +322,13 @@ class OracleSegmenter(_PeriodicMask):
         name: OracleSegmenter
         input_ports:
         - us.label_truth
+        - us.image
+        - us.image_time (optional)
         output_ports:
         - thyroid_mask
         - thyroid_present
+        - segmented.image
+        - segmented.image_time
 
     ``us.label_truth``: abstract numpy (H, W) of tissue ids (rsv_drake.phantom.labels); simulation
     only. Outputs and timing as :class:`Segmenter`; thyroid = parenchyma, cyst and lesion ids.
@@ -200,6 +341,8 @@ class OracleSegmenter(_PeriodicMask):
         offset_s: float = DEFAULT_OFFSET_S,
         min_area_px: int = DEFAULT_MIN_AREA_PX,
         image_shape: tuple[int, int] = DEFAULT_IMAGE_SHAPE,
+        background: bool = False,
+        modelled_latency_s: float | None = None,
     ):
         super().__init__(
             "us.label_truth",
@@ -207,6 +350,8 @@ class OracleSegmenter(_PeriodicMask):
             offset_s=offset_s,
             min_area_px=min_area_px,
             image_shape=image_shape,
+            background=background,
+            modelled_latency_s=modelled_latency_s,
         )
 
     def _segment(self, frame: np.ndarray) -> np.ndarray:
@@ -231,15 +376,34 @@ class QuickNat:
     # 440 ms a frame, 1 thread 33 ms)
     threads: int | None = 1
     min_area_mm2: float = 3.0  # presence rule: thyroid present when the mask covers this much
+    # The network's latency (s) where it is modelled rather than measured: a hardware scenario
+    # on an in-memory bus (the lockstep runs) takes each mask this long after its frame, which
+    # keeps those runs deterministic; about one frame of QuickNAT on one core of a 2-core
+    # machine. On a real bus the mask is taken as soon as the worker thread has it.
+    latency_s: float = 0.04
 
     def validate(self) -> None:
         if self.threads is not None and self.threads < 1:
             raise DefinitionError(f"segmenter.threads must be >= 1 or null, got {self.threads}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise DefinitionError(f"segmenter.latency_s must be >= 0 s, got {self.latency_s}")
         if not (math.isfinite(self.min_area_mm2) and self.min_area_mm2 > 0):
             raise DefinitionError("segmenter.min_area_mm2 must be positive")
 
-    def add_to(self, builder, station, *, geometry, period_s: float, offset_s: float):
-        """Add the :class:`Segmenter` named ``segmenter``, reading the station's ``us.image``.
+    def add_to(
+        self,
+        builder,
+        station,
+        *,
+        geometry,
+        period_s: float,
+        offset_s: float,
+        background: bool = False,
+        deterministic: bool = False,
+    ):
+        """Add the :class:`Segmenter` named ``segmenter``, reading the station's ``us.image``
+        (``background``: in a worker thread, the hardware client's mode; ``deterministic``: its
+        masks taken ``latency_s`` after their frames, as the in-process lockstep runs need).
 
         Loads (and checks) the weights now: a missing or corrupt file is an error before any
         simulation."""
@@ -254,9 +418,12 @@ class QuickNat:
                 offset_s=offset_s,
                 min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
                 image_shape=geometry.shape,
+                background=background,
+                modelled_latency_s=self.latency_s if deterministic else None,
             ),
         )
-        builder.Connect(station.GetOutputPort("us.image"), seg.GetInputPort("us.image"))
+        for name in ("us.image", "us.image_time"):
+            builder.Connect(station.GetOutputPort(name), seg.GetInputPort(name))
         return seg
 
 
@@ -279,9 +446,19 @@ class Oracle:
         if not (math.isfinite(self.min_area_mm2) and self.min_area_mm2 > 0):
             raise DefinitionError("segmenter.min_area_mm2 must be positive")
 
-    def add_to(self, builder, station, *, geometry, period_s: float, offset_s: float):
+    def add_to(
+        self,
+        builder,
+        station,
+        *,
+        geometry,
+        period_s: float,
+        offset_s: float,
+        background: bool = False,
+        deterministic: bool = False,
+    ):
         """Add the :class:`OracleSegmenter` named ``segmenter``, reading the sim station's
-        ground-truth ``us.label_truth``."""
+        ground-truth ``us.label_truth`` (``background``, ``deterministic``: as QuickNat's)."""
         seg = builder.AddNamedSystem(
             "segmenter",
             OracleSegmenter(
@@ -289,7 +466,10 @@ class Oracle:
                 offset_s=offset_s,
                 min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
                 image_shape=geometry.shape,
+                background=background,
+                modelled_latency_s=0.0 if deterministic else None,
             ),
         )
-        builder.Connect(station.GetOutputPort("us.label_truth"), seg.GetInputPort("us.label_truth"))
+        for name in ("us.label_truth", "us.image", "us.image_time"):
+            builder.Connect(station.GetOutputPort(name), seg.GetInputPort(name))
         return seg

@@ -2,8 +2,10 @@
 
     station (sim or hardware: same ports)
       -> ProbeStateEstimator -> CartesianImpedanceController -> station.iiwa.torque
-      us.image / us.label_truth -> segmenter (the scenario's QuickNat or Oracle)
-      us.image, mask, force -> ScanGuidance -> SafetySupervisor + SafetyOverride -> controller
+      us.image / us.label_truth -> segmenter (the scenario's QuickNat or Oracle; on hardware
+          in a worker thread) -> mask and the frame it belongs to (segmented.image, _time)
+      segmented frame, mask, force -> ScanGuidance -> SafetySupervisor + SafetyOverride
+          -> controller
       frames, masks, poses, events -> Recorder (crash-safe files)      [scenario.recorder]
       frames, masks, poses -> Compounder (lobe volumes as they grow)   [scenario.compounder]
       frames, masks, poses, force -> IgtlPublisher (3D Slicer)          [scenario.igtl]
@@ -127,8 +129,17 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
     builder.Connect(setpoint.get_output_port(), controller.GetInputPort("force_setpoint"))
 
     geometry = scenario.ultrasound.geometry()
+    # On hardware the network runs in a worker thread: the robot's control loop never waits
+    # for it (simulation segments inline; an in-memory bus, the lockstep runs, models its
+    # latency, deterministically).
     segmenter = scenario.segmenter.add_to(
-        builder, station, geometry=geometry, period_s=FRAME_PERIOD_S, offset_s=SEGMENT_OFFSET_S
+        builder,
+        station,
+        geometry=geometry,
+        period_s=FRAME_PERIOD_S,
+        offset_s=SEGMENT_OFFSET_S,
+        background=scenario.hardware,
+        deterministic=scenario.hardware and scenario.robot.lcm_url.startswith("memq://"),
     )
     guidance = AddScanGuidance(
         builder,
@@ -202,8 +213,8 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
         igtl = AddIgtlPublisher(
             builder,
             scenario.igtl,
-            image=station.GetOutputPort("us.image"),
-            image_time=station.GetOutputPort("us.image_time"),
+            image=segmenter.GetOutputPort("segmented.image"),
+            image_time=segmenter.GetOutputPort("segmented.image_time"),
             pose=estimator.GetOutputPort("probe.pose"),
             mask=segmenter.GetOutputPort("thyroid_mask"),
             force=estimator.GetOutputPort("probe.contact_force"),
@@ -274,11 +285,11 @@ def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, 
         pose_period_s=scenario.controller.control_period_s,
         sides=list(scenario.scan.lobes),
     )
-    for name in ("us.image", "us.image_time"):
-        builder.Connect(station.GetOutputPort(name), compounder.GetInputPort(name))
-    builder.Connect(
-        segmenter.GetOutputPort("thyroid_mask"), compounder.GetInputPort("thyroid_mask")
-    )
+    for name in ("thyroid_mask", "segmented.image", "segmented.image_time"):
+        builder.Connect(
+            segmenter.GetOutputPort(name),
+            compounder.GetInputPort(name.replace("segmented.", "us.")),
+        )
     builder.Connect(estimator.GetOutputPort("probe.pose"), compounder.GetInputPort("probe.pose"))
     for name in ("recording", "lobe"):
         builder.Connect(guidance.GetOutputPort(name), compounder.GetInputPort(name))

@@ -1,0 +1,127 @@
+"""One background thread for the slow work of a LeafSystem (perception, image synthesis,
+compounding), so that the loop that owns the robot's 200 Hz never waits for it.
+
+A :class:`Worker` runs one job at a time, in submission order. ``submit`` never blocks;
+``result`` returns the finished job's value (or None while it runs) and re-raises its error in
+the caller's thread. Torch, OpenCV and our ``nogil`` numba kernels release the GIL, so on two
+cores the job really runs beside the loop; :func:`short_switch_interval` bounds how long the
+loop waits for the GIL while the job runs Python code.
+
+Each job's CPU time (``time.thread_time``: only this thread's, torch's own pool aside) and its
+latency from submission to completion are kept, for the real-time report.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# CPython's default 5 ms switch interval would let a job's Python code keep a 5 ms control
+# period waiting for the GIL.
+SWITCH_INTERVAL_S = 0.0005
+
+
+def short_switch_interval(interval_s: float = SWITCH_INTERVAL_S) -> None:
+    """Let threads take the GIL from each other every ``interval_s`` (process-wide)."""
+    if sys.getswitchinterval() > interval_s:
+        sys.setswitchinterval(interval_s)
+
+
+@dataclass
+class WorkStats:
+    """Jobs done, their CPU time and their latency (submission to completion)."""
+
+    jobs: int = 0
+    cpu_s: float = 0.0
+    latency_s: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        lat = np.asarray(self.latency_s) * 1e3
+
+        def q(p):
+            return float(np.percentile(lat, p)) if lat.size else None
+
+        return {
+            "jobs": self.jobs,
+            "cpu_s": self.cpu_s,
+            "latency_ms": {"p50": q(50), "p99": q(99), "max": q(100)},
+        }
+
+
+class Worker:
+    """A daemon thread that runs submitted jobs one at a time (see the module docstring).
+
+    Args:
+        name: the thread's name (shown by debuggers and in errors).
+        setup: called once in the thread before the first job (e.g. ``torch.set_num_threads``).
+    """
+
+    def __init__(self, name: str, *, setup: Callable[[], None] | None = None):
+        self.name = name
+        self.stats = WorkStats()
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._busy = 0  # jobs submitted and not yet taken back
+        self._setup = setup
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+        short_switch_interval()
+
+    @property
+    def busy(self) -> bool:
+        """A job was submitted whose result has not been taken."""
+        return self._busy > 0
+
+    def submit(self, fn: Callable, *args) -> None:
+        """Queue ``fn(*args)``; never blocks."""
+        self._busy += 1
+        self._jobs.put((fn, args, time.perf_counter()))
+
+    def result(self, *, wait: bool = False):
+        """The next finished job's ``(value,)``, or None when none is finished (``wait``: block
+        until one is). A job's exception is raised here."""
+        try:
+            value, error = self._done.get(block=wait)
+        except queue.Empty:
+            return None
+        self._busy -= 1
+        if error is not None:
+            raise error
+        return (value,)
+
+    def drain(self) -> list:
+        """Wait for every submitted job; their values in submission order."""
+        out = []
+        while self._busy:
+            out.append(self.result(wait=True)[0])
+        return out
+
+    def close(self) -> None:
+        """Stop the thread after the jobs queued (idempotent)."""
+        if self._thread.is_alive():
+            self._jobs.put(None)
+            self._thread.join(timeout=10.0)
+
+    def _run(self) -> None:
+        if self._setup is not None:
+            self._setup()
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            fn, args, t_submit = job
+            cpu0 = time.thread_time()
+            try:
+                value, error = fn(*args), None
+            except BaseException as exc:  # handed to the caller's thread
+                value, error = None, exc
+            self.stats.cpu_s += time.thread_time() - cpu0
+            self.stats.jobs += 1
+            self.stats.latency_s.append(time.perf_counter() - t_submit)
+            self._done.put((value, error))
