@@ -294,12 +294,22 @@ class _FrameCounter(LeafSystem):
             state.get_mutable_vector(self._count).SetFromVector([t, n + 1])
 
 
-def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:  # noqa: N802
+def MakeStation(  # noqa: N802
+    scenario: Scenario,
+    meshcat: Meshcat | None = None,
+    *,
+    background_imaging: bool = False,
+    imaging_latency_s: float | None = None,
+) -> Diagram:
     """Build the station diagram for ``scenario``: simulation, or hardware for ``!LcmIiwa``.
 
     Args:
         scenario: a validated Scenario.
         meshcat: when given, the simulated plant is drawn there (``scenario.visualization``).
+        background_imaging: simulation: the synthesizer makes its frames in a worker thread
+            (``rsv robot-sim``: the robot's status never waits for a frame).
+        imaging_latency_s: with ``background_imaging``, each frame appears this long after its
+            instant (deterministic: the lockstep runs); None: as soon as it is made.
 
     Returns:
         A Diagram named ``station`` with the ports listed in the module docstring.
@@ -362,6 +372,8 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram: 
                 probe_geometry_id=probe_face_geometry_id(plant),
                 face_thickness_m=scenario.probe.face_thickness_m,
                 random_seed=scenario.random_seed,
+                background=background_imaging,
+                modelled_latency_s=imaging_latency_s,
             ),
         )
         builder.Connect(pose.get_output_port(), synth.GetInputPort("probe.pose_true"))

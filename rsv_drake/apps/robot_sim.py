@@ -55,6 +55,11 @@ from rsv_drake.scenario import Scenario, as_simulation
 from rsv_drake.station import MakeStation, station_plant
 
 
+# A frame's synthesis time on one core of a 2-core machine (about 20 ms): the latency the
+# lockstep runs model (on a real bus a frame goes out as soon as it is made).
+MODELLED_FRAME_LATENCY_S = 0.02
+
+
 class _Clock(LeafSystem):
     """Outputs the context time (s): the robot's clock for the status stamps."""
 
@@ -115,7 +120,18 @@ def build_robot_sim(
         builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
         if image_lcm is not lcm:
             builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
-    station = builder.AddNamedSystem("station", MakeStation(sim))
+    # The frames are made in a worker thread: the status never waits for a frame (on an
+    # in-memory bus, the lockstep runs, each frame appears FRAME_LATENCY_S after its instant,
+    # deterministically).
+    in_memory = lcm.get_lcm_url().startswith("memq://")
+    station = builder.AddNamedSystem(
+        "station",
+        MakeStation(
+            sim,
+            background_imaging=True,
+            imaging_latency_s=MODELLED_FRAME_LATENCY_S if in_memory else None,
+        ),
+    )
     n = 7
 
     command_sub = builder.AddNamedSystem(

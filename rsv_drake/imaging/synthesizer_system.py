@@ -155,6 +155,13 @@ class UltrasoundImageSynthesizer(LeafSystem):
         period_s: frame period (s).
         offset_s: time of the first frame (s).
         coupling_threshold_pa, coupling_full_pa: the pressure-to-coupling map (Pa).
+        background: make each frame in a worker thread (``rsv robot-sim``: the plant's status
+            never waits for a frame). The frame's inputs are taken at its instant, the frame
+            appears at the first update (every ``poll_s``) after it is done, stamped with its
+            instant, as a real scanner's arrives after its acquisition; a frame instant that
+            finds the worker busy is skipped (counted).
+        modelled_latency_s: background, deterministic (the lockstep runs): each frame appears
+            this long after its instant, waited for if need be.
     """
 
     def __init__(
@@ -168,6 +175,9 @@ class UltrasoundImageSynthesizer(LeafSystem):
         offset_s: float = 0.0,
         coupling_threshold_pa: float = 250.0,
         coupling_full_pa: float = 2000.0,
+        background: bool = False,
+        modelled_latency_s: float | None = None,
+        poll_s: float = 0.005,
     ):
         super().__init__()
         if not (np.isfinite(period_s) and period_s > 0 and np.isfinite(offset_s) and offset_s >= 0):
@@ -196,7 +206,20 @@ class UltrasoundImageSynthesizer(LeafSystem):
         self._state = self.DeclareAbstractState(AbstractValue.Make(blank))
         self._n_cols = cfg.n_cols
         self._columns = self.DeclareAbstractParameter(AbstractValue.Make(_AllColumns()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
+        self._worker = None
+        if background:
+            from rsv_drake.worker import Worker
+
+            if modelled_latency_s is not None and not modelled_latency_s >= 0:
+                raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
+            self._worker = Worker("UltrasoundImageSynthesizer worker")
+            self._modelled = modelled_latency_s
+            self._due = np.inf
+            self.frames_skipped = 0  # frame instants that found the worker busy
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._capture)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(poll_s, offset_s, self._poll)
+        else:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
         ticket = {self.abstract_state_ticket(self._state)}
         self.DeclareAbstractOutputPort(
             "us.image",
@@ -268,15 +291,23 @@ class UltrasoundImageSynthesizer(LeafSystem):
         ``pixel_points_N(X_NP, config, indentation)``. ``Frame.envelope`` is None: the system
         keeps the image and the labels only.
         """
+        return self._synthesize(*self._frame_inputs(X_WP, results, columns))
+
+    def _frame_inputs(self, X_WP: RigidTransform, results: ContactResults, columns):
+        """What a frame is made from: the pose in N, the coupling (from the contact results,
+        which only this thread may read), the indentation and the columns."""
         X_NP = self._X_NW @ X_WP.GetAsMatrix4()
         indentation = self._imager.indentation(X_NP)
         if columns is not None and not np.any(columns):
             # No image column wanted: the coupling would only scale echoes that are not computed
             # (the labels do not depend on it), so it is not worked out and reads NaN.
-            coupling = np.full(self._imager.config.n_elements, np.nan)
-            return self._imager.frame(X_NP, None, indentation, columns, envelope=False), coupling
+            return X_NP, None, np.full(self._imager.config.n_elements, np.nan), indentation, columns
         coupling = self.coupling_from_contact(X_WP, results)
-        return self._imager.frame(X_NP, coupling, indentation, columns, envelope=False), coupling
+        return X_NP, coupling, coupling, indentation, columns
+
+    def _synthesize(self, X_NP, coupling, coupling_out, indentation, columns):
+        frame = self._imager.frame(X_NP, coupling, indentation, columns, envelope=False)
+        return frame, coupling_out
 
     def _update(self, context, state) -> None:
         frame, coupling = self.compute_frame(
@@ -285,6 +316,45 @@ class UltrasoundImageSynthesizer(LeafSystem):
         state.get_mutable_abstract_state(self._state).set_value(
             _FrameState(frame.image, frame.labels, coupling, float(context.get_time()))
         )
+
+    def _capture(self, context, state) -> None:
+        """Background: hand the frame of this instant to the worker (skipped while it is busy)."""
+        if self._worker.busy:
+            self.frames_skipped += 1
+            return
+        inputs = self._frame_inputs(
+            self._pose.Eval(context), self._results.Eval(context), self.image_columns(context)
+        )
+        t = float(context.get_time())
+        self._worker.submit(lambda: (*self._synthesize(*inputs), t))
+        if self._modelled is not None:
+            self._due = t + self._modelled
+
+    def _poll(self, context, state) -> None:
+        """Background: take the finished frame (modelled: at its due time, waiting for it)."""
+        if self._modelled is None:
+            done = self._worker.result()
+        elif self._worker.busy and context.get_time() >= self._due - 1e-9:
+            done = self._worker.result(wait=True)
+        else:
+            done = None
+        if done is not None:
+            frame, coupling, t = done[0]
+            state.get_mutable_abstract_state(self._state).set_value(
+                _FrameState(frame.image, frame.labels, coupling, t)
+            )
+
+    def background_summary(self) -> dict | None:
+        """Background: frames made, skipped, and the worker's CPU time and latency (None
+        inline)."""
+        if self._worker is None:
+            return None
+        return {"frames_skipped": self.frames_skipped, "worker": self._worker.stats.summary()}
+
+    def close(self) -> None:
+        """Stop the background worker (idempotent)."""
+        if self._worker is not None:
+            self._worker.close()
 
 
 def make_synthesizer(
@@ -295,6 +365,8 @@ def make_synthesizer(
     probe_geometry_id,
     face_thickness_m: float,
     random_seed: int,
+    background: bool = False,
+    modelled_latency_s: float | None = None,
 ) -> UltrasoundImageSynthesizer:
     """The synthesizer of ``config`` imaging ``phantom`` (a :class:`~rsv_drake.phantom.Phantom`
     placed at ``X_WN``); its label volume at ``config.voxel_mm`` is built and cached on first use.
@@ -311,4 +383,6 @@ def make_synthesizer(
         period_s=1.0 / config.rate_hz,
         coupling_threshold_pa=config.coupling_threshold_pa,
         coupling_full_pa=config.coupling_full_pa,
+        background=background,
+        modelled_latency_s=modelled_latency_s,
     )

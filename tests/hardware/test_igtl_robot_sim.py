@@ -68,8 +68,11 @@ recorder: {{directory: '{tmp_path}/recording'}}
         station = scan.station
         receiver = station.GetSubsystemByName("us.igtl_receiver")
         server = rs.igtl.server
-        assert wait_until(lambda: server.frames_sent == server.frames_submitted - 1)
-        sent = server.frames_sent  # the frame at t = 0 went out before the scan connected
+        # robot-sim's frames appear 20 ms after their instants (made in a worker thread): the
+        # frame at t = 0 may have gone out before the scan connected
+        assert wait_until(lambda: server.frames_sent >= server.frames_submitted - 1)
+        assert wait_until(lambda: receiver.link.frames_in == server.frames_sent)
+        sent = server.frames_sent
         assert wait_until(lambda: receiver.link.frames_in == sent), (made, sent)
         advance_lockstep(sim_rs, sim_c, 1.455)  # the poll that takes the last one
         ctx = sim_c.get_context()
@@ -90,7 +93,7 @@ recorder: {{directory: '{tmp_path}/recording'}}
         scan.close()
         rs.close()
     assert not our_threads()
-    assert made == 15 and sent == 14  # 10 Hz: frames at 0, 0.1, ..., 1.4 s
+    assert made == 15 and sent in (14, 15)  # 10 Hz: frames at 0, 0.1, ..., 1.4 s
     assert out("us.frames_received")[0] == sent and out("us.dropped_frames")[0] == 0
     assert out("us.image_device_time")[0] == pytest.approx(t_last, abs=1e-6)
     # loop_clock stamps, but robot-sim runs a period ahead: a frame stamped after the update
