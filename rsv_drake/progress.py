@@ -48,6 +48,12 @@ class ProgressLine:
         else:
             self._pending = text
 
+    def break_line(self) -> None:
+        """End a redrawn line on a terminal, so that another line can be printed below it."""
+        if self.enabled and self.terminal and self._pending is not None:
+            print(file=self.stream, flush=True)
+            self._pending, self._width = None, 0
+
     def close(self) -> None:
         """End the line (terminal) or write the last update not yet written (elsewhere)."""
         if not self.enabled:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from rsv_drake.apps.scenario_args import (
@@ -14,6 +15,7 @@ from rsv_drake.apps.scenario_args import (
     load_from_args,
 )
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.driver_rules import DriverRules, describe_driver_event, stop_event
 from rsv_drake.hardware.igtl_images import PLUS_SERVER_PORT
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, DEFAULT_LCM_URL
 
@@ -77,6 +79,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "uses that seed; without it, at the scenario's placement.",
     )
     add_scan_flags(g)
+    _add_driver_rule_flags(p)
     p.set_defaults(func=run_robot_sim_cmd)
 
     p = subparsers.add_parser(
@@ -95,6 +98,146 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_hardware_contact_cmd)
 
 
+def _add_driver_rule_flags(p: argparse.ArgumentParser) -> None:
+    d = DriverRules()
+    g = p.add_argument_group(
+        "the real driver's rules",
+        "With --driver-rules robot-sim keeps the rules of drake-iiwa-driver's `kuka_driver "
+        "--torque_only --time_step=0.001` (DrakeFRITorqueOnlyDriver): status every 1 ms, a "
+        "command within the start guard aborts, no command for the expiry time engages the "
+        "driver's holding controller, an external joint torque over its limit or a joint "
+        "within 1 deg of its limit stops the driver. Each rule that fires is reported; an abort "
+        "or a stop ends robot-sim with exit status 1. The flags below (the driver's, in "
+        "dashes) change one rule and go with --driver-rules.",
+    )
+    g.add_argument("--driver-rules", action="store_true", help="play the real driver's rules")
+    g.add_argument(
+        "--status-period",
+        type=float,
+        metavar="S",
+        help=f"the driver's --time_step (s; default {d.status_period_s}, as --torque_only "
+        "wants; the driver's own default is 0.005)",
+    )
+    g.add_argument(
+        "--start-command-guard",
+        type=float,
+        metavar="S",
+        help=f"no command this long after the first status (s; default "
+        f"{d.start_command_guard_s}; 0: off)",
+    )
+    g.add_argument(
+        "--command-expire",
+        type=float,
+        metavar="S",
+        help=f"hold after this long without a command (s; default {d.command_expire_s})",
+    )
+    g.add_argument(
+        "--no-command-expire", action="store_true", help="commands never expire (no holding)"
+    )
+    g.add_argument(
+        "--torque-only-kp-scale", type=float, metavar="X", help="scale of the holding Kp"
+    )
+    g.add_argument(
+        "--torque-only-kd-scale", type=float, metavar="X", help="scale of the holding Kd"
+    )
+    g.add_argument(
+        "--ext-trq-limit",
+        type=float,
+        metavar="NM",
+        help=f"external torque limit (N m; default {d.ext_trq_limit_nm}), times "
+        "1,1,1,0.5,0.2,0.2,0.1 per joint",
+    )
+    g.add_argument(
+        "--joint-ext-trq-limit",
+        metavar="NM,...",
+        help="7 comma-separated external torque limits (N m), overriding --ext-trq-limit",
+    )
+    g.add_argument("--no-torque-limits", action="store_true", help="no external torque limit")
+    g.add_argument(
+        "--joint-limit-margin",
+        type=float,
+        metavar="DEG",
+        help=f"stop this far inside the joint limits (deg; default {d.joint_limit_margin_deg})",
+    )
+    g.add_argument("--no-joint-limits", action="store_true", help="no joint limit stop")
+
+
+_DRIVER_RULE_FLAGS = {
+    "status_period": "--status-period",
+    "start_command_guard": "--start-command-guard",
+    "command_expire": "--command-expire",
+    "no_command_expire": "--no-command-expire",
+    "torque_only_kp_scale": "--torque-only-kp-scale",
+    "torque_only_kd_scale": "--torque-only-kd-scale",
+    "ext_trq_limit": "--ext-trq-limit",
+    "joint_ext_trq_limit": "--joint-ext-trq-limit",
+    "no_torque_limits": "--no-torque-limits",
+    "joint_limit_margin": "--joint-limit-margin",
+    "no_joint_limits": "--no-joint-limits",
+}
+
+
+def driver_rules_from_args(args: argparse.Namespace) -> DriverRules | None:
+    """The DriverRules of robot-sim's flags (None without --driver-rules), validated.
+
+    Raises:
+        RsvError: a rule's flag without --driver-rules, contradicting flags, a bad value.
+    """
+    given = [
+        flag
+        for name, flag in _DRIVER_RULE_FLAGS.items()
+        if getattr(args, name, None) not in (None, False)
+    ]
+    if not args.driver_rules:
+        if given:
+            raise RsvError(f"{given[0]} changes a driver rule: it goes with --driver-rules")
+        return None
+    rules = DriverRules()
+    if args.status_period is not None:
+        rules.status_period_s = args.status_period
+    if args.start_command_guard is not None:
+        rules.start_command_guard_s = args.start_command_guard
+    if args.command_expire is not None and args.no_command_expire:
+        raise RsvError("--command-expire and --no-command-expire contradict each other")
+    if args.command_expire is not None:
+        rules.command_expire_s = args.command_expire
+    if args.no_command_expire:
+        rules.command_expire_s = None
+    if args.torque_only_kp_scale is not None:
+        rules.torque_only_kp_scale = args.torque_only_kp_scale
+    if args.torque_only_kd_scale is not None:
+        rules.torque_only_kd_scale = args.torque_only_kd_scale
+    if args.no_torque_limits and (
+        args.ext_trq_limit is not None or args.joint_ext_trq_limit is not None
+    ):
+        raise RsvError("--no-torque-limits contradicts --ext-trq-limit / --joint-ext-trq-limit")
+    if args.ext_trq_limit is not None:
+        rules.ext_trq_limit_nm = args.ext_trq_limit
+    if args.joint_ext_trq_limit is not None:
+        try:
+            values = tuple(float(x) for x in args.joint_ext_trq_limit.split(","))
+        except ValueError:
+            raise RsvError(
+                f"--joint-ext-trq-limit takes 7 comma-separated numbers (N m), got "
+                f"{args.joint_ext_trq_limit!r}"
+            ) from None
+        if len(values) != 7:
+            raise RsvError(
+                f"--joint-ext-trq-limit takes 7 comma-separated numbers (N m), got {len(values)}"
+            )
+        rules.joint_ext_trq_limit_nm = values
+    if args.no_torque_limits:
+        rules.ext_trq_limit_nm = None
+    if args.joint_limit_margin is not None and args.no_joint_limits:
+        raise RsvError("--joint-limit-margin and --no-joint-limits contradict each other")
+    if args.joint_limit_margin is not None:
+        rules.joint_limit_margin_deg = args.joint_limit_margin
+    if args.no_joint_limits:
+        rules.joint_limit_margin_deg = None
+    rules.validate()
+    return rules
+
+
 def run_robot_sim_cmd(args: argparse.Namespace) -> int:
     from rsv_drake.apps.robot_sim import run_robot_sim
 
@@ -110,6 +253,7 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
             raise RsvError("--igtl serves frames: give an --image-rate > 0")
     elif args.igtl_port != PLUS_SERVER_PORT or args.igtl_host != "127.0.0.1":
         raise RsvError("--igtl-port and --igtl-host go with --igtl")
+    driver_rules = driver_rules_from_args(args)
     scenario = load_from_args(args)
     apply_scan_flags(scenario, args)
     X_WP_init = None
@@ -127,12 +271,30 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
         realtime_rate=args.realtime_rate,
         X_WP_init=X_WP_init,
         igtl=igtl,
+        driver_rules=driver_rules,
     )
     print(
         f"robot-sim: simulated {summary['sim_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "
         f"(images: {summary['image_source']})"
     )
+    driver = summary["driver"]
+    if driver is not None:
+        holds = driver["expiry_holds"]
+        print(
+            f"robot-sim: driver rules: {driver['statuses']} statuses every "
+            f"{driver['rules']['status_period_s'] * 1e3:g} ms, {driver['commands']} commands, "
+            f"{holds['count']} expiry holds ({holds['total_s'] * 1e3:.0f} ms, longest "
+            f"{holds['longest_s'] * 1e3:.0f} ms)"
+        )
     _write_json(args.json, summary)
+    if driver is not None and driver["stop"] is not None:
+        stop = driver["stop"]
+        print(
+            f"rsv robot-sim: the driver stopped at t = {stop['t_s']:.3f} s: "
+            f"{describe_driver_event(stop_event(driver))}",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

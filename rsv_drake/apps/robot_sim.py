@@ -19,6 +19,15 @@ application computes; or, with ``X_WP_init`` (``rsv robot-sim --seed N``), at th
 ``rsv scan --seed N`` starts from (``Scenario.initial_placements()[0]``), as the operator
 would have left the probe for a hardware scan. The simulator paces at real time and slips after
 a stall instead of catching up (:mod:`rsv_drake.hardware.pacing`), as a real robot's time would.
+
+With ``driver_rules`` (``rsv robot-sim --driver-rules``) the robot side is drake-iiwa-driver's
+rather than Drake's simulated driver's: a
+:class:`~rsv_drake.hardware.driver_system.DriverRulesSystem` takes the commands and publishes the
+status at the driver's period (1 ms for ``kuka_driver --torque_only --time_step=0.001``; the
+plant then steps at that period too when its own step is longer), and keeps the driver's start
+guard, command expiry with its holding controller, external-torque limits and joint limits
+(:mod:`rsv_drake.hardware.driver_rules`). An abort or a stop ends the serving as it ends the
+real driver: no more status, and :func:`run_robot_sim` returns with the stop in its summary.
 """
 
 from __future__ import annotations
@@ -44,6 +53,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.driver_rules import DriverRules, describe_driver_event, driver_report
+from rsv_drake.hardware.driver_system import DriverRulesSystem
 from rsv_drake.hardware.igtl_publisher import AddIgtlPublisher, IgtlPublisher, IgtlPublisherConfig
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
@@ -74,6 +85,8 @@ class RobotSim:
     # "none"
     image_source: str
     igtl: IgtlPublisher | None = None  # the OpenIGTLink server of the frames
+    driver: DriverRulesSystem | None = None  # the driver's rules (None: Drake's driver only)
+    status_period_s: float = kIiwaLcmStatusPeriod  # the status period (s)
 
     def close(self) -> None:
         """Stop the OpenIGTLink server's threads and close its sockets (idempotent)."""
@@ -90,6 +103,7 @@ def build_robot_sim(
     add_lcm_interface: bool = True,
     X_WP_init: RigidTransform | None = None,
     igtl: IgtlPublisherConfig | None = None,
+    driver_rules: DriverRules | None = None,
 ) -> RobotSim:
     """The robot-sim diagram for ``scenario`` (``!SimIiwa`` or ``!LcmIiwa``: the plant is the same).
 
@@ -104,11 +118,27 @@ def build_robot_sim(
         X_WP_init: the probe pose the arm starts at (default: the scenario's placement).
         igtl: serve the frames over OpenIGTLink with this server (IMAGE and TRANSFORM only, as
             a PlusServer) instead of on US_IMAGE; close it after the run (``RobotSim.close``).
+        driver_rules: play drake-iiwa-driver's rules (torque-only mode only) at their status
+            period; the plant steps at that period when its own step is longer.
+
+    Raises:
+        RsvError: impossible ``driver_rules``, or rules for a mode other than torque-only.
     """
     sim = as_simulation(scenario, image_rate_hz=image_rate_hz)
     if image_rate_hz <= 0:
         sim.ultrasound = None
     mode = ParseIiwaControlMode(sim.robot.driver.control_mode)
+    status_period = kIiwaLcmStatusPeriod
+    if driver_rules is not None:
+        driver_rules.validate()
+        if sim.robot.driver.control_mode != "torque_only":
+            raise RsvError(
+                "driver rules are kuka_driver --torque_only's: the scenario's control mode is "
+                f"{sim.robot.driver.control_mode}, use torque_only"
+            )
+        status_period = driver_rules.status_period_s
+        # The status reports the plant's state of each driver cycle.
+        sim.plant_config.time_step = min(sim.plant_config.time_step, status_period)
     builder = DiagramBuilder()
     image_lcm = lcm if image_lcm is None else image_lcm
     if add_lcm_interface:
@@ -118,16 +148,34 @@ def build_robot_sim(
     station = builder.AddNamedSystem("station", MakeStation(sim))
     n = 7
 
-    command_sub = builder.AddNamedSystem(
-        "iiwa.command_subscriber",
-        LcmSubscriberSystem.Make(COMMAND_CHANNEL, lcmt_iiwa_command, lcm, use_cpp_serializer=True),
-    )
-    receiver = builder.AddNamedSystem("iiwa.command_receiver", IiwaCommandReceiver(n, mode))
-    builder.Connect(command_sub.get_output_port(), receiver.GetInputPort("lcmt_iiwa_command"))
-    builder.Connect(
-        station.GetOutputPort("iiwa.position_measured"), receiver.GetInputPort("position_measured")
-    )
-    builder.Connect(receiver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
+    driver = None
+    if driver_rules is None:
+        command_sub = builder.AddNamedSystem(
+            "iiwa.command_subscriber",
+            LcmSubscriberSystem.Make(
+                COMMAND_CHANNEL, lcmt_iiwa_command, lcm, use_cpp_serializer=True
+            ),
+        )
+        receiver = builder.AddNamedSystem("iiwa.command_receiver", IiwaCommandReceiver(n, mode))
+        builder.Connect(command_sub.get_output_port(), receiver.GetInputPort("lcmt_iiwa_command"))
+        builder.Connect(
+            station.GetOutputPort("iiwa.position_measured"),
+            receiver.GetInputPort("position_measured"),
+        )
+        builder.Connect(receiver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
+    else:
+        driver = builder.AddNamedSystem(
+            "iiwa.driver_rules",
+            DriverRulesSystem(
+                driver_rules,
+                lcm=lcm,
+                command_channel=COMMAND_CHANNEL,
+                status_channel=STATUS_CHANNEL,
+            ),
+        )
+        for name in ("position_measured", "velocity_estimated", "torque_external"):
+            builder.Connect(station.GetOutputPort(f"iiwa.{name}"), driver.GetInputPort(name))
+        builder.Connect(driver.GetOutputPort("torque"), station.GetInputPort("iiwa.torque"))
 
     status = builder.AddNamedSystem("iiwa.status_sender", IiwaStatusSender(n))
     clock = builder.AddNamedSystem("clock", _Clock())
@@ -143,17 +191,20 @@ def build_robot_sim(
     builder.Connect(
         station.GetOutputPort("iiwa.torque_commanded"), status.GetInputPort("torque_measured")
     )
-    status_pub = builder.AddNamedSystem(
-        "iiwa.status_publisher",
-        LcmPublisherSystem.Make(
-            STATUS_CHANNEL,
-            lcmt_iiwa_status,
-            lcm,
-            publish_period=kIiwaLcmStatusPeriod,
-            use_cpp_serializer=True,
-        ),
-    )
-    builder.Connect(status.get_output_port(), status_pub.get_input_port())
+    if driver is None:
+        status_pub = builder.AddNamedSystem(
+            "iiwa.status_publisher",
+            LcmPublisherSystem.Make(
+                STATUS_CHANNEL,
+                lcmt_iiwa_status,
+                lcm,
+                publish_period=kIiwaLcmStatusPeriod,
+                use_cpp_serializer=True,
+            ),
+        )
+        builder.Connect(status.get_output_port(), status_pub.get_input_port())
+    else:  # the driver publishes while it serves
+        builder.Connect(status.get_output_port(), driver.GetInputPort("status"))
 
     image_source, publisher = "none", None
     if sim.ultrasound is not None and igtl is not None:
@@ -191,7 +242,24 @@ def build_robot_sim(
     )
     diagram = builder.Build()
     diagram.set_name("robot_sim")
-    return RobotSim(diagram, station, q_init, image_source, publisher)
+    return RobotSim(diagram, station, q_init, image_source, publisher, driver, status_period)
+
+
+def driver_state(rs: RobotSim, context):
+    """The driver rules' :class:`~rsv_drake.hardware.driver_rules.DriverState` in the root
+    ``context``, or None without driver rules."""
+    if rs.driver is None:
+        return None
+    return rs.driver.driver_state(rs.driver.GetMyContextFromRoot(context))
+
+
+def driver_summary(rs: RobotSim, context) -> dict | None:
+    """:func:`~rsv_drake.hardware.driver_rules.driver_report` of the run in the root
+    ``context`` (None without driver rules)."""
+    state = driver_state(rs, context)
+    if state is None:
+        return None
+    return driver_report(rs.driver.rules, state, t_now=context.get_time())
 
 
 def place_arm(rs: RobotSim, context) -> None:
@@ -214,14 +282,19 @@ def run_robot_sim(
     progress: bool = True,
     X_WP_init: RigidTransform | None = None,
     igtl: IgtlPublisherConfig | None = None,
+    driver_rules: DriverRules | None = None,
 ) -> dict:
-    """Run robot-sim in this process until ``duration_s`` or SIGINT / SIGTERM.
+    """Run robot-sim in this process until ``duration_s``, SIGINT / SIGTERM, or (with
+    ``driver_rules``) the driver's abort or stop.
 
-    ``X_WP_init``: where the arm starts; ``igtl``: serve the frames over OpenIGTLink (see
-    :func:`build_robot_sim`).
+    ``X_WP_init``: where the arm starts; ``igtl``: serve the frames over OpenIGTLink;
+    ``driver_rules``: play the real driver's rules (see :func:`build_robot_sim`). With
+    ``progress`` each rule that fires is one line on stderr as it fires.
 
     Returns:
-        A summary: simulated time (s), wall time (s), status messages sent, image source.
+        A summary: simulated time (s), wall time (s), stalls, image source, and ``driver``:
+        :func:`driver_summary` (None without driver rules), whose ``stop`` says why the run
+        ended early.
     """
     if not realtime_rate > 0:
         raise RsvError("--realtime-rate must be > 0")
@@ -236,6 +309,7 @@ def run_robot_sim(
         image_rate_hz=image_rate_hz,
         X_WP_init=X_WP_init,
         igtl=igtl,
+        driver_rules=driver_rules,
     )
     simulator = Simulator(rs.diagram)
     simulator.set_target_realtime_rate(realtime_rate)
@@ -268,8 +342,23 @@ def run_robot_sim(
             )
         t_next_print = 0.0
         line = ProgressLine(enabled=progress)
+        events_shown = 0
         while not stop["now"] and context.get_time() < duration_s:
             pacer.advance_to(min(duration_s, context.get_time() + 0.1))
+            state = driver_state(rs, context)
+            if state is not None:
+                for event in state.events[events_shown:]:
+                    if progress:
+                        line.break_line()
+                        print(
+                            f"robot-sim: t = {event.time:7.3f} s  driver: "
+                            f"{describe_driver_event(event)}",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                events_shown = len(state.events)
+                if not state.serving:
+                    break
             if progress and context.get_time() >= t_next_print:
                 line.show(
                     f"robot-sim: t = {context.get_time():7.2f} s  stalls {pacer.slips} "
@@ -289,6 +378,8 @@ def run_robot_sim(
         "stalls": pacer.slips,
         "slipped_s": pacer.slipped_s,
         "image_source": rs.image_source,
+        "status_period_s": rs.status_period_s,
+        "driver": driver_summary(rs, context),
         "lcm_url": lcm_url,
         "image_lcm_url": image_lcm_url,
         "igtl": None
