@@ -186,7 +186,7 @@ def driver_rules_from_args(args: argparse.Namespace) -> DriverRules | None:
     given = [
         flag
         for name, flag in _DRIVER_RULE_FLAGS.items()
-        if getattr(args, name, None) not in (None, False)
+        if getattr(args, name, None) is not None and getattr(args, name) is not False
     ]
     if not args.driver_rules:
         if given:
