@@ -367,16 +367,21 @@ def test_a_gap_in_the_commands_holds_the_arm_then_releases():
     assert np.abs(q_n[900] - q_n[652]).max() > 10 * error[-1]
 
 
-def test_pushing_the_probe_into_the_neck_past_the_torque_limits_is_an_unsafe_state():
+def _push_client():
+    """A client's policy: from 300 ms, every 5 ms, a force along the probe axis into the skin
+    ramped 0 to 200 N in 1 s (J^T F) on a joint PD (300 N m/rad, 30 N m s/rad) to where it
+    started, which keeps the probe from sliding off the neck."""
     plant = make_controller_plant()
     pc = plant.CreateDefaultContext()
     face = probe_face_frame(plant)
-    rs, sim, client = _robot_sim("memq://rules_push")
+    law = {}
 
-    def push(k, c):
-        # J^T F: a force along the probe axis (into the skin) ramped 0 to 200 N in 1 s.
+    def policy(k, c):
+        if "q0" not in law:
+            law["q0"] = c.q()
         if k >= 300 and k % 5 == 0:
-            plant.SetPositions(pc, c.q())
+            q, v = c.q(), np.array(c.statuses[-1].joint_velocity_estimated)
+            plant.SetPositions(pc, q)
             J = plant.CalcJacobianSpatialVelocity(
                 pc,
                 JacobianWrtVariable.kQDot,
@@ -386,11 +391,18 @@ def test_pushing_the_probe_into_the_neck_past_the_torque_limits_is_an_unsafe_sta
                 plant.world_frame(),
             )
             axis = face.CalcPoseInWorld(pc).rotation().matrix()[:, 2]
-            c.send(k * DT, J[3:].T @ (200.0 * min(1.0, (k * DT - 0.3)) * axis))
+            force = 200.0 * min(1.0, k * DT - 0.3) * axis
+            c.send(k * DT, 300.0 * (law["q0"] - q) - 30.0 * v + J[3:].T @ force)
 
-    _lockstep(sim, client, 1.5, push)
+    return policy
+
+
+def test_pushing_the_probe_into_the_neck_past_the_torque_limits_is_an_unsafe_state():
+    rs, sim, client = _robot_sim("memq://rules_push")
+    _lockstep(sim, client, 1.5, _push_client())
     stop = driver_summary(rs, sim.get_context())["stop"]
     assert stop is not None and stop["kind"] == "driver_unsafe_state"
+    assert stop["reason"] == "Robot0 is in an unsafe state."
     limits = DriverRules().external_torque_limits()
     tau = np.array([s.joint_torque_external for s in client.statuses])
     over = np.abs(tau) > limits
@@ -400,8 +412,17 @@ def test_pushing_the_probe_into_the_neck_past_the_torque_limits_is_an_unsafe_sta
     assert abs(client.statuses[first].utime - stop["t_s"] * 1e6) <= 1
     j = int(np.flatnonzero(over[first])[0])
     assert stop["joint"] == j + 1 and stop["torque_nm"] == pytest.approx(tau[first, j])
-    assert abs(stop["torque_nm"]) > stop["limit_nm"] == limits[j]
-    assert stop["t_s"] > 0.3  # during the push
+    assert stop["limit_nm"] == limits[j] < abs(stop["torque_nm"])
+    # A steady push that crossed the limit, not an impact.
+    assert abs(tau[first, j]) < 1.1 * limits[j] and 0.3 < stop["t_s"] < 1.3
+
+    # Without the limits the same push goes on past them, and robot-sim keeps serving.
+    rules = DriverRules(ext_trq_limit_nm=None)
+    rs_n, sim_n, client_n = _robot_sim("memq://rules_push_none", rules)
+    _lockstep(sim_n, client_n, 1.5, _push_client())
+    assert driver_summary(rs_n, sim_n.get_context())["stop"] is None
+    tau_n = np.array([s.joint_torque_external for s in client_n.statuses])
+    assert len(client_n.statuses) == 1501 and (np.abs(tau_n) > limits).any()
 
 
 def test_robot_sim_command_line_reports_an_abort_in_one_line_and_exits_1(tmp_path, capsys):
