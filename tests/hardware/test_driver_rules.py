@@ -425,6 +425,34 @@ def test_pushing_the_probe_into_the_neck_past_the_torque_limits_is_an_unsafe_sta
     assert len(client_n.statuses) == 1501 and (np.abs(tau_n) > limits).any()
 
 
+def test_spinning_the_probe_to_joint_7s_limit_stops_1_degree_before_it():
+    rs, sim, client = _robot_sim("memq://rules_joint_limit")
+    law = {}
+
+    def spin(k, c):  # a joint PD holding the arm while it turns joint 7 towards 3.1 rad
+        if "q0" not in law:
+            law["q0"] = c.q()
+        if k >= 300 and k % 5 == 0:
+            q_des = law["q0"].copy()
+            q_des[6] = 3.1
+            kp = np.array([300, 300, 300, 300, 100, 100, 5.0])
+            kd = np.array([30, 30, 30, 30, 10, 10, 1.0])
+            c.send(
+                k * DT,
+                kp * (q_des - c.q()) - kd * np.array(c.statuses[-1].joint_velocity_estimated),
+            )
+
+    _lockstep(sim, client, 2.0, spin)
+    stop = driver_summary(rs, sim.get_context())["stop"]
+    assert stop is not None and stop["kind"] == "driver_joint_limit" and stop["joint"] == 7
+    q7 = np.degrees([s.joint_position_measured[6] for s in client.statuses])
+    # The last status is the first at 174 deg or beyond (175 less 1), none after it.
+    beyond = np.flatnonzero(np.abs(q7) >= 174.0)
+    assert beyond.size and beyond[0] == len(q7) - 1 and q7[0] < 20.0
+    assert stop["position_deg"] == pytest.approx(q7[-1]) and stop["limit_deg"] == 175.0
+    assert abs(client.statuses[-1].utime - stop["t_s"] * 1e6) <= 1
+
+
 def test_robot_sim_command_line_reports_an_abort_in_one_line_and_exits_1(tmp_path, capsys):
     url = "memq://rules_cli"
     lcm = get_lcm(url)
