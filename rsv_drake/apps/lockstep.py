@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from rsv_drake.apps.hardware_contact import build_hardware_contact, summarize_hardware_contact
-from rsv_drake.apps.robot_sim import build_robot_sim, place_arm
+from rsv_drake.apps.robot_sim import build_robot_sim, driver_summary, place_arm
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.igtl_images import IgtlImages
 from rsv_drake.hardware.igtl_publisher import IgtlPublisherConfig
@@ -71,6 +71,7 @@ def run_contact_lockstep(
     settle_s: float = 1.5,
     image_rate_hz: float = 10.0,
     record_dir=None,
+    driver_rules=None,
 ) -> dict:
     """Run robot-sim and the hardware contact loop period by period until ``t_end_s``.
 
@@ -82,18 +83,20 @@ def run_contact_lockstep(
         settle_s: force statistics start here (s).
         image_rate_hz: robot-sim's frame rate (0: no frames).
         record_dir: the client records there (closed at the end, also on an error).
+        driver_rules: robot-sim plays the real driver's rules
+            (:class:`~rsv_drake.hardware.driver_rules.DriverRules`).
 
     Returns:
         :func:`~rsv_drake.apps.hardware_contact.summarize_hardware_contact`'s summary plus
         ``t`` and ``force_n`` (the measured force series, N), ``action_t`` and ``action`` (the
-        supervisor's action series), ``frames_received``, ``frames_dropped``, ``image_source``
-        and ``setpoint_n``.
+        supervisor's action series), ``frames_received``, ``frames_dropped``, ``image_source``,
+        ``setpoint_n`` and ``driver`` (robot-sim's driver-rules report, None without them).
     """
     if not t_end_s > 0:
         raise RsvError(f"t_end_s must be > 0, got {t_end_s}")
     hw = lockstep_scenario(url)
     lcm = get_lcm(url)
-    rs = build_robot_sim(hw, lcm=lcm, image_rate_hz=image_rate_hz)
+    rs = build_robot_sim(hw, lcm=lcm, image_rate_hz=image_rate_hz, driver_rules=driver_rules)
     hc = build_hardware_contact(hw, record_dir=record_dir)
     try:
         sim_rs, sim_c = start_lockstep(rs, hc.diagram)
@@ -116,10 +119,17 @@ def run_contact_lockstep(
     out["frames_dropped"] = int(station.GetOutputPort("us.dropped_frames").Eval(st_ctx)[0])
     out["image_source"] = rs.image_source
     out["setpoint_n"] = setpoint
+    out["driver"] = driver_summary(rs, sim_rs.get_context())
     return out
 
 
-def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_hz: float = 30.0):
+def run_scan_lockstep(
+    scenario,
+    *,
+    robot_stops_at_s: float = np.inf,
+    image_rate_hz: float = 30.0,
+    driver_rules=None,
+):
     """A hardware scan (``scenario``: ``robot: !LcmIiwa`` on a ``memq://`` queue) against
     robot-sim in one process, period by period: what ``rsv scan --hardware`` computes, without
     processes, UDP or a wall clock. Robot-sim simulates the scenario's own simulated twin
@@ -127,10 +137,13 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
     the client's image source claims) and starts at the scan's first placement.
 
     With ``ultrasound: !IgtlImages`` robot-sim serves its frames over OpenIGTLink on that
-    source's host and port (:func:`robot_sim_igtl`), as ``rsv robot-sim --igtl`` does.
+    source's host and port (:func:`robot_sim_igtl`), as ``rsv robot-sim --igtl`` does. With
+    ``driver_rules`` robot-sim plays the real driver's rules
+    (:class:`~rsv_drake.hardware.driver_rules.DriverRules`).
 
     Returns:
-        The :class:`~rsv_drake.apps.scan.run.ScanResult`.
+        The :class:`~rsv_drake.apps.scan.run.ScanResult`; with ``driver_rules`` its ``link`` has
+        robot-sim's driver report as ``robot_driver``.
     """
     import time
 
@@ -147,6 +160,7 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
         image_rate_hz=image_rate_hz,
         X_WP_init=scenario.initial_placements()[0],
         igtl=robot_sim_igtl(scenario.ultrasound),
+        driver_rules=driver_rules,
     )
     scan = build_scan(scenario)
     try:
@@ -162,7 +176,13 @@ def run_scan_lockstep(scenario, *, robot_stops_at_s: float = np.inf, image_rate_
     finally:
         scan.close()
         rs.close()
-    return collect(scan, sim_c.get_context(), None, wall0, t_abort)
+    result = collect(scan, sim_c.get_context(), None, wall0, t_abort)
+    if driver_rules is not None:
+        result.link = {
+            **(result.link or {}),
+            "robot_driver": driver_summary(rs, sim_rs.get_context()),
+        }
+    return result
 
 
 def robot_sim_igtl(ultrasound) -> IgtlPublisherConfig | None:

@@ -10,6 +10,7 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 
+from rsv_drake.apps.lockstep import run_contact_lockstep
 from rsv_drake.apps.robot_sim import build_robot_sim, driver_summary, place_arm
 from rsv_drake.cli import main
 from rsv_drake.errors import RsvError
@@ -492,3 +493,20 @@ def test_rule_flags_need_driver_rules_and_good_values(capsys):
     assert "status period" in capsys.readouterr().err
     assert main([*base, "--driver-rules", "--no-torque-limits", "--ext-trq-limit", "50"]) == 2
     assert "contradicts" in capsys.readouterr().err
+
+
+def test_the_hardware_contact_loop_in_lockstep_reports_the_drivers_rules():
+    # Our client commands every 5 ms from its start; with the guard off (it commands at once:
+    # issue 26 item 2) the 1 ms driver takes one command per 5 ms and never expires.
+    out = run_contact_lockstep(
+        "memq://rules_contact_lockstep",
+        t_end_s=0.6,
+        settle_s=0.1,
+        image_rate_hz=0,
+        driver_rules=DriverRules(start_command_guard_s=0.0),
+    )
+    driver = out["driver"]
+    assert driver["stop"] is None and driver["expiry_holds"]["count"] == 0
+    assert driver["rules"]["status_period_s"] == 0.001 and driver["statuses"] == 605
+    # Robot-sim runs one 5 ms period ahead (cycles 0 to 604 ms); commands arrive at 10 to 600 ms.
+    assert driver["commands"] == 119
