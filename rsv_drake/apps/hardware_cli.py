@@ -192,27 +192,27 @@ def driver_rules_from_args(args: argparse.Namespace) -> DriverRules | None:
         if given:
             raise RsvError(f"{given[0]} changes a driver rule: it goes with --driver-rules")
         return None
-    rules = DriverRules()
+    kw: dict = {}
     if args.status_period is not None:
-        rules.status_period_s = args.status_period
+        kw["status_period_s"] = args.status_period
     if args.start_command_guard is not None:
-        rules.start_command_guard_s = args.start_command_guard
+        kw["start_command_guard_s"] = args.start_command_guard
     if args.command_expire is not None and args.no_command_expire:
         raise RsvError("--command-expire and --no-command-expire contradict each other")
     if args.command_expire is not None:
-        rules.command_expire_s = args.command_expire
+        kw["command_expire_s"] = args.command_expire
     if args.no_command_expire:
-        rules.command_expire_s = None
+        kw["command_expire_s"] = None
     if args.torque_only_kp_scale is not None:
-        rules.torque_only_kp_scale = args.torque_only_kp_scale
+        kw["torque_only_kp_scale"] = args.torque_only_kp_scale
     if args.torque_only_kd_scale is not None:
-        rules.torque_only_kd_scale = args.torque_only_kd_scale
+        kw["torque_only_kd_scale"] = args.torque_only_kd_scale
     if args.no_torque_limits and (
         args.ext_trq_limit is not None or args.joint_ext_trq_limit is not None
     ):
         raise RsvError("--no-torque-limits contradicts --ext-trq-limit / --joint-ext-trq-limit")
     if args.ext_trq_limit is not None:
-        rules.ext_trq_limit_nm = args.ext_trq_limit
+        kw["ext_trq_limit_nm"] = args.ext_trq_limit
     if args.joint_ext_trq_limit is not None:
         try:
             values = tuple(float(x) for x in args.joint_ext_trq_limit.split(","))
@@ -225,15 +225,16 @@ def driver_rules_from_args(args: argparse.Namespace) -> DriverRules | None:
             raise RsvError(
                 f"--joint-ext-trq-limit takes 7 comma-separated numbers (N m), got {len(values)}"
             )
-        rules.joint_ext_trq_limit_nm = values
+        kw["joint_ext_trq_limit_nm"] = values
     if args.no_torque_limits:
-        rules.ext_trq_limit_nm = None
+        kw["ext_trq_limit_nm"] = None
     if args.joint_limit_margin is not None and args.no_joint_limits:
         raise RsvError("--joint-limit-margin and --no-joint-limits contradict each other")
     if args.joint_limit_margin is not None:
-        rules.joint_limit_margin_deg = args.joint_limit_margin
+        kw["joint_limit_margin_deg"] = args.joint_limit_margin
     if args.no_joint_limits:
-        rules.joint_limit_margin_deg = None
+        kw["joint_limit_margin_deg"] = None
+    rules = DriverRules(**kw)
     rules.validate()
     return rules
 

@@ -32,9 +32,9 @@ Time is the robot's time (s); nothing here reads a clock.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -52,7 +52,7 @@ GUARD_ABORT_REASON = "First command received within guard time. Aborting."
 MAX_HOLD_RECORDS = 100
 
 
-@dataclass
+@dataclass(frozen=True)
 class DriverRules:
     """The real driver's rules, as its command-line flags set them (``rsv robot-sim
     --driver-rules``: all on, at the values of ``kuka_driver --torque_only --time_step=0.001``).
@@ -74,6 +74,17 @@ class DriverRules:
     # Joint limits (deg, symmetric) and the margin inside them that stops the arm; None: off.
     joint_limits_deg: tuple[float, ...] = IIWA14_JOINT_LIMITS_DEG
     joint_limit_margin_deg: float | None = 1.0
+
+    def __post_init__(self):
+        # Tuples, whatever sequence was given: the rules are hashable (their derived arrays
+        # are cached).
+        for name in ("joint_ext_trq_limit_nm", "joint_limits_deg"):
+            value = getattr(self, name)
+            if value is not None:
+                try:
+                    object.__setattr__(self, name, tuple(float(x) for x in value))
+                except (TypeError, ValueError):
+                    raise RsvError(f"{name} must be 7 numbers, got {value!r}") from None
 
     def validate(self) -> None:
         """Raise RsvError (one line) naming the first impossible value."""
@@ -110,23 +121,37 @@ class DriverRules:
 
     def external_torque_limits(self) -> np.ndarray | None:
         """The 7 external torque limits (N m), or None when off."""
-        if self.ext_trq_limit_nm is None:
-            return None
-        if self.joint_ext_trq_limit_nm is not None:
-            return np.asarray(self.joint_ext_trq_limit_nm, dtype=float)
-        return self.ext_trq_limit_nm * np.asarray(EXT_TORQUE_LIMIT_SCALE)
+        return _derived(self)[2]
 
     def hold_gains(self) -> tuple[np.ndarray, np.ndarray]:
         """The holding controller's Kp (N m / rad) and Kd (N m s / rad), scaled."""
-        kp = self.torque_only_kp_scale * np.asarray(HOLD_KP)
-        kd = self.torque_only_kd_scale * np.asarray(HOLD_KD)
+        kp, kd = _derived(self)[:2]
         return kp, kd
 
     def joint_stop_limits_rad(self) -> np.ndarray | None:
         """|q_i| at or beyond which the arm stops (rad): the limits less the margin; None: off."""
-        if self.joint_limit_margin_deg is None:
-            return None
-        return np.radians(np.asarray(self.joint_limits_deg) - self.joint_limit_margin_deg)
+        return _derived(self)[3]
+
+
+@lru_cache(maxsize=16)
+def _derived(rules: DriverRules) -> tuple:
+    """Kp, Kd, the external torque limits and the joint stop limits of ``rules`` (read-only
+    arrays: every cycle uses them)."""
+    kp = rules.torque_only_kp_scale * np.asarray(HOLD_KP)
+    kd = rules.torque_only_kd_scale * np.asarray(HOLD_KD)
+    if rules.ext_trq_limit_nm is None:
+        limits = None
+    elif rules.joint_ext_trq_limit_nm is not None:
+        limits = np.asarray(rules.joint_ext_trq_limit_nm, dtype=float)
+    else:
+        limits = rules.ext_trq_limit_nm * np.asarray(EXT_TORQUE_LIMIT_SCALE)
+    q_stop = None
+    if rules.joint_limit_margin_deg is not None:
+        q_stop = np.radians(np.asarray(rules.joint_limits_deg) - rules.joint_limit_margin_deg)
+    for a in (kp, kd, limits, q_stop):
+        if a is not None:
+            a.flags.writeable = False
+    return kp, kd, limits, q_stop
 
 
 @dataclass
@@ -150,6 +175,18 @@ class DriverState:
     hold_records: tuple = ()  # (t_engage, duration or None) of the first MAX_HOLD_RECORDS
     stop: Event | None = None  # the abort or stop, once it happened
     events: tuple = ()  # Event records: driver_hold, driver_resume, driver_<stop kind>
+
+    def __deepcopy__(self, memo) -> DriverState:
+        # Drake clones the abstract state every cycle. Nothing mutates a DriverState's values in
+        # place (driver_cycle assigns new arrays and tuples; Events are frozen), so a shallow
+        # copy is a deep one.
+        return self.copy()
+
+    def copy(self) -> DriverState:
+        """A shallow copy (quicker than copy.copy's protocol: it runs every cycle)."""
+        new = DriverState.__new__(DriverState)
+        new.__dict__.update(self.__dict__)
+        return new
 
     @property
     def serving(self) -> bool:
@@ -209,7 +246,7 @@ def driver_cycle(
         The new state; its ``torque`` is what the driver sends (N m, added to the robot's
         gravity compensation), its ``stop`` the stop once one happened.
     """
-    s = copy.copy(state)
+    s = state.copy()
     q = np.asarray(q, dtype=float)
     v = np.asarray(v, dtype=float)
     kp, kd = rules.hold_gains()
