@@ -60,7 +60,7 @@ def test_defaults_are_the_drivers_and_the_models_limits():
     upper = plant.GetPositionUpperLimits()
     assert np.allclose(plant.GetPositionLowerLimits(), -upper)
     assert np.allclose(rules.joint_stop_limits_rad(), upper - np.radians(1.0))
-    per_joint = DriverRules(joint_ext_trq_limit_nm=(100, 100, 53.7, 30, 30, 28.5, 10))
+    per_joint = DriverRules(joint_ext_trq_limit_nm=[100, 100, 53.7, 30, 30, 28.5, 10])
     assert np.allclose(per_joint.external_torque_limits(), [100, 100, 53.7, 30, 30, 28.5, 10])
     assert DriverRules(ext_trq_limit_nm=None).external_torque_limits() is None
 
@@ -78,6 +78,7 @@ def test_defaults_are_the_drivers_and_the_models_limits():
         ({"joint_ext_trq_limit_nm": (1.0,) * 6 + (-1.0,)}, "7 values"),
         ({"joint_limits_deg": (170.0,) * 7 + (1.0,)}, "joint limits"),
         ({"joint_limit_margin_deg": 120.0}, "joint limit margin"),
+        ({"joint_limits_deg": 170.0}, "7 numbers"),
     ],
 )
 def test_bad_rules_are_one_line_errors(change, words):
@@ -479,6 +480,38 @@ def test_robot_sim_command_line_reports_an_abort_in_one_line_and_exits_1(tmp_pat
     summary = json.loads(out.read_text())
     assert summary["driver"]["stop"]["kind"] == "driver_abort"
     assert summary["sim_time_s"] < 0.5 and sent == [0]
+
+
+def test_robot_sim_command_line_reports_an_expiry_hold_as_it_fires(tmp_path, capsys):
+    url = "memq://rules_cli_hold"
+    lcm = get_lcm(url)
+
+    def command_with_a_gap(data):  # every 5th status from 300 ms, none from 500 to 700 ms
+        utime = lcmt_iiwa_status.decode(data).utime
+        ms = round(utime / 1000)
+        if ms >= 300 and ms % 5 == 0 and not 500 < ms < 700:
+            msg = lcmt_iiwa_command()
+            msg.utime = utime
+            msg.num_torques = 7
+            msg.joint_torque = [0.0] * 7
+            lcm.Publish(COMMAND_CHANNEL, msg.encode())
+
+    lcm.Subscribe(STATUS_CHANNEL, command_with_a_gap)
+    out = tmp_path / "rs.json"
+    args = ["robot-sim", "--driver-rules", "--lcm-url", url, "--image-rate", "0"]
+    assert main([*args, "--duration", "1", "--realtime-rate", "20", "--json", str(out)]) == 0
+    captured = capsys.readouterr()
+    holds = json.loads(out.read_text())["driver"]["expiry_holds"]
+    assert holds["count"] == 1 and not holds["holding_now"]
+    (hold,) = holds["holds"]
+    # The send on the status of 500 ms arrives in a cycle a ms or two later, and the hold engages
+    # 51 ms after it; the send on the status of 700 ms arrives as much later and releases it.
+    assert 0.552 <= hold["t_s"] <= 0.553 and hold["duration_s"] == pytest.approx(0.149)
+    lines = [line for line in captured.err.splitlines() if "driver:" in line]
+    assert len(lines) == 2
+    assert "command expired" in lines[0] and "engaging the holding controller" in lines[0]
+    assert f"(held {hold['duration_s'] * 1e3:.0f} ms)" in lines[1]
+    assert "1 expiry holds" in captured.out
 
 
 def test_rule_flags_need_driver_rules_and_good_values(capsys):
