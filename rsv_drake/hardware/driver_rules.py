@@ -203,11 +203,15 @@ def _record_event(state: DriverState, event: Event) -> None:
     state.events = state.events + (event,)
 
 
-def _stop(state: DriverState, t: float, kind: str, reason: str, **fields) -> None:
+def _stop(state: DriverState, t: float, q, v, kd, kind: str, reason: str, **fields) -> DriverState:
+    """End the driver: record the stop, end a hold, and hold the arm where it stopped."""
     state.stop = Event(t, kind, -1, {"reason": reason, **fields})
     _record_event(state, state.stop)
     if state.expired and state.t_hold_start is not None:
         _end_hold(state, t)
+    state.q_hold = q.copy()
+    state.torque = -kd * v  # the holding controller's, at no position error yet
+    return state
 
 
 def _end_hold(state: DriverState, t: float) -> None:
@@ -265,17 +269,17 @@ def driver_cycle(
     if arrivals:
         since_first = t - s.t_first_status
         if _us(since_first) < _us(rules.start_command_guard_s):
-            _stop(
+            return _stop(
                 s,
                 t,
+                q,
+                v,
+                kd,
                 "driver_abort",
                 GUARD_ABORT_REASON,
                 since_first_status_s=since_first,
                 guard_s=rules.start_command_guard_s,
             )
-            s.q_hold = q.copy()
-            s.torque = -kp * (q - s.q_hold) - kd * v
-            return s
         if s.t_first_command is None:
             s.t_first_command = t
         s.commands += len(arrivals)
@@ -290,9 +294,12 @@ def driver_cycle(
         over = np.flatnonzero(np.abs(tau) > limits)
         if over.size:
             j = int(over[0])
-            _stop(
+            return _stop(
                 s,
                 t,
+                q,
+                v,
+                kd,
                 "driver_unsafe_state",
                 "Robot0 is in an unsafe state.",
                 joint=j + 1,
@@ -300,26 +307,23 @@ def driver_cycle(
                 limit_nm=float(limits[j]),
                 joints_over=[int(i) + 1 for i in over],
             )
-            s.q_hold = q.copy()
-            s.torque = -kp * (q - s.q_hold) - kd * v
-            return s
     q_stop = rules.joint_stop_limits_rad()
     if q_stop is not None:
         over = np.flatnonzero(np.abs(q) >= q_stop)
         if over.size:
             j = int(over[0])
-            _stop(
+            return _stop(
                 s,
                 t,
+                q,
+                v,
+                kd,
                 "driver_joint_limit",
                 f"Joint {j + 1} within {rules.joint_limit_margin_deg:g} deg of its limit.",
                 joint=j + 1,
                 position_deg=float(np.degrees(q[j])),
                 limit_deg=float(rules.joint_limits_deg[j]),
             )
-            s.q_hold = q.copy()
-            s.torque = -kp * (q - s.q_hold) - kd * v
-            return s
 
     # The command, or the holding controller.
     valid = s.torque_command is not None
