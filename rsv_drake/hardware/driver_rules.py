@@ -6,9 +6,10 @@ Java application ``DrakeFRITorqueOnlyDriver``, else 5 ms): it handles the LCM co
 arrived, reads the arm's state, checks it, computes the torque it sends and publishes one
 ``lcmt_iiwa_status``. Its rules, as :func:`driver_cycle` keeps them:
 
-- **start guard** (``--start_command_guard``, 0.25 s): a command that arrives before the first
-  status is that old aborts the driver ("First command received within guard time.
-  Aborting."): it guards against a controller left running from an earlier session;
+- **start guard** (``--start_command_guard``, 0.25 s): a command that arrives less than the
+  guard after the first status (or before it) aborts the driver ("First command received
+  within guard time. Aborting."): it guards against a controller left running from an earlier
+  session;
 - **command expiry** (``--command_expire``, 0.05 s; torque-only mode): freshness is the
   *arrival* of a command message (any message, whatever its ``utime``). When the last one
   arrived longer ago than the expiry, the driver engages its own joint holding controller,
@@ -358,7 +359,9 @@ def driver_cycle(
 
 def driver_report(rules: DriverRules, state: DriverState, *, t_now: float) -> dict:
     """What the driver did, JSON-able: the rules, the counts and first times, every hold (the
-    first MAX_HOLD_RECORDS), and the stop with its reason, or None."""
+    first MAX_HOLD_RECORDS; one still holding lasts until ``t_now``), and the stop with its
+    reason, or None. ``statuses`` counts the cycles run, one status each (at the end of a run
+    the status of ``t_now`` may be out before its cycle)."""
     holds = [
         {"t_s": t, "duration_s": (t_now - t) if d is None else d, "ended": d is not None}
         for t, d in state.hold_records
