@@ -164,7 +164,9 @@ class DriverState:
     t_first_status: float | None = None  # time of the first status (s)
     t_last_status: float | None = None
     statuses: int = 0  # statuses published
-    commands: int = 0  # command messages received
+    commands: int = 0  # command messages taken (one a cycle at most)
+    # Messages superseded before a cycle took them (the driver's subscription queues one).
+    commands_superseded: int = 0
     t_first_command: float | None = None
     t_last_command: float | None = None  # arrival of the latest command (s)
     torque_command: np.ndarray | None = None  # the latest command's torques (None: no valid one)
@@ -230,7 +232,8 @@ def driver_cycle(
     state: DriverState,
     *,
     t: float,
-    arrivals: list[np.ndarray | None],
+    arrived: int,
+    command: np.ndarray | None,
     q: np.ndarray,
     v: np.ndarray,
     torque_external: np.ndarray,
@@ -241,8 +244,9 @@ def driver_cycle(
         rules: the rules (validated).
         state: the state after the previous cycle (not modified).
         t: the cycle's time (s); the status of this cycle is counted as published.
-        arrivals: the command messages that arrived since the previous cycle, oldest first:
-            each one's 7 joint torques (N m), or None for a message without torques.
+        arrived: how many command messages arrived since the previous cycle; the driver takes
+            the latest (its LCM subscription queues one) and the others are superseded.
+        command: the latest message's 7 joint torques (N m), None for one without torques.
         q: measured joint positions (rad).
         v: estimated joint velocities (rad/s).
         torque_external: the robot's external joint torques (N m).
@@ -267,7 +271,7 @@ def driver_cycle(
     s.statuses += 1
 
     # The commands first (the driver handles LCM before its FRI step).
-    if arrivals:
+    if arrived:
         since_first = t - s.t_first_status
         if _us(since_first) < _us(rules.start_command_guard_s):
             return _stop(
@@ -283,10 +287,10 @@ def driver_cycle(
             )
         if s.t_first_command is None:
             s.t_first_command = t
-        s.commands += len(arrivals)
+        s.commands += 1
+        s.commands_superseded += arrived - 1
         s.t_last_command = t
-        latest = arrivals[-1]
-        s.torque_command = None if latest is None else np.asarray(latest, dtype=float).copy()
+        s.torque_command = None if command is None else np.asarray(command, dtype=float).copy()
 
     # The safety checks on the state of this cycle.
     limits = rules.external_torque_limits()
@@ -387,6 +391,7 @@ def driver_report(rules: DriverRules, state: DriverState, *, t_now: float) -> di
         "statuses": state.statuses,
         "t_first_status_s": state.t_first_status,
         "commands": state.commands,
+        "commands_superseded": state.commands_superseded,
         "t_first_command_s": state.t_first_command,
         "first_command_after_first_status_s": None
         if state.t_first_command is None

@@ -36,9 +36,11 @@ class DriverRulesSystem(LeafSystem):
     ``status_channel`` while the driver serves: after an abort or a stop no status leaves (the
     status that showed the violation is the last one).
 
-    Command arrivals are counted as the real driver counts them, one per message whatever its
-    ``utime``: the LCM handler only queues the raw bytes (the one piece of runtime state on the
-    system, as in Drake's LcmSubscriberSystem); each cycle moves them into the Context. The
+    Commands are taken as the real driver takes them: freshness is an arrival, whatever the
+    message's ``utime``, and a cycle takes the latest message (the driver's subscription queues
+    one; the others are counted as superseded). The LCM handler only keeps that count and the
+    latest raw bytes (the one piece of runtime state on the system, as in Drake's
+    LcmSubscriberSystem); each cycle moves them into the Context. The
     driver's state (a :class:`~rsv_drake.hardware.driver_rules.DriverState`) is the abstract
     state; read it with :meth:`driver_state`.
     """
@@ -56,8 +58,8 @@ class DriverRulesSystem(LeafSystem):
         self._rules = rules
         self._lcm = lcm
         self._status_channel = status_channel
-        self._inbox: list[bytes] = []
-        lcm.Subscribe(command_channel, self._inbox.append)
+        self._mail: list = [0, b""]  # messages arrived since the last cycle, the latest's bytes
+        lcm.Subscribe(command_channel, self._on_command)
         self._serializer = _Serializer_[lcmt_iiwa_status]()
 
         self._q = self.DeclareVectorInputPort("position_measured", N_JOINTS)
@@ -85,21 +87,25 @@ class DriverRulesSystem(LeafSystem):
         """The driver's state in ``context`` (this system's context)."""
         return context.get_abstract_state(self._state).get_value()
 
+    def _on_command(self, data: bytes) -> None:
+        self._mail[0] += 1
+        self._mail[1] = data
+
     def _cycle(self, context, state) -> None:
-        arrivals = []
-        while self._inbox:
-            msg = lcmt_iiwa_command.decode(self._inbox.pop(0))
+        arrived, data = self._mail
+        self._mail[0] = 0
+        command = None
+        if arrived:
+            msg = lcmt_iiwa_command.decode(data)
             # As the driver's GetTorqueCommand: a message without 7 torques is no torque command.
-            arrivals.append(
-                np.asarray(msg.joint_torque[:N_JOINTS], dtype=float)
-                if msg.num_torques >= N_JOINTS
-                else None
-            )
+            if msg.num_torques >= N_JOINTS:
+                command = np.asarray(msg.joint_torque[:N_JOINTS], dtype=float)
         new = driver_cycle(
             self._rules,
             self.driver_state(context),
             t=context.get_time(),
-            arrivals=arrivals,
+            arrived=arrived,
+            command=command,
             q=self._q.Eval(context),
             v=self._v.Eval(context),
             torque_external=self._tau_ext.Eval(context),

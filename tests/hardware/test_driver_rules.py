@@ -39,9 +39,16 @@ def _run(rules, steps, state=None):
     """Cycles at k * DT; ``steps(k)`` -> (arrivals, q, v, tau_ext). Returns the states."""
     state = DriverState() if state is None else state
     states = []
-    for k, (arrivals, q, v, tau_ext) in steps:
+    for k, (arrivals, q, v, tau_ext) in steps:  # arrivals: the messages' torques, oldest first
         state = driver_cycle(
-            rules, state, t=k * DT, arrivals=arrivals, q=q, v=v, torque_external=tau_ext
+            rules,
+            state,
+            t=k * DT,
+            arrived=len(arrivals),
+            command=arrivals[-1] if arrivals else None,
+            q=q,
+            v=v,
+            torque_external=tau_ext,
         )
         states.append(state)
     return states
@@ -147,6 +154,15 @@ def test_a_message_without_torques_is_no_torque_command():
     states = _run(DriverRules(), [*steps, (301, ([], Q0 + 0.01, ZERO, ZERO))])
     assert states[-1].commands == 1 and states[-1].torque_command is None
     assert np.allclose(states[-1].torque, -np.asarray(HOLD_KP) * 0.01)
+
+
+def test_a_cycle_takes_the_latest_of_the_messages_that_arrived():
+    first, latest = np.full(7, 1.0), np.full(7, 2.0)
+    states = _run(
+        DriverRules(), [(0, ([], Q0, ZERO, ZERO)), (300, ([first, latest], Q0, ZERO, ZERO))]
+    )
+    assert states[-1].commands == 1 and states[-1].commands_superseded == 1
+    assert np.allclose(states[-1].torque, latest)
 
 
 @pytest.mark.parametrize("sign", [1.0, -1.0])
@@ -512,6 +528,40 @@ def test_robot_sim_command_line_reports_an_expiry_hold_as_it_fires(tmp_path, cap
     assert "command expired" in lines[0] and "engaging the holding controller" in lines[0]
     assert f"(held {hold['duration_s'] * 1e3:.0f} ms)" in lines[1]
     assert "1 expiry holds" in captured.out
+
+
+def test_rule_flags_make_the_driver_rules():
+    from rsv_drake.apps.hardware_cli import driver_rules_from_args
+    from rsv_drake.cli import build_parser
+
+    def rules(*flags):
+        return driver_rules_from_args(build_parser().parse_args(["robot-sim", *flags]))
+
+    assert rules() is None
+    assert rules("--driver-rules") == DriverRules()
+    got = rules(
+        "--driver-rules",
+        "--status-period",
+        "0.005",
+        "--start-command-guard",
+        "0",
+        "--no-command-expire",
+        "--torque-only-kp-scale",
+        "0.5",
+        "--joint-ext-trq-limit",
+        "100,100,53.7,30,30,28.5,10",
+        "--no-joint-limits",
+    )
+    assert got == DriverRules(
+        status_period_s=0.005,
+        start_command_guard_s=0.0,
+        command_expire_s=None,
+        torque_only_kp_scale=0.5,
+        joint_ext_trq_limit_nm=(100, 100, 53.7, 30, 30, 28.5, 10),
+        joint_limit_margin_deg=None,
+    )
+    assert rules("--driver-rules", "--no-torque-limits").external_torque_limits() is None
+    assert rules("--driver-rules", "--ext-trq-limit", "30").external_torque_limits()[6] == 3.0
 
 
 def test_rule_flags_need_driver_rules_and_good_values(capsys):
