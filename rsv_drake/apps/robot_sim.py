@@ -340,6 +340,18 @@ def run_robot_sim(
                 file=sys.stderr,
                 flush=True,
             )
+            if rs.driver is not None:
+                r = rs.driver.rules
+                print(
+                    f"robot-sim: driver rules: status every {r.status_period_s * 1e3:g} ms (the "
+                    f"plant steps {station_plant(rs.station).time_step() * 1e3:g} ms), start guard "
+                    f"{r.start_command_guard_s:g} s, command expiry "
+                    f"{'off' if r.command_expire_s is None else f'{r.command_expire_s:g} s'}, "
+                    f"torque limits {'off' if r.ext_trq_limit_nm is None else 'on'}, joint limits "
+                    f"{'off' if r.joint_limit_margin_deg is None else 'on'}",
+                    file=sys.stderr,
+                    flush=True,
+                )
         t_next_print = 0.0
         line = ProgressLine(enabled=progress)
         events_shown = 0
@@ -379,6 +391,7 @@ def run_robot_sim(
         "slipped_s": pacer.slipped_s,
         "image_source": rs.image_source,
         "status_period_s": rs.status_period_s,
+        "plant_time_step_s": station_plant(rs.station).time_step(),
         "driver": driver_summary(rs, context),
         "lcm_url": lcm_url,
         "image_lcm_url": image_lcm_url,

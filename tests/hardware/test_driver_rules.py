@@ -196,6 +196,15 @@ def test_a_joint_within_one_degree_of_its_limit_stops():
     assert _run(DriverRules(joint_limit_margin_deg=None), [(0, ([], at, ZERO, ZERO))])[0].serving
 
 
+def test_the_rules_are_torque_only_modes():
+    scenario = load_scenario()
+    scenario.robot.driver.control_mode = "position_and_torque"
+    with pytest.raises(RsvError, match="torque_only"):
+        build_robot_sim(
+            scenario, lcm=get_lcm("memq://rules_mode"), image_rate_hz=0, driver_rules=DriverRules()
+        )
+
+
 # --- robot-sim with fake clients -----------------------------------------------------------------
 
 
@@ -493,8 +502,10 @@ def test_robot_sim_command_line_reports_an_abort_in_one_line_and_exits_1(tmp_pat
     assert last.startswith("rsv robot-sim: the driver stopped at t = ")
     assert GUARD_ABORT_REASON in last and "Traceback" not in err
     assert "driver: First command received within guard time" in err  # the line as it fired
+    assert "driver rules: status every 1 ms (the plant steps 1 ms)" in err
     summary = json.loads(out.read_text())
     assert summary["driver"]["stop"]["kind"] == "driver_abort"
+    assert summary["status_period_s"] == summary["plant_time_step_s"] == 0.001
     assert summary["sim_time_s"] < 0.5 and sent == [0]
 
 
