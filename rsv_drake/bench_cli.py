@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
+    "client": ("rsv_drake.apps.bench_client", "configure"),
     "compound": ("rsv_drake.reconstruction.cli", "configure_bench_compound"),
     "synth": ("rsv_drake.imaging.bench", "configure_bench_synth"),
     "segment": ("rsv_drake.segmentation.cli", "configure_bench_segment"),

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rsv_drake.timing import CPU
+
 # CPython's default 5 ms switch interval would let a job's Python code keep a 5 ms control
 # period waiting for the GIL.
 SWITCH_INTERVAL_S = 0.0005
@@ -58,7 +60,7 @@ class Worker:
     """A daemon thread that runs submitted jobs one at a time (see the module docstring).
 
     Args:
-        name: the thread's name (shown by debuggers and in errors).
+        name: the thread's name, and its account in :data:`rsv_drake.timing.CPU`.
         setup: called once in the thread before the first job (e.g. ``torch.set_num_threads``).
     """
 
@@ -121,7 +123,9 @@ class Worker:
                 value, error = fn(*args), None
             except BaseException as exc:  # handed to the caller's thread
                 value, error = None, exc
-            self.stats.cpu_s += time.thread_time() - cpu0
+            cpu = time.thread_time() - cpu0
+            self.stats.cpu_s += cpu
+            CPU.add(self.name, cpu)
             self.stats.jobs += 1
             self.stats.latency_s.append(time.perf_counter() - t_submit)
             self._done.put((value, error))

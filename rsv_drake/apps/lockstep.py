@@ -63,7 +63,9 @@ def advance_lockstep(
         k += 1
         t = k * PERIOD_S
         if t <= robot_stops_at_s + 1e-9:
-            sim_rs.AdvanceTo(t + PERIOD_S)
+            # a hair past the status instant: k x period in floating point may land just after
+            # t + PERIOD_S, and that status must be out before the client answers it
+            sim_rs.AdvanceTo(t + PERIOD_S + 1e-7)
         client.advance_to(t)
 
 

@@ -52,6 +52,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
+from rsv_drake.apps.scan.run import cpu_report
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.driver_rules import DriverRules, describe_driver_event, driver_report
 from rsv_drake.hardware.driver_system import DriverRulesSystem
@@ -64,6 +65,7 @@ from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import solve_placement_ik
 from rsv_drake.scenario import Scenario, as_simulation
 from rsv_drake.station import MakeStation, station_plant
+from rsv_drake.timing import CPU
 
 # A frame's synthesis time on one core of a 2-core machine (about 20 ms): the latency the
 # lockstep runs model (on a real bus a frame goes out as soon as it is made).
@@ -93,9 +95,11 @@ class RobotSim:
     status_period_s: float = kIiwaLcmStatusPeriod  # the status period (s)
 
     def close(self) -> None:
-        """Stop the OpenIGTLink server's threads and close its sockets (idempotent)."""
-        if self.igtl is not None:
-            self.igtl.close()
+        """Stop the OpenIGTLink server's threads and close its sockets, and the synthesizer's
+        worker thread (idempotent)."""
+        from rsv_drake.apps.scan.diagram import close_systems
+
+        close_systems(self.diagram)
 
 
 def build_robot_sim(
@@ -346,6 +350,8 @@ def run_robot_sim(
     try:
         simulator.Initialize()
         pacer = SlippingPacer(simulator)
+        CPU.reset()
+        cpu0 = time.process_time()
         wall0 = time.perf_counter()
         if progress:
             frames = IMAGE_CHANNEL if rs.igtl is None else f"OpenIGTLink {igtl.host}:{rs.igtl.port}"
@@ -398,7 +404,14 @@ def run_robot_sim(
         rs.close()
     line.close()
     wall = time.perf_counter() - wall0
+    synth = (
+        rs.station.GetSubsystemByName("ultrasound")
+        if rs.station.HasSubsystemNamed("ultrasound")
+        else None
+    )
     return {
+        "cpu": cpu_report(context.get_time(), time.process_time() - cpu0),
+        "synthesizer": None if synth is None else synth.background_summary(),
         "sim_time_s": context.get_time(),
         "wall_time_s": wall,
         "realtime_rate": context.get_time() / wall if wall > 0 else None,

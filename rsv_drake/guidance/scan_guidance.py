@@ -14,6 +14,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from rsv_drake.guidance.scan_logic import GuidanceParams, Mode, Observation, ScanLogic, ScanState
+from rsv_drake.timing import timed
 
 _MODES = list(Mode)
 
@@ -122,6 +123,7 @@ class ScanGuidance(LeafSystem):
 
         return calc
 
+    @timed("guidance")
     def _update(self, context, state) -> None:
         s = self._state(context)
         obs = Observation(

@@ -11,6 +11,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.lcm import _Serializer_
 
 from rsv_drake.hardware.driver_rules import N_JOINTS, DriverRules, DriverState, driver_cycle
+from rsv_drake.timing import timed
 
 
 class DriverRulesSystem(LeafSystem):
@@ -91,6 +92,7 @@ class DriverRulesSystem(LeafSystem):
         self._mail[0] += 1
         self._mail[1] = data
 
+    @timed("driver rules")
     def _cycle(self, context, state) -> None:
         arrived, data = self._mail
         self._mail[0] = 0

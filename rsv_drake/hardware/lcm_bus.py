@@ -1,9 +1,10 @@
 """LCM buses and channel names shared by the hardware station and ``rsv robot-sim``.
 
 Everything we ship defaults to ``?ttl=0`` (multicast never leaves the host; DESIGN.md networking
-rule). ``memq://`` URLs are in-process queues: one :class:`DrakeLcm` per URL is shared through
-:func:`get_lcm`, so that a robot-sim diagram and a hardware station built in the same process (the
-in-process tests) talk over the same queue.
+rule). ``memq://`` URLs are in-process queues. One :class:`DrakeLcm` per URL is shared through
+:func:`get_lcm`: a robot-sim diagram and a hardware station built in the same process (the
+in-process tests) talk over the same queue, and the status-driven loop reads the station's
+socket.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ DEFAULT_LCM_URL = "udpm://239.241.129.92:20185?ttl=0&recv_buf_size=2097152"
 # Frames travel on their own bus: 200-300 kB images must never queue in front of the status.
 DEFAULT_IMAGE_LCM_URL = "udpm://239.241.129.92:20186?ttl=0&recv_buf_size=4194304"
 
-_MEMQ: dict[str, DrakeLcm] = {}
+_BUSES: dict[str, DrakeLcm] = {}
 
 
 def check_lcm_url(url: str) -> None:
@@ -37,7 +38,9 @@ def check_lcm_url(url: str) -> None:
 
 
 def get_lcm(url: str = DEFAULT_LCM_URL, *, allow_ttl: bool = False) -> DrakeLcm:
-    """A DrakeLcm for ``url``: shared per URL for ``memq://``, a new one for UDP.
+    """The DrakeLcm of ``url``, one per URL in this process: the station's subscribers and the
+    status-driven loop (:mod:`rsv_drake.hardware.status_loop`) must read the same socket, and
+    a robot-sim and a client in one process (``memq://``) the same queue.
 
     Args:
         url: the LCM URL (``udpm://...?ttl=0`` or ``memq://[name]``).
@@ -45,11 +48,9 @@ def get_lcm(url: str = DEFAULT_LCM_URL, *, allow_ttl: bool = False) -> DrakeLcm:
     """
     if not allow_ttl:
         check_lcm_url(url)
-    if url.startswith("memq://"):
-        if url not in _MEMQ:
-            _MEMQ[url] = DrakeLcm(url)
-        return _MEMQ[url]
-    return DrakeLcm(url)
+    if url not in _BUSES:
+        _BUSES[url] = DrakeLcm(url)
+    return _BUSES[url]
 
 
 def add_lcm_bus(builder, url: str) -> DrakeLcm:

@@ -24,6 +24,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, IMAGE_CHANNEL
 from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
+from rsv_drake.timing import timed
 
 
 def _sim_probe_spacing_mm() -> list[float]:
@@ -154,6 +155,7 @@ class UsImageLcmPublisher(LeafSystem):
         self._sent = self.DeclareDiscreteState(np.array([-np.inf, 0.0]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
 
+    @timed("image link")
     def _poll(self, context, state) -> EventStatus:
         t = float(self._time.Eval(context)[0])
         last, count = context.get_discrete_state(self._sent).value()
@@ -225,6 +227,7 @@ class LcmImageDecoder(LeafSystem):
     def _get(self, context) -> dict:
         return context.get_abstract_state(self._state).get_value()
 
+    @timed("image link")
     def _poll(self, context, state) -> EventStatus:
         msg = self._msg.Eval(context)
         s = self._get(context)

@@ -19,6 +19,10 @@ drake-iiwa-driver's rules the loop keeps:
 - status at 1 kHz (``--time_step=0.001``) or 5 ms: the controller still updates every control
   period on the robot's time; the statuses between are read (the latest only).
 
+A client that fell behind (another process took its core) skips to the newest status's
+instant: the controller, guidance and recorder events in between are not computed late, as
+the robot's time has passed (counted as ``jumps``, ``jumped_s``).
+
 When no status comes for ``free_run_after_s`` of wall time the diagram runs on the wall clock
 (stamps unchanged), so the safety supervisor sees the robot's silence and holds, then stops;
 when statuses come back the robot's clock is followed again, the client's lead over it grown by
@@ -35,7 +39,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 
 from rsv_drake.errors import RsvError
 
@@ -50,6 +54,10 @@ class LoopStats:
     statuses: int = 0  # statuses that drove an advance
     skipped: int = 0  # statuses superseded by a newer one before they were read
     free_runs: int = 0  # advances on the wall clock (no status)
+    jumps: int = 0  # times the client had fallen behind and skipped to the robot's present
+    jumped_s: float = 0.0  # robot time skipped so (s)
+    # (client time before, client time after, "jump" | "free run"), the first 100
+    irregular: list = field(default_factory=list)
     commands: int = 0
     guard_s: float = 0.0
     first_status_wall: float | None = None
@@ -78,6 +86,8 @@ class LoopStats:
             "statuses_skipped": self.skipped,
             "status_period_ms": None if status_period_s is None else 1e3 * status_period_s,
             "free_runs": self.free_runs,
+            "jumps": self.jumps,
+            "jumped_s": self.jumped_s,
             "commands": self.commands,
             "start_guard_s": self.guard_s,
             "first_command_after_first_status_s": self.first_command_robot_s,
@@ -95,8 +105,9 @@ class LoopStats:
             "command_periods_over_expiry": int(
                 np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
             ),
-            "clock_lead_ms": {"p50": q(lead, 50), "max": q(lead, 100)},
+            "clock_lead_ms": {"p50": q(lead, 50), "p99": q(lead, 99), "max": q(lead, 100)},
             "cpu_s": self.cpu_s,
+            "irregular_advances": self.irregular,
         }
 
 
@@ -114,6 +125,8 @@ class StatusDrivenLoop:
         start_guard_s: no command before this long after the first status (robot time, s).
         lead_s: the diagram's time ahead of the status stamp it answers (s; < the status period).
         free_run_after_s: wall-clock silence after which the diagram runs on the wall clock.
+        max_step_s: a newest status further ahead than this (robot time) means the client fell
+            behind: it skips to the status's instant instead of computing the time between.
         in_memory: the bus is a ``memq://`` queue (lockstep: never wait on the wall clock).
         url: the bus's URL (for messages).
     """
@@ -130,6 +143,7 @@ class StatusDrivenLoop:
         start_guard_s: float = DRIVER_START_GUARD_S + 0.05,
         lead_s: float = 1e-4,
         free_run_after_s: float = 0.012,
+        max_step_s: float = 0.015,
         in_memory: bool = False,
         url: str = "",
     ):
@@ -144,6 +158,7 @@ class StatusDrivenLoop:
         self._timeout = float(status_timeout_s)
         self._lead = float(lead_s)
         self._free_run_after = float(free_run_after_s)
+        self._max_step_s = float(max_step_s)
         self._in_memory = bool(in_memory)
         self._url = url
         self._pub = station.GetSubsystemByName("iiwa.command_publisher")
@@ -154,6 +169,7 @@ class StatusDrivenLoop:
         self._utime0: int | None = None
         self._offset_s = 0.0  # client clock minus robot clock, beyond lead_s
         self._last_utimes: list[int] = []
+        self._arrivals: list[float] = []  # wall times of the statuses taken, the last 50
         self._last_advance_wall = 0.0
         self._sub = lcm.Subscribe(status_channel, self._on_status)
 
@@ -226,13 +242,14 @@ class StatusDrivenLoop:
     def _step(self) -> None:
         context = self._sim.get_context()
         t_now = context.get_time()
-        got = self._wait_for_status(self._free_run_after)
+        got = self._wait_for_status(self._silence_s())
         if got:
             utime, arrival = self._latest
             self.stats.skipped += self._received - self._taken - 1
             self._taken = self._received
             self.stats.statuses += 1
             self._last_utimes = (self._last_utimes + [utime])[-50:]
+            self._arrivals = (self._arrivals + [arrival])[-50:]
             t_robot = (utime - self._utime0) * 1e-6
             target = t_robot + self._offset_s + self._lead
             if target <= t_now + 1e-9:
@@ -241,6 +258,20 @@ class StatusDrivenLoop:
                 step = self.status_period_s or self._period
                 self._offset_s += math.ceil((t_now - target + 1e-9) / step) * step
                 target = t_robot + self._offset_s + self._lead
+            elif target - t_now > self._max_step_s:
+                # fallen behind (a stall of this process): answer the robot's present, not
+                # the backlog; the periodic events in between are skipped, not computed late
+                t_jump = target - self._lead - 2e-4
+                self.stats.jumps += 1
+                self.stats.jumped_s += t_jump - t_now
+                context.SetTime(t_jump)
+                self._sim.Initialize(InitializeParams(suppress_initialization_events=True))
+                # The status subscriber takes the new status now, before the periodic events
+                # at the status instant read it (Initialize may leave that update pending until
+                # the first step's event times are computed, which then ties it with them).
+                self._sim.AdvanceTo(t_jump + 1e-6)
+                self._note(t_now, t_jump, "jump")
+                t_now = t_jump + 1e-6
         else:
             self.stats.free_runs += 1
             t_robot, arrival = None, None
@@ -249,6 +280,7 @@ class StatusDrivenLoop:
                 target = t_now + step
             else:
                 target = t_now + max(step, time.perf_counter() - self._last_advance_wall)
+            self._note(t_now, target, "free run")
         self._sim.AdvanceTo(target)
         self._last_advance_wall = time.perf_counter()
         ticked = math.floor((target + 1e-9) / self._period) > math.floor(
@@ -263,6 +295,18 @@ class StatusDrivenLoop:
             s.arrival.append(arrival)
             s.publish.append(time.perf_counter())
             s.lead.append(target - t_robot)
+
+    def _silence_s(self) -> float:
+        """Wall-clock silence after which the robot counts as silent: ``free_run_after_s``, or
+        three of its status intervals as they arrive (a robot-sim slower than real time)."""
+        w = self._arrivals
+        if len(w) < 10:
+            return self._free_run_after
+        return max(self._free_run_after, 3.0 * float(np.median(np.diff(w))))
+
+    def _note(self, t0: float, t1: float, kind: str) -> None:
+        if len(self.stats.irregular) < 100:
+            self.stats.irregular.append((round(t0, 6), round(t1, 6), kind))
 
     def get_context(self):
         """The diagram's context (the simulator's)."""

@@ -30,7 +30,7 @@ _CELL_OFFSET = float(1 << 30)  # keeps cell coordinates positive so truncation i
 _UNIFORM_SCALE = math.sqrt(0.5 / (3.0 * (256.0**2 - 1.0) / 12.0))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, acc_re, acc_im):
     """Elevation-integrated scatterer field of n samples (vectorisable: no branches, no gathers).
 
@@ -93,7 +93,7 @@ def _field_block(c0, c1, c2, q, half_len, rate0, rate1, rate2, n_cells, seed, ac
             acc_im[i] += occ * b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q16):
     """Elevation-integrated complex scatterer field (unit variance) at (n, 3) points in N (m).
 
@@ -120,7 +120,7 @@ def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
     """Undeformed N points of beam samples at physical depths (r + 1/2) dz, shape (cols, rows, 3).
 
@@ -138,7 +138,7 @@ def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
             out[c, r, 2] = face[c, 2] + s * beam[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _transition_row(labels1, c, i, above, below, window):
     """Row nearest to i in column c where the labels change from ``above`` to ``below``; -1."""
     rows1 = labels1.shape[1]
@@ -149,7 +149,7 @@ def _transition_row(labels1, c, i, above, below, window):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _interface_tilt(labels1, c, i, above, below, half, dz, dy):
     """Angle (rad) between an interface and the image's lateral axis at (column c, row i).
 
@@ -176,7 +176,7 @@ def _interface_tilt(labels1, c, i, above, below, half, dz, dy):
     return math.atan(abs(j_hi - j_lo) * dz / ((c_hi - c_lo) * dy))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def reflectivity(
     labels1,
     face,
@@ -341,7 +341,7 @@ _MANT = np.int32(0x7FFFFF)
 _INV_MANT = 1.0 / float(1 << 23)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def envelope(iq, noise, off_c, off_r, noise_amp, env, inten):
     """Envelope and intensity (float32, beam-major) of the IQ field plus receiver noise."""
     n_cols = iq.shape[0]
@@ -355,7 +355,7 @@ def envelope(iq, noise, off_c, off_r, noise_amp, env, inten):
             env[c, r] = np.sqrt(v)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def log_compress(bits, gain_db, dynamic_range_db, image):
     """uint8 = 255 * clip((10 log10(I) + gain_db + DR) / DR, 0, 1) from float32 bits of I.
 

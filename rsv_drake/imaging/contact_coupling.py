@@ -54,7 +54,7 @@ from rsv_drake.robot.contact_analysis import ContactPatch, face_triangle_mask
 _BBOX_PAD_M = 1e-6  # bounding boxes are padded: the barycentric test below decides
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rasterize(a, b, c, pa, pb, pc, xs, ys, x0, dx, y0, dy, values, filled):
     """First containing triangle's linear pressure at each sample (n_y, n_x) of a regular grid."""
     ny, nx = values.shape

@@ -16,7 +16,7 @@ from numba import njit
 from rsv_drake.errors import RsvError
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lookup(points, volume, origin, inv_spacing, out):
     nx, ny, nz = volume.shape
     for i in range(points.shape[0]):
@@ -29,7 +29,7 @@ def _lookup(points, volume, origin, inv_spacing, out):
             out[i] = 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lookup_beams(face, beam, indentation, dz, n_rows, compression_depth, volume, origin, inv, out):
     """Fused label_points + lookup: labels of beam samples without materialising the points."""
     nx, ny, nz = volume.shape

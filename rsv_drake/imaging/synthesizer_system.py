@@ -34,6 +34,7 @@ from rsv_drake.imaging.contact_coupling import coupling_from_pressure, face_pres
 from rsv_drake.imaging.phantom_imager import PhantomImager
 from rsv_drake.robot.contact_analysis import patch_from_contact_results
 from rsv_drake.state_values import SharedOnCopy
+from rsv_drake.timing import timed
 
 IMAGE_COLUMNS = ("all", "consumed")
 
@@ -212,7 +213,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
 
             if modelled_latency_s is not None and not modelled_latency_s >= 0:
                 raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
-            self._worker = Worker("UltrasoundImageSynthesizer worker")
+            self._worker = Worker("synthesizer (worker)")
             self._modelled = modelled_latency_s
             self._due = np.inf
             self.frames_skipped = 0  # frame instants that found the worker busy
@@ -309,6 +310,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
         frame = self._imager.frame(X_NP, coupling, indentation, columns, envelope=False)
         return frame, coupling_out
 
+    @timed("synthesizer")
     def _update(self, context, state) -> None:
         frame, coupling = self.compute_frame(
             self._pose.Eval(context), self._results.Eval(context), self.image_columns(context)
@@ -317,6 +319,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
             _FrameState(frame.image, frame.labels, coupling, float(context.get_time()))
         )
 
+    @timed("synthesizer")
     def _capture(self, context, state) -> None:
         """Background: hand the frame of this instant to the worker (skipped while it is busy)."""
         if self._worker.busy:
@@ -330,6 +333,7 @@ class UltrasoundImageSynthesizer(LeafSystem):
         if self._modelled is not None:
             self._due = t + self._modelled
 
+    @timed("synthesizer")
     def _poll(self, context, state) -> None:
         """Background: take the finished frame (modelled: at its due time, waiting for it)."""
         if self._modelled is None:

@@ -7,7 +7,7 @@ from numba import njit
 BLOCK = 32
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def reverse_axes_into(src, dst):
     """``dst[i, j, k] = src[k, j, i]``, copied in cubic blocks so both arrays stay in cache."""
     n0, n1, n2 = src.shape

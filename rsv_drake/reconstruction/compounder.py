@@ -20,9 +20,12 @@ The compounding in progress is runtime state, so it lives in the Context: an ini
 stores a new :class:`IncrementalCompounder` in abstract state, wrapped so that Drake's copies of
 the state share it (:class:`~rsv_drake.state_values.SharedOnCopy`; Drake deep-copies abstract
 state on every unrestricted update), and the publish handlers add to it, as a sink adds to its
-files. Caveat: a cloned Context (``Context.Clone()``, a simulator's copy) shares the compounding
-in progress with the original; re-initializing either one (``Simulator.Initialize``) starts a new
-one for that Context.
+files. On hardware (``background=True``) the handlers hand the frames and poses, in their
+order, to a :class:`~rsv_drake.worker.Worker` thread, so that a frame's 10-20 ms of voting never
+delays the robot's 5 ms control loop; :meth:`Compounder.volumes` waits for the worker first, so
+the volumes are the same. Caveat: a cloned Context (``Context.Clone()``, a simulator's copy)
+shares the compounding in progress with the original; re-initializing either one
+(``Simulator.Initialize``) starts a new one for that Context.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from rsv_drake.reconstruction.grid import DEFAULT_MEMORY_BUDGET_BYTES
 from rsv_drake.reconstruction.incremental import IncrementalCompounder
 from rsv_drake.reconstruction.lobes import ScanVolumes
 from rsv_drake.state_values import SharedOnCopy
+from rsv_drake.timing import timed
 
 
 @dataclass
@@ -127,8 +131,15 @@ class Compounder(LeafSystem):
         frame_offset_s: float,
         pose_period_s: float,
         sides: list[str] | None = None,
+        background: bool = False,
     ):
         super().__init__()
+        self._worker = None
+        if background:
+            from rsv_drake.worker import Worker
+
+            self._worker = Worker("compounder (worker)")
+        self._volume_snapshot = 0.0  # background: the union's volume after the latest frame
         self._sides = list(sides) if sides is not None else ["right", "left"]
         for name, value in (("frame_period_s", frame_period_s), ("pose_period_s", pose_period_s)):
             if not (np.isfinite(value) and value > 0):
@@ -201,6 +212,7 @@ class Compounder(LeafSystem):
     def _recording(self, context) -> bool:
         return bool(self.recording_port.Eval(context)[0] > 0.5)
 
+    @timed("compounder")
     def _add_frame(self, context) -> EventStatus:
         if not self._recording(context):
             return EventStatus.DidNothing()
@@ -212,14 +224,39 @@ class Compounder(LeafSystem):
             mask = None  # recorded without a mask: counted, as the recording counts it
         lobe = int(round(self.lobe_port.Eval(context)[0]))
         t_image = float(self.image_time_port.Eval(context)[0])
-        if not self._require(context).add_frame(t_image, lobe, image, mask):
+        compounder = self._require(context)
+        if self._worker is not None:
+            self._submit(self._insert_in_background, compounder, t_image, lobe, image, mask)
+            return EventStatus.Succeeded()
+        if not compounder.add_frame(t_image, lobe, image, mask):
             return EventStatus.DidNothing()
         return EventStatus.Succeeded()
 
+    def _insert_in_background(self, compounder, t_image, lobe, image, mask) -> None:
+        if compounder.add_frame(t_image, lobe, image, mask):
+            self._volume_snapshot = compounder.volume_ml()
+
+    def _submit(self, fn, *args) -> None:
+        """Background: hand a job to the worker, after taking back the finished ones (a job's
+        error is raised here, in the simulation's thread)."""
+        while self._worker.result() is not None:
+            pass
+        self._worker.submit(fn, *args)
+
+    @timed("compounder")
     def _add_pose(self, context) -> EventStatus:
         X_WP = self.pose_port.Eval(context).GetAsMatrix4()
-        self._require(context).add_pose(context.get_time(), X_WP)
+        compounder = self._require(context)
+        if self._worker is not None:
+            self._submit(compounder.add_pose, context.get_time(), X_WP)
+        else:
+            compounder.add_pose(context.get_time(), X_WP)
         return EventStatus.Succeeded()
+
+    def close(self) -> None:
+        """Stop the background worker after the jobs queued (idempotent)."""
+        if self._worker is not None:
+            self._worker.close()
 
     def _calc_lobe_volume(self, context, output: BasicVector) -> None:
         compounder = self._compounding(context)
@@ -230,6 +267,9 @@ class Compounder(LeafSystem):
 
     def _calc_volume(self, context, output: BasicVector) -> None:
         compounder = self._compounding(context)
+        if self._worker is not None:  # the worker's figure: the union is its to compute
+            output.SetAtIndex(0, self._volume_snapshot)
+            return
         output.SetAtIndex(0, 0.0 if compounder is None else compounder.volume_ml())
 
     def volumes(self, context, lobes: list[int] | None = None) -> ScanVolumes:
@@ -237,6 +277,8 @@ class Compounder(LeafSystem):
         ``compound_lobes`` computes from the recording (``lobes``: of these lobe indices only).
         Idempotent; the compounding goes on if the simulation does."""
         self.ValidateContext(context)
+        if self._worker is not None:
+            self._worker.drain()  # every frame and pose handed over is in
         return self._require(context).finish(lobes)
 
     def compounding(self, context) -> IncrementalCompounder:
@@ -255,9 +297,11 @@ def AddCompounder(
     frame_offset_s: float,
     pose_period_s: float,
     sides: list[str] | None = None,
+    background: bool = False,
 ) -> Compounder:
     """Add a :class:`Compounder` named ``compounder`` to ``builder`` (its ports left for the
-    caller to connect: the same sources as the Recorder's, with the Recorder's periods)."""
+    caller to connect: the same sources as the Recorder's, with the Recorder's periods;
+    ``background``: compound in a worker thread, the hardware client's mode)."""
     return builder.AddNamedSystem(
         "compounder",
         Compounder(
@@ -268,5 +312,6 @@ def AddCompounder(
             frame_offset_s=frame_offset_s,
             pose_period_s=pose_period_s,
             sides=sides,
+            background=background,
         ),
     )

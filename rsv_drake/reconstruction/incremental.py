@@ -296,7 +296,8 @@ class IncrementalCompounder:
     @property
     def frames_inserted(self) -> int:
         """Frames voted so far, all lobes."""
-        return sum(acc.frames for acc in self._lobes.values())
+        # list(): a background worker may add a lobe while this runs in another thread
+        return sum(acc.frames for acc in list(self._lobes.values()))
 
     @property
     def frames_pending(self) -> int:

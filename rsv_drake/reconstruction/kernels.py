@@ -27,12 +27,12 @@ MODE_MAXIMUM = 1
 MODE_LATEST = 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fmul(a, b):
     return (a * b + FIX_HALF) >> FIX_BITS
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _snap(v):
     # tan(45 deg) is 0.9999999999999999 in double precision; PLUS's reference volumes put fan
     # lines through exact pixel corners there, so a boundary within 1e-9 of an integer is that
@@ -43,7 +43,7 @@ def _snap(v):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _row_range(y, w, clip, fan, fan_on):
     """Pixel columns [xs, xe] of row y to insert, and the skipped middle segment [ss, se]."""
     xs = 0
@@ -98,7 +98,7 @@ def _row_range(y, w, clip, fan, fan_on):
     return xs, xe, skip, ss, se
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def paste_frames(
     frames,
     mats,
@@ -318,7 +318,7 @@ def paste_frames(
     return inserted, overflow
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def resample_nearest(data, src, out):
     """``out[k, j, i] = data[idx]`` for the source voxel nearest each output voxel, 0 outside.
 
@@ -341,14 +341,14 @@ def resample_nearest(data, src, out):
                     out[k, j, i] = data[c, b, a]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def count_values(values, counts):
     """``counts[v] += 1`` for every value of the flat non-negative integer array ``values``."""
     for i in range(values.shape[0]):
         counts[values[i]] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def vote_frames(
     frames, lut, mats, offset, use, clip, fan, fan_on, counts, latest, nx, ny, nz, tally
 ):
@@ -403,7 +403,7 @@ def vote_frames(
     return inserted
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compose_poses_mm(X_NW, X_WP, out):
     """``out[n] = X_NW @ X_WP[n]`` (metres in), translation then scaled to mm (PLUS's unit).
 
@@ -422,7 +422,7 @@ def compose_poses_mm(X_NW, X_WP, out):
             out[n, r, 3] = out[n, r, 3] * 1e3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lattice_matrices(X_NP_mm, calib, spacing, out):
     """``out[n] = diag(1 / spacing, 1) @ X_NP_mm[n] @ calib``: pixel -> lattice coordinate
     (``calib``: the Image-to-Probe calibration, mm).
@@ -441,7 +441,7 @@ def lattice_matrices(X_NP_mm, calib, spacing, out):
                 out[n, r, c] = s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def frame_boxes(mats, corners, lo, hi):
     """Per frame, the lattice box of its image corners (``corners``: (C, 2) pixel (x, y)),
     rounded as the kernels round and grown by one voxel: ``lo[n]``, ``hi[n]`` (inclusive)."""
@@ -461,7 +461,7 @@ def frame_boxes(mats, corners, lo, hi):
             hi[n, a] = int(np.floor(mx + 0.5)) + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rigid_errors(poses, err, det):
     """Per pose, ``err[n] = max |R^T R - I|`` and ``det[n] = det R`` of its rotation block."""
     for n in range(poses.shape[0]):
@@ -482,13 +482,13 @@ def rigid_errors(poses, err, det):
         )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _thyroid_wins(c0, c1, last):
     # majority of a two-label vote; a tie takes the latest pixel's label (reconstruct_labels)
     return c1 > c0 or (c1 == c0 and c1 > 0 and last == 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def majority_mask_box(counts, latest, lo, hi, out):
     """``out[k - lo[2], j - lo[1], i - lo[0]]``: label 1 wins voxel (i, j, k) of the box
     [lo, hi] (inclusive) in the two-label vote held in ``counts`` ((2, nz, ny, nx): label 0 and
@@ -521,7 +521,7 @@ _STICKS = np.array(
 )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _stick(vol, acc, nx, ny, nz, x, y, z, sticks, limit, n_use):
     ns = sticks.shape[0]
     values = np.zeros(ns, dtype=np.int64)
@@ -589,7 +589,7 @@ def _stick(vol, acc, nx, ny, nz, x, y, z, sticks, limit, n_use):
     return False, 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest(vol, acc, nx, ny, nz, x, y, z, size, min_ratio):
     nxy = nx * ny
     total = 0.0
@@ -614,7 +614,7 @@ def _nearest(vol, acc, nx, ny, nz, x, y, z, size, min_ratio):
     return False, 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gaussian(vol, acc, nx, ny, nz, x, y, z, kernel, size, min_ratio, use_acc):
     nxy = nx * ny
     rng = (size - 1) // 2
@@ -642,7 +642,7 @@ def _gaussian(vol, acc, nx, ny, nz, x, y, z, kernel, size, min_ratio, use_acc):
     return False, 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_holes(vol, acc, nx, ny, nz, kinds, sizes, ratios, limits, n_uses, kernels):
     """PLUS hole filling: each voxel with ``acc == 0`` gets the first kernel that succeeds.
 

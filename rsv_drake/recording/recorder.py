@@ -26,6 +26,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from rsv_drake.errors import DefinitionError
 from rsv_drake.recording.sweep_log import SweepLogWriter
+from rsv_drake.timing import timed
 
 
 @dataclass
@@ -109,6 +110,7 @@ class Recorder(LeafSystem):
     def _recording(self, context) -> bool:
         return bool(self.recording_port.Eval(context)[0] > 0.5)
 
+    @timed("recorder")
     def _write_frame(self, context) -> EventStatus:
         if not (self._record_all or self._recording(context)):
             return EventStatus.DidNothing()
@@ -123,6 +125,7 @@ class Recorder(LeafSystem):
         self._writer.add_frame(t_image, lobe, image, mask)
         return EventStatus.Succeeded()
 
+    @timed("recorder")
     def _write_pose(self, context) -> EventStatus:
         X_WP = self.pose_port.Eval(context)
         self._writer.add_pose(

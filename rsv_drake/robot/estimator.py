@@ -10,6 +10,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from rsv_drake.robot.kinematics import probe_pose_and_jacobian, wrench_from_joint_torques
 from rsv_drake.robot.models import probe_face_frame
+from rsv_drake.timing import timed
 
 
 class ProbeStateEstimator(LeafSystem):
@@ -98,6 +99,7 @@ class ProbeStateEstimator(LeafSystem):
     def _kin(self, context):
         return self._kin_cache.Eval(context)
 
+    @timed("estimator")
     def _calc_kinematics(self, context, cache) -> None:
         q = self._q.Eval(context)
         key = q.tobytes()
@@ -117,6 +119,7 @@ class ProbeStateEstimator(LeafSystem):
     def _wrench(self, context) -> np.ndarray:
         return self._wrench_cache.Eval(context)
 
+    @timed("estimator")
     def _calc_wrench(self, context, output: BasicVector) -> None:
         output.SetFromVector(self._wrench(context))
 

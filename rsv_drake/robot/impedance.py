@@ -34,6 +34,7 @@ from rsv_drake.errors import DefinitionError
 from rsv_drake.robot.impedance_law import gains_of, impedance_torque
 from rsv_drake.robot.kinematics import probe_pose_and_jacobian, rotation_error
 from rsv_drake.robot.models import probe_face_frame
+from rsv_drake.timing import timed
 
 # Discrete state layout: [force integral, torque command (n), force control on (1/0),
 # time of the last switch to force control, measured force at that switch].
@@ -181,6 +182,7 @@ class CartesianImpedanceController(LeafSystem):
     def _calc_torque(self, context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state).value()[1 : 1 + self._n])
 
+    @timed("controller")
     def _update(self, context, discrete_state) -> None:
         p = self._p
         q = self._q.Eval(context)

@@ -26,7 +26,7 @@ def gains_of(params) -> np.ndarray:
     return np.array([float(getattr(params, name)) for name in GAIN_ORDER])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def damping_matrix(Lambda, K, zeta):
     """D = Z^1/2 (L K^1/2 + K^1/2 L) Z^1/2 with L = Lambda^1/2 (6 x 6, symmetric)."""
     w, U = np.linalg.eigh(Lambda)
@@ -40,7 +40,7 @@ def damping_matrix(Lambda, K, zeta):
     return D
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def impedance_torque(
     J,
     R,

@@ -43,6 +43,7 @@ from rsv_drake.robot.safety_rules import (
     evaluate_safety,
 )
 from rsv_drake.state_values import SharedOnCopy
+from rsv_drake.timing import timed
 
 STALE_STATUS_CAUSE = "no robot status"  # the causes that make a STOP retract as well
 
@@ -275,6 +276,7 @@ class SafetySupervisor(LeafSystem):
         """This diagram's time (s) at which the last new robot status was seen."""
         return float(self._get(context)["status_arrival"])
 
+    @timed("supervisor")
     def _update(self, context, state) -> None:
         t = context.get_time()
         s = dict(self._get(context))

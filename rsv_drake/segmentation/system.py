@@ -27,6 +27,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.phantom.labels import THYROID_IDS
 from rsv_drake.state_values import SharedOnCopy
+from rsv_drake.timing import timed
 
 DEFAULT_PERIOD_S = 1.0 / 30.0
 DEFAULT_OFFSET_S = 1e-3
@@ -94,7 +95,7 @@ class _PeriodicMask(LeafSystem):
         if background:
             from rsv_drake.worker import Worker
 
-            self._worker = Worker(f"{type(self).__name__} worker")
+            self._worker = Worker("segmenter (worker)")
             self._last_seen = self._last_submitted = -np.inf
             self.frames_seen = self.frames_segmented = 0
             self._frame_latency: list[float] = []  # image time to mask available (s)
@@ -102,8 +103,10 @@ class _PeriodicMask(LeafSystem):
                 raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
             self._modelled = modelled_latency_s
             self._due = np.inf  # modelled: when the submitted job's mask is taken
+            # offset 0: the polls share the steps of the 5 ms control period (a step of their
+            # own costs the control loop time); a frame is seen one poll after it arrives
             self.DeclarePeriodicUnrestrictedUpdateEvent(
-                period_sec=float(poll_s), offset_sec=float(offset_s), update=self._poll
+                period_sec=float(poll_s), offset_sec=0.0, update=self._poll
             )
         else:
             self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -152,6 +155,7 @@ class _PeriodicMask(LeafSystem):
             return self._image.Eval(context)
         return np.zeros(np.shape(frame)[:2], np.uint8)
 
+    @timed("segmenter")
     def _update(self, context, state) -> None:
         frame = self._input.Eval(context)
         image = self._frame_image(context, frame)
@@ -161,6 +165,7 @@ class _PeriodicMask(LeafSystem):
     def _job(self, frame: np.ndarray, image: np.ndarray, t: float):
         return self._mask_of(frame), image, t
 
+    @timed("segmenter")
     def _poll(self, context, state) -> None:
         if self._modelled is None:
             done = self._worker.result()

@@ -601,7 +601,8 @@ def test_the_hardware_contact_loop_keeps_the_drivers_rules_in_lockstep():
     )
     driver, client = out["driver"], out["status_loop"]
     assert driver["stop"] is None and driver["expiry_holds"]["count"] == 0
-    assert driver["rules"]["status_period_s"] == 0.001 and driver["statuses"] == 605
+    # robot-sim runs one period ahead: cycles 0 to 605 ms
+    assert driver["rules"]["status_period_s"] == 0.001 and driver["statuses"] == 606
     assert driver["first_command_after_first_status_s"] >= 0.25
     # Every command the client published reached the driver, but the last (robot-sim runs one
     # period ahead and had finished); the client's 5 ms periods from its first at 0.3 s.

@@ -284,6 +284,7 @@ def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, 
         frame_offset_s=RECORD_OFFSET_S,
         pose_period_s=scenario.controller.control_period_s,
         sides=list(scenario.scan.lobes),
+        background=scenario.hardware,  # the robot's control loop never waits for a frame's votes
     )
     for name in ("thyroid_mask", "segmented.image", "segmented.image_time"):
         builder.Connect(

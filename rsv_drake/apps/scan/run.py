@@ -104,6 +104,7 @@ class ScanResult:
     activity_mbq: float | None = None
     machine: dict = field(default_factory=dict)
     code: str = ""
+    cpu: dict = field(default_factory=dict)  # CPU per simulated second (cpu_report)
 
     @property
     def real_time_factor(self) -> float:
@@ -154,6 +155,7 @@ class ScanResult:
             "real_time_factor": self.real_time_factor,
             "machine": self.machine,
             "code": self.code,
+            "cpu": self.cpu,
             "scenario": dump_scenario(s),
         }
         if self.link is not None:
@@ -198,9 +200,12 @@ def run(
         RsvError: a setup problem: missing weights, no robot answering (hardware).
     """
     from rsv_drake.apps.scan.diagram import build_scan
+    from rsv_drake.timing import CPU
 
     wall0 = time.monotonic()
     scan = build_scan(scenario, meshcat=meshcat)
+    CPU.reset()  # this run's accounts (the build's imports and compilations left out)
+    cpu0 = time.process_time()
     try:
         simulator = Simulator(scan.diagram)
         ApplySimulatorConfig(scenario.simulator_config, simulator)
@@ -222,7 +227,25 @@ def run(
         t_abort = _advance_until_done(scan, context, advance, chunk, progress)
     finally:
         scan.close()  # the recording, and the threads and sockets of the OpenIGTLink links
-    return collect(scan, context, loop, wall0, t_abort)
+    result = collect(scan, context, loop, wall0, t_abort)
+    result.cpu = cpu_report(context.get_time(), time.process_time() - cpu0)
+    return result
+
+
+def cpu_report(sim_time_s: float, process_cpu_s: float) -> dict:
+    """CPU per simulated second: the process's (every thread), each component's
+    (:data:`rsv_drake.timing.CPU`), and the rest: the plant, Drake's own systems, the loop and
+    torch's own threads."""
+    from rsv_drake.timing import CPU
+
+    d = max(sim_time_s, 1e-9)
+    parts = CPU.per_second(d)
+    counted = sum(v["cpu_s"] for v in parts.values())
+    return {
+        "process_cpu_s_per_s": process_cpu_s / d,
+        "components": parts,
+        "rest_cpu_s_per_s": max(0.0, process_cpu_s - counted) / d,
+    }
 
 
 def _select_image_columns(scan, context) -> None:
@@ -444,6 +467,7 @@ def _link_summary(scan, context, loop) -> dict:
         "image_source": type(scenario.ultrasound).__name__,
         "image_lcm_url": getattr(scenario.ultrasound, "lcm_url", None),
         "status_loop": None if loop is None else loop.summary(),
+        "segmenter": scan.segmenter.background_summary(),
     }
     for name in ("us.frames_received", "us.dropped_frames", "us.link_disconnects"):
         if scan.station.HasOutputPort(name):

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from rsv_drake.apps.two_process import prepare_processes, supervise_client
+from rsv_drake.errors import RsvError
 
 _T = re.compile(r"scan: t = +([0-9.]+) s")
 
@@ -36,6 +37,9 @@ def run_two_process_scan(
     status_timeout_s: float = 120.0,
     timeout_s: float = 900.0,
     scan_args: tuple[str, ...] = ("--no-figures",),
+    robot_sim_args: tuple[str, ...] = (),
+    start_order: str = "robot-first",
+    start_delay_s: float = 3.0,
 ) -> dict:
     """Run robot-sim and ``rsv scan --hardware`` (see the module docstring).
 
@@ -51,32 +55,38 @@ def run_two_process_scan(
         status_timeout_s: the scan's wait for robot-sim's first status (its start-up).
         timeout_s: wall-clock limit for the whole run (s).
         scan_args: further arguments of ``rsv scan``.
+        robot_sim_args: further arguments of ``rsv robot-sim`` (``--driver-rules``, ...).
+        start_order: ``robot-first`` (robot-sim, then the scan at once) or ``client-first``
+            (the scan, then robot-sim ``start_delay_s`` later, as an operator may start them).
 
     Returns:
         ``returncode``, ``last_line`` (the scan's last stderr line), ``report`` or ``stopped``
         (None when absent), ``killed`` (scan time and wall time of the kill), ``robot_sim``.
     """
+    if start_order not in ("robot-first", "client-first"):
+        raise RsvError(f"start_order is robot-first or client-first, got {start_order!r}")
     out, env, rsv = prepare_processes("run_two_process_scan", out_dir)
     common = ["--seed", str(seed), "--lobes", *lobes]
     if nominal_placement:
         common.append("--nominal-placement")
     rs_log = open(out / "robot_sim.log", "w")  # noqa: SIM115 - closed below
-    robot_sim = subprocess.Popen(
-        [
-            *rsv,
-            "robot-sim",
-            *common,
-            "--realtime-rate",
-            str(realtime_rate),
-            "--duration",
-            str(max_sim_time_s + status_timeout_s + 30.0),
-            "--json",
-            str(out / "robot_sim.json"),
-        ],
-        stdout=rs_log,
-        stderr=subprocess.STDOUT,
-        env=env,
-    )
+    rs_cmd = [
+        *rsv,
+        "robot-sim",
+        *common,
+        "--realtime-rate",
+        str(realtime_rate),
+        "--duration",
+        str(max_sim_time_s + status_timeout_s + 30.0),
+        "--json",
+        str(out / "robot_sim.json"),
+        *robot_sim_args,
+    ]
+
+    def start_robot_sim():
+        return subprocess.Popen(rs_cmd, stdout=rs_log, stderr=subprocess.STDOUT, env=env)
+
+    robot_sim = start_robot_sim() if start_order == "robot-first" else None
     scan_cmd = [
         *rsv,
         "scan",
@@ -98,6 +108,9 @@ def run_two_process_scan(
     scan_out = open(out / "scan.stdout", "w")  # noqa: SIM115 - closed below
     # stderr is read here only (by the watcher): a second reader would steal characters.
     scan = subprocess.Popen(scan_cmd, stdout=scan_out, stderr=subprocess.PIPE, env=env, text=True)
+    if robot_sim is None:
+        time.sleep(start_delay_s)
+        robot_sim = start_robot_sim()
     raw, kill = supervise_client(
         scan,
         robot_sim,
