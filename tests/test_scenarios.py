@@ -56,7 +56,7 @@ def test_every_scan_scenario_builds_and_steps(name, tmp_path):
     g = scan.guidance
     state = g.GetOutputPort("state").Eval(g.GetMyContextFromRoot(sim.get_context()))
     assert state.mode is Mode.SETTLE
-    scan.recorder.writer.close()
+    scan.close()
 
 
 @pytest.mark.slow

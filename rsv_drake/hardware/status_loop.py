@@ -45,6 +45,7 @@ from rsv_drake.errors import RsvError
 
 DRIVER_START_GUARD_S = 0.25  # drake-iiwa-driver --start_command_guard
 DRIVER_COMMAND_EXPIRE_S = 0.05  # drake-iiwa-driver --command_expire
+SLOW_STEP_S = 0.01  # an advance longer than this (wall clock) is noted in irregular_advances
 
 
 @dataclass
@@ -56,11 +57,12 @@ class LoopStats:
     free_runs: int = 0  # advances on the wall clock (no status)
     jumps: int = 0  # times the client had fallen behind and skipped to the robot's present
     jumped_s: float = 0.0  # robot time skipped so (s)
-    # (client time before, client time after, "jump" | "free run"), the first 100
+    # (client time before, client time after, "jump" | "free run" | "slow: N ms"), the first 100
     irregular: list = field(default_factory=list)
     commands: int = 0
     guard_s: float = 0.0
     first_status_wall: float | None = None
+    warm_up_s: float = 0.0  # wall time from the first status to the end of the warm-up
     first_command_robot_s: float | None = (
         None  # robot time of the first command, since first status
     )
@@ -90,6 +92,7 @@ class LoopStats:
             "jumped_s": self.jumped_s,
             "commands": self.commands,
             "start_guard_s": self.guard_s,
+            "warm_up_s": self.warm_up_s,
             "first_command_after_first_status_s": self.first_command_robot_s,
             "command_latency_ms": {
                 "p50": q(latency, 50),
@@ -129,6 +132,8 @@ class StatusDrivenLoop:
             behind: it skips to the status's instant instead of computing the time between.
         in_memory: the bus is a ``memq://`` queue (lockstep: never wait on the wall clock).
         url: the bus's URL (for messages).
+        warm_up: before taking the robot's clock, run the first control period once (default:
+            on a real bus, not in memory).
     """
 
     def __init__(
@@ -146,6 +151,7 @@ class StatusDrivenLoop:
         max_step_s: float = 0.015,
         in_memory: bool = False,
         url: str = "",
+        warm_up: bool | None = None,
     ):
         if not 0 < lead_s < 5e-4:
             raise RsvError(f"lead_s must be in (0, 0.5 ms), got {lead_s}")
@@ -161,6 +167,10 @@ class StatusDrivenLoop:
         self._max_step_s = float(max_step_s)
         self._in_memory = bool(in_memory)
         self._url = url
+        # warm up on a real bus (a real robot's time does not wait); not in lockstep, whose
+        # robot waits and whose runs must be deterministic
+        self.warm_up = (not in_memory) if warm_up is None else bool(warm_up)
+        self._station = station
         self._pub = station.GetSubsystemByName("iiwa.command_publisher")
         self.stats = LoopStats(guard_s=float(start_guard_s))
         self._latest: tuple[int, float] | None = None  # (utime, arrival wall time)
@@ -197,14 +207,32 @@ class StatusDrivenLoop:
             if "Timed out" in str(exc):
                 raise RsvError(self._no_status()) from None
             raise
-        if self._latest is None:  # the subscriber's wait read it before we subscribed
-            self._wait_for_status(self._timeout)
         if self._latest is None:
-            raise RsvError(self._no_status())
-        self._utime0, arrival = self._latest
+            # the station's subscriber had its first status before this loop subscribed (a
+            # robot-sim in this process handled the bus): the robot's clock starts there
+            st_ctx = self._station.GetMyContextFromRoot(self._sim.get_context())
+            t_status = float(self._station.GetOutputPort("iiwa.status_time").Eval(st_ctx)[0])
+            self._latest = (int(round(t_status * 1e6)), time.perf_counter())
+        self.stats.first_status_wall = self._latest[1]
+        if self.warm_up:
+            # The first evaluation of every system (numba's cached kernels, torch's first
+            # inference, the first files) takes most of a second: spend it before the robot's
+            # clock is taken, on every event of the first control period but its last instant.
+            self._sim.AdvanceTo(self._period - self._lead)
+            # LCM kept the statuses of the warm-up's start (its queue was full) and dropped the
+            # later ones: read those, then wait for a fresh one
+            while self._lcm.HandleSubscriptions(0) > 0:
+                pass
+            self._taken = self._received
+            if not self._wait_for_status(self._timeout):
+                raise RsvError(self._no_status())
+            self.stats.warm_up_s = time.perf_counter() - self.stats.first_status_wall
+        # The robot's clock starts so that its newest status is the end of the first period.
+        utime, arrival = self._latest
+        self._utime0 = utime - int(round(self._period * 1e6)) if self.warm_up else utime
         self._taken = self._received
-        self._last_utimes = [self._utime0]
-        self.stats.first_status_wall = arrival
+        self._last_utimes = [utime]
+        self._arrivals = [arrival]
         self._last_advance_wall = time.perf_counter()
 
     def _no_status(self) -> str:
@@ -270,7 +298,9 @@ class StatusDrivenLoop:
                 # at the status instant read it (Initialize may leave that update pending until
                 # the first step's event times are computed, which then ties it with them).
                 self._sim.AdvanceTo(t_jump + 1e-6)
-                self._note(t_now, t_jump, "jump")
+                st_ctx = self._station.GetMyContextFromRoot(context)
+                seen = float(self._station.GetOutputPort("iiwa.status_time").Eval(st_ctx)[0])
+                self._note(t_now, t_jump, f"jump (station status {seen - utime * 1e-6:+.4f} s)")
                 t_now = t_jump + 1e-6
         else:
             self.stats.free_runs += 1
@@ -281,8 +311,11 @@ class StatusDrivenLoop:
             else:
                 target = t_now + max(step, time.perf_counter() - self._last_advance_wall)
             self._note(t_now, target, "free run")
+        w0 = time.perf_counter()
         self._sim.AdvanceTo(target)
         self._last_advance_wall = time.perf_counter()
+        if self._last_advance_wall - w0 > SLOW_STEP_S:
+            self._note(t_now, target, f"slow: {1e3 * (self._last_advance_wall - w0):.0f} ms")
         ticked = math.floor((target + 1e-9) / self._period) > math.floor(
             (t_now + 1e-9) / self._period
         )
@@ -300,8 +333,8 @@ class StatusDrivenLoop:
         """Wall-clock silence after which the robot counts as silent: ``free_run_after_s``, or
         three of its status intervals as they arrive (a robot-sim slower than real time)."""
         w = self._arrivals
-        if len(w) < 10:
-            return self._free_run_after
+        if len(w) < 2:  # the second status: wait for it as long as for the first
+            return self._timeout
         return max(self._free_run_after, 3.0 * float(np.median(np.diff(w))))
 
     def _note(self, t0: float, t1: float, kind: str) -> None:

@@ -82,8 +82,14 @@ class Recorder(LeafSystem):
         frame_offset_s: float = 0.5 / 30.0,
         pose_period_s: float = 0.005,
         record_all_frames: bool = False,
+        background: bool = False,
     ):
         super().__init__()
+        self._worker = None
+        if background:
+            from rsv_drake.worker import Worker
+
+            self._worker = Worker("recorder (worker)")
         self.writer = writer
         self._writer = writer
         self._record_all = record_all_frames
@@ -122,18 +128,36 @@ class Recorder(LeafSystem):
             mask = None
         lobe = int(round(self.lobe_port.Eval(context)[0]))
         t_image = float(self.image_time_port.Eval(context)[0])
-        self._writer.add_frame(t_image, lobe, image, mask)
+        self._do(self._writer.add_frame, t_image, lobe, image, mask)
         return EventStatus.Succeeded()
+
+    def _do(self, fn, *args, **kwargs) -> None:
+        """Write now, or (background) hand the write to the worker, in order, after taking
+        back the finished ones (a write's error, a full disk, is raised here)."""
+        if self._worker is None:
+            fn(*args, **kwargs)
+            return
+        while self._worker.result() is not None:
+            pass
+        self._worker.submit(lambda: fn(*args, **kwargs))
+
+    def close(self) -> None:
+        """Background: wait for the writes handed over, then stop the worker (idempotent; the
+        writer itself is closed by its owner)."""
+        if self._worker is not None:
+            self._worker.drain()
+            self._worker.close()
 
     @timed("recorder")
     def _write_pose(self, context) -> EventStatus:
         X_WP = self.pose_port.Eval(context)
-        self._writer.add_pose(
+        self._do(
+            self._writer.add_pose,
             context.get_time(),
             int(round(self.lobe_port.Eval(context)[0])),
             X_WP.GetAsMatrix4(),
-            self.q_port.Eval(context),
-            self.wrench_port.Eval(context),
+            np.array(self.q_port.Eval(context)),
+            np.array(self.wrench_port.Eval(context)),
             self._recording(context),
         )
         new = []
@@ -144,7 +168,9 @@ class Recorder(LeafSystem):
             new += events[self._events_written[i] :]
             self._events_written[i] = len(events)
         for event in sorted(new, key=lambda e: e.time):
-            self._writer.add_event(event.time, event.kind, lobe=int(event.lobe), **event.fields)
+            self._do(
+                self._writer.add_event, event.time, event.kind, lobe=int(event.lobe), **event.fields
+            )
         return EventStatus.Succeeded()
 
 
@@ -160,6 +186,7 @@ def AddRecorder(  # noqa: N802 - Drake's naming for functions that add systems
     frame_period_s: float,
     frame_offset_s: float,
     pose_period_s: float,
+    background: bool = False,
 ) -> Recorder:
     """Add a :class:`Recorder` named ``recorder`` writing into ``config.directory`` (a new
     recording), connected to the station's frames and joints, the segmenter's mask, the
@@ -175,6 +202,7 @@ def AddRecorder(  # noqa: N802 - Drake's naming for functions that add systems
             frame_period_s=frame_period_s,
             frame_offset_s=frame_offset_s,
             pose_period_s=pose_period_s,
+            background=background,
         ),
     )
     builder.Connect(

@@ -79,9 +79,9 @@ class ScanDiagram:
         """Release what the run holds: close the recording, and stop every system's threads and
         sockets (each system of the diagram, nested ones too, that has a ``close()``: the
         OpenIGTLink publisher, an ``!IgtlImages`` receiver). Idempotent."""
+        close_systems(self.diagram)  # the recorder's worker finishes its writes first
         if self.recorder is not None:
             self.recorder.writer.close()
-        close_systems(self.diagram)
 
     def place_arm(self, context: Context) -> None:
         """Simulation: the arm at rest at the first placement (``context``: the root's). On
@@ -203,6 +203,7 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
             frame_period_s=FRAME_PERIOD_S,
             frame_offset_s=RECORD_OFFSET_S,
             pose_period_s=period,
+            background=scenario.hardware,  # disk writes off the robot's control loop
         )
     compounder = _add_compounder(
         builder, scenario, geometry, station, segmenter, estimator, guidance

@@ -143,7 +143,7 @@ def test_lockstep_hardware_scan_stops_on_stale_status_and_keeps_its_recording(tm
     try:
         advance_lockstep(sim_rs, sim_c, stops_at + 0.5, stops_at)
     finally:
-        scan.recorder.writer.close()
+        scan.close()  # the recorder's writes, then the recording
     ctx = sim_c.get_context()
     g_ctx = scan.guidance.GetMyContextFromRoot(ctx)
     state = scan.guidance.GetOutputPort("state").Eval(g_ctx)
