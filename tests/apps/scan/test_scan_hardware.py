@@ -242,8 +242,8 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
     if not DEFAULT_WEIGHTS.exists():
         pytest.skip("needs the shipped segmenter weights (rsv train-segmenter --install)")
     # One lobe swept at twice the default speed (a shorter run), straight sweeps from the nominal
-    # placement, paced at 0.2 of real time in both processes: a busy 2-core machine keeps that
-    # pace (the limits are on the scan's clock); the in-process scan of the same seed runs after.
+    # placement, robot-sim paced at 0.2 of real time (the scan follows its clock): a busy 2-core
+    # machine keeps that pace; the in-process scan of the same seed runs after.
     s = _two_process(
         tmp_path / "scan",
         *("--lobes", "right", "--seed", "3", "--nominal-placement", "--corrections", "none"),
@@ -255,3 +255,15 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
     assert r["report"]["completed"] and r["report"]["ends_found"] == [2]
     assert abs(s["volume_difference_percent"]) <= 2.0
     assert r["report"]["force_source"].startswith("estimated from the measured joint torques")
+    # The client follows robot-sim's clock: no late status, no trip of any kind, no frame lost
+    # on the link; the masks come from the worker thread a poll or more after their frames, so
+    # the lobe's ends (and its frames) may come a frame or two off the in-process scan's.
+    rep = r["report"]
+    assert rep["safety"]["events"] == []
+    assert rep["link"]["dropped_frames"] == 0
+    frames, ref = rep["lobes"][0]["frames"], s["in_process"]["lobes"][0]["frames"]
+    assert abs(frames - ref) <= max(3, 0.02 * ref), (frames, ref)
+    seg = rep["link"]["segmenter"]
+    assert seg["frames_not_segmented"] <= 0.02 * seg["frames_seen"]
+    loop = rep["link"]["status_loop"]
+    assert loop["commands"] > 0 and loop["first_command_after_first_status_s"] >= 0.25
