@@ -203,7 +203,9 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
             frame_period_s=FRAME_PERIOD_S,
             frame_offset_s=RECORD_OFFSET_S,
             pose_period_s=period,
-            background=scenario.hardware,  # disk writes off the robot's control loop
+            # disk writes in a worker thread: off the robot's control loop on hardware, and on
+            # the other core in simulation (what is written, in its order, is the same)
+            background=True,
         )
     compounder = _add_compounder(
         builder, scenario, geometry, station, segmenter, estimator, guidance
@@ -285,7 +287,10 @@ def _add_compounder(builder, scenario, geometry, station, segmenter, estimator, 
         frame_offset_s=RECORD_OFFSET_S,
         pose_period_s=scenario.controller.control_period_s,
         sides=list(scenario.scan.lobes),
-        background=scenario.hardware,  # the robot's control loop never waits for a frame's votes
+        # the votes in a worker thread: the robot's control loop never waits for them, and a
+        # simulation runs them on the other core (nothing in the loop reads them; the volumes,
+        # taken after the worker is done, are the same)
+        background=True,
     )
     for name in ("thyroid_mask", "segmented.image", "segmented.image_time"):
         builder.Connect(
