@@ -170,14 +170,25 @@ def add_neck(
     *,
     cache_dir: Path = CACHE_DIR,
 ) -> None:
-    """Register the phantom's compliant-hydroelastic neck (a Convex elliptic cylinder) at ``X_WN``
-    and a table.
+    """Register the phantom's compliant-hydroelastic neck (a Convex elliptic cylinder, or an
+    imported phantom's tetrahedral mesh) at ``X_WN`` and a table.
 
     Geometry and contact properties come from the phantom definition; the mesh resolution and
     the table from ``neck``.
     """
-    mesh_path = neck_mesh_path(phantom.neck, neck.mesh_segments, cache_dir)
-    register_neck(plant, phantom, mesh_path, X_WN, name=NECK_GEOMETRY_NAME)
+    contact_mesh = getattr(phantom, "contact_mesh_path", None)
+    if contact_mesh is not None:  # an imported neck: its own tetrahedral mesh
+        register_neck(
+            plant,
+            phantom,
+            contact_mesh,
+            X_WN,
+            name=NECK_GEOMETRY_NAME,
+            visual_path=phantom.visual_mesh_path,
+        )
+    else:
+        mesh_path = neck_mesh_path(phantom.neck, neck.mesh_segments, cache_dir)
+        register_neck(plant, phantom, mesh_path, X_WN, name=NECK_GEOMETRY_NAME)
     # The table: visual only (the neck is welded, so the table carries no load).
     world = plant.world_body()
     top = neck.table_height_m

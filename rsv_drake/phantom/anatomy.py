@@ -509,6 +509,16 @@ def _check_gland_points(ph: Phantom, field: str, pts: np.ndarray) -> None:
 _GROUND_TRUTH: dict[str, dict] = {}  # definition hash -> thyroid_ground_truth (never changed)
 
 
-def load_phantom(name_or_path: str | Path) -> Phantom:
-    """Load and validate a phantom by name (``phantom/NAME.yaml`` at the repo root) or path."""
+def load_phantom(name_or_path: str | Path):
+    """Load and validate a phantom by name (``phantom/NAME.yaml`` at the repo root) or path.
+
+    A folder or YAML with ``format: rsv-phantom-labels/1`` (``rsv phantom import``) loads as an
+    :class:`~rsv_drake.phantom.imported.ImportedPhantom`; anything else is a parametric
+    definition.
+    """
+    from rsv_drake.phantom.imported import ImportedPhantom, phantom_file
+
+    imported = phantom_file(name_or_path) if not isinstance(name_or_path, Phantom) else None
+    if imported is not None:
+        return ImportedPhantom(imported)
     return Phantom(load_definition(name_or_path))

@@ -98,7 +98,9 @@ def build_phantom(
     Returns:
         A :class:`BuildResult`; its ``summary`` is also written as ``summary.json``.
     """
-    phantom = name_or_path if isinstance(name_or_path, Phantom) else load_phantom(name_or_path)
+    phantom = name_or_path if _is_phantom(name_or_path) else load_phantom(name_or_path)
+    if hasattr(phantom, "label_volume_path"):  # an imported phantom: its files are its build
+        return _imported_result(phantom)
     if not (isinstance(voxel_mm, int | float) and np.isfinite(voxel_mm) and voxel_mm > 0):
         raise RsvError(f"voxel size must be a positive number of mm, got {voxel_mm!r}")
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
@@ -119,6 +121,41 @@ def build_phantom(
         if not force and (cached := _read_cached(phantom, folder, paths)) is not None:
             return cached
         return _build(phantom, voxel_mm, folder, paths, mesh_step_mm, progress)
+
+
+def _is_phantom(obj) -> bool:
+    from rsv_drake.phantom.imported import ImportedPhantom
+
+    return isinstance(obj, Phantom | ImportedPhantom)
+
+
+def _imported_result(phantom) -> BuildResult:
+    """The files of a label-volume phantom as a build (nothing is rebuilt or cached)."""
+    gt = phantom.ground_truth()
+    summary = {
+        "name": phantom.name,
+        "definition": str(phantom.path),
+        "definition_hash": phantom.definition_hash,
+        "thyroid_ml": gt["thyroid_ml"],
+        "lobes_ml": gt["lobes_ml"],
+        "isthmus_ml": gt["isthmus_ml"],
+        "ground_truth_method": gt.get("method", ""),
+        "label_grid_thyroid_ml": gt.get("grid_thyroid_ml"),
+        "mesh_thyroid_ml": gt.get("mesh_thyroid_ml"),
+        "label_volume": str(phantom.label_volume_path),
+        "neck_mesh": str(phantom.contact_mesh_path),
+        "thyroid_mesh": str(phantom.thyroid_mesh_path),
+    }
+    return BuildResult(
+        phantom,
+        phantom.folder,
+        phantom.label_volume_path,
+        phantom.contact_mesh_path,
+        phantom.thyroid_mesh_path,
+        phantom.path,
+        summary,
+        cached=True,
+    )
 
 
 def _read_cached(phantom: Phantom, folder: Path, paths: dict) -> BuildResult | None:

@@ -3,6 +3,8 @@
 rsv phantom build NAME|FILE [--voxel-mm 0.2] [--cache-dir DIR] [--force] [--json OUT]
 rsv phantom show NAME|FILE [--out DIR] [--pixel-mm 0.2]
 rsv phantom list
+rsv phantom import SOURCE --out PHANTOM [--labels MAP.yaml] [--voxel-mm 0.2] [--margin-mm 40]
+rsv phantom export NAME|FILE --out MAP.nii.gz [--voxel-mm 0.2]
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("phantom", help="parametric neck phantoms (build, show, list)")
+    parser = subparsers.add_parser(
+        "phantom", help="neck phantoms (build, show, list, import, export)"
+    )
     sub = parser.add_subparsers(dest="phantom_command", metavar="ACTION")
     sub.required = True
 
@@ -34,6 +38,34 @@ def register(subparsers) -> None:
 
     ls = sub.add_parser("list", help="list the shipped phantom definitions")
     ls.set_defaults(func=_list)
+
+    im = sub.add_parser(
+        "import",
+        help="a CT/MRI label map or a folder of masks (TotalSegmentator) to a phantom folder",
+    )
+    im.add_argument("source", type=Path, help="a label map (.nii.gz, .nrrd, .mha) or mask folder")
+    im.add_argument("--out", type=Path, required=True, help="the phantom folder to write")
+    im.add_argument(
+        "--labels",
+        type=Path,
+        default=None,
+        metavar="MAP.yaml",
+        help="label ids (or mask names) to tissues; a folder defaults to TotalSegmentator's names",
+    )
+    im.add_argument("--name", default=None, help="phantom name (default: the folder's name)")
+    im.add_argument("--voxel-mm", type=float, default=0.2, help="imaging grid voxel (mm)")
+    im.add_argument(
+        "--margin-mm", type=float, default=40.0, help="neck kept beyond the gland's poles (mm)"
+    )
+    im.add_argument("--json", type=Path, default=None, metavar="OUT", help="write a JSON summary")
+    im.set_defaults(func=_import)
+
+    ex = sub.add_parser("export", help="write a phantom's label volume as a NIfTI/NRRD label map")
+    ex.add_argument("definition", help="phantom name, YAML file or imported phantom folder")
+    ex.add_argument("--out", type=Path, required=True, help="the image (.nii.gz, .nrrd, .mha)")
+    ex.add_argument("--voxel-mm", type=float, default=0.2, help="voxel size in mm (default 0.2)")
+    ex.add_argument("--cache-dir", type=Path, default=None, help="default .cache/phantoms/")
+    ex.set_defaults(func=_export)
 
 
 def _build(args) -> int:
@@ -100,4 +132,55 @@ def _list(args) -> int:
             )
         except RsvError as exc:  # a broken file must not hide the others
             print(f"{name:16s} invalid: {exc}", file=sys.stderr)
+    return 0
+
+
+def _import(args) -> int:
+    import time
+
+    from rsv_drake.phantom.importer import import_phantom
+
+    t0 = time.perf_counter()
+    phantom = import_phantom(
+        args.source,
+        args.out,
+        labels=args.labels,
+        name=args.name,
+        voxel_mm=args.voxel_mm,
+        margin_mm=args.margin_mm,
+        progress=True,
+    )
+    elapsed = time.perf_counter() - t0
+    gt = phantom.ground_truth()
+    v = phantom.label_volume
+    print(f"{phantom.name}: imported into {phantom.folder} in {elapsed:.1f} s")
+    print(f"  label volume  {phantom.label_volume_path}  {v.shape} at {args.voxel_mm:g} mm")
+    print(f"  contact mesh  {phantom.contact_mesh_path}")
+    n = phantom.neck
+    print(
+        f"  neck          {n.length_m * 1e3:.1f} mm long, {2 * n.semi_axis_y_m * 1e3:.1f} mm wide,"
+        f" skin apex {n.semi_axis_z_m * 1e3:.1f} mm above N"
+    )
+    print(f"  ground-truth thyroid volume ({gt['method']}; split: {gt['split']}):")
+    print(f"    right lobe  {gt['lobes_ml']['right']:8.3f} ml")
+    print(f"    left lobe   {gt['lobes_ml']['left']:8.3f} ml")
+    print(f"    total       {gt['thyroid_ml']:8.3f} ml")
+    print(
+        f"  cross-checks: surface mesh {gt['mesh_thyroid_ml']:.3f} ml, imaging grid "
+        f"{gt['grid_thyroid_ml']:.3f} ml"
+    )
+    if args.json is not None:
+        _write_json(args.json, {"phantom": str(phantom.path), "elapsed_s": elapsed, **gt})
+    return 0
+
+
+def _export(args) -> int:
+    from rsv_drake.phantom.build import build_phantom
+    from rsv_drake.phantom.importer import export_label_volume
+
+    result = build_phantom(args.definition, args.voxel_mm, args.cache_dir, progress=True)
+    image, labels = export_label_volume(result.label_volume, args.out)
+    gt = result.phantom.ground_truth()
+    print(f"{result.phantom.name}: label map {image} (patient LPS header), labels {labels}")
+    print(f"  ground-truth thyroid volume {gt['thyroid_ml']:.3f} ml")
     return 0

@@ -1,7 +1,9 @@
 """The neck's compliant-hydroelastic contact geometry for Drake.
 
 The neck is a Convex elliptic cylinder (``neck.extruded_ellipse_mesh``; a build writes it as
-``neck.obj``) in frame N with the phantom's contact properties. pydrake is imported here only.
+``neck.obj``) in frame N with the phantom's contact properties, or, for an imported phantom, a
+tetrahedral mesh of its extruded outline (``neck.vtk``,
+:mod:`rsv_drake.phantom.outline_neck`). pydrake is imported here only.
 """
 
 from __future__ import annotations
@@ -37,19 +39,35 @@ def neck_proximity_properties(phantom):
     return props
 
 
-def register_neck(plant, phantom, mesh_path: str | Path, X_WN, *, name: str = "neck"):
+def register_neck(
+    plant,
+    phantom,
+    mesh_path: str | Path,
+    X_WN,
+    *,
+    name: str = "neck",
+    visual_path: str | Path | None = None,
+):
     """Weld the neck (collision + visual) to the world of a MultibodyPlant at pose X_WN.
+
+    ``mesh_path`` is an OBJ (a convex neck: ``Convex``) or a tetrahedral ``.vtk`` (any star-shaped
+    neck, :mod:`rsv_drake.phantom.outline_neck`: ``Mesh``, whose compliant hydroelastic
+    representation is that volume mesh); ``visual_path`` (default ``mesh_path``) is what is drawn.
 
     Returns the collision GeometryId.
     """
-    from pydrake.geometry import Convex
+    from pydrake.geometry import Convex, Mesh
 
-    mesh = Convex(str(mesh_path))
+    if Path(mesh_path).suffix.lower() == ".vtk":
+        collision = Mesh(str(mesh_path))
+    else:
+        collision = Convex(str(mesh_path))
+    visual = collision if visual_path is None else Mesh(str(visual_path))
     world = plant.world_body()
     gid = plant.RegisterCollisionGeometry(
-        world, X_WN, mesh, name, neck_proximity_properties(phantom)
+        world, X_WN, collision, name, neck_proximity_properties(phantom)
     )
     plant.RegisterVisualGeometry(
-        world, X_WN, mesh, f"{name}_visual", np.array([0.93, 0.76, 0.65, 1])
+        world, X_WN, visual, f"{name}_visual", np.array([0.93, 0.76, 0.65, 1])
     )
     return gid

@@ -349,6 +349,8 @@ def resolve_path(name_or_path: str | Path) -> Path:
     """A definition file from a phantom name (``phantom/NAME.yaml``) or a path."""
     text = str(name_or_path)
     p = Path(text)
+    if p.is_dir() and (p / "phantom.yaml").is_file():  # a label-volume phantom's folder
+        return (p / "phantom.yaml").resolve()
     if p.suffix in (".yaml", ".yml") or p.exists() or "/" in text:
         if not p.is_file():
             raise DefinitionError(f"phantom definition {p} does not exist")
