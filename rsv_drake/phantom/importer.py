@@ -259,6 +259,13 @@ def _stem(path: Path) -> str:
 # 2. The neck frame
 
 
+def _ids_mask(tissue: np.ndarray, ids) -> np.ndarray:
+    """``np.isin`` for uint8 ids by one table lookup (a 240 M voxel map: 0.3 s, not 2 s)."""
+    lut = np.zeros(256, dtype=bool)
+    lut[list(ids)] = True
+    return lut[tissue]
+
+
 def voxel_points(image, idx_kji: np.ndarray) -> np.ndarray:
     """LPS points (m) of voxel indices given as (n, 3) (k, j, i) rows."""
     d = np.array(image.GetDirection()).reshape(3, 3)
@@ -286,7 +293,7 @@ class NeckFrame:
 
 def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
     """Fit N (module docstring, step 2)."""
-    thy_idx = np.argwhere(np.isin(src.tissue, THYROID_IDS))
+    thy_idx = np.argwhere(_ids_mask(src.tissue, THYROID_IDS))
     if thy_idx.shape[0] < MIN_THYROID_VOXELS:
         raise RsvError(
             "the map has no thyroid (or under "
@@ -301,7 +308,10 @@ def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
     gland = voxel_points(src.image, thy_idx)
     g = gland.mean(axis=0)
     sup = np.array([0.0, 0.0, 1.0])
-    tr_idx = np.argwhere(np.isin(src.tissue, [TISSUE_IDS["trachea_air"], TISSUE_IDS["cartilage"]]))
+    # Every n-th voxel per axis (about 1 mm apart) is plenty for an axis through 1000s of them.
+    n = max(1, int(round(1.0 / min(src.image.GetSpacing()))))
+    sub = src.tissue[::n, ::n, ::n]
+    tr_idx = np.argwhere(_ids_mask(sub, [TISSUE_IDS["trachea_air"], TISSUE_IDS["cartilage"]])) * n
     tr = voxel_points(src.image, tr_idx) if tr_idx.size else np.zeros((0, 3))
     if tr.shape[0]:
         tr = tr[np.abs((tr - g) @ sup) <= TRACHEA_WINDOW_MM * 1e-3]
@@ -324,7 +334,7 @@ def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
 
     gx = (gland - t0) @ x
     # The body: every 2nd voxel per axis is enough for its extent.
-    step = 2
+    step = max(2, n)
     b_idx = np.argwhere(src.body[::step, ::step, ::step]) * step
     body = (voxel_points(src.image, b_idx) - t0) @ R
     bx0, bx1 = body[:, 0].min(), body[:, 0].max()
@@ -439,7 +449,7 @@ def thyroid_ground_truth(src: SourceMap, frame: NeckFrame, *, mesh_step_mm: floa
     """
     from rsv_drake.phantom.mesh_volume import mesh_volume
 
-    gland = np.isin(src.tissue, THYROID_IDS)
+    gland = _ids_mask(src.tissue, THYROID_IDS)
     idx = np.argwhere(gland)
     p_n = frame.to_N(voxel_points(src.image, idx))
     d = np.array(src.image.GetDirection()).reshape(3, 3)

@@ -29,9 +29,16 @@ from rsv_drake.atomic_files import write_text_atomic
 from rsv_drake.errors import DefinitionError
 from rsv_drake.phantom.neck import NeckGeometry
 
-# Ring radii as fractions of the outline radius: dense under the skin (the probe indents ~4 mm).
-RING_FRACTIONS = (0.35, 0.6, 0.78, 0.88, 0.94, 1.0)
-X_STEP_M = 0.005  # layer spacing of the tetrahedral mesh along the neck axis
+# Ring radii as fractions of the outline radius: the outer band (~4-5 mm) holds the probe's
+# indentation (~4 mm at 5 N), so the pressure field under the face is one linear piece, as on
+# the elliptic Convex neck. The mesh is as coarse as that allows: every tetrahedron the probe
+# cuts is contact polygons in SAP, and a mesh of 5 mm layers, 128 rays and six rings (122 k
+# tetrahedra) ran a contact experiment at a real-time factor 0.16 against 2.2 on cirs074, with
+# the same force (RMS error 0.057 N); 64 rays, four rings and 10 mm layers (20 k tetrahedra):
+# 0.6-1.1 beside 1.25-2.2 on the same (shared, noisy) machine, same force.
+RING_FRACTIONS = (0.5, 0.8, 0.92, 1.0)
+X_STEP_M = 0.010  # layer spacing of the tetrahedral mesh along the neck axis
+OUTLINE_POINTS = 64  # rays of the outline (5-6 mm facets on a 12 cm neck, as the Convex neck)
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,8 +93,15 @@ class OutlineNeck(NeckGeometry):
             z = a[:, 1] + t * (b[:, 1] - a[:, 1])
         z = np.where(cross, z, -np.inf)
         k = np.argmax(z, axis=-1)
-        d = b[k] - a[k]  # CCW outline: the outward normal is the edge direction turned clockwise
-        n = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+        # Vertex normals (the mean of the two edges' outward normals) interpolated along the
+        # edge: a smooth normal, not one that jumps by the facet angle from edge to edge.
+        d = b - a  # CCW outline: an edge's outward normal is its direction turned clockwise
+        e = np.stack([d[:, 1], -d[:, 0]], axis=-1)
+        e /= np.linalg.norm(e, axis=-1, keepdims=True)
+        vn = e + np.roll(e, 1, axis=0)  # vertex i: edges i - 1 and i
+        vn /= np.linalg.norm(vn, axis=-1, keepdims=True)
+        tk = np.take_along_axis(np.where(cross, t, 0.0), k[..., None], axis=-1)
+        n = (1 - tk) * vn[k] + tk * np.roll(vn, -1, axis=0)[k]
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
     def contains(self, points_N: np.ndarray) -> np.ndarray:
@@ -111,40 +125,40 @@ def star_outline(
     ys: np.ndarray,
     zs: np.ndarray,
     *,
-    n_angles: int = 128,
-    smooth: int = 2,
+    n_angles: int = OUTLINE_POINTS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Star-shaped outline of a 2-D section mask, from its centroid.
 
     Args:
-        mask_yz: (ny, nz) bool, the section (indexed along ys, zs).
+        mask_yz: (ny, nz) bool, the section (indexed along ys, zs: pixel centres, m, uniform).
         ys, zs: pixel centre coordinates (m).
         n_angles: rays (outline vertices).
-        smooth: half-width (rays) of the circular moving average of the radius, which removes
-            the voxel staircase.
 
     Returns:
         (outline (n_angles, 2) CCW in (y, z), centre (2,)); each vertex is where its ray last
-        leaves the mask (the outermost skin), plus half a pixel.
+        leaves the mask (the outermost skin: a fold under an overhang is bridged), marched in
+        quarter-pixel steps, plus half a pixel (a pixel centre lies half a pixel inside).
     """
     jj, kk = np.nonzero(mask_yz)
     if jj.size == 0:
         raise DefinitionError("the body outline is empty")
     centre = np.array([ys[jj].mean(), zs[kk].mean()])
-    h = float(min(ys[1] - ys[0], zs[1] - zs[0]))
-    dy, dz = ys[jj] - centre[0], zs[kk] - centre[1]
-    theta = np.arctan2(dz, dy)
-    radius = np.hypot(dy, dz)
-    bins = np.floor((theta + np.pi) / (2 * np.pi) * n_angles).astype(int) % n_angles
-    r = np.zeros(n_angles)
-    np.maximum.at(r, bins, radius)
-    if np.any(r == 0):
-        raise DefinitionError("the body outline is too small for its contact mesh")
-    if smooth > 0:
-        k = np.ones(2 * smooth + 1) / (2 * smooth + 1)
-        r = np.convolve(np.concatenate([r[-smooth:], r, r[:smooth]]), k, mode="valid")
-    r = r + 0.5 * h
+    hy, hz = float(ys[1] - ys[0]), float(zs[1] - zs[0])
+    h = min(hy, hz)
+    r_max = float(np.hypot(ys[[0, -1]] - centre[0], zs[[0, -1], None] - centre[1]).max())
+    t = np.arange(0.0, r_max + h, 0.25 * h)
     ang = -np.pi + (np.arange(n_angles) + 0.5) * 2 * np.pi / n_angles
+    py = centre[0] + np.cos(ang)[:, None] * t[None, :]
+    pz = centre[1] + np.sin(ang)[:, None] * t[None, :]
+    j = np.rint((py - ys[0]) / hy).astype(int)
+    k = np.rint((pz - zs[0]) / hz).astype(int)
+    ok = (j >= 0) & (j < mask_yz.shape[0]) & (k >= 0) & (k < mask_yz.shape[1])
+    inside = np.zeros(j.shape, dtype=bool)
+    inside[ok] = mask_yz[j[ok], k[ok]]
+    if not inside[:, 0].all():
+        raise DefinitionError("the body outline is not star-shaped about its centroid")
+    last = inside.shape[1] - 1 - np.argmax(inside[:, ::-1], axis=1)
+    r = t[last] + 0.5 * h
     outline = centre + r[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
     return outline, centre
 

@@ -1,0 +1,375 @@
+"""Phantoms from label maps (issue 23): export, import, the fitted frame, ground truth, contact.
+
+The sources are made here from cirs074's 0.5 mm label volume, whose continuous ground truth is
+known (:mod:`rsv_drake.phantom.ground_truth`):
+
+- our own export (a NIfTI in patient LPS orientation) imported back: the round trip;
+- a TotalSegmentator-style folder of binary masks (``body``, ``thyroid_gland``, ``trachea``, the
+  vessels, ``sternocleidomastoid_*``, a vertebra), written as NIfTI (RAS on disk) on an oblique
+  anisotropic grid (0.8 x 0.8 x 2.5 mm, rotated 10 degrees), with lateral dents that make the neck
+  outline non-convex, and without skin, fat or strap muscles (the layer model paints them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rsv_drake.errors import RsvError
+from rsv_drake.phantom import build_phantom, load_phantom
+from rsv_drake.phantom.imported import ImportedPhantom
+from rsv_drake.phantom.importer import R_LPS_N, export_label_volume, import_phantom
+from rsv_drake.phantom.labels import TISSUE_IDS
+from rsv_drake.phantom.mesh_volume import mesh_volume
+from rsv_drake.phantom.outline_neck import (
+    OutlineNeck,
+    surface_neck_mesh,
+    tetrahedral_neck_mesh,
+)
+
+T = TISSUE_IDS
+VOXEL_MM = 0.5
+# Dents (centre y, z; radius, m) cut 4 mm deep into cirs074's skin at |y| = 50 mm (skin point
+# (50, 27.6) mm, outward normal (0.783, 0.622)), 16 mm wide, lateral to the probe's footprint.
+DENTS = ((0.0547, 0.0313, 0.010), (-0.0547, 0.0313, 0.010))
+
+
+@pytest.fixture(scope="module")
+def native(tmp_path_factory):
+    """cirs074's phantom and its 0.5 mm build."""
+    cache = tmp_path_factory.mktemp("cache")
+    return build_phantom("cirs074", VOXEL_MM, cache)
+
+
+@pytest.fixture(scope="module")
+def round_trip(native, tmp_path_factory):
+    """cirs074 exported as a NIfTI label map and imported back (0.5 mm grids)."""
+    d = tmp_path_factory.mktemp("rt")
+    image, labels = export_label_volume(native.label_volume, d / "cirs074.nii.gz")
+    return import_phantom(image, d / "phantom", labels=labels, voxel_mm=VOXEL_MM), image
+
+
+def _lps_image(volume):
+    """The label volume as a SimpleITK image in patient LPS (as ``export_label_volume``)."""
+    import SimpleITK as sitk
+
+    from rsv_drake.phantom.label_volume import reversed_axes
+
+    image = sitk.GetImageFromArray(reversed_axes(volume.data))
+    image.SetSpacing(tuple(volume.spacing_m * 1e3))
+    image.SetDirection(tuple(R_LPS_N.ravel()))
+    image.SetOrigin(tuple(R_LPS_N @ volume.origin_m * 1e3))
+    return image
+
+
+def _rotation(axis, deg):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = np.deg2rad(deg)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def _oblique_grid(image, spacing_mm, R):
+    """A grid with direction R and ``spacing_mm`` covering ``image``'s physical extent."""
+    import SimpleITK as sitk
+
+    size = np.array(image.GetSize())
+    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * (size - 1)
+    pts = np.array([image.TransformContinuousIndexToPhysicalPoint(c.tolist()) for c in corners])
+    local = pts @ R  # coordinates along the new axes
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    sp = np.asarray(spacing_mm, float)
+    n = np.ceil((hi - lo) / sp).astype(int) + 1
+    ref = sitk.Image([int(v) for v in n], sitk.sitkUInt8)
+    ref.SetSpacing(tuple(sp))
+    ref.SetDirection(tuple(R.ravel()))
+    ref.SetOrigin(tuple(R @ lo))
+    return ref
+
+
+@pytest.fixture(scope="module")
+def mask_folder(native, tmp_path_factory):
+    """A TotalSegmentator-style folder on an oblique 0.8 x 0.8 x 2.5 mm grid (module docstring).
+
+    Returns (folder, the grid's voxel volume in ml, the thyroid mask's voxel count).
+    """
+    import SimpleITK as sitk
+
+    vol = native.label_volume
+    data = vol.data.copy()
+    ys, zs = vol.centres(1), vol.centres(2)
+    yy, zz = np.meshgrid(ys, zs, indexing="ij")
+    dent = np.zeros(yy.shape, dtype=bool)
+    for cy, cz, r in DENTS:
+        dent |= (yy - cy) ** 2 + (zz - cz) ** 2 <= r * r
+    data[:, dent] = 0
+    carved = type(vol)(data=data, spacing_m=vol.spacing_m, origin_m=vol.origin_m)
+    # An axial CT's axes (LPS, k along S), rotated 10 degrees about an oblique axis.
+    R = _rotation([1.0, 1.0, 0.3], 10.0)
+    ref = _oblique_grid(_lps_image(carved), (0.8, 0.8, 2.5), R)
+    labels = sitk.Resample(
+        _lps_image(carved), ref, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8
+    )
+    arr = sitk.GetArrayFromImage(labels)
+    # Sides in patient coordinates: LPS x > 0 is the patient's left.
+    idx = np.indices(arr.shape, sparse=False).reshape(3, -1)[::-1].T.astype(float)
+    pts_x = (
+        ref.GetOrigin()[0]
+        + (idx * np.array(ref.GetSpacing())) @ np.array(ref.GetDirection()).reshape(3, 3)[0]
+    )
+    left = (pts_x > 0).reshape(arr.shape)
+    masks = {
+        "body": arr > 0,
+        "thyroid_gland": np.isin(arr, [T["thyroid"], T["cyst"], T["lesion"]]),
+        "trachea": np.isin(arr, [T["trachea_air"], T["cartilage"]]),
+        "common_carotid_artery_left": (arr == T["carotid"]) & left,
+        "common_carotid_artery_right": (arr == T["carotid"]) & ~left,
+        "internal_jugular_vein_left": (arr == T["jugular"]) & left,
+        "internal_jugular_vein_right": (arr == T["jugular"]) & ~left,
+        "sternocleidomastoid_left": (arr == T["sternocleidomastoid"]) & left,
+        "sternocleidomastoid_right": (arr == T["sternocleidomastoid"]) & ~left,
+        "vertebrae_C6": arr == T["bone"],
+        "kidney_left": np.zeros(arr.shape, dtype=bool),  # a name we ignore
+    }
+    folder = tmp_path_factory.mktemp("ts") / "segmentations"
+    folder.mkdir()
+    for name, m in masks.items():
+        img = sitk.GetImageFromArray(m.astype(np.uint8))
+        img.CopyInformation(ref)
+        sitk.WriteImage(img, str(folder / f"{name}.nii.gz"), useCompression=True)
+    voxel_ml = float(np.prod(ref.GetSpacing())) * 1e-3
+    return folder, voxel_ml, int(masks["thyroid_gland"].sum())
+
+
+@pytest.fixture(scope="module")
+def imported_ts(mask_folder, tmp_path_factory):
+    folder, _, _ = mask_folder
+    return import_phantom(folder, tmp_path_factory.mktemp("ts_out") / "ts", voxel_mm=VOXEL_MM)
+
+
+# -- the outline neck -----------------------------------------------------------------------
+
+
+def _ellipse_outline(ay=0.06, az=0.05, n=64):
+    t = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    return np.stack([ay * np.cos(t), az * np.sin(t)], axis=1)
+
+
+def test_outline_neck_matches_the_ellipse_it_approximates():
+    poly = _ellipse_outline(n=256)
+    neck = OutlineNeck(
+        semi_axis_y_m=0.06, semi_axis_z_m=0.05, length_m=0.1, outline_yz=poly, centre_yz=(0, 0)
+    )
+    ys = np.linspace(-0.05, 0.05, 11)
+    exact = 0.05 * np.sqrt(1 - (ys / 0.06) ** 2)
+    assert np.allclose(neck.skin_z(ys), exact, atol=5e-5)
+    n = neck.skin_normal(np.array([0.0, 0.03]))
+    assert np.allclose(n[0], [0, 1], atol=1e-3)
+    ref = np.array([0.03 / 0.06**2, exact[8] / 0.05**2])
+    assert np.dot(n[1], ref / np.linalg.norm(ref)) > 0.999
+    inside = neck.contains(np.array([[0.0, 0.0, 0.049], [0.0, 0.0, 0.051], [0.06, 0.0, 0.0]]))
+    assert inside.tolist() == [True, False, False]
+    assert np.isnan(neck.skin_z(0.07))
+
+
+def test_tetrahedral_and_surface_meshes_enclose_the_extruded_outline():
+    poly = _ellipse_outline()
+    poly[10] *= 0.8  # a dent: a non-convex section
+    neck = OutlineNeck(
+        semi_axis_y_m=0.06, semi_axis_z_m=0.05, length_m=0.1, outline_yz=poly, centre_yz=(0, 0)
+    )
+    y, z = neck.outline_yz[:, 0], neck.outline_yz[:, 1]
+    area = 0.5 * np.sum(y * np.roll(z, -1) - np.roll(y, -1) * z)
+    v, t = tetrahedral_neck_mesh(neck)
+    a, b, c, d = (v[t[:, k]] for k in range(4))
+    vols = np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6
+    assert vols.min() > 0
+    assert vols.sum() == pytest.approx(area * 0.1, rel=1e-9)
+    sv, st = surface_neck_mesh(neck)
+    assert mesh_volume(sv, st) == pytest.approx(area * 0.1, rel=1e-9)
+
+
+# -- round trip -----------------------------------------------------------------------------
+
+
+def test_export_writes_a_patient_oriented_label_map(native, round_trip):
+    import SimpleITK as sitk
+
+    _, image = round_trip
+    img = sitk.ReadImage(str(image))
+    assert np.allclose(np.array(img.GetDirection()).reshape(3, 3), R_LPS_N)
+    assert np.allclose(img.GetSpacing(), [VOXEL_MM] * 3)
+    # N's origin at the LPS origin; its x (caudal) runs along -S.
+    p = img.TransformContinuousIndexToPhysicalPoint([0.0, 0.0, 0.0])
+    assert np.allclose(p, R_LPS_N @ native.label_volume.origin_m * 1e3)
+    assert (image.parent / "cirs074.labels.yaml").is_file()
+
+
+def test_round_trip_ground_truth_within_half_a_percent(native, round_trip):
+    phantom, _ = round_trip
+    truth = native.phantom.ground_truth()
+    gt = phantom.ground_truth()
+    assert gt["thyroid_ml"] == pytest.approx(truth["thyroid_ml"], rel=0.005)
+    for side in ("left", "right"):
+        assert gt["lobes_ml"][side] == pytest.approx(truth["lobes_ml"][side], rel=0.005)
+        assert gt["mesh_lobes_ml"][side] == pytest.approx(truth["lobes_ml"][side], rel=0.01)
+    # The map's own count is the imported truth; the imaging grid resamples it.
+    grid_ml = native.summary["label_grid_thyroid_ml"]
+    assert gt["thyroid_ml"] == pytest.approx(grid_ml, rel=1e-9)
+    assert gt["grid_thyroid_ml"] == pytest.approx(grid_ml, rel=0.002)
+
+
+def test_round_trip_fits_the_native_frame(native, round_trip):
+    phantom, _ = round_trip
+    R = np.array(phantom.raw["source"]["frame"]["R_lps_n"])
+    assert np.allclose(R, R_LPS_N, atol=1e-3)
+    n = phantom.neck
+    assert n.semi_axis_y_m == pytest.approx(0.060, abs=0.5e-3)
+    assert 2 * n.semi_axis_z_m == pytest.approx(0.100, abs=1e-3)
+    assert n.skin_z(0.0) - n.skin_z(0.04) == pytest.approx(
+        native.phantom.neck.skin_z(0.0) - native.phantom.neck.skin_z(0.04), abs=0.5e-3
+    )
+    # Lobe centres: the native label volume's lobe centroids, shifted by the fitted origin.
+    for side, sign in (("left", 1), ("right", -1)):
+        c = phantom.lobe_centre_N(side)
+        assert sign * c[1] > 0.015
+        x0, x1 = phantom.lobe_x_range(side)
+        n0, n1 = native.phantom.lobe_x_range(side)
+        assert x1 - x0 == pytest.approx(n1 - n0, abs=1.5e-3)
+
+
+def test_imported_phantom_loads_everywhere_a_phantom_does(round_trip, tmp_path):
+    from rsv_drake.phantom.show import write_slice_pngs
+    from rsv_drake.scenario import Scenario
+
+    phantom, _ = round_trip
+    again = load_phantom(phantom.folder)
+    assert isinstance(again, ImportedPhantom)
+    scenario = Scenario(phantom=str(phantom.folder))
+    assert isinstance(scenario.load_phantom(), ImportedPhantom)
+    X_WP = scenario.skin_target_pose()
+    p_N = scenario.X_WN().inverse() @ X_WP.translation()
+    assert p_N[2] == pytest.approx(float(phantom.neck.skin_z(p_N[1])), abs=1e-6)
+    result = build_phantom(phantom)
+    assert result.label_volume_path == phantom.label_volume_path
+    assert result.neck_mesh_path.suffix == ".vtk"
+    pngs = write_slice_pngs(phantom, tmp_path, pixel_mm=1.0)
+    assert len(pngs) == 4 and all(p.stat().st_size > 1000 for p in pngs)
+
+
+# -- a TotalSegmentator-style folder on an oblique anisotropic grid ---------------------------
+
+
+def test_mask_folder_ground_truth(native, mask_folder, imported_ts):
+    _, voxel_ml, n_thyroid = mask_folder
+    gt = imported_ts.ground_truth()
+    truth = native.phantom.ground_truth()
+    # The imported truth is the masks' own volume (NIfTI stores the spacing as float32).
+    assert gt["thyroid_ml"] == pytest.approx(n_thyroid * voxel_ml, rel=1e-6)
+    # Against the continuous gland: nearest-neighbour resampling onto 0.8 x 0.8 x 2.5 mm voxels
+    # moves each boundary voxel's centre by up to half a voxel either way; over the ~3000
+    # boundary voxels of a lobe these cancel to well under 1 % (measured: see the report), and
+    # the midline split adds the fitted axis's error (a fraction of a degree) on the isthmus.
+    assert gt["thyroid_ml"] == pytest.approx(truth["thyroid_ml"], rel=0.01)
+    for side in ("left", "right"):
+        assert gt["lobes_ml"][side] == pytest.approx(truth["lobes_ml"][side], rel=0.02)
+        assert gt["mesh_lobes_ml"][side] == pytest.approx(gt["lobes_ml"][side], rel=0.03)
+    assert "kidney_left" in imported_ts.raw["source"]["ignored"]
+
+
+def test_mask_folder_frame_follows_the_trachea(imported_ts):
+    R = np.array(imported_ts.raw["source"]["frame"]["R_lps_n"])
+    # The phantom's trachea is N's x: the fitted axis is cirs074's, whatever the grid.
+    for k in range(3):
+        assert np.dot(R[:, k], R_LPS_N[:, k]) > np.cos(np.deg2rad(0.5))
+
+
+def test_mask_folder_non_convex_outline_and_layers(imported_ts):
+    neck = imported_ts.neck
+    # The dents: the skin at |y| = 50 mm lies under the ellipse's.
+    ellipse_z = 0.05 * np.sqrt(1 - (0.05 / 0.06) ** 2)
+    for y in (0.05, -0.05):
+        assert neck.skin_z(y) < ellipse_z - 0.0015
+    poly = neck.outline_yz
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(poly).volume  # the area in 2-D
+    y, z = poly[:, 0], poly[:, 1]
+    area = 0.5 * np.sum(y * np.roll(z, -1) - np.roll(y, -1) * z)
+    assert area < hull * 0.998
+    # The layer model: skin on the anterior surface, fat under it, the gland untouched.
+    vol = imported_ts.label_volume
+    col = vol.sample(
+        np.stack([np.zeros(200), np.full(200, 0.021), np.linspace(0.06, 0.0, 200)], -1)
+    )
+    inside = col[col > 0]
+    assert inside[0] == T["skin"]
+    assert T["fat"] in inside[:20]
+    assert T["thyroid"] in inside
+
+
+# -- errors ---------------------------------------------------------------------------------
+
+
+def _write_map(path, arr, spacing=(1.0, 1.0, 1.0)):
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(arr.astype(np.uint8))
+    img.SetSpacing(spacing)
+    sitk.WriteImage(img, str(path))
+    return path
+
+
+def _labels(path, mapping):
+    import yaml
+
+    path.write_text(yaml.safe_dump({"labels": mapping}))
+    return path
+
+
+@pytest.mark.parametrize(
+    "case, expect",
+    [
+        ("no_thyroid", "no thyroid"),
+        ("no_body", "no body outline"),
+        ("too_coarse", "too coarse"),
+        ("no_labels", "--labels"),
+    ],
+)
+def test_import_errors_are_one_line(tmp_path, case, expect):
+    arr = np.zeros((40, 40, 40), dtype=np.uint8)
+    arr[5:35, 5:35, 5:35] = 1  # body
+    arr[10:30, 18:22, 18:22] = 2  # trachea (k, j, i)
+    arr[12:28, 12:17, 22:28] = 3  # thyroid
+    arr[12:28, 23:28, 22:28] = 3
+    mapping = {1: "soft_tissue", 2: "trachea_air", 3: "thyroid"}
+    spacing = (1.0, 1.0, 1.0)
+    if case == "no_thyroid":
+        arr[arr == 3] = 1
+    elif case == "no_body":
+        arr[arr == 1] = 0
+        mapping.pop(1)
+    elif case == "too_coarse":
+        spacing = (1.0, 1.0, 4.0)
+    src = _write_map(tmp_path / "map.nrrd", arr, spacing)
+    labels = None if case == "no_labels" else _labels(tmp_path / "m.yaml", mapping)
+    with pytest.raises(RsvError) as info:
+        import_phantom(src, tmp_path / "out", labels=labels, voxel_mm=0.5)
+    message = str(info.value)
+    assert expect in message
+    assert "\n" not in message
+
+
+# -- contact on the imported non-convex neck --------------------------------------------------
+
+
+@pytest.mark.slow
+def test_contact_force_on_the_imported_neck(imported_ts):
+    from rsv_drake.apps.contact_experiment import run_contact_experiment
+    from rsv_drake.scenario import Scenario
+
+    scenario = Scenario(phantom=str(imported_ts.folder))
+    run = run_contact_experiment(scenario, settle_s=1.5, hold_s=1.0)
+    f = run.summary["force_n"]
+    assert f["mean"] == pytest.approx(5.0, abs=0.1)
+    assert f["rms_error"] <= 0.3
