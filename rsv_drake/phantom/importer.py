@@ -346,7 +346,8 @@ def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
     z_mid = 0.5 * (lo[1] + hi[1])
     x_mid = 0.5 * (x0 + x1)
     origin = t0 + x_mid * x + z_mid * z
-    sp = max(src.image.GetSpacing()) * 1e-3
+    # The subsampled body can miss up to `step` voxels of skin: pad by that and one more.
+    sp = (step + 1) * max(src.image.GetSpacing()) * 1e-3
     return NeckFrame(
         R=R,
         origin=origin,
