@@ -26,6 +26,7 @@ from rsv_drake.phantom.outline_neck import (
     surface_neck_mesh,
     tetrahedral_neck_mesh,
 )
+from rsv_drake.phantom.synthetic_maps import dented, rotation, write_mask_folder
 
 T = TISSUE_IDS
 VOXEL_MM = 0.5
@@ -49,96 +50,19 @@ def round_trip(native, tmp_path_factory):
     return import_phantom(image, d / "phantom", labels=labels, voxel_mm=VOXEL_MM), image
 
 
-def _lps_image(volume):
-    """The label volume as a SimpleITK image in patient LPS (as ``export_label_volume``)."""
-    import SimpleITK as sitk
-
-    from rsv_drake.phantom.label_volume import reversed_axes
-
-    image = sitk.GetImageFromArray(reversed_axes(volume.data))
-    image.SetSpacing(tuple(volume.spacing_m * 1e3))
-    image.SetDirection(tuple(R_LPS_N.ravel()))
-    image.SetOrigin(tuple(R_LPS_N @ volume.origin_m * 1e3))
-    return image
-
-
-def _rotation(axis, deg):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    a = np.deg2rad(deg)
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
-
-
-def _oblique_grid(image, spacing_mm, R):
-    """A grid with direction R and ``spacing_mm`` covering ``image``'s physical extent."""
-    import SimpleITK as sitk
-
-    size = np.array(image.GetSize())
-    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * (size - 1)
-    pts = np.array([image.TransformContinuousIndexToPhysicalPoint(c.tolist()) for c in corners])
-    local = pts @ R  # coordinates along the new axes
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    sp = np.asarray(spacing_mm, float)
-    n = np.ceil((hi - lo) / sp).astype(int) + 1
-    ref = sitk.Image([int(v) for v in n], sitk.sitkUInt8)
-    ref.SetSpacing(tuple(sp))
-    ref.SetDirection(tuple(R.ravel()))
-    ref.SetOrigin(tuple(R @ lo))
-    return ref
-
-
 @pytest.fixture(scope="module")
 def mask_folder(native, tmp_path_factory):
     """A TotalSegmentator-style folder on an oblique 0.8 x 0.8 x 2.5 mm grid (module docstring).
 
     Returns (folder, the grid's voxel volume in ml, the thyroid mask's voxel count).
     """
-    import SimpleITK as sitk
-
-    vol = native.label_volume
-    data = vol.data.copy()
-    ys, zs = vol.centres(1), vol.centres(2)
-    yy, zz = np.meshgrid(ys, zs, indexing="ij")
-    dent = np.zeros(yy.shape, dtype=bool)
-    for cy, cz, r in DENTS:
-        dent |= (yy - cy) ** 2 + (zz - cz) ** 2 <= r * r
-    data[:, dent] = 0
-    carved = type(vol)(data=data, spacing_m=vol.spacing_m, origin_m=vol.origin_m)
-    # An axial CT's axes (LPS, k along S), rotated 10 degrees about an oblique axis.
-    R = _rotation([1.0, 1.0, 0.3], 10.0)
-    ref = _oblique_grid(_lps_image(carved), (0.8, 0.8, 2.5), R)
-    labels = sitk.Resample(
-        _lps_image(carved), ref, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8
-    )
-    arr = sitk.GetArrayFromImage(labels)
-    # Sides in patient coordinates: LPS x > 0 is the patient's left.
-    idx = np.indices(arr.shape, sparse=False).reshape(3, -1)[::-1].T.astype(float)
-    pts_x = (
-        ref.GetOrigin()[0]
-        + (idx * np.array(ref.GetSpacing())) @ np.array(ref.GetDirection()).reshape(3, 3)[0]
-    )
-    left = (pts_x > 0).reshape(arr.shape)
-    masks = {
-        "body": arr > 0,
-        "thyroid_gland": np.isin(arr, [T["thyroid"], T["cyst"], T["lesion"]]),
-        "trachea": np.isin(arr, [T["trachea_air"], T["cartilage"]]),
-        "common_carotid_artery_left": (arr == T["carotid"]) & left,
-        "common_carotid_artery_right": (arr == T["carotid"]) & ~left,
-        "internal_jugular_vein_left": (arr == T["jugular"]) & left,
-        "internal_jugular_vein_right": (arr == T["jugular"]) & ~left,
-        "sternocleidomastoid_left": (arr == T["sternocleidomastoid"]) & left,
-        "sternocleidomastoid_right": (arr == T["sternocleidomastoid"]) & ~left,
-        "vertebrae_C6": arr == T["bone"],
-        "kidney_left": np.zeros(arr.shape, dtype=bool),  # a name we ignore
-    }
+    carved = dented(native.label_volume, DENTS)
     folder = tmp_path_factory.mktemp("ts") / "segmentations"
-    folder.mkdir()
-    for name, m in masks.items():
-        img = sitk.GetImageFromArray(m.astype(np.uint8))
-        img.CopyInformation(ref)
-        sitk.WriteImage(img, str(folder / f"{name}.nii.gz"), useCompression=True)
-    voxel_ml = float(np.prod(ref.GetSpacing())) * 1e-3
-    return folder, voxel_ml, int(masks["thyroid_gland"].sum())
+    # An axial CT's axes (LPS, k along S), rotated 10 degrees about an oblique axis.
+    made = write_mask_folder(
+        carved, folder, spacing_mm=(0.8, 0.8, 2.5), R=rotation([1.0, 1.0, 0.3], 10.0)
+    )
+    return folder, made["voxel_ml"], made["thyroid_voxels"]
 
 
 @pytest.fixture(scope="module")
