@@ -1,4 +1,6 @@
-"""Parametric neck phantoms: definitions, label volumes, contact geometry, ground-truth volumes.
+"""Neck phantoms: parametric definitions, label volumes, contact geometry, ground-truth volumes;
+phantoms imported from CT/MRI label maps (:mod:`rsv_drake.phantom.importer`,
+:class:`~rsv_drake.phantom.imported.ImportedPhantom`).
 
 Frame N and units: see :mod:`rsv_drake.phantom.neck` (x caudal, y patient left, z anterior;
 metres). Tissue ids: :mod:`rsv_drake.phantom.labels`.
@@ -20,12 +22,14 @@ from rsv_drake.phantom.definition import (
     load_definition,
     phantom_dir,
 )
+from rsv_drake.phantom.imported import ImportedPhantom, load_imported_phantom
 from rsv_drake.phantom.label_volume import LabelVolume, build_label_volume, read_label_volume
 from rsv_drake.phantom.labels import THYROID_IDS, THYROID_TISSUES, TISSUE_IDS, TISSUE_NAMES
 from rsv_drake.phantom.neck import NeckGeometry, extruded_ellipse_mesh, write_obj
 
 __all__ = [
     "BuildResult",
+    "ImportedPhantom",
     "LabelVolume",
     "NeckGeometry",
     "Phantom",
@@ -41,6 +45,7 @@ __all__ = [
     "default_cache_dir",
     "extruded_ellipse_mesh",
     "load_definition",
+    "load_imported_phantom",
     "load_phantom",
     "neck_proximity_properties",
     "phantom_dir",

@@ -48,8 +48,13 @@ def orthogonal_slices(phantom, pixel_mm: float = 0.2) -> dict[str, dict]:
     cl, cr = phantom.lobe_centre_N("left"), phantom.lobe_centre_N("right")
     x_c = 0.5 * (cl[0] + cr[0])
     z_c = 0.5 * (cl[2] + cr[2])
-    ys = np.arange(-ay, ay + h / 2, h)
-    zs = np.arange(-az, az + h / 2, h)
+    outline = getattr(neck, "outline_yz", None)  # an imported neck: its own section's extent
+    if outline is not None:
+        (y0, z0), (y1, z1) = outline.min(axis=0), outline.max(axis=0)
+    else:
+        y0, y1, z0, z1 = -ay, ay, -az, az
+    ys = np.arange(y0, y1 + h / 2, h)
+    zs = np.arange(z0, z1 + h / 2, h)
     xs = np.arange(-hl, hl + h / 2, h)
     out = {}
 
