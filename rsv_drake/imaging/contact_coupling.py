@@ -158,6 +158,8 @@ def column_indentation(
     R, t = X[:3, :3], X[:3, 3]
     face = t[None, :] + column_lateral_m(config)[:, None] * R[:, 1][None, :]  # (cols, 3)
     b = R[:, 2]
+    if getattr(neck, "outline_yz", None) is not None:  # an imported neck's polygonal section
+        return _outline_indentation(face, b, neck, surface_margin_m)
     iy, iz = 1.0 / neck.semi_axis_y_m**2, 1.0 / neck.semi_axis_z_m**2
     fy, fz = face[:, 1], face[:, 2]
     a = b[1] * b[1] * iy + b[2] * b[2] * iz
@@ -176,4 +178,38 @@ def column_indentation(
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         cos = np.abs(normal @ b[1:]) / max(float(np.linalg.norm(b[1:])), 1e-12)
         out[inside] -= surface_margin_m / np.maximum(cos, 0.5)
+    return np.maximum(out, 0.0)
+
+
+def _outline_indentation(
+    face: np.ndarray, b: np.ndarray, neck, surface_margin_m: float
+) -> np.ndarray:
+    """:func:`column_indentation` for a polygonal section (``OutlineNeck``): per column, the
+    distance back along the beam to the nearest skin crossing behind an inside face point."""
+    poly = np.asarray(neck.outline_yz)
+    a_ = poly
+    d = np.roll(poly, -1, axis=0) - poly  # edges a + u d, u in [0, 1]
+    inside = neck.contains(face)
+    out = np.zeros(len(face))
+    by, bz = float(b[1]), float(b[2])
+    if by * by + bz * bz <= 1e-12 or not inside.any():
+        return out
+    f = face[:, 1:3][:, None, :]  # (cols, 1, 2)
+    # f + s b = a + u d: solve the 2x2 system per (column, edge).
+    den = by * (-d[:, 1]) - bz * (-d[:, 0])  # det [b, -d]
+    rel = a_[None, :, :] - f  # (cols, edges, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (rel[..., 0] * (-d[:, 1]) - rel[..., 1] * (-d[:, 0])) / den
+        u = (by * rel[..., 1] - bz * rel[..., 0]) / den
+    ok = np.isfinite(s) & (u >= 0) & (u <= 1) & (s <= 0)
+    s_in = np.where(ok, s, -np.inf).max(axis=1)  # the crossing nearest behind the face
+    k = np.where(ok, s, -np.inf).argmax(axis=1)
+    hit = inside & np.isfinite(s_in)
+    out[hit] = -s_in[hit]
+    if surface_margin_m > 0 and hit.any():
+        e = d[k[hit]]
+        n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        cos = np.abs(n @ np.array([by, bz])) / float(np.hypot(by, bz))
+        out[hit] -= surface_margin_m / np.maximum(cos, 0.5)
     return np.maximum(out, 0.0)

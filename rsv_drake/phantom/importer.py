@@ -20,8 +20,9 @@ The steps, each a plain function on arrays (SimpleITK reads the files and resamp
 4. Ground truth: the gland's voxel count in the source map (its own grid: no resampling error)
    and a surface mesh of it (marching tetrahedra on the trilinear mask at level 0.5), each per
    lobe: the map's left/right labels if it has them, else the midline y = 0 of N.
-5. The contact neck: the body's section (the union over the kept length) as a star-shaped
-   outline, extruded; a tetrahedral mesh for Drake (:mod:`rsv_drake.phantom.outline_neck`).
+5. The contact neck: the body's typical section (in the body in at least half the kept axial
+   slices) as a star-shaped outline, extruded; a tetrahedral mesh for Drake
+   (:mod:`rsv_drake.phantom.outline_neck`).
 """
 
 from __future__ import annotations
@@ -575,7 +576,10 @@ def import_phantom(
     gt["grid_thyroid_ml"] = volume.count(THYROID_IDS) * volume.voxel_volume_m3 * 1e6
 
     ys, zs = volume.centres(1), volume.centres(2)
-    outline, centre = star_outline(body.any(axis=0), ys, zs)
+    # The typical section: where the body is in at least half the axial slices kept (the union
+    # would take the outermost staircase step of a coarse oblique grid everywhere).
+    typical = np.count_nonzero(body, axis=0) >= 0.5 * body.shape[0]
+    outline, centre = star_outline(typical, ys, zs)
     ax = np.abs(outline)
     neck = OutlineNeck(
         semi_axis_y_m=float(ax[:, 0].max()),

@@ -137,7 +137,8 @@ def star_outline(
     Returns:
         (outline (n_angles, 2) CCW in (y, z), centre (2,)); each vertex is where its ray last
         leaves the mask (the outermost skin: a fold under an overhang is bridged), marched in
-        quarter-pixel steps, plus half a pixel (a pixel centre lies half a pixel inside).
+        quarter-pixel steps with nearest-pixel lookups, so on the edge of the last pixel (the
+        voxelized body's surface) to within an eighth of a pixel.
     """
     jj, kk = np.nonzero(mask_yz)
     if jj.size == 0:
@@ -158,7 +159,7 @@ def star_outline(
     if not inside[:, 0].all():
         raise DefinitionError("the body outline is not star-shaped about its centroid")
     last = inside.shape[1] - 1 - np.argmax(inside[:, ::-1], axis=1)
-    r = t[last] + 0.5 * h
+    r = t[last] + 0.125 * h
     outline = centre + r[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
     return outline, centre
 
