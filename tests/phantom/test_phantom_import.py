@@ -297,3 +297,71 @@ def test_contact_force_on_the_imported_neck(imported_ts):
     f = run.summary["force_n"]
     assert f["mean"] == pytest.approx(5.0, abs=0.1)
     assert f["rms_error"] <= 0.3
+
+
+# -- headers: RAS or LPS storage, NIfTI or NRRD; a map that splits the gland ------------------
+
+
+def _flipped_ras(image):
+    """The same physical image stored with its first two index axes reversed, the direction to
+    match: the index order of a RAS-stored array."""
+    import SimpleITK as sitk
+
+    arr = sitk.GetArrayFromImage(image)[:, ::-1, ::-1]
+    out = sitk.GetImageFromArray(np.ascontiguousarray(arr))
+    d = np.array(image.GetDirection()).reshape(3, 3)
+    size = np.array(image.GetSize())
+    new_origin = image.TransformIndexToPhysicalPoint([int(size[0] - 1), int(size[1] - 1), 0])
+    d2 = d.copy()
+    d2[:, 0] *= -1
+    d2[:, 1] *= -1
+    out.SetSpacing(image.GetSpacing())
+    out.SetDirection(tuple(d2.ravel()))
+    out.SetOrigin(new_origin)
+    return out
+
+
+def test_storage_order_and_format_do_not_change_the_import(native, round_trip, tmp_path):
+    import SimpleITK as sitk
+
+    phantom, image = round_trip
+    labels = image.parent / "cirs074.labels.yaml"
+    flipped = tmp_path / "flipped.nrrd"
+    sitk.WriteImage(_flipped_ras(sitk.ReadImage(str(image))), str(flipped), useCompression=True)
+    other = import_phantom(flipped, tmp_path / "p", labels=labels, voxel_mm=VOXEL_MM)
+    a, b = phantom.ground_truth(), other.ground_truth()
+    assert b["thyroid_ml"] == pytest.approx(a["thyroid_ml"], rel=1e-9)
+    assert b["lobes_ml"]["left"] == pytest.approx(a["lobes_ml"]["left"], rel=1e-9)
+    Ra = np.array(phantom.raw["source"]["frame"]["R_lps_n"])
+    Rb = np.array(other.raw["source"]["frame"]["R_lps_n"])
+    assert np.allclose(Ra, Rb, atol=1e-9)
+    # The grid's extent comes from every 2nd body voxel, which the flip picks differently
+    # (grid origins differ by under a voxel); the gland on it is the same to 0.2 %.
+    assert np.allclose(phantom.label_volume.origin_m, other.label_volume.origin_m, atol=5e-4)
+    assert b["grid_thyroid_ml"] == pytest.approx(a["grid_thyroid_ml"], rel=0.002)
+
+
+def test_a_map_with_left_and_right_lobe_labels_splits_by_them(native, tmp_path):
+    vol = native.label_volume
+    data = vol.data.copy()
+    # Label the gland's left side 20 (patient left, N's y > 2 mm) and the rest 21: the split
+    # follows the labels, not the midline.
+    ys = vol.centres(1)
+    gland = np.isin(data, [T["thyroid"], T["cyst"], T["lesion"]])
+    left = gland & (ys[None, :, None] > 0.002)
+    data[left] = 20
+    data[gland & ~left] = 21
+    split = type(vol)(data=data, spacing_m=vol.spacing_m, origin_m=vol.origin_m)
+    image, labels = export_label_volume(split, tmp_path / "split.nii.gz")
+    import yaml
+
+    mapping = yaml.safe_load(labels.read_text())["labels"]
+    mapping.update({20: "thyroid_left", 21: "thyroid_right"})
+    labels.write_text(yaml.safe_dump({"labels": mapping}))
+    ph = import_phantom(image, tmp_path / "p", labels=labels, voxel_mm=VOXEL_MM)
+    gt = ph.ground_truth()
+    voxel_ml = float(np.prod(vol.spacing_m)) * 1e6
+    assert gt["split"].startswith("map labels")
+    assert gt["lobes_ml"]["left"] == pytest.approx(left.sum() * voxel_ml, rel=1e-6)
+    assert gt["lobes_ml"]["right"] == pytest.approx((gland & ~left).sum() * voxel_ml, rel=1e-6)
+    assert ph.label_volume.count([T["thyroid"]]) > 0
