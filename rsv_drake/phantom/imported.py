@@ -170,7 +170,8 @@ class ImportedPhantom:
         return self.label_volume.sample(points_N)
 
     def lobe_centre_N(self, side: str) -> np.ndarray:
-        """Centroid of a lobe's voxels ('left' = +y, 'right' = -y) in N, metres (3,)."""
+        """Reference centre of a lobe ('left' = +y, 'right' = -y) in N, metres (3,): mid-length
+        along x, on the centre line (the centroid of its section there), as a parametric lobe's."""
         return self._lobes[self._side(side)][0].copy()
 
     def lobe_x_range(self, side: str) -> tuple[float, float]:

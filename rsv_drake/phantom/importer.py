@@ -492,10 +492,16 @@ def thyroid_ground_truth(src: SourceMap, frame: NeckFrame, *, mesh_step_mm: floa
         all_v.append(v_n)
         all_t.append(t + n_v)
         n_v += v.shape[0]
-    centres = {
-        "left": p_n[left].mean(axis=0),
-        "right": p_n[right].mean(axis=0),
-    }
+    # A lobe's centre as the parametric phantoms define it (``LobeShape.centre``): mid-length
+    # along the neck axis, on the centre line (the centroid of the lobe's section there, a slab
+    # one source voxel thick), which is where placement puts the probe to seek both poles.
+    slab = max(float(sp.max()) * 1e-3, 1e-3)
+    centres = {}
+    for side, sel in (("left", left), ("right", right)):
+        q = p_n[sel]
+        mid = 0.5 * (q[:, 0].min() + q[:, 0].max())
+        near = np.abs(q[:, 0] - mid) <= 0.5 * slab
+        centres[side] = np.array([mid, *q[near, 1:].mean(axis=0)])
     x_ranges = {
         "left": (float(p_n[left, 0].min()), float(p_n[left, 0].max())),
         "right": (float(p_n[right, 0].min()), float(p_n[right, 0].max())),

@@ -153,10 +153,11 @@ def test_round_trip_fits_the_native_frame(native, round_trip):
     assert n.skin_z(0.0) - n.skin_z(0.04) == pytest.approx(
         native.phantom.neck.skin_z(0.0) - native.phantom.neck.skin_z(0.04), abs=0.5e-3
     )
-    # Lobe centres: the native label volume's lobe centroids, shifted by the fitted origin.
-    for side, sign in (("left", 1), ("right", -1)):
+    # Lobe centres: the native reference centres (mid-length, on the centre line); the frames'
+    # origins differ by the fitted one's placement (under a voxel of the body's extent here).
+    for side in ("left", "right"):
         c = phantom.lobe_centre_N(side)
-        assert sign * c[1] > 0.015
+        assert np.allclose(c, native.phantom.lobe_centre_N(side), atol=1.5e-3)
         x0, x1 = phantom.lobe_x_range(side)
         n0, n1 = native.phantom.lobe_x_range(side)
         assert x1 - x0 == pytest.approx(n1 - n0, abs=1.5e-3)
