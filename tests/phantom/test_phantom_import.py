@@ -366,3 +366,60 @@ def test_a_map_with_left_and_right_lobe_labels_splits_by_them(native, tmp_path):
     assert gt["lobes_ml"]["left"] == pytest.approx(left.sum() * voxel_ml, rel=1e-6)
     assert gt["lobes_ml"]["right"] == pytest.approx((gland & ~left).sum() * voxel_ml, rel=1e-6)
     assert ph.label_volume.count([T["thyroid"]]) > 0
+
+
+# -- the command line -------------------------------------------------------------------------
+
+
+def test_export_and_import_commands(tmp_path, capsys):
+    from rsv_drake.cli import main
+
+    out = tmp_path / "normal_small.nii.gz"
+    cache = str(tmp_path / "cache")
+    assert (
+        main(
+            [
+                "phantom",
+                "export",
+                "normal_small",
+                "--out",
+                str(out),
+                "--voxel-mm",
+                "0.5",
+                "--cache-dir",
+                cache,
+            ]
+        )
+        == 0
+    )
+    labels = tmp_path / "normal_small.labels.yaml"
+    assert labels.is_file()
+    folder = tmp_path / "ns"
+    summary = tmp_path / "ns.json"
+    args = [
+        "phantom",
+        "import",
+        str(out),
+        "--labels",
+        str(labels),
+        "--out",
+        str(folder),
+        "--voxel-mm",
+        "0.5",
+        "--json",
+        str(summary),
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "ground-truth thyroid volume" in printed
+    import json
+
+    gt = json.loads(summary.read_text())
+    truth = load_phantom("normal_small").ground_truth()
+    assert gt["thyroid_ml"] == pytest.approx(truth["thyroid_ml"], rel=0.005)
+    # Without --labels (and no sidecar) a multi-label map is refused with one line, exit 2.
+    bare = tmp_path / "bare.nii.gz"
+    out.rename(bare)
+    assert main(["phantom", "import", str(bare), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("rsv phantom: error:") and "--labels" in err[-1]
