@@ -13,7 +13,9 @@ The steps, each a plain function on arrays (SimpleITK reads the files and resamp
    checked against the gland (which lies anterior to the trachea; a contradicting header is
    overruled), y = z cross x (patient left); N's y = 0 is the trachea axis (the midline). The
    neck keeps the gland's cranio-caudal extent plus ``margin_mm`` each way (within the body).
-3. Resample tissues and the body outline onto N's grid (``voxel_mm``, nearest neighbour), and
+3. Resample tissues onto N's grid (``voxel_mm``, nearest neighbour; the body outline and the
+   gland from their masks' trilinear interpolation at 0.5, so a coarse grid's staircase does not
+   become air pockets or a jagged gland), and
    fill what the map leaves unlabelled inside the body with the layer model: skin, fat, muscle
    bands by in-plane depth below the body outline (a 2-D distance transform per axial slice),
    soft tissue deeper.
@@ -374,8 +376,26 @@ def _n_grid(frame: NeckFrame, voxel_mm: float):
     return shape, origin, h
 
 
-def resample_to_n(src: SourceMap, array: np.ndarray, frame: NeckFrame, voxel_mm: float):
-    """``array`` (on the source grid, uint8) resampled to N's grid, nearest neighbour; (i, j, k)."""
+def resample_to_n(
+    src: SourceMap, array: np.ndarray, frame: NeckFrame, voxel_mm: float, *, smooth: bool = False
+):
+    """``array`` (on the source grid, uint8) resampled to N's grid; (i, j, k).
+
+    Nearest neighbour (labels), or with ``smooth`` a binary mask's trilinear interpolation
+    thresholded at 0.5: a coarse or oblique grid's staircase (2.5 mm steps across a 10-degree
+    tilted neck) becomes the surface between the voxel centres instead of air pockets under the
+    probe and a jagged gland.
+    """
+    import SimpleITK as sitk
+
+    if smooth:
+        m = np.ascontiguousarray(array, dtype=np.uint8) * np.uint8(254)  # 0 / 254: 127 is 0.5
+        out, origin, h = _resample(src, m, frame, voxel_mm, sitk.sitkLinear)
+        return out >= 127, origin, h
+    return _resample(src, array, frame, voxel_mm, sitk.sitkNearestNeighbor)
+
+
+def _resample(src: SourceMap, array: np.ndarray, frame: NeckFrame, voxel_mm: float, interp):
     import SimpleITK as sitk
 
     shape, origin, h = _n_grid(frame, voxel_mm)
@@ -385,7 +405,7 @@ def resample_to_n(src: SourceMap, array: np.ndarray, frame: NeckFrame, voxel_mm:
     ref.SetSpacing([voxel_mm] * 3)
     ref.SetDirection(tuple(frame.R.ravel()))
     ref.SetOrigin(tuple((frame.origin + frame.R @ origin) * 1e3))
-    out = sitk.Resample(img, ref, sitk.Transform(), sitk.sitkNearestNeighbor, 0, sitk.sitkUInt8)
+    out = sitk.Resample(img, ref, sitk.Transform(), interp, 0, sitk.sitkUInt8)
     return reversed_axes(sitk.GetArrayViewFromImage(out)), origin, h
 
 
@@ -573,8 +593,22 @@ def import_phantom(
     gt, (gv, gtri), centres, x_ranges, bounds = thyroid_ground_truth(src, frame)
     t = tick("ground truth", t)
     tissue, origin, h = resample_to_n(src, src.tissue, frame, voxel_mm)
-    body, _, _ = resample_to_n(src, src.body.view(np.uint8), frame, voxel_mm)
-    body = body.astype(bool)
+    # The body outline and the gland from their masks' interpolation (``resample_to_n``); tissue
+    # that nearest-neighbour put outside the smooth body is dropped, gland voxels outside the
+    # smooth gland are left to the layer model, and the smooth gland's new voxels are thyroid.
+    body, _, _ = resample_to_n(src, src.body.view(np.uint8), frame, voxel_mm, smooth=True)
+    gland_src = _ids_mask(src.tissue, THYROID_IDS)
+    gland, _, _ = resample_to_n(src, gland_src.view(np.uint8), frame, voxel_mm, smooth=True)
+    del gland_src
+    lut = np.zeros(256, dtype=bool)
+    lut[list(THYROID_IDS)] = True
+    for i in range(tissue.shape[0]):  # slab by slab: no full-size temporaries
+        sl, g, b = tissue[i], gland[i], body[i]
+        was = lut[sl]
+        sl[was & ~g] = 0
+        sl[g & ~was] = TISSUE_IDS["thyroid"]
+        sl[~b] = 0
+    del gland
     t = tick("resample", t)
     filled = fill_layers(tissue, body, h, layers)
     t = tick("layers", t)
