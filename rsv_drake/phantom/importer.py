@@ -18,7 +18,8 @@ The steps, each a plain function on arrays (SimpleITK reads the files and resamp
    become air pockets or a jagged gland), and
    fill what the map leaves unlabelled inside the body with the layer model: skin, fat, muscle
    bands by in-plane depth below the body outline (a 2-D distance transform per axial slice),
-   soft tissue deeper.
+   soft tissue deeper; an airway labelled as one tube with no cartilage gets a 2 mm cartilage
+   wall the same way.
 4. Ground truth: the gland's voxel count in the source map (its own grid: no resampling error)
    and a surface mesh of it (marching tetrahedra on the trilinear mask at level 0.5), each per
    lobe: the map's left/right labels if it has them, else the midline y = 0 of N.
@@ -68,6 +69,9 @@ class Layers:
     skin_mm: float = 2.0
     fat_mm: float = 3.5
     muscle_mm: float = 4.0  # a muscle band (strap_muscle acoustics) under the fat
+    # A map that labels the airway as one tube (TotalSegmentator's ``trachea``) and no cartilage:
+    # its outer shell of this thickness becomes the cartilage wall (cirs074's is 2 mm).
+    trachea_wall_mm: float = 2.0
 
 
 @dataclass
@@ -434,6 +438,29 @@ def fill_layers(tissue: np.ndarray, body: np.ndarray, h: float, layers: Layers) 
     return filled
 
 
+def add_trachea_wall(tissue: np.ndarray, h: float, wall_mm: float) -> int:
+    """Turn the outer ``wall_mm`` of the airway (``trachea_air``, per axial slice) into
+    cartilage; returns the count. For maps whose trachea label is the whole tube."""
+    from scipy.ndimage import distance_transform_edt
+
+    air, cart = TISSUE_IDS["trachea_air"], TISSUE_IDS["cartilage"]
+    n = 0
+    for i in range(tissue.shape[0]):
+        sl = tissue[i]
+        m = sl == air
+        if not m.any():
+            continue
+        jj, kk = np.nonzero(m)
+        a0, a1 = max(jj.min() - 1, 0), min(jj.max() + 2, m.shape[0])
+        b0, b1 = max(kk.min() - 1, 0), min(kk.max() + 2, m.shape[1])
+        sub = m[a0:a1, b0:b1]
+        depth = distance_transform_edt(np.pad(sub, 1), sampling=h)[1:-1, 1:-1] - 0.5 * h
+        wall = sub & (depth < wall_mm * 1e-3)
+        sl[a0:a1, b0:b1][wall] = cart
+        n += int(wall.sum())
+    return n
+
+
 # ---------------------------------------------------------------------------------------------
 # 4. Ground truth
 
@@ -611,6 +638,9 @@ def import_phantom(
     del gland
     t = tick("resample", t)
     filled = fill_layers(tissue, body, h, layers)
+    walled = 0
+    if not np.any(src.tissue == TISSUE_IDS["cartilage"]) and layers.trachea_wall_mm > 0:
+        walled = add_trachea_wall(tissue, h, layers.trachea_wall_mm)
     t = tick("layers", t)
     volume = LabelVolume(data=tissue, spacing_m=np.full(3, h), origin_m=origin)
     gt["grid_thyroid_ml"] = volume.count(THYROID_IDS) * volume.voxel_volume_m3 * 1e6
@@ -671,6 +701,8 @@ def import_phantom(
             "fat_mm": layers.fat_mm,
             "muscle_mm": layers.muscle_mm,
             "filled_voxels": filled,
+            "trachea_wall_mm": layers.trachea_wall_mm,
+            "trachea_wall_voxels": walled,
         },
         "source": {
             "path": str(Path(source).resolve()),

@@ -231,6 +231,10 @@ def test_mask_folder_non_convex_outline_and_layers(imported_ts):
     assert inside[0] == T["skin"]
     assert T["fat"] in inside[:20]
     assert T["thyroid"] in inside
+    # The folder's trachea is the whole tube: its outer 2 mm became the cartilage wall.
+    wall = imported_ts.raw["layers"]["trachea_wall_voxels"] * (VOXEL_MM * 1e-3) ** 3
+    outer = np.pi * ((0.010) ** 2 - (0.008) ** 2) * imported_ts.neck.length_m  # cirs074's wall
+    assert wall == pytest.approx(outer, rel=0.15)
 
 
 # -- errors ---------------------------------------------------------------------------------
