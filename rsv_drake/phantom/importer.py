@@ -597,7 +597,6 @@ def import_phantom(
     """
     import sys
 
-    from rsv_drake.phantom.build import contact_summary  # noqa: F401 - same contact fields
     from rsv_drake.phantom.neck import write_obj
 
     if not (isinstance(voxel_mm, int | float) and 0 < voxel_mm <= 1.0):
