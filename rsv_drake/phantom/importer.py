@@ -292,6 +292,7 @@ class NeckFrame:
     lo_yz: np.ndarray  # body extent in N's y, z over the kept length
     hi_yz: np.ndarray
     trachea_points: int
+    trachea_radius_m: float  # the airway's outer radius about the axis (0: no trachea)
     header_anterior_agrees: bool
 
     def to_N(self, p_lps: np.ndarray) -> np.ndarray:
@@ -338,6 +339,11 @@ def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
         z = -z
     y = np.cross(z, x)
     R = np.column_stack([x, y, z])
+    trachea_radius = 0.0
+    if tr.shape[0] >= 50:  # the 95th percentile of the trachea voxels' distance from its axis
+        d = tr - t0
+        radial = d - np.outer(d @ x, x)
+        trachea_radius = float(np.percentile(np.linalg.norm(radial, axis=1), 95))
 
     gx = (gland - t0) @ x
     # The body: every 2nd voxel per axis is enough for its extent.
@@ -362,6 +368,7 @@ def fit_neck_frame(src: SourceMap, *, margin_mm: float = 40.0) -> NeckFrame:
         lo_yz=np.array([lo[0] - sp, lo[1] - z_mid - sp]),
         hi_yz=np.array([hi[0] + sp, hi[1] - z_mid + sp]),
         trachea_points=int(tr.shape[0]),
+        trachea_radius_m=trachea_radius,
         header_anterior_agrees=agrees,
     )
 
@@ -540,14 +547,17 @@ def thyroid_ground_truth(src: SourceMap, frame: NeckFrame, *, mesh_step_mm: floa
         all_t.append(t + n_v)
         n_v += v.shape[0]
     # A lobe's centre as the parametric phantoms define it (``LobeShape.centre``): mid-length
-    # along the neck axis, on the centre line (the centroid of the lobe's section there, a slab
-    # one source voxel thick), which is where placement puts the probe to seek both poles.
+    # along the neck axis, on the centre line: the centroid of the lobe's section there (a slab
+    # one source voxel thick), lateral of the trachea (the isthmus crosses in front of it and is
+    # not the lobe); where placement puts the probe to seek both poles.
     slab = max(float(sp.max()) * 1e-3, 1e-3)
     centres = {}
     for side, sel in (("left", left), ("right", right)):
         q = p_n[sel]
         mid = 0.5 * (q[:, 0].min() + q[:, 0].max())
         near = np.abs(q[:, 0] - mid) <= 0.5 * slab
+        lateral = near & (np.abs(q[:, 1]) >= frame.trachea_radius_m)
+        near = lateral if lateral.sum() >= 10 else near
         centres[side] = np.array([mid, *q[near, 1:].mean(axis=0)])
     x_ranges = {
         "left": (float(p_n[left, 0].min()), float(p_n[left, 0].max())),
@@ -715,6 +725,7 @@ def import_phantom(
                 "R_lps_n": frame.R.tolist(),
                 "origin_lps_mm": (frame.origin * mm).tolist(),
                 "trachea_points": frame.trachea_points,
+                "trachea_radius_mm": frame.trachea_radius_m * mm,
                 "header_anterior_agrees": frame.header_anterior_agrees,
             },
         },

@@ -153,11 +153,13 @@ def test_round_trip_fits_the_native_frame(native, round_trip):
     assert n.skin_z(0.0) - n.skin_z(0.04) == pytest.approx(
         native.phantom.neck.skin_z(0.0) - native.phantom.neck.skin_z(0.04), abs=0.5e-3
     )
-    # Lobe centres: the native reference centres (mid-length, on the centre line); the frames'
-    # origins differ by the fitted one's placement (under a voxel of the body's extent here).
+    # Lobe centres: the native reference centres (mid-length, on the centre line lateral of the
+    # trachea), in the native frame (the fitted origin sits within a voxel or two of cirs074's).
+    o_native = R_LPS_N.T @ np.array(phantom.raw["source"]["frame"]["origin_lps_mm"]) * 1e-3
+    assert np.all(np.abs(o_native) < 1e-3)
     for side in ("left", "right"):
-        c = phantom.lobe_centre_N(side)
-        assert np.allclose(c, native.phantom.lobe_centre_N(side), atol=1.5e-3)
+        c = phantom.lobe_centre_N(side) + o_native
+        assert np.allclose(c, native.phantom.lobe_centre_N(side), atol=0.5e-3)
         x0, x1 = phantom.lobe_x_range(side)
         n0, n1 = native.phantom.lobe_x_range(side)
         assert x1 - x0 == pytest.approx(n1 - n0, abs=1.5e-3)
