@@ -62,7 +62,11 @@ def main() -> None:
         tmp = Path(tmp)
         if args.case == "roundtrip":
             native = build_phantom("cirs074", 0.2)
-            image, labels = export_label_volume(native.label_volume, tmp / "cirs074.nii.gz")
+            image, labels = export_label_volume(
+                native.label_volume,
+                tmp / "cirs074.nii.gz",
+                acoustics=native.phantom.definition.acoustics,
+            )
             t0 = time.perf_counter()
             ph = import_phantom(image, tmp / "rt", labels=labels, voxel_mm=args.voxel_mm)
         elif args.case == "folder":

@@ -179,7 +179,9 @@ def _export(args) -> int:
     from rsv_drake.phantom.importer import export_label_volume
 
     result = build_phantom(args.definition, args.voxel_mm, args.cache_dir, progress=True)
-    image, labels = export_label_volume(result.label_volume, args.out)
+    image, labels = export_label_volume(
+        result.label_volume, args.out, acoustics=result.phantom.definition.acoustics
+    )
     gt = result.phantom.ground_truth()
     print(f"{result.phantom.name}: label map {image} (patient LPS header), labels {labels}")
     print(f"  ground-truth thyroid volume {gt['thyroid_ml']:.3f} ml")

@@ -43,7 +43,7 @@ import numpy as np
 import yaml
 
 from rsv_drake.errors import DefinitionError
-from rsv_drake.phantom.definition import ContactDef
+from rsv_drake.phantom.definition import ContactDef, _acoustics
 from rsv_drake.phantom.outline_neck import OutlineNeck
 
 FORMAT = "rsv-phantom-labels/1"
@@ -138,7 +138,7 @@ class ImportedPhantom:
         self.definition = ImportedDefinition(
             name=self.name,
             source=str(self.path),
-            acoustics=dict(raw.get("acoustics") or {}),
+            acoustics=_acoustics(raw.get("acoustics")),
             definition_hash=self.definition_hash,
         )
         self._volume = None

@@ -623,6 +623,17 @@ def import_phantom(
 
     t = time.perf_counter()
     src = read_source(source, labels)
+    acoustics = {}
+    if labels is not None:
+        from rsv_drake.phantom.label_maps import read_label_map_acoustics
+
+        acoustics = read_label_map_acoustics(labels)
+    elif not Path(source).is_dir():
+        beside = Path(source).parent / f"{_stem(Path(source))}.labels.yaml"
+        if beside.is_file():
+            from rsv_drake.phantom.label_maps import read_label_map_acoustics
+
+            acoustics = read_label_map_acoustics(beside)
     t = tick("read", t)
     frame = fit_neck_frame(src, margin_mm=margin_mm)
     t = tick("frame", t)
@@ -704,7 +715,7 @@ def import_phantom(
             "mu_static": 0.2,
             "mu_dynamic": 0.2,
         },
-        "acoustics": {},
+        "acoustics": acoustics,
         "layers": {
             "skin_mm": layers.skin_mm,
             "fat_mm": layers.fat_mm,
@@ -741,13 +752,16 @@ def import_phantom(
 # Export
 
 
-def export_label_volume(volume: LabelVolume, path: str | Path) -> tuple[Path, Path]:
+def export_label_volume(
+    volume: LabelVolume, path: str | Path, *, acoustics: dict | None = None
+) -> tuple[Path, Path]:
     """Write a phantom's label volume as a patient-oriented image (NIfTI, NRRD, MetaImage).
 
     The header carries N in patient space: N's x (caudal) along -S, y (patient left) along +L,
     z (anterior) along -P (:data:`R_LPS_N`), so a viewer shows the neck as a scan of a supine
     patient and ``rsv phantom import`` reads it back. Our tissue ids are the labels; a
-    ``<stem>.labels.yaml`` beside the image names them.
+    ``<stem>.labels.yaml`` beside the image names them and carries ``acoustics`` (the phantom's
+    tissue overrides), which an import keeps.
 
     Returns:
         (the image, its label map).
@@ -765,5 +779,5 @@ def export_label_volume(volume: LabelVolume, path: str | Path) -> tuple[Path, Pa
     image.SetOrigin(tuple(R_LPS_N @ volume.origin_m * 1e3))
     sitk.WriteImage(image, str(path), useCompression=True)
     mapping = {i: name for i, name in sorted(TISSUE_NAMES.items()) if i != 0}
-    labels = write_label_map(path.parent / f"{_stem(path)}.labels.yaml", mapping)
+    labels = write_label_map(path.parent / f"{_stem(path)}.labels.yaml", mapping, acoustics)
     return path, labels

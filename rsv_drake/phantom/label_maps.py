@@ -11,7 +11,10 @@ to a role:
     ignore          left out (as if unlabelled)
 
 A ``--labels`` file is YAML: ``labels: {1: thyroid, 2: trachea_air, 7: body, ...}`` (ids or
-names as keys).
+names as keys), and optionally ``acoustics:`` as in a phantom definition (tissue or
+``all_tissues`` to TissueProperties fields), which the imported phantom keeps: ``rsv phantom
+export`` writes the exported phantom's (cirs074 is a gel phantom: 1540 m/s throughout), so a
+round trip images as the original.
 """
 
 from __future__ import annotations
@@ -114,8 +117,19 @@ def read_label_map(path: str | Path) -> dict:
     return out
 
 
-def write_label_map(path: str | Path, mapping: dict) -> Path:
-    """Write a ``--labels`` YAML file (ids or names to tissues or roles)."""
+def read_label_map_acoustics(path: str | Path) -> dict:
+    """The validated ``acoustics`` of a ``--labels`` file ({} when it has none)."""
+    from rsv_drake.phantom.definition import _acoustics
+
+    raw = yaml.safe_load(Path(path).read_text())
+    return _acoustics(raw.get("acoustics")) if isinstance(raw, dict) else {}
+
+
+def write_label_map(path: str | Path, mapping: dict, acoustics: dict | None = None) -> Path:
+    """Write a ``--labels`` YAML file (ids or names to tissues or roles; optional acoustics)."""
     path = Path(path)
-    path.write_text(yaml.safe_dump({"labels": dict(mapping)}, sort_keys=False))
+    doc = {"labels": dict(mapping)}
+    if acoustics:
+        doc["acoustics"] = {k: dict(v) for k, v in acoustics.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path

@@ -46,7 +46,9 @@ def native(tmp_path_factory):
 def round_trip(native, tmp_path_factory):
     """cirs074 exported as a NIfTI label map and imported back (0.5 mm grids)."""
     d = tmp_path_factory.mktemp("rt")
-    image, labels = export_label_volume(native.label_volume, d / "cirs074.nii.gz")
+    image, labels = export_label_volume(
+        native.label_volume, d / "cirs074.nii.gz", acoustics=native.phantom.definition.acoustics
+    )
     return import_phantom(image, d / "phantom", labels=labels, voxel_mm=VOXEL_MM), image
 
 
@@ -170,6 +172,9 @@ def test_imported_phantom_loads_everywhere_a_phantom_does(round_trip, tmp_path):
     from rsv_drake.scenario import Scenario
 
     phantom, _ = round_trip
+    # cirs074 is a gel phantom (1540 m/s throughout): the label map carries its acoustics.
+    assert phantom.definition.acoustics == load_phantom("cirs074").definition.acoustics
+    assert phantom.definition.acoustics["fat"]["speed_of_sound_m_s"] == 1540
     again = load_phantom(phantom.folder)
     assert isinstance(again, ImportedPhantom)
     scenario = Scenario(phantom=str(phantom.folder))
