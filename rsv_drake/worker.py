@@ -13,6 +13,7 @@ latency from submission to completion are kept, for the real-time report.
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import threading
@@ -27,6 +28,9 @@ from rsv_drake.timing import CPU
 # CPython's default 5 ms switch interval would let a job's Python code keep a 5 ms control
 # period waiting for the GIL.
 SWITCH_INTERVAL_S = 0.0005
+# Workers run at a lower priority (niceness +10) than the thread that keeps the robot's time:
+# when the cores are short, the OS gives them what the control loop leaves.
+WORKER_NICE = 10
 
 
 def short_switch_interval(interval_s: float = SWITCH_INTERVAL_S) -> None:
@@ -62,15 +66,20 @@ class Worker:
     Args:
         name: the thread's name, and its account in :data:`rsv_drake.timing.CPU`.
         setup: called once in the thread before the first job (e.g. ``torch.set_num_threads``).
+        nice: the thread's niceness (Linux; 0: the process's): a worker yields the cores to
+            the control loop.
     """
 
-    def __init__(self, name: str, *, setup: Callable[[], None] | None = None):
+    def __init__(
+        self, name: str, *, setup: Callable[[], None] | None = None, nice: int = WORKER_NICE
+    ):
         self.name = name
         self.stats = WorkStats()
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._done: queue.SimpleQueue = queue.SimpleQueue()
         self._busy = 0  # jobs submitted and not yet taken back
         self._setup = setup
+        self._nice = int(nice)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
         short_switch_interval()
@@ -111,6 +120,11 @@ class Worker:
             self._thread.join(timeout=10.0)
 
     def _run(self) -> None:
+        if self._nice:
+            try:  # Linux: a thread's own niceness (its native id is a process id to the call)
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._nice)
+            except (AttributeError, OSError):  # not Linux, or not allowed: the default priority
+                pass
         if self._setup is not None:
             self._setup()
         while True:

@@ -25,8 +25,9 @@ the robot's time has passed (counted as ``jumps``, ``jumped_s``).
 
 When no status comes for ``free_run_after_s`` of wall time the diagram runs on the wall clock
 (stamps unchanged), so the safety supervisor sees the robot's silence and holds, then stops;
-when statuses come back the robot's clock is followed again, the client's lead over it grown by
-the silence (reported as ``clock_lead_max_s``).
+when statuses come back, those older than the client's time are taken without advancing (no
+command answers them) until the robot's time passes the client's, so the two clocks agree again
+(the largest lead is reported).
 
 On an in-memory queue (``memq://``, the lockstep tests) nothing waits on the wall clock: a
 missing status advances the diagram by one ``status_period_s`` at once.
@@ -55,6 +56,8 @@ class LoopStats:
     statuses: int = 0  # statuses that drove an advance
     skipped: int = 0  # statuses superseded by a newer one before they were read
     free_runs: int = 0  # advances on the wall clock (no status)
+    behind: int = 0  # statuses older than the client's time (after a wall-clock run)
+    lead_max_s: float = 0.0  # the client's largest lead over a status it took (s)
     jumps: int = 0  # times the client had fallen behind and skipped to the robot's present
     jumped_s: float = 0.0  # robot time skipped so (s)
     # (client time before, client time after, "jump" | "free run" | "slow: N ms"), the first 100
@@ -109,6 +112,9 @@ class LoopStats:
                 np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
             ),
             "clock_lead_ms": {"p50": q(lead, 50), "p99": q(lead, 99), "max": q(lead, 100)},
+            # statuses the client was ahead of (it had run on the wall clock), and by how much
+            "statuses_behind": self.behind,
+            "lead_over_any_status_max_ms": 1e3 * self.lead_max_s,
             "cpu_s": self.cpu_s,
             "irregular_advances": self.irregular,
         }
@@ -177,7 +183,6 @@ class StatusDrivenLoop:
         self._received = 0
         self._taken = 0
         self._utime0: int | None = None
-        self._offset_s = 0.0  # client clock minus robot clock, beyond lead_s
         self._last_utimes: list[int] = []
         self._arrivals: list[float] = []  # wall times of the statuses taken, the last 50
         self._last_advance_wall = 0.0
@@ -279,13 +284,15 @@ class StatusDrivenLoop:
             self._last_utimes = (self._last_utimes + [utime])[-50:]
             self._arrivals = (self._arrivals + [arrival])[-50:]
             t_robot = (utime - self._utime0) * 1e-6
-            target = t_robot + self._offset_s + self._lead
+            target = t_robot + self._lead
             if target <= t_now + 1e-9:
-                # the robot's clock is behind ours (after a silence, or a stamp repeated):
-                # follow it from here on, the lead grown by the difference
-                step = self.status_period_s or self._period
-                self._offset_s += math.ceil((t_now - target + 1e-9) / step) * step
-                target = t_robot + self._offset_s + self._lead
+                # the robot's clock is behind ours (we ran on the wall clock through a silence,
+                # or a stamp repeated): take the status in a step too short to reach a
+                # controller update, and wait for the robot's time to pass ours
+                self._sim.AdvanceTo(t_now + 1e-6)
+                self.stats.behind += 1
+                self.stats.lead_max_s = max(self.stats.lead_max_s, t_now - t_robot)
+                return
             elif target - t_now > self._max_step_s:
                 # fallen behind (a stall of this process): answer the robot's present, not
                 # the backlog; the periodic events in between are skipped, not computed late
