@@ -349,9 +349,11 @@ def as_hardware(
     """The same run on the robot's LCM interface (``rsv scan --hardware``), as a new scenario.
 
     ``robot`` becomes ``!LcmIiwa`` with the same driver; a simulated scanner becomes
-    ``!LcmImages`` carrying that scanner's exact calibration and image size (what
-    ``rsv robot-sim`` sends); a real image source is kept. The simulator paces at
-    ``realtime_rate``. Arguments left None keep the scenario's (or the defaults') values.
+    ``!LcmImages`` carrying that scanner's exact calibration and image size and stamped on the
+    robot's clock (what ``rsv robot-sim`` sends); a real image source is kept.
+    ``realtime_rate`` is kept in the simulator configuration (the hardware client itself runs
+    on the robot's statuses). Arguments left None keep the scenario's (or the defaults')
+    values.
     """
     hw = copy.deepcopy(scenario)
     if not isinstance(hw.robot, LcmIiwa):
@@ -367,6 +369,8 @@ def as_hardware(
             image_to_probe=[float(v) for v in np.asarray(geometry.image_to_probe_mm).ravel()],
             pixel_spacing_mm=list(geometry.pixel_spacing_mm),
             image_shape=list(geometry.shape),
+            # robot-sim stamps its frames with its simulation time, the clock of its status
+            time_stamps="robot_clock",
         )
     if image_lcm_url is not None and isinstance(hw.ultrasound, LcmImages):
         hw.ultrasound.lcm_url = image_lcm_url

@@ -472,7 +472,11 @@ def _make_hardware_station(scenario: Scenario) -> Diagram:
     builder.Connect(sender.get_output_port(), command_pub.get_input_port())
 
     if scenario.ultrasound is not None:
-        ports = scenario.ultrasound.add_to(builder, poll_period_s=kIiwaLcmStatusPeriod)
+        ports = scenario.ultrasound.add_to(
+            builder,
+            poll_period_s=kIiwaLcmStatusPeriod,
+            robot_time=receiver.GetOutputPort("time_measured"),
+        )
         missing = [name for name in IMAGE_OUTPUTS if name not in ports]
         if missing:
             raise DefinitionError(

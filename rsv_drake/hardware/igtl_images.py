@@ -175,7 +175,7 @@ class IgtlImages:
             raise DefinitionError("ultrasound.frame_rate_hz must be >= 0 (0: unknown)")
         self.geometry()
 
-    def add_to(self, builder, *, poll_period_s: float) -> dict:
+    def add_to(self, builder, *, poll_period_s: float, robot_time=None) -> dict:
         """Add the :class:`IgtlImageReceiver` named ``us.igtl_receiver``; returns the station's
         image ports and the tracked pose's (``us.tracked_pose``, ``us.tracked_pose_time``),
         the device time and the disconnect counter."""

@@ -52,6 +52,11 @@ class LcmImages:
     lcm_url: str = DEFAULT_IMAGE_LCM_URL
     channel: str = IMAGE_CHANNEL
     latency_s: float = 0.0  # device latency subtracted from the arrival time (s)
+    # "arrival": a frame is stamped with the loop's clock at arrival less latency_s (a bridge
+    # from a scanner); "robot_clock": the sender stamps frames on the robot's clock (rsv
+    # robot-sim: its simulation time, also the stamp of its IIWA_STATUS), and a frame is as old
+    # on the loop's clock as its stamp is behind the newest status's.
+    time_stamps: str = "arrival"
     # PLUS's ImageToProbe (16 numbers, row-major, mm); empty: the image centred on the probe
     # face with pixel_spacing_mm.
     image_to_probe: list[float] = field(default_factory=list)
@@ -67,11 +72,17 @@ class LcmImages:
         check_lcm_url(self.lcm_url)
         if not self.latency_s >= 0:
             raise DefinitionError(f"ultrasound.latency_s must be >= 0 s, got {self.latency_s}")
+        if self.time_stamps not in LCM_TIME_STAMPS:
+            raise DefinitionError(
+                f"ultrasound.time_stamps must be one of {list(LCM_TIME_STAMPS)}, "
+                f"got {self.time_stamps!r}"
+            )
         self.geometry()
 
-    def add_to(self, builder, *, poll_period_s: float) -> dict:
+    def add_to(self, builder, *, poll_period_s: float, robot_time=None) -> dict:
         """Add the subscriber and the decoder to ``builder``; returns the station's image ports
-        (``us.image``, ``us.image_time``, ``us.frames_received``, ``us.dropped_frames``)."""
+        (``us.image``, ``us.image_time``, ``us.frames_received``, ``us.dropped_frames``).
+        ``robot_time``: the output port of the newest status's stamp (``robot_clock``)."""
         from pydrake.systems.lcm import LcmSubscriberSystem
 
         from rsv_drake.hardware.lcm_bus import add_lcm_bus
@@ -82,11 +93,24 @@ class LcmImages:
         )
         decoder = builder.AddNamedSystem(
             "us.image_receiver",
-            LcmImageDecoder(poll_period_s=poll_period_s, latency_s=self.latency_s),
+            LcmImageDecoder(
+                poll_period_s=poll_period_s,
+                latency_s=self.latency_s,
+                robot_clock=self.time_stamps == "robot_clock",
+            ),
         )
-        builder.Connect(sub.get_output_port(), decoder.get_input_port())
+        builder.Connect(sub.get_output_port(), decoder.GetInputPort("lcmt_image"))
+        if self.time_stamps == "robot_clock":
+            if robot_time is None:
+                raise DefinitionError(
+                    "ultrasound.time_stamps robot_clock needs the robot's status (robot: !LcmIiwa)"
+                )
+            builder.Connect(robot_time, decoder.GetInputPort("robot_time"))
         names = ("us.image", "us.image_time", "us.frames_received", "us.dropped_frames")
         return {name: decoder.GetOutputPort(name) for name in names}
+
+
+LCM_TIME_STAMPS = ("arrival", "robot_clock")
 
 
 def encode_image(image: np.ndarray, time_s: float, seq: int) -> lcmt_image:
@@ -190,14 +214,20 @@ class LcmImageDecoder(LeafSystem):
     (``us.image_time``, s), as a frame grabber stamps arrivals with the host clock. Before the
     first frame ``us.image`` is a 1 x 1 black image and ``us.image_time`` is -1.
     ``us.image_device_time`` is the sender's stamp (s); ``us.dropped_frames`` counts gaps in
-    ``header.seq``.
+    ``header.seq``. With ``robot_clock`` (input ``robot_time``: the newest status's stamp, s)
+    the sender stamps on the robot's clock, and a frame's time is the check's time less the
+    stamp's age on that clock, so a frame made late (robot-sim synthesizes in a worker) keeps
+    the instant it images.
     """
 
-    def __init__(self, *, poll_period_s: float = 0.005, latency_s: float = 0.0):
+    def __init__(
+        self, *, poll_period_s: float = 0.005, latency_s: float = 0.0, robot_clock: bool = False
+    ):
         super().__init__()
         self._latency = float(latency_s)
         empty = np.zeros((1, 1), np.uint8)
         self._msg = self.DeclareAbstractInputPort("lcmt_image", AbstractValue.Make(lcmt_image()))
+        self._robot_time = self.DeclareVectorInputPort("robot_time", 1) if robot_clock else None
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(
                 {"image": empty, "time": -1.0, "device": -1.0, "seq": -1, "n": 0, "dropped": 0}
@@ -238,6 +268,9 @@ class LcmImageDecoder(LeafSystem):
         if s["seq"] >= 0 and msg.header.seq > s["seq"] + 1:
             new["dropped"] += msg.header.seq - s["seq"] - 1
         t = context.get_time() - self._latency
+        if self._robot_time is not None:
+            # the frame is as old on this clock as its stamp is behind the robot's newest status
+            t = context.get_time() - max(0.0, float(self._robot_time.Eval(context)[0]) - device)
         new.update(
             image=decode_image(msg),
             time=max(t, np.nextafter(s["time"], np.inf)),  # strictly increasing

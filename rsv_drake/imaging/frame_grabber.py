@@ -70,7 +70,7 @@ class FrameGrabber:
                 f"size, got {self.crop}"
             )
 
-    def add_to(self, builder, *, poll_period_s: float) -> dict:
+    def add_to(self, builder, *, poll_period_s: float, robot_time=None) -> dict:
         """Add the :class:`FrameGrabberSource` (stamping frames with the diagram's time, which a
         hardware diagram keeps at real time); returns the station's image ports."""
         source = builder.AddNamedSystem("us.frame_grabber", FrameGrabberSource(self, clock=None))
