@@ -182,11 +182,18 @@ def describe(figures: dict) -> list[str]:
         )
         drv = rs.get("driver")
         if drv:
-            holds = drv["expiry_holds"]
+            holds = drv["expiry_holds"]["holds"]
+            # the scan's end on the robot's clock: a hold after it is the driver holding the arm
+            # once the client has stopped, as it should
+            t0 = loop.get("robot_time_at_start_s")
+            t_end = None if t0 is None else t0 + rep["sim_time_s"]
+            during = [h for h in holds if t_end is None or h["t_s"] < t_end]
             out.append(
                 f"  driver rules: {drv['statuses']} statuses, {drv['commands']} commands, first "
                 f"{drv['first_command_after_first_status_s']} s after the first status; expiry "
-                f"holds {holds['count']} ({holds['total_s']:.3f} s); stop: {drv['stop']}"
+                f"holds during the scan {len(during)} "
+                f"({sum(h['duration_s'] for h in during):.3f} s), after it "
+                f"{len(holds) - len(during)}; stop: {drv['stop']}"
             )
         out += _cpu_lines("  robot-sim", rs.get("cpu"))
     ref = figures.get("in_process")

@@ -66,6 +66,7 @@ class LoopStats:
     guard_s: float = 0.0
     first_status_wall: float | None = None
     warm_up_s: float = 0.0  # wall time from the first status to the end of the warm-up
+    robot_time_at_start_s: float | None = None  # the robot's stamp of the client's time 0 (s)
     first_command_robot_s: float | None = (
         None  # robot time of the first command, since first status
     )
@@ -87,6 +88,7 @@ class LoopStats:
             return float(np.percentile(a, p)) if a.size else None
 
         return {
+            "robot_time_at_start_s": self.robot_time_at_start_s,
             "statuses": self.statuses,
             "statuses_skipped": self.skipped,
             "status_period_ms": None if status_period_s is None else 1e3 * status_period_s,
@@ -235,6 +237,7 @@ class StatusDrivenLoop:
         # The robot's clock starts so that its newest status is the end of the first period.
         utime, arrival = self._latest
         self._utime0 = utime - int(round(self._period * 1e6)) if self.warm_up else utime
+        self.stats.robot_time_at_start_s = self._utime0 * 1e-6
         self._taken = self._received
         self._last_utimes = [utime]
         self._arrivals = [arrival]
