@@ -57,6 +57,7 @@ class LoopStats:
     skipped: int = 0  # statuses superseded by a newer one before they were read
     free_runs: int = 0  # advances on the wall clock (no status)
     behind: int = 0  # statuses older than the client's time (after a wall-clock run)
+    between_updates: int = 0  # statuses between two controller updates, not advanced on
     lead_max_s: float = 0.0  # the client's largest lead over a status it took (s)
     jumps: int = 0  # times the client had fallen behind and skipped to the robot's present
     jumped_s: float = 0.0  # robot time skipped so (s)
@@ -91,6 +92,7 @@ class LoopStats:
             "robot_time_at_start_s": self.robot_time_at_start_s,
             "statuses": self.statuses,
             "statuses_skipped": self.skipped,
+            "statuses_between_updates": self.between_updates,
             "status_period_ms": None if status_period_s is None else 1e3 * status_period_s,
             "free_runs": self.free_runs,
             "jumps": self.jumps,
@@ -312,6 +314,12 @@ class StatusDrivenLoop:
                 seen = float(self._station.GetOutputPort("iiwa.status_time").Eval(st_ctx)[0])
                 self._note(t_now, t_jump, f"jump (station status {seen - utime * 1e-6:+.4f} s)")
                 t_now = t_jump + 1e-6
+            elif not self._ticks(t_now, target):
+                # a 1 kHz status between two controller updates: nothing would be computed from
+                # it, so the diagram waits for the status of the next update (the subscriber
+                # takes that one, the newest then)
+                self.stats.between_updates += 1
+                return
         else:
             self.stats.free_runs += 1
             t_robot, arrival = None, None
@@ -326,10 +334,7 @@ class StatusDrivenLoop:
         self._last_advance_wall = time.perf_counter()
         if self._last_advance_wall - w0 > SLOW_STEP_S:
             self._note(t_now, target, f"slow: {1e3 * (self._last_advance_wall - w0):.0f} ms")
-        ticked = math.floor((target + 1e-9) / self._period) > math.floor(
-            (t_now + 1e-9) / self._period
-        )
-        if got and ticked and t_robot >= self.stats.guard_s:
+        if got and self._ticks(t_now, target) and t_robot >= self.stats.guard_s:
             self._pub.ForcedPublish(self._pub.GetMyContextFromRoot(context))
             s = self.stats
             if s.first_command_robot_s is None:
@@ -338,6 +343,11 @@ class StatusDrivenLoop:
             s.arrival.append(arrival)
             s.publish.append(time.perf_counter())
             s.lead.append(target - t_robot)
+
+    def _ticks(self, t0: float, t1: float) -> bool:
+        """Whether a controller update falls in (t0, t1]."""
+        p = self._period
+        return math.floor((t1 + 1e-9) / p) > math.floor((t0 + 1e-9) / p)
 
     def _silence_s(self) -> float:
         """Wall-clock silence after which the robot counts as silent: ``free_run_after_s``, or
