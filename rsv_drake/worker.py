@@ -60,6 +60,34 @@ class WorkStats:
         }
 
 
+class LatencyModel:
+    """When a submitted job's result is taken: as soon as it is done (``latency_s`` None, on
+    hardware) or ``latency_s`` after its submission, waited for if need be (deterministic: the
+    in-memory lockstep runs). One job at a time."""
+
+    def __init__(self, worker: Worker, latency_s: float | None):
+        from rsv_drake.errors import RsvError
+
+        if latency_s is not None and not latency_s >= 0:
+            raise RsvError(f"modelled latency must be >= 0 s, got {latency_s}")
+        self._worker = worker
+        self._latency = latency_s
+        self._due = np.inf
+
+    def submitted(self, now_s: float) -> None:
+        """A job was submitted at ``now_s`` (the diagram's time)."""
+        if self._latency is not None:
+            self._due = now_s + self._latency
+
+    def take(self, now_s: float):
+        """The finished job's ``(value,)`` at the diagram's time ``now_s``, or None."""
+        if self._latency is None:
+            return self._worker.result()
+        if self._worker.busy and now_s >= self._due - 1e-9:
+            return self._worker.result(wait=True)
+        return None
+
+
 class Worker:
     """A daemon thread that runs submitted jobs one at a time (see the module docstring).
 
@@ -105,6 +133,14 @@ class Worker:
         if error is not None:
             raise error
         return (value,)
+
+    def submit_in_order(self, fn: Callable, *args) -> None:
+        """Queue a job whose value nobody waits for (a write, a vote): the finished ones are
+        taken back first, so that an earlier job's error is raised here, in the caller's
+        thread."""
+        while self.result() is not None:
+            pass
+        self.submit(fn, *args)
 
     def drain(self) -> list:
         """Wait for every submitted job; their values in submission order."""

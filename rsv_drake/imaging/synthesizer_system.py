@@ -209,13 +209,10 @@ class UltrasoundImageSynthesizer(LeafSystem):
         self._columns = self.DeclareAbstractParameter(AbstractValue.Make(_AllColumns()))
         self._worker = None
         if background:
-            from rsv_drake.worker import Worker
+            from rsv_drake.worker import LatencyModel, Worker
 
-            if modelled_latency_s is not None and not modelled_latency_s >= 0:
-                raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
             self._worker = Worker("synthesizer (worker)")
-            self._modelled = modelled_latency_s
-            self._due = np.inf
+            self._latency = LatencyModel(self._worker, modelled_latency_s)
             self.frames_skipped = 0  # frame instants that found the worker busy
             self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._capture)
             self.DeclarePeriodicUnrestrictedUpdateEvent(poll_s, offset_s, self._poll)
@@ -330,18 +327,12 @@ class UltrasoundImageSynthesizer(LeafSystem):
         )
         t = float(context.get_time())
         self._worker.submit(lambda: (*self._synthesize(*inputs), t))
-        if self._modelled is not None:
-            self._due = t + self._modelled
+        self._latency.submitted(t)
 
     @timed("synthesizer")
     def _poll(self, context, state) -> None:
         """Background: take the finished frame (modelled: at its due time, waiting for it)."""
-        if self._modelled is None:
-            done = self._worker.result()
-        elif self._worker.busy and context.get_time() >= self._due - 1e-9:
-            done = self._worker.result(wait=True)
-        else:
-            done = None
+        done = self._latency.take(context.get_time())
         if done is not None:
             frame, coupling, t = done[0]
             state.get_mutable_abstract_state(self._state).set_value(

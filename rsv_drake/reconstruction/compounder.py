@@ -226,7 +226,9 @@ class Compounder(LeafSystem):
         t_image = float(self.image_time_port.Eval(context)[0])
         compounder = self._require(context)
         if self._worker is not None:
-            self._submit(self._insert_in_background, compounder, t_image, lobe, image, mask)
+            self._worker.submit_in_order(
+                self._insert_in_background, compounder, t_image, lobe, image, mask
+            )
             return EventStatus.Succeeded()
         if not compounder.add_frame(t_image, lobe, image, mask):
             return EventStatus.DidNothing()
@@ -236,19 +238,12 @@ class Compounder(LeafSystem):
         if compounder.add_frame(t_image, lobe, image, mask):
             self._volume_snapshot = compounder.volume_ml()
 
-    def _submit(self, fn, *args) -> None:
-        """Background: hand a job to the worker, after taking back the finished ones (a job's
-        error is raised here, in the simulation's thread)."""
-        while self._worker.result() is not None:
-            pass
-        self._worker.submit(fn, *args)
-
     @timed("compounder")
     def _add_pose(self, context) -> EventStatus:
         X_WP = self.pose_port.Eval(context).GetAsMatrix4()
         compounder = self._require(context)
         if self._worker is not None:
-            self._submit(compounder.add_pose, context.get_time(), X_WP)
+            self._worker.submit_in_order(compounder.add_pose, context.get_time(), X_WP)
         else:
             compounder.add_pose(context.get_time(), X_WP)
         return EventStatus.Succeeded()

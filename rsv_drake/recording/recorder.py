@@ -136,10 +136,8 @@ class Recorder(LeafSystem):
         back the finished ones (a write's error, a full disk, is raised here)."""
         if self._worker is None:
             fn(*args, **kwargs)
-            return
-        while self._worker.result() is not None:
-            pass
-        self._worker.submit(lambda: fn(*args, **kwargs))
+        else:
+            self._worker.submit_in_order(lambda: fn(*args, **kwargs))
 
     def close(self) -> None:
         """Background: wait for the writes handed over, then stop the worker (idempotent; the

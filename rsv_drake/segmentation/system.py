@@ -93,16 +93,13 @@ class _PeriodicMask(LeafSystem):
         )
         self._worker = None
         if background:
-            from rsv_drake.worker import Worker
+            from rsv_drake.worker import LatencyModel, Worker
 
             self._worker = Worker("segmenter (worker)")
             self._last_seen = self._last_submitted = -np.inf
             self.frames_seen = self.frames_segmented = 0
             self._frame_latency: list[float] = []  # image time to mask available (s)
-            if modelled_latency_s is not None and not modelled_latency_s >= 0:
-                raise RsvError(f"modelled_latency_s must be >= 0, got {modelled_latency_s}")
-            self._modelled = modelled_latency_s
-            self._due = np.inf  # modelled: when the submitted job's mask is taken
+            self._latency = LatencyModel(self._worker, modelled_latency_s)
             # offset 0: the polls share the steps of the 5 ms control period (a step of their
             # own costs the control loop time); a frame is seen one poll after it arrives
             self.DeclarePeriodicUnrestrictedUpdateEvent(
@@ -167,12 +164,7 @@ class _PeriodicMask(LeafSystem):
 
     @timed("segmenter")
     def _poll(self, context, state) -> None:
-        if self._modelled is None:
-            done = self._worker.result()
-        elif self._worker.busy and context.get_time() >= self._due - 1e-9:
-            done = self._worker.result(wait=True)
-        else:
-            done = None
+        done = self._latency.take(context.get_time())
         if done is not None:
             mask, image, t = done[0]
             self.frames_segmented += 1
@@ -187,8 +179,7 @@ class _PeriodicMask(LeafSystem):
             image = np.array(self._frame_image(context, frame), copy=True)
             self._worker.submit(self._job, frame, image, t)
             self._last_submitted = t
-            if self._modelled is not None:
-                self._due = context.get_time() + self._modelled
+            self._latency.submitted(context.get_time())
 
     def background_summary(self) -> dict | None:
         """The background's figures: frames seen and segmented, the latency from a frame's time
