@@ -406,21 +406,27 @@ class QuickNat:
         from rsv_drake.segmentation.inference import ThyroidSegmenter
 
         network = ThyroidSegmenter(self.weights or None, threads=self.threads)
-        seg = builder.AddNamedSystem(
-            "segmenter",
-            Segmenter(
-                network,
-                period_s=period_s,
-                offset_s=offset_s,
-                min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
-                image_shape=geometry.shape,
-                background=background,
-                modelled_latency_s=self.latency_s if deterministic else None,
-            ),
+        return _add_segmenter(
+            builder,
+            station,
+            lambda **kw: Segmenter(network, **kw),
+            period_s=period_s,
+            offset_s=offset_s,
+            min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
+            image_shape=geometry.shape,
+            background=background,
+            modelled_latency_s=self.latency_s if deterministic else None,
         )
-        for name in ("us.image", "us.image_time"):
-            builder.Connect(station.GetOutputPort(name), seg.GetInputPort(name))
-        return seg
+
+
+def _add_segmenter(builder, station, make, **kwargs):
+    """Add ``make(**kwargs)`` named ``segmenter``, each input port fed by the station's port of
+    its name."""
+    seg = builder.AddNamedSystem("segmenter", make(**kwargs))
+    for i in range(seg.num_input_ports()):
+        port = seg.get_input_port(i)
+        builder.Connect(station.GetOutputPort(port.get_name()), port)
+    return seg
 
 
 ORACLE_ON_HARDWARE = (
@@ -455,17 +461,14 @@ class Oracle:
     ):
         """Add the :class:`OracleSegmenter` named ``segmenter``, reading the sim station's
         ground-truth ``us.label_truth`` (``background``, ``deterministic``: as QuickNat's)."""
-        seg = builder.AddNamedSystem(
-            "segmenter",
-            OracleSegmenter(
-                period_s=period_s,
-                offset_s=offset_s,
-                min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
-                image_shape=geometry.shape,
-                background=background,
-                modelled_latency_s=0.0 if deterministic else None,
-            ),
+        return _add_segmenter(
+            builder,
+            station,
+            OracleSegmenter,
+            period_s=period_s,
+            offset_s=offset_s,
+            min_area_px=_min_area_px(self.min_area_mm2, geometry.pixel_area_mm2),
+            image_shape=geometry.shape,
+            background=background,
+            modelled_latency_s=0.0 if deterministic else None,
         )
-        for name in ("us.label_truth", "us.image", "us.image_time"):
-            builder.Connect(station.GetOutputPort(name), seg.GetInputPort(name))
-        return seg
