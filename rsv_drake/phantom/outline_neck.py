@@ -67,8 +67,9 @@ class OutlineNeck(NeckGeometry):
         b = np.roll(a, -1, axis=0)
         return a, b
 
-    def skin_z(self, y: np.ndarray | float) -> np.ndarray:
-        """Highest z of the outline above lateral position y (m); NaN off the neck."""
+    def _crossings(self, y: np.ndarray | float):
+        """The edges (a, b), and per lateral position y (m) and edge the z at which the edge
+        crosses y (-inf where it does not), and the edges' parameter t there."""
         y = np.asarray(y, dtype=float)
         a, b = self._edges()
         yy = y[..., None]
@@ -77,21 +78,17 @@ class OutlineNeck(NeckGeometry):
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (yy - a[:, 0]) / (b[:, 0] - a[:, 0])
             z = a[:, 1] + t * (b[:, 1] - a[:, 1])
-        z = np.where(cross, z, -np.inf)
+        return a, b, np.where(cross, z, -np.inf), t
+
+    def skin_z(self, y: np.ndarray | float) -> np.ndarray:
+        """Highest z of the outline above lateral position y (m); NaN off the neck."""
+        _, _, z, _ = self._crossings(y)
         top = z.max(axis=-1)
         return np.where(np.isfinite(top), top, np.nan)
 
     def skin_normal(self, y: np.ndarray | float) -> np.ndarray:
         """Outward unit normal (ny, nz) of the anterior skin at lateral position y (m)."""
-        y = np.asarray(y, dtype=float)
-        a, b = self._edges()
-        yy = y[..., None]
-        lo, hi = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
-        cross = (yy >= lo) & (yy <= hi) & (hi > lo)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (yy - a[:, 0]) / (b[:, 0] - a[:, 0])
-            z = a[:, 1] + t * (b[:, 1] - a[:, 1])
-        z = np.where(cross, z, -np.inf)
+        a, b, z, t = self._crossings(y)
         k = np.argmax(z, axis=-1)
         # Vertex normals (the mean of the two edges' outward normals) interpolated along the
         # edge: a smooth normal, not one that jumps by the facet angle from edge to edge.
@@ -100,7 +97,7 @@ class OutlineNeck(NeckGeometry):
         e /= np.linalg.norm(e, axis=-1, keepdims=True)
         vn = e + np.roll(e, 1, axis=0)  # vertex i: edges i - 1 and i
         vn /= np.linalg.norm(vn, axis=-1, keepdims=True)
-        tk = np.take_along_axis(np.where(cross, t, 0.0), k[..., None], axis=-1)
+        tk = np.take_along_axis(np.where(np.isfinite(z), t, 0.0), k[..., None], axis=-1)
         n = (1 - tk) * vn[k] + tk * np.roll(vn, -1, axis=0)[k]
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
