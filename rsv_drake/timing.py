@@ -40,6 +40,19 @@ class CpuAccounts:
             for name, cpu in rows
         }
 
+    def report(self, sim_time_s: float, process_cpu_s: float) -> dict:
+        """CPU per simulated second: the process's (``process_cpu_s``, every thread), each
+        component's, and the rest: the plant, Drake's own systems, the loop, torch's own
+        threads (JSON-ready)."""
+        d = max(float(sim_time_s), 1e-9)
+        parts = self.per_second(d)
+        counted = sum(v["cpu_s"] for v in parts.values())
+        return {
+            "process_cpu_s_per_s": process_cpu_s / d,
+            "components": parts,
+            "rest_cpu_s_per_s": max(0.0, process_cpu_s - counted) / d,
+        }
+
 
 CPU = CpuAccounts()
 

@@ -52,7 +52,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 
-from rsv_drake.apps.scan.run import cpu_report
 from rsv_drake.errors import RsvError
 from rsv_drake.hardware.driver_rules import DriverRules, describe_driver_event, driver_report
 from rsv_drake.hardware.driver_system import DriverRulesSystem
@@ -410,7 +409,7 @@ def run_robot_sim(
         else None
     )
     return {
-        "cpu": cpu_report(context.get_time(), time.process_time() - cpu0),
+        "cpu": CPU.report(context.get_time(), time.process_time() - cpu0),
         "synthesizer": None if synth is None else synth.background_summary(),
         "sim_time_s": context.get_time(),
         "wall_time_s": wall,

@@ -104,7 +104,7 @@ class ScanResult:
     activity_mbq: float | None = None
     machine: dict = field(default_factory=dict)
     code: str = ""
-    cpu: dict = field(default_factory=dict)  # CPU per simulated second (cpu_report)
+    cpu: dict = field(default_factory=dict)  # CPU per simulated second (CpuAccounts.report)
 
     @property
     def real_time_factor(self) -> float:
@@ -228,24 +228,8 @@ def run(
     finally:
         scan.close()  # the recording, and the threads and sockets of the OpenIGTLink links
     result = collect(scan, context, loop, wall0, t_abort)
-    result.cpu = cpu_report(context.get_time(), time.process_time() - cpu0)
+    result.cpu = CPU.report(context.get_time(), time.process_time() - cpu0)
     return result
-
-
-def cpu_report(sim_time_s: float, process_cpu_s: float) -> dict:
-    """CPU per simulated second: the process's (every thread), each component's
-    (:data:`rsv_drake.timing.CPU`), and the rest: the plant, Drake's own systems, the loop and
-    torch's own threads."""
-    from rsv_drake.timing import CPU
-
-    d = max(sim_time_s, 1e-9)
-    parts = CPU.per_second(d)
-    counted = sum(v["cpu_s"] for v in parts.values())
-    return {
-        "process_cpu_s_per_s": process_cpu_s / d,
-        "components": parts,
-        "rest_cpu_s_per_s": max(0.0, process_cpu_s - counted) / d,
-    }
 
 
 def _select_image_columns(scan, context) -> None:
