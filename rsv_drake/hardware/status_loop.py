@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -187,8 +188,9 @@ class StatusDrivenLoop:
         self._received = 0
         self._taken = 0
         self._utime0: int | None = None
-        self._last_utimes: list[int] = []
-        self._arrivals: list[float] = []  # wall times of the statuses taken, the last 50
+        self._last_utimes: deque[int] = deque(maxlen=50)
+        self._arrivals: deque[float] = deque(maxlen=50)  # wall times of the statuses taken
+        self._silence: float | None = None  # _silence_s's value, refreshed every 16 statuses
         self._last_advance_wall = 0.0
         self._sub = lcm.Subscribe(status_channel, self._on_status)
 
@@ -241,8 +243,8 @@ class StatusDrivenLoop:
         self._utime0 = utime - int(round(self._period * 1e6)) if self.warm_up else utime
         self.stats.robot_time_at_start_s = self._utime0 * 1e-6
         self._taken = self._received
-        self._last_utimes = [utime]
-        self._arrivals = [arrival]
+        self._last_utimes = deque([utime], maxlen=50)
+        self._arrivals = deque([arrival], maxlen=50)
         self._last_advance_wall = time.perf_counter()
 
     def _no_status(self) -> str:
@@ -286,8 +288,10 @@ class StatusDrivenLoop:
             self.stats.skipped += self._received - self._taken - 1
             self._taken = self._received
             self.stats.statuses += 1
-            self._last_utimes = (self._last_utimes + [utime])[-50:]
-            self._arrivals = (self._arrivals + [arrival])[-50:]
+            self._last_utimes.append(utime)
+            self._arrivals.append(arrival)
+            if self.stats.statuses % 16 == 0:
+                self._silence = None
             t_robot = (utime - self._utime0) * 1e-6
             target = t_robot + self._lead
             if target <= t_now + 1e-9:
@@ -355,7 +359,9 @@ class StatusDrivenLoop:
         w = self._arrivals
         if len(w) < 2:  # the second status: wait for it as long as for the first
             return self._timeout
-        return max(self._free_run_after, 3.0 * float(np.median(np.diff(w))))
+        if self._silence is None:  # a median per 16 statuses, not one per status
+            self._silence = max(self._free_run_after, 3.0 * float(np.median(np.diff(w))))
+        return self._silence
 
     def _note(self, t0: float, t1: float, kind: str) -> None:
         if len(self.stats.irregular) < 100:
