@@ -3,10 +3,10 @@
 Drake's Simulator paces ``sim time = rate x wall time`` since ``ResetStatistics()``: after a stall
 (another process took the CPU) it runs faster than real time until it has caught up. For a process
 that talks to another over LCM that is wrong: a robot-sim that catches up applies one held
-command over many fast steps, and a controller that catches up sends a burst of commands computed
-from one status. :func:`advance_slipping` advances in ``step_s`` chunks and re-anchors the pacing
-whenever the simulation has fallen more than ``max_lag_s`` behind, so time is never compressed;
-the lag dropped is counted.
+command over many fast steps. :class:`SlippingPacer` (``rsv robot-sim``) advances in ``step_s``
+chunks and re-anchors the pacing whenever the simulation has fallen more than ``max_lag_s``
+behind, so time is never compressed; the lag dropped is counted. (The hardware client is not
+paced: it follows the robot's statuses, :mod:`rsv_drake.hardware.status_loop`.)
 """
 
 from __future__ import annotations
@@ -54,24 +54,3 @@ class SlippingPacer:
                     self.slipped_s += lag
                     self.slips += 1
                     self.reset()
-
-
-def start_paced(simulator: Simulator, *, lcm_url: str, status_timeout_s: float) -> SlippingPacer:
-    """``Initialize()`` a hardware diagram's simulator (its status subscriber waits up to
-    ``status_timeout_s`` for the first IIWA_STATUS) and return a pacer anchored now.
-
-    Raises:
-        RsvError: no status arrived (nothing answers on ``lcm_url``).
-    """
-    from rsv_drake.errors import RsvError
-
-    try:
-        simulator.Initialize()
-    except RuntimeError as exc:
-        if "Timed out" in str(exc):
-            raise RsvError(
-                f"no IIWA_STATUS on {lcm_url} within {status_timeout_s} s: start rsv robot-sim "
-                "(or the robot's driver) on the same LCM URL"
-            ) from None
-        raise
-    return SlippingPacer(simulator)
