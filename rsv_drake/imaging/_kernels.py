@@ -121,21 +121,84 @@ def sample_field(points, perm, inv_cell, half_len, rates, n_cells, norm, seed, q
 
 
 @njit(cache=True, nogil=True)
-def label_points(face, beam, indentation, dz, n_rows, compression_depth, out):
+def undeformed_at(z, d, comp):
+    """Compression model of :mod:`rsv_drake.imaging.probe` at image depth z of a column pressed d.
+
+    ``comp`` is (D_c, T, widening) as :func:`rsv_drake.imaging.probe.compression_parameters`.
+    Returns (offset, r): the undeformed point's signed depth along the beam from the face, and its
+    lateral position over the imaged one (about the face centre).
+    """
+    dc = comp[0]
+    dt = comp[1]
+    if d <= 0.0:
+        return z, 1.0
+    lam = 1.0 - d / (dc + 0.5 * dt)
+    z1 = lam * dc
+    if z < z1:
+        t = z / lam
+        r = lam
+    elif z < dc + dt - d:
+        w = z - z1
+        a = (1.0 - lam) / (2.0 * dt)
+        u = 2.0 * w / (lam + math.sqrt(lam * lam + 4.0 * a * w))
+        t = dc + u
+        r = lam + (1.0 - lam) * u / dt
+    else:
+        t = z + d
+        r = 1.0
+    return t - d, 1.0 + comp[2] * (r - 1.0)
+
+
+@njit(cache=True, nogil=True)
+def indentation_at(indentation, c, k):
+    """Indentation at the column position where column c's tissue came from (k: its r).
+
+    Columns are symmetric about the face centre, so the lateral position r * y is the fractional
+    column cc + k (c - cc); the indentation is interpolated linearly there. The undeformed skin
+    at that position is where the squeezed column's top row comes from.
+    """
+    n = indentation.shape[0]
+    cc = 0.5 * (n - 1)
+    j = cc + k * (c - cc)
+    j0 = min(max(int(math.floor(j)), 0), n - 2)
+    f = j - j0
+    return indentation[j0] * (1.0 - f) + indentation[j0 + 1] * f
+
+
+@njit(cache=True, nogil=True)
+def from_source_column(z, indentation, c, k, comp):
+    """:func:`undeformed_at` on a face whose indentation varies across the columns (a tilt).
+
+    The tissue imaged in column c came from lateral position k * y, where the face is pressed by
+    another amount: the squeeze is taken with the indentation there (one fixed-point step from
+    column c's own, whose ``k`` is given), and the offset is measured from the skin there, so the
+    top row shows the skin and the area stays within about 1 % for tilts up to about 10 degrees.
+    """
+    d1 = indentation_at(indentation, c, k)
+    s, k = undeformed_at(z, d1, comp)
+    return s + d1 - indentation_at(indentation, c, k), k
+
+
+@njit(cache=True, nogil=True)
+def label_points(face, beam, indentation, dz, n_rows, comp, out):
     """Undeformed N points of beam samples at physical depths (r + 1/2) dz, shape (cols, rows, 3).
 
-    Compression model of :mod:`rsv_drake.imaging.probe`.
+    Compression model of :mod:`rsv_drake.imaging.probe`; the face centre is the middle of
+    ``face`` (the columns are symmetric about it).
     """
-    for c in range(face.shape[0]):
+    n = face.shape[0]
+    cx = 0.5 * (face[0, 0] + face[n - 1, 0])
+    cy = 0.5 * (face[0, 1] + face[n - 1, 1])
+    cz = 0.5 * (face[0, 2] + face[n - 1, 2])
+    for c in range(n):
         d = indentation[c]
-        top = compression_depth - d
-        scale = compression_depth / top
         for r in range(n_rows):
-            z = (r + 0.5) * dz
-            s = z * scale - d if z < top else z
-            out[c, r, 0] = face[c, 0] + s * beam[0]
-            out[c, r, 1] = face[c, 1] + s * beam[1]
-            out[c, r, 2] = face[c, 2] + s * beam[2]
+            s, k = undeformed_at((r + 0.5) * dz, d, comp)
+            if k != 1.0:
+                s, k = from_source_column((r + 0.5) * dz, indentation, c, k, comp)
+            out[c, r, 0] = cx + k * (face[c, 0] - cx) + s * beam[0]
+            out[c, r, 1] = cy + k * (face[c, 1] - cy) + s * beam[1]
+            out[c, r, 2] = cz + k * (face[c, 2] - cz) + s * beam[2]
 
 
 @njit(cache=True, nogil=True)
@@ -184,7 +247,7 @@ def reflectivity(
     indentation,
     dz,
     n_rows,
-    compression_depth,
+    comp,
     c_ratio,
     amp,
     q16,
@@ -243,13 +306,14 @@ def reflectivity(
     spec_px = np.empty(n_rows)
     acc_re = np.empty(n_rows)
     acc_im = np.empty(n_rows)
+    cx = 0.5 * (face[0, 0] + face[n_cols - 1, 0])
+    cy = 0.5 * (face[0, 1] + face[n_cols - 1, 1])
+    cz = 0.5 * (face[0, 2] + face[n_cols - 1, 2])
     for c in range(n_cols):
         d = indentation[c]
-        top = compression_depth - d
-        scale = compression_depth / top
-        fx = face[c, 0]
-        fy = face[c, 1]
-        fz = face[c, 2]
+        ox = face[c, 0] - cx
+        oy = face[c, 1] - cy
+        oz = face[c, 2] - cz
         g = col_gain[c]
         # Display depth of the upper edge of each physical sample: echo time at c0 of the path.
         t_edge[0] = 0.0
@@ -293,10 +357,12 @@ def reflectivity(
             half = half_step[lab]
             a_mid = a * half
             gain = a_mid * g
-            s = zc * scale - d if zc < top else zc
-            px = fx + s * beam[0]
-            py = fy + s * beam[1]
-            pz = fz + s * beam[2]
+            s, k = undeformed_at(zc, d, comp)
+            if k != 1.0:
+                s, k = from_source_column(zc, indentation, c, k, comp)
+            px = cx + k * ox + s * beam[0]
+            py = cy + k * oy + s * beam[1]
+            pz = cz + k * oz + s * beam[2]
             bx[r] = (px if a0 == 0 else (py if a0 == 1 else pz)) * inv_cell[0] + _CELL_OFFSET
             by[r] = (px if a1 == 0 else (py if a1 == 1 else pz)) * inv_cell[1] + _CELL_OFFSET
             bz[r] = (px if a2 == 0 else (py if a2 == 1 else pz)) * inv_cell[2] + _CELL_OFFSET

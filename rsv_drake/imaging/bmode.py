@@ -50,7 +50,13 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.imaging import _kernels
-from rsv_drake.imaging.probe import ProbeConfig, check_indentation, check_pose, column_elements
+from rsv_drake.imaging.probe import (
+    ProbeConfig,
+    check_indentation,
+    check_pose,
+    column_elements,
+    compression_parameters,
+)
 from rsv_drake.imaging.psf import axial_kernel, elevation_half_length, lateral_kernel
 from rsv_drake.imaging.tissue import TissueAcoustics
 
@@ -321,15 +327,14 @@ def synthesize_frame(
     face = X[:3, 3][None, :] + y[:, None] * R[:, 1][None, :]
 
     work = _workspace(rows, cols, prep.rows1)
+    comp = compression_parameters(config)
     fast = getattr(label_sampler, "sample_beams", None)
     if fast is not None:
         labels1 = work["labels1"]
-        fast(face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, labels1)
+        fast(face, beam, d_col, config.dz, prep.rows1, comp, labels1)
     else:
         points = work["points"]
-        _kernels.label_points(
-            face, beam, d_col, config.dz, prep.rows1, config.compression_depth_m, points
-        )
+        _kernels.label_points(face, beam, d_col, config.dz, prep.rows1, comp, points)
         labels1 = np.asarray(label_sampler(points))
         if labels1.shape != (cols, prep.rows1):
             raise RsvError(
@@ -352,7 +357,7 @@ def synthesize_frame(
         d_col,
         config.dz,
         rows,
-        config.compression_depth_m,
+        comp,
         prep.c_ratio,
         prep.amp,
         prep.q16,

@@ -6,16 +6,32 @@ y = lateral (across the face width), z = axial depth into the tissue. The image 
 the face. Pixel centres lie at y = -width/2 + (col + 1/2) * dy and z = (row + 1/2) * dz.
 
 Compression model (what the image shows under an indenting probe). ``indentation_m[col]`` = d is how
-far the face at that column is pressed below the undeformed skin along the beam. The undeformed
-tissue between the skin and the compression depth D_c (measured from the undeformed skin) is
-squeezed linearly into image depth [0, D_c - d]; deeper tissue is not displaced. For image depth z
-the undeformed point is
+far the face at that column is pressed below the undeformed skin along the beam. Soft tissue is
+nearly incompressible, so the model conserves area in the image plane (plane strain: the probe's
+footprint is long laterally and the sweep keeps elevational strain small). Tissue at undeformed
+depth t below the skin is squeezed axially by the local factor r(t) and widened laterally by 1/r(t)
+about the probe's centre line:
 
-    face + (sigma(z) - d) * beam,   sigma(z) = z * D_c / (D_c - d)  for z < D_c - d,
-                                    sigma(z) = z + d                 otherwise,
+    r(t) = lam                                        t < D_c
+    r(t) = lam + (1 - lam) (t - D_c) / T              D_c <= t < D_c + T
+    r(t) = 1                                          deeper,
 
-so the image starts at the skin, nothing is skipped, and tissue labels and speckle are looked up at
-undeformed (tissue-fixed) coordinates. d is clipped to [0, 0.9 D_c].
+with lam = 1 - d / (D_c + T / 2), so that the squeeze integrates to the indentation d. Image depth
+z(t) is the integral of r from the skin, and an undeformed point (y0, t) is imaged at lateral
+y0 / r(t): the map's Jacobian is r * (1 / r) = 1, so a gland just under the skin keeps its imaged
+cross-section area (and a sweep its volume) while it flattens and widens. D_c is the compliant
+layer (skin, fat, strap muscles), T the depth over which the strain fades (no kink, no tear in the
+image). For image depth z the undeformed point is
+
+    face centre + r (face - face centre) + (t(z) - d') * beam,
+
+where d' is the indentation at the lateral position the tissue came from (d' = d on a level
+face; on a tilted one the squeezed column starts at the skin where it lies), so the image starts
+at the skin, nothing is skipped, and tissue labels and speckle are looked up at
+undeformed (tissue-fixed) coordinates; deeper than D_c + T the tissue is moved up by d, undeformed.
+d is clipped to [0, 0.9 D_c]. ``compression_widening = False`` drops the lateral term (the
+axial-only squeeze, which loses the area the squeeze takes: a gland in the compressed layer reads
+small); with ``compression_transition_m = 0`` as well it is the axial squeeze of the top D_c alone.
 """
 
 from __future__ import annotations
@@ -52,10 +68,14 @@ class ProbeConfig:
     specular_width_deg: float = 15.0  # angular width of specular echoes (~ receive aperture)
     # D_c of the compression model (module docstring): the superficial layers (skin, fat, strap
     # muscles, about 10 mm over the gland) are several times more compliant than the thyroid
-    # (fat ~1-4 kPa vs gland ~10-30 kPa), so they take up the indentation. A deeper D_c squeezes
-    # the gland itself: with 25 mm the anterior lobe compresses by ~16 % at 5 N and the scanned
-    # volume of cirs074 falls by ~12 % (measured with the oracle segmenter).
+    # (fat ~1-4 kPa vs gland ~10-30 kPa), so they take most of the indentation. A gland inside
+    # them flattens and widens with them and keeps its area; without the widening, the squeeze
+    # alone shrank cirs074's scanned volume by ~12 % at D_c = 25 mm (oracle segmenter).
     compression_depth_m: float = 0.010
+    # T of the compression model: the strain fades linearly to zero over this depth below D_c.
+    compression_transition_m: float = 0.005
+    # Conserve area: tissue the probe squeezes along the beam widens laterally by as much.
+    compression_widening: bool = True
     coupling_transition_m: float = 1.0e-3  # lateral FWHM of the coupled/uncoupled transition
     # Scatterer lattice cell (elevational, lateral, axial), fixed in the phantom frame N. Each
     # size goes to the N axis most aligned with that probe axis (the elevational one first), so
@@ -86,6 +106,11 @@ class ProbeConfig:
             value = float(getattr(self, name))
             if not math.isfinite(value) or value <= 0.0:
                 raise RsvError(f"probe.{name} must be positive and finite, got {value}")
+        transition = float(self.compression_transition_m)
+        if not math.isfinite(transition) or transition < 0.0:
+            raise RsvError(
+                f"probe.compression_transition_m must be 0 or positive and finite, got {transition}"
+            )
         for name in ("gain_db", "tgc_db_cm_mhz", "noise_floor_db", "specular_db"):
             value = float(getattr(self, name))
             if not math.isfinite(value):
@@ -213,25 +238,51 @@ def column_elements(config: ProbeConfig) -> np.ndarray:
     return np.clip(e, 0, config.n_elements - 1)
 
 
-def undeformed_depth(
-    z_m: np.ndarray, indentation_m: np.ndarray, compression_depth_m: float
-) -> np.ndarray:
-    """Compression model: signed depth along the beam, from the face, of the undeformed point.
+def compression_parameters(config: ProbeConfig) -> np.ndarray:
+    """The compression model's (D_c, T, widening 0 or 1) as the kernels take them, float64 (3,)."""
+    return np.array(
+        [
+            config.compression_depth_m,
+            config.compression_transition_m,
+            1.0 if config.compression_widening else 0.0,
+        ]
+    )
+
+
+def undeformed_coordinates(
+    z_m: np.ndarray, indentation_m: np.ndarray, config: ProbeConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Compression model (module docstring): where the tissue imaged at depth z came from.
 
     Args:
         z_m: image depth below the face (m), any shape broadcastable with ``indentation_m``.
         indentation_m: face depth below the undeformed skin along the beam (m), clipped to
             [0, 0.9 compression_depth_m].
-        compression_depth_m: D_c (m).
+        config: the probe (its compression_* fields).
 
     Returns:
-        sigma(z) - d (m): add ``beam * value`` to the face point to get the undeformed point.
+        (offset, r): ``offset`` = t(z) - d, the signed depth along the beam from the face of the
+        undeformed point (m); ``r``, its lateral position over the imaged one (1 below the
+        compressed layers or without widening). The undeformed point is
+        ``face centre + r * (y * lateral) + offset * beam`` for a pixel at lateral y.
     """
     z = np.asarray(z_m, dtype=float)
-    d = np.clip(np.asarray(indentation_m, dtype=float), 0.0, 0.9 * compression_depth_m)
-    squeezed = z * compression_depth_m / (compression_depth_m - d)
-    sigma = np.where(z < compression_depth_m - d, squeezed, z + d)
-    return sigma - d
+    dc = config.compression_depth_m
+    dt = config.compression_transition_m
+    d = np.clip(np.asarray(indentation_m, dtype=float), 0.0, 0.9 * dc)
+    z, d = np.broadcast_arrays(z, d)
+    lam = 1.0 - d / (dc + 0.5 * dt)
+    z1 = lam * dc
+    w = np.maximum(z - z1, 0.0)
+    a = (1.0 - lam) / (2.0 * dt) if dt > 0.0 else np.zeros_like(lam)
+    u = 2.0 * w / (lam + np.sqrt(lam * lam + 4.0 * a * w))  # a u^2 + lam u = w, stable root
+    top = z < z1
+    ramp = ~top & (z < dc + dt - d)
+    t = np.where(top, z / lam, np.where(ramp, dc + u, z + d))
+    r = np.where(top, lam, np.where(ramp, lam + (1.0 - lam) * u / max(dt, 1e-300), 1.0))
+    if not config.compression_widening:
+        r = np.ones_like(r)
+    return t - d, r
 
 
 def check_pose(X_NP: np.ndarray) -> np.ndarray:
@@ -292,8 +343,15 @@ def pixels_to_N(
     y = -0.5 * config.width_m + (cols + 0.5) * config.dy
     z = (rows + 0.5) * config.dz
     col_index = np.clip(np.rint(cols).astype(int), 0, config.n_cols - 1)
-    s = undeformed_depth(z, d_col[col_index], config.compression_depth_m)
-    p_P = np.stack([elev.astype(float), y, s], axis=-1)
+    offset, r = undeformed_coordinates(z, d_col[col_index], config)
+    # On a tilted face the squeezed tissue comes from where the face is pressed by another
+    # amount: squeeze it by that (one fixed-point step) and measure from the skin there.
+    cc = 0.5 * (config.n_cols - 1)
+    grid = np.arange(config.n_cols)
+    d1 = np.interp(cc + r * (col_index - cc), grid, d_col)
+    offset, r = undeformed_coordinates(z, d1, config)
+    offset = offset + d1 - np.interp(cc + r * (col_index - cc), grid, d_col)
+    p_P = np.stack([elev.astype(float), r * y, offset], axis=-1)
     return p_P @ X[:3, :3].T + X[:3, 3]
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from rsv_drake.errors import RsvError
+from rsv_drake.imaging._kernels import from_source_column, undeformed_at
 
 
 @njit(cache=True, nogil=True)
@@ -30,25 +31,28 @@ def _lookup(points, volume, origin, inv_spacing, out):
 
 
 @njit(cache=True, nogil=True)
-def _lookup_beams(face, beam, indentation, dz, n_rows, compression_depth, volume, origin, inv, out):
+def _lookup_beams(face, beam, indentation, dz, n_rows, comp, volume, origin, inv, out):
     """Fused label_points + lookup: labels of beam samples without materialising the points."""
     nx, ny, nz = volume.shape
-    for c in range(face.shape[0]):
+    n = face.shape[0]
+    cx = (0.5 * (face[0, 0] + face[n - 1, 0]) - origin[0]) * inv[0] + 0.5
+    cy = (0.5 * (face[0, 1] + face[n - 1, 1]) - origin[1]) * inv[1] + 0.5
+    cz = (0.5 * (face[0, 2] + face[n - 1, 2]) - origin[2]) * inv[2] + 0.5
+    bx = beam[0] * inv[0]
+    by = beam[1] * inv[1]
+    bz = beam[2] * inv[2]
+    for c in range(n):
         d = indentation[c]
-        top = compression_depth - d
-        scale = compression_depth / top
-        gx = (face[c, 0] - origin[0]) * inv[0] + 0.5
-        gy = (face[c, 1] - origin[1]) * inv[1] + 0.5
-        gz = (face[c, 2] - origin[2]) * inv[2] + 0.5
-        bx = beam[0] * inv[0]
-        by = beam[1] * inv[1]
-        bz = beam[2] * inv[2]
+        ox = (face[c, 0] - origin[0]) * inv[0] + 0.5 - cx
+        oy = (face[c, 1] - origin[1]) * inv[1] + 0.5 - cy
+        oz = (face[c, 2] - origin[2]) * inv[2] + 0.5 - cz
         for r in range(n_rows):
-            z = (r + 0.5) * dz
-            s = z * scale - d if z < top else z
-            fx = gx + s * bx
-            fy = gy + s * by
-            fz = gz + s * bz
+            s, k = undeformed_at((r + 0.5) * dz, d, comp)
+            if k != 1.0:
+                s, k = from_source_column((r + 0.5) * dz, indentation, c, k, comp)
+            fx = cx + k * ox + s * bx
+            fy = cy + k * oy + s * by
+            fz = cz + k * oz + s * bz
             if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
                 out[c, r] = volume[int(fx), int(fy), int(fz)]
             else:
@@ -94,12 +98,13 @@ class VolumeLabelSampler:
         indentation_m: np.ndarray,
         dz: float,
         n_rows: int,
-        compression_depth_m: float,
+        compression: np.ndarray,
         out: np.ndarray,
     ) -> None:
         """Optional fast path of the synthesizer: labels along every beam, written into ``out``.
 
-        Same points as :func:`rsv_drake.imaging._kernels.label_points` (compression model), same
+        ``compression`` as :func:`rsv_drake.imaging.probe.compression_parameters`. Same points as
+        :func:`rsv_drake.imaging._kernels.label_points` (compression model), same
         labels as calling the sampler on them.
         """
         _lookup_beams(
@@ -108,7 +113,7 @@ class VolumeLabelSampler:
             indentation_m,
             dz,
             n_rows,
-            compression_depth_m,
+            compression,
             self.volume,
             self.origin,
             self._inv,

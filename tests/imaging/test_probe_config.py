@@ -12,7 +12,7 @@ from rsv_drake.imaging.probe import (
     pixel_points_N,
     pixel_points_P,
     pixels_to_N,
-    undeformed_depth,
+    undeformed_coordinates,
 )
 from rsv_drake.imaging.testing import probe_pose
 
@@ -72,9 +72,10 @@ def test_columns_map_to_elements_by_lateral_position():
 
 
 def test_compression_model_is_continuous_and_starts_at_the_skin():
+    cfg = ProbeConfig(compression_depth_m=0.025, compression_transition_m=0.0)
     d, dc = 0.004, 0.025
     z = np.array([0.0, 0.5 * (dc - d), dc - d - 1e-9, dc - d, 0.03])
-    s = undeformed_depth(z, d, dc)
+    s, _ = undeformed_coordinates(z, d, cfg)
     assert s[0] == pytest.approx(-d)  # image row 0 shows the undeformed skin
     assert s[1] == pytest.approx(0.5 * dc - d)  # linear squeeze of [0, D_c] into [0, D_c - d]
     assert s[2] == pytest.approx(s[3], abs=1e-8)  # continuous at the compression depth
@@ -88,8 +89,8 @@ def test_pixels_to_N_with_pose_indentation_and_elevation():
     d = np.full(cfg.n_cols, 0.003)
     pts = pixel_points_N(X, cfg, d)
     # Row 0 of every column is at the undeformed skin (z = 0 in N), P z = -N z.
-    D_c = cfg.compression_depth_m
-    assert np.allclose(pts[0, :, 2], -cfg.dz / 2 * D_c / (D_c - 0.003), atol=1e-9)
+    lam = 1.0 - 0.003 / (cfg.compression_depth_m + 0.5 * cfg.compression_transition_m)
+    assert np.allclose(pts[0, :, 2], -cfg.dz / 2 / lam, atol=1e-9)
     # Column 0 is at the most negative P y = most positive N y.
     assert pts[0, 0, 1] > pts[0, -1, 1]
     p = pixels_to_N(X, 10, 20, cfg, d, elevation_m=0.001)

@@ -66,11 +66,11 @@ def test_indentation_compresses_tissue_without_gap_or_skipped_anatomy():
     assert press[0] == T["skin"]  # no air gap, the skin is imaged first
     for tissue in ("skin", "fat", "strap_muscle"):
         assert T[tissue] in press  # nothing skipped
-    # Superficial layers are squeezed by (D_c - d) / D_c.
+    # Superficial layers (within D_c) are squeezed by lam = 1 - d / (D_c + T / 2).
     ratio = np.count_nonzero(press == T["fat"]) / np.count_nonzero(flat == T["fat"])
-    D_c = CFG.compression_depth_m
-    assert ratio == pytest.approx((D_c - d) / D_c, abs=0.03)
-    # Deep tissue is not displaced: image depth z >= D_c - d shows undeformed depth z + d.
+    lam = 1.0 - d / (CFG.compression_depth_m + 0.5 * CFG.compression_transition_m)
+    assert ratio == pytest.approx(lam, abs=0.03)
+    # Deep tissue is not displaced: below D_c + T - d, image depth z shows undeformed z + d.
     k = int(0.030 / CFG.dz)
     shift = int(round(d / CFG.dz))
     assert np.mean(press[k : k + 200] == flat[k + shift : k + shift + 200]) > 0.98
