@@ -125,8 +125,8 @@ def undeformed_at(z, d, comp):
     """Compression model of :mod:`rsv_drake.imaging.probe` at image depth z of a column pressed d.
 
     ``comp`` is (D_c, T, widening) as :func:`rsv_drake.imaging.probe.compression_parameters`.
-    Returns (offset, r): the undeformed point's signed depth along the beam from the face, and its
-    lateral position over the imaged one (about the face centre).
+    Returns (offset, r): the undeformed point's signed depth along the beam from the face, and
+    the axial squeeze r there (1 below the compressed layers).
     """
     dc = comp[0]
     dt = comp[1]
@@ -135,70 +135,159 @@ def undeformed_at(z, d, comp):
     lam = 1.0 - d / (dc + 0.5 * dt)
     z1 = lam * dc
     if z < z1:
-        t = z / lam
-        r = lam
-    elif z < dc + dt - d:
+        return z / lam - d, lam
+    if z < dc + dt - d:
         w = z - z1
         a = (1.0 - lam) / (2.0 * dt)
-        u = 2.0 * w / (lam + math.sqrt(lam * lam + 4.0 * a * w))
-        t = dc + u
-        r = lam + (1.0 - lam) * u / dt
-    else:
-        t = z + d
-        r = 1.0
-    return t - d, 1.0 + comp[2] * (r - 1.0)
+        u = 2.0 * w / (lam + math.sqrt(lam * lam + 4.0 * a * w))  # a u^2 + lam u = w
+        return dc + u - d, lam + (1.0 - lam) * u / dt
+    return z, 1.0
 
 
 @njit(cache=True, nogil=True)
-def indentation_at(indentation, c, k):
-    """Indentation at the column position where column c's tissue came from (k: its r).
+def interp_columns(values, j):
+    """``values`` (one per column) linearly interpolated at fractional column j (clamped)."""
+    n = values.shape[0]
+    j0 = min(max(int(math.floor(j)), 0), n - 2)
+    f = min(max(j - j0, 0.0), 1.0)
+    return values[j0] * (1.0 - f) + values[j0 + 1] * f
 
-    Columns are symmetric about the face centre, so the lateral position r * y is the fractional
-    column cc + k (c - cc); the indentation is interpolated linearly there. The undeformed skin
-    at that position is where the squeezed column's top row comes from.
+
+@njit(cache=True, nogil=True)
+def source_columns(indentation, dz, n_rows, comp, out):
+    """The compression model's lateral map: (cols, rows) material columns of the image pixels.
+
+    At image depth z = (r + 1/2) dz, the tissue of material column y' (the face line and the
+    undeformed tissue share the probe's lateral axis, in columns) is squeezed axially by its own
+    r(z, d(y')) and so widened by 1 / r: its image column is the face centre plus the integral
+    of 1 / r over the material columns between (the flow divides at the centre). ``out[c, r]``
+    is that map's inverse: the material column imaged at column c. Integrating along a row of
+    constant image depth is what makes the map's Jacobian exactly 1 for any indentation across
+    the face (a curved neck, a tilt): a row is a level curve of image depth, along which the
+    lateral coordinate must advance by 1 / r per unit of material (the map's characteristics).
+    Without widening ``out[c, r] == c``.
     """
     n = indentation.shape[0]
     cc = 0.5 * (n - 1)
-    j = cc + k * (c - cc)
-    j0 = min(max(int(math.floor(j)), 0), n - 2)
-    f = j - j0
-    return indentation[j0] * (1.0 - f) + indentation[j0 + 1] * f
+    hi = n // 2
+    lo = (n - 1) // 2
+    inv = np.empty(n)
+    fwd = np.empty(n)
+    widen = comp[2]
+    for r in range(n_rows):
+        z = (r + 0.5) * dz
+        for c in range(n):
+            k = undeformed_at(z, indentation[c], comp)[1]
+            inv[c] = 1.0 / (1.0 + widen * (k - 1.0))
+        if hi == lo:
+            fwd[hi] = cc
+        else:
+            fwd[hi] = cc + 0.5 * inv[hi]
+            fwd[lo] = cc - 0.5 * inv[lo]
+        for c in range(hi + 1, n):
+            fwd[c] = fwd[c - 1] + 0.5 * (inv[c - 1] + inv[c])
+        for c in range(lo - 1, -1, -1):
+            fwd[c] = fwd[c + 1] - 0.5 * (inv[c + 1] + inv[c])
+        k0 = 0
+        for c in range(n):  # fwd increases and, widened, spans at least the image
+            while k0 < n - 2 and fwd[k0 + 1] < c:
+                k0 += 1
+            out[c, r] = k0 + (c - fwd[k0]) / (fwd[k0 + 1] - fwd[k0])
 
 
 @njit(cache=True, nogil=True)
-def from_source_column(z, indentation, c, k, comp):
-    """:func:`undeformed_at` on a face whose indentation varies across the columns (a tilt).
-
-    The tissue imaged in column c came from lateral position k * y, where the face is pressed by
-    another amount: the squeeze is taken with the indentation there (one fixed-point step from
-    column c's own, whose ``k`` is given), and the offset is measured from the skin there, so the
-    top row shows the skin and the area stays within about 1 % for tilts up to about 10 degrees.
-    """
-    d1 = indentation_at(indentation, c, k)
-    s, k = undeformed_at(z, d1, comp)
-    return s + d1 - indentation_at(indentation, c, k), k
+def undeformed_offset(indentation, j, z, comp):
+    """Offset along the beam from the face of the tissue imaged at depth z that came from
+    material column j: depth below the skin there, by that column's squeeze, less its press."""
+    return undeformed_at(z, interp_columns(indentation, j), comp)[0]
 
 
 @njit(cache=True, nogil=True)
 def label_points(face, beam, indentation, dz, n_rows, comp, out):
     """Undeformed N points of beam samples at physical depths (r + 1/2) dz, shape (cols, rows, 3).
 
-    Compression model of :mod:`rsv_drake.imaging.probe`; the face centre is the middle of
-    ``face`` (the columns are symmetric about it).
+    Compression model of :mod:`rsv_drake.imaging.probe` (:func:`source_columns`); ``face`` holds
+    the evenly spaced face points of the columns.
     """
     n = face.shape[0]
-    cx = 0.5 * (face[0, 0] + face[n - 1, 0])
-    cy = 0.5 * (face[0, 1] + face[n - 1, 1])
-    cz = 0.5 * (face[0, 2] + face[n - 1, 2])
+    src = np.empty((n, n_rows))
+    source_columns(indentation, dz, n_rows, comp, src)
+    ex = face[1, 0] - face[0, 0]
+    ey = face[1, 1] - face[0, 1]
+    ez = face[1, 2] - face[0, 2]
     for c in range(n):
-        d = indentation[c]
         for r in range(n_rows):
-            s, k = undeformed_at((r + 0.5) * dz, d, comp)
-            if k != 1.0:
-                s, k = from_source_column((r + 0.5) * dz, indentation, c, k, comp)
-            out[c, r, 0] = cx + k * (face[c, 0] - cx) + s * beam[0]
-            out[c, r, 1] = cy + k * (face[c, 1] - cy) + s * beam[1]
-            out[c, r, 2] = cz + k * (face[c, 2] - cz) + s * beam[2]
+            j = src[c, r]
+            s = undeformed_offset(indentation, j, (r + 0.5) * dz, comp)
+            out[c, r, 0] = face[0, 0] + j * ex + s * beam[0]
+            out[c, r, 1] = face[0, 1] + j * ey + s * beam[1]
+            out[c, r, 2] = face[0, 2] + j * ez + s * beam[2]
+
+
+@njit(cache=True, nogil=True)
+def pixel_sources(indentation, comp, dz, rows, cols, out):
+    """(material column, offset along the beam from the face) of pixels at fractional image rows
+    and columns (flat arrays), as :func:`label_points` at their centres; out (n, 2)."""
+    n = indentation.shape[0]
+    n_rows = 1
+    for p in range(rows.shape[0]):
+        n_rows = max(n_rows, int(math.floor(rows[p] + 0.5)) + 2)
+    src = np.empty((n, n_rows))
+    source_columns(indentation, dz, n_rows, comp, src)
+    for p in range(rows.shape[0]):
+        r0 = min(max(int(math.floor(rows[p] + 0.5)), 0), n_rows - 1)
+        c0 = min(max(int(math.floor(cols[p])), 0), n - 2)
+        f = cols[p] - c0
+        j = src[c0, r0] * (1.0 - f) + src[c0 + 1, r0] * f
+        out[p, 0] = j
+        out[p, 1] = undeformed_offset(indentation, j, (rows[p] + 0.5) * dz, comp)
+
+
+@njit(cache=True, nogil=True)
+def lookup_labels(points, volume, origin, inv_spacing, out):
+    """Nearest-voxel label of each point (0 outside the volume); the VolumeLabelSampler's."""
+    nx, ny, nz = volume.shape
+    for i in range(points.shape[0]):
+        fx = (points[i, 0] - origin[0]) * inv_spacing[0] + 0.5
+        fy = (points[i, 1] - origin[1]) * inv_spacing[1] + 0.5
+        fz = (points[i, 2] - origin[2]) * inv_spacing[2] + 0.5
+        if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
+            out[i] = volume[int(fx), int(fy), int(fz)]
+        else:
+            out[i] = 0
+
+
+@njit(cache=True, nogil=True)
+def lookup_beams(face, beam, indentation, dz, n_rows, comp, volume, origin, inv, out):
+    """Fused label_points + lookup_labels: labels of beam samples without the points.
+
+    In this module with the compression model it calls, so numba's cache (which checks only the
+    file of the cached function) recompiles it whenever the model changes.
+    """
+    nx, ny, nz = volume.shape
+    n = face.shape[0]
+    src = np.empty((n, n_rows))
+    source_columns(indentation, dz, n_rows, comp, src)
+    gx = (face[0, 0] - origin[0]) * inv[0] + 0.5
+    gy = (face[0, 1] - origin[1]) * inv[1] + 0.5
+    gz = (face[0, 2] - origin[2]) * inv[2] + 0.5
+    ex = (face[1, 0] - face[0, 0]) * inv[0]
+    ey = (face[1, 1] - face[0, 1]) * inv[1]
+    ez = (face[1, 2] - face[0, 2]) * inv[2]
+    bx = beam[0] * inv[0]
+    by = beam[1] * inv[1]
+    bz = beam[2] * inv[2]
+    for c in range(n):
+        for r in range(n_rows):
+            j = src[c, r]
+            s = undeformed_offset(indentation, j, (r + 0.5) * dz, comp)
+            fx = gx + j * ex + s * bx
+            fy = gy + j * ey + s * by
+            fz = gz + j * ez + s * bz
+            if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
+                out[c, r] = volume[int(fx), int(fy), int(fz)]
+            else:
+                out[c, r] = 0
 
 
 @njit(cache=True, nogil=True)
@@ -248,6 +337,7 @@ def reflectivity(
     dz,
     n_rows,
     comp,
+    src,
     c_ratio,
     amp,
     q16,
@@ -281,6 +371,7 @@ def reflectivity(
 
     Args:
         labels1: (cols, rows1) uint8 labels at physical depths (r + 1/2) dz (see label_points).
+        comp, src: the compression model's parameters and :func:`source_columns` over rows1.
         c_ratio, amp, att_step, impedance: per-label tables (c / c0 clipped, sqrt backscatter
             over sqrt occupancy, two-way amplitude factor per pixel step, impedance in MRayl);
             q16: per-label occupancy threshold out of 2**16 (uint64).
@@ -306,14 +397,10 @@ def reflectivity(
     spec_px = np.empty(n_rows)
     acc_re = np.empty(n_rows)
     acc_im = np.empty(n_rows)
-    cx = 0.5 * (face[0, 0] + face[n_cols - 1, 0])
-    cy = 0.5 * (face[0, 1] + face[n_cols - 1, 1])
-    cz = 0.5 * (face[0, 2] + face[n_cols - 1, 2])
+    ex = face[1, 0] - face[0, 0]
+    ey = face[1, 1] - face[0, 1]
+    ez = face[1, 2] - face[0, 2]
     for c in range(n_cols):
-        d = indentation[c]
-        ox = face[c, 0] - cx
-        oy = face[c, 1] - cy
-        oz = face[c, 2] - cz
         g = col_gain[c]
         # Display depth of the upper edge of each physical sample: echo time at c0 of the path.
         t_edge[0] = 0.0
@@ -357,12 +444,11 @@ def reflectivity(
             half = half_step[lab]
             a_mid = a * half
             gain = a_mid * g
-            s, k = undeformed_at(zc, d, comp)
-            if k != 1.0:
-                s, k = from_source_column(zc, indentation, c, k, comp)
-            px = cx + k * ox + s * beam[0]
-            py = cy + k * oy + s * beam[1]
-            pz = cz + k * oz + s * beam[2]
+            j = src[c, i]
+            s = undeformed_offset(indentation, j, zc, comp)
+            px = face[0, 0] + j * ex + s * beam[0]
+            py = face[0, 1] + j * ey + s * beam[1]
+            pz = face[0, 2] + j * ez + s * beam[2]
             bx[r] = (px if a0 == 0 else (py if a0 == 1 else pz)) * inv_cell[0] + _CELL_OFFSET
             by[r] = (px if a1 == 0 else (py if a1 == 1 else pz)) * inv_cell[1] + _CELL_OFFSET
             bz[r] = (px if a2 == 0 else (py if a2 == 1 else pz)) * inv_cell[2] + _CELL_OFFSET

@@ -141,6 +141,7 @@ def _workspace(rows: int, cols: int, rows1: int) -> dict[str, np.ndarray]:
             "key": key,
             "points": np.empty((cols, rows1, 3)),
             "labels1": np.empty((cols, rows1), dtype=np.uint8),
+            "src": np.empty((cols, rows1)),
             "iq": np.empty((cols, rows, 2), dtype=np.float32),
             "iq_psf": np.empty((cols, rows, 2), dtype=np.float32),
             "labels": np.empty((cols, rows), dtype=np.uint8),
@@ -350,6 +351,8 @@ def synthesize_frame(
 
     iq = work["iq"]
     labels_beam = work["labels"]
+    src = work["src"]
+    _kernels.source_columns(d_col, config.dz, prep.rows1, comp, src)
     _kernels.reflectivity(
         labels1,
         face,
@@ -358,6 +361,7 @@ def synthesize_frame(
         config.dz,
         rows,
         comp,
+        src,
         prep.c_ratio,
         prep.amp,
         prep.q16,

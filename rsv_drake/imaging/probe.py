@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rsv_drake.errors import RsvError
+from rsv_drake.imaging import _kernels
 
 FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))  # 2.3548
 
@@ -340,18 +341,18 @@ def pixels_to_N(
     rows, cols, elev = np.broadcast_arrays(
         np.asarray(rows, dtype=float), np.asarray(cols, dtype=float), np.asarray(elevation_m)
     )
-    y = -0.5 * config.width_m + (cols + 0.5) * config.dy
-    z = (rows + 0.5) * config.dz
-    col_index = np.clip(np.rint(cols).astype(int), 0, config.n_cols - 1)
-    offset, r = undeformed_coordinates(z, d_col[col_index], config)
-    # On a tilted face the squeezed tissue comes from where the face is pressed by another
-    # amount: squeeze it by that (one fixed-point step) and measure from the skin there.
-    cc = 0.5 * (config.n_cols - 1)
-    grid = np.arange(config.n_cols)
-    d1 = np.interp(cc + r * (col_index - cc), grid, d_col)
-    offset, r = undeformed_coordinates(z, d1, config)
-    offset = offset + d1 - np.interp(cc + r * (col_index - cc), grid, d_col)
-    p_P = np.stack([elev.astype(float), r * y, offset], axis=-1)
+    src = np.empty((rows.size, 2))
+    _kernels.pixel_sources(
+        d_col,
+        compression_parameters(config),
+        config.dz,
+        np.ascontiguousarray(rows, dtype=float).ravel(),
+        np.ascontiguousarray(cols, dtype=float).ravel(),
+        src,
+    )
+    y = -0.5 * config.width_m + (src[:, 0].reshape(rows.shape) + 0.5) * config.dy
+    offset = src[:, 1].reshape(rows.shape)
+    p_P = np.stack([elev.astype(float), y, offset], axis=-1)
     return p_P @ X[:3, :3].T + X[:3, 3]
 
 

@@ -11,52 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from rsv_drake.errors import RsvError
-from rsv_drake.imaging._kernels import from_source_column, undeformed_at
-
-
-@njit(cache=True, nogil=True)
-def _lookup(points, volume, origin, inv_spacing, out):
-    nx, ny, nz = volume.shape
-    for i in range(points.shape[0]):
-        fx = (points[i, 0] - origin[0]) * inv_spacing[0] + 0.5
-        fy = (points[i, 1] - origin[1]) * inv_spacing[1] + 0.5
-        fz = (points[i, 2] - origin[2]) * inv_spacing[2] + 0.5
-        if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
-            out[i] = volume[int(fx), int(fy), int(fz)]
-        else:
-            out[i] = 0
-
-
-@njit(cache=True, nogil=True)
-def _lookup_beams(face, beam, indentation, dz, n_rows, comp, volume, origin, inv, out):
-    """Fused label_points + lookup: labels of beam samples without materialising the points."""
-    nx, ny, nz = volume.shape
-    n = face.shape[0]
-    cx = (0.5 * (face[0, 0] + face[n - 1, 0]) - origin[0]) * inv[0] + 0.5
-    cy = (0.5 * (face[0, 1] + face[n - 1, 1]) - origin[1]) * inv[1] + 0.5
-    cz = (0.5 * (face[0, 2] + face[n - 1, 2]) - origin[2]) * inv[2] + 0.5
-    bx = beam[0] * inv[0]
-    by = beam[1] * inv[1]
-    bz = beam[2] * inv[2]
-    for c in range(n):
-        d = indentation[c]
-        ox = (face[c, 0] - origin[0]) * inv[0] + 0.5 - cx
-        oy = (face[c, 1] - origin[1]) * inv[1] + 0.5 - cy
-        oz = (face[c, 2] - origin[2]) * inv[2] + 0.5 - cz
-        for r in range(n_rows):
-            s, k = undeformed_at((r + 0.5) * dz, d, comp)
-            if k != 1.0:
-                s, k = from_source_column((r + 0.5) * dz, indentation, c, k, comp)
-            fx = cx + k * ox + s * bx
-            fy = cy + k * oy + s * by
-            fz = cz + k * oz + s * bz
-            if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
-                out[c, r] = volume[int(fx), int(fy), int(fz)]
-            else:
-                out[c, r] = 0
+from rsv_drake.imaging._kernels import lookup_beams, lookup_labels
 
 
 class VolumeLabelSampler:
@@ -88,7 +45,7 @@ class VolumeLabelSampler:
         pts = np.asarray(points, dtype=float)
         flat = np.ascontiguousarray(pts.reshape(-1, 3))
         out = np.empty(flat.shape[0], dtype=np.uint8)
-        _lookup(flat, self.volume, self.origin, self._inv, out)
+        lookup_labels(flat, self.volume, self.origin, self._inv, out)
         return out.reshape(pts.shape[:-1])
 
     def sample_beams(
@@ -107,7 +64,7 @@ class VolumeLabelSampler:
         :func:`rsv_drake.imaging._kernels.label_points` (compression model), same
         labels as calling the sampler on them.
         """
-        _lookup_beams(
+        lookup_beams(
             face,
             beam,
             indentation_m,

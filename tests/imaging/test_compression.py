@@ -6,6 +6,7 @@ against the imaged gland's pixel count, and the numpy model against the compiled
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -85,10 +86,10 @@ def test_the_squeeze_starts_at_the_skin_is_continuous_and_totals_the_indentation
     # No jump anywhere: the steepest step is the squeeze's 1 / lam times the sample spacing.
     lam = 1.0 - d / (CFG.compression_depth_m + 0.5 * CFG.compression_transition_m)
     assert np.max(np.diff(t)) <= (z[1] - z[0]) / lam * (1 + 1e-9)
-    assert np.max(np.abs(np.diff(r))) < 1e-3
+    assert np.max(np.abs(np.diff(r))) < 1e-3  # r fades smoothly: no tear in the image
     # Area conservation, locally: dt/dz (axial stretch back) is 1 / r (lateral squeeze back).
-    dtdz = np.gradient(t, z)
-    assert np.allclose(dtdz * r, 1.0, atol=2e-3)
+    dtdz = np.diff(t) / np.diff(z)
+    assert np.allclose(dtdz * 0.5 * (r[1:] + r[:-1]), 1.0, atol=1e-3)
     deep = z > CFG.compression_depth_m + CFG.compression_transition_m
     assert np.allclose(t[deep], z[deep] + d) and np.all(r[deep] == 1.0)
 
@@ -155,3 +156,37 @@ def test_fast_path_kernels_image_the_same_labels_as_the_points():
     f = synthesize_frame(X, sampler, ONES, np.full(CFG.n_cols, d), CFG, AC, 1, envelope=False)
     area = np.count_nonzero(f.labels == T["thyroid"]) * CFG.dy * CFG.dz
     assert area == pytest.approx(math.pi * SEMI_Y * SEMI_T, rel=0.01)
+
+
+def _curved_neck(points: np.ndarray, radius: float = 0.055) -> np.ndarray:
+    """A round neck (skin apex at z = 0) with a 24 x 14 mm gland whose top is 3 mm deep."""
+    p = np.asarray(points, dtype=float)
+    rad = np.hypot(p[..., 1], p[..., 2] + radius)
+    t = radius - rad  # depth below the skin, radially
+    out = np.where(t >= 0.0, T["fat"], 0).astype(np.uint8)
+    gland = (p[..., 1] / 0.012) ** 2 + ((t - 0.010) / 0.007) ** 2 <= 1.0
+    out[gland & (t >= 0.0)] = T["thyroid"]
+    return out
+
+
+@pytest.mark.parametrize("width_m", [0.038, 0.06])
+def test_a_flat_face_on_a_curved_neck_keeps_the_area(width_m):
+    # Pressed 2 and 4 mm at the apex of a 55 mm radius neck, the face's indentation falls
+    # toward its edges (to nothing 15-21 mm out): the squeeze and the widening vary across the
+    # face. The imaged gland keeps the area it has under the unpressed face within 0.3 %.
+    cfg = ProbeConfig(
+        width_m=width_m, lateral_spacing_m=0.15e-3 * width_m / 0.038, model_speed_of_sound=False
+    )
+    y = -0.5 * cfg.width_m + (np.arange(cfg.n_cols) + 0.5) * cfg.dy
+    skin_z = np.sqrt(np.maximum(0.055**2 - y**2, 0.0)) - 0.055
+
+    def area(d: float, config: ProbeConfig) -> float:
+        d_col = np.clip(skin_z + d, 0.0, None)
+        labels = _curved_neck(pixel_points_N(probe_pose(face_z_m=-d), config, d_col))
+        return np.count_nonzero(labels == T["thyroid"]) * config.dy * config.dz
+
+    free = area(0.0, cfg)
+    for d in (0.002, 0.004):
+        assert area(d, cfg) == pytest.approx(free, rel=0.003)
+    old = dataclasses.replace(cfg, compression_widening=False, compression_transition_m=0.0)
+    assert area(0.004, old) < 0.85 * free
