@@ -160,12 +160,15 @@ def source_columns(indentation, dz, n_rows, comp, out):
     At image depth z = (r + 1/2) dz, the tissue of material column y' (the face line and the
     undeformed tissue share the probe's lateral axis, in columns) is squeezed axially by its own
     r(z, d(y')) and so widened by 1 / r: its image column is the face centre plus the integral
-    of 1 / r over the material columns between (the flow divides at the centre). ``out[c, r]``
-    is that map's inverse: the material column imaged at column c. Integrating along a row of
-    constant image depth is what makes the map's Jacobian exactly 1 for any indentation across
-    the face (a curved neck, a tilt): a row is a level curve of image depth, along which the
-    lateral coordinate must advance by 1 / r per unit of material (the map's characteristics).
-    Without widening ``out[c, r] == c``.
+    of 1 / r over the material columns between (the flow divides at the centre). Integrating
+    along a row of constant image depth is what makes the map's Jacobian exactly 1 for any
+    indentation across the face (a curved neck, a tilt): a row is a level curve of image depth,
+    along which the lateral coordinate must advance by 1 / r per unit of material (the map's
+    characteristics). ``out[c, r]`` holds the map's inverse: the material column imaged at
+    column c; the offset along the beam from the face of the undeformed point (its depth below
+    the skin there, by that column's squeeze, less that column's press); and the offset's rate
+    per unit of image depth (1 / r), for depths between the rows.
+    Without widening the material column is c. ``out``: (cols, rows, 3) float64.
     """
     n = indentation.shape[0]
     cc = 0.5 * (n - 1)
@@ -174,8 +177,39 @@ def source_columns(indentation, dz, n_rows, comp, out):
     inv = np.empty(n)
     fwd = np.empty(n)
     widen = comp[2]
+    deep = comp[0] + comp[1]  # no column is squeezed below this image depth
+    # Above z_top every column is in its uniform top squeeze: the lateral map is the same on
+    # all those rows and the offset linear in z (s = a z - b per image column), computed once.
+    z_top = deep
+    for c in range(n):
+        d = indentation[c]
+        if d > 0.0:
+            z_top = min(z_top, (1.0 - d / (comp[0] + 0.5 * comp[1])) * comp[0])
+    top_a = np.empty(n)
+    top_b = np.empty(n)
+    top_j = np.empty(n)
+    top_ready = False
     for r in range(n_rows):
         z = (r + 0.5) * dz
+        if widen != 0.0 and z < z_top and top_ready:
+            for c in range(n):
+                out[c, r, 0] = top_j[c]
+                out[c, r, 1] = top_a[c] * z - top_b[c]
+                out[c, r, 2] = top_a[c]
+            continue
+        if z >= deep:
+            for c in range(n):
+                out[c, r, 0] = c
+                out[c, r, 1] = z
+                out[c, r, 2] = 1.0
+            continue
+        if widen == 0.0:
+            for c in range(n):
+                s, k = undeformed_at(z, indentation[c], comp)
+                out[c, r, 0] = c
+                out[c, r, 1] = s
+                out[c, r, 2] = 1.0 / k
+            continue
         for c in range(n):
             k = undeformed_at(z, indentation[c], comp)[1]
             inv[c] = 1.0 / (1.0 + widen * (k - 1.0))
@@ -192,14 +226,18 @@ def source_columns(indentation, dz, n_rows, comp, out):
         for c in range(n):  # fwd increases and, widened, spans at least the image
             while k0 < n - 2 and fwd[k0 + 1] < c:
                 k0 += 1
-            out[c, r] = k0 + (c - fwd[k0]) / (fwd[k0 + 1] - fwd[k0])
-
-
-@njit(cache=True, nogil=True)
-def undeformed_offset(indentation, j, z, comp):
-    """Offset along the beam from the face of the tissue imaged at depth z that came from
-    material column j: depth below the skin there, by that column's squeeze, less its press."""
-    return undeformed_at(z, interp_columns(indentation, j), comp)[0]
+            j = k0 + (c - fwd[k0]) / (fwd[k0 + 1] - fwd[k0])
+            d0 = interp_columns(indentation, j)
+            s, k = undeformed_at(z, d0, comp)
+            out[c, r, 0] = j
+            out[c, r, 1] = s
+            out[c, r, 2] = 1.0 / k
+            if z < z_top:
+                top_j[c] = j
+                top_a[c] = 1.0 / k
+                top_b[c] = d0 if d0 > 0.0 else 0.0
+        if z < z_top:
+            top_ready = True
 
 
 @njit(cache=True, nogil=True)
@@ -210,15 +248,15 @@ def label_points(face, beam, indentation, dz, n_rows, comp, out):
     the evenly spaced face points of the columns.
     """
     n = face.shape[0]
-    src = np.empty((n, n_rows))
+    src = np.empty((n, n_rows, 3))
     source_columns(indentation, dz, n_rows, comp, src)
     ex = face[1, 0] - face[0, 0]
     ey = face[1, 1] - face[0, 1]
     ez = face[1, 2] - face[0, 2]
     for c in range(n):
         for r in range(n_rows):
-            j = src[c, r]
-            s = undeformed_offset(indentation, j, (r + 0.5) * dz, comp)
+            j = src[c, r, 0]
+            s = src[c, r, 1]
             out[c, r, 0] = face[0, 0] + j * ex + s * beam[0]
             out[c, r, 1] = face[0, 1] + j * ey + s * beam[1]
             out[c, r, 2] = face[0, 2] + j * ez + s * beam[2]
@@ -232,15 +270,17 @@ def pixel_sources(indentation, comp, dz, rows, cols, out):
     n_rows = 1
     for p in range(rows.shape[0]):
         n_rows = max(n_rows, int(math.floor(rows[p] + 0.5)) + 2)
-    src = np.empty((n, n_rows))
+    src = np.empty((n, n_rows, 3))
     source_columns(indentation, dz, n_rows, comp, src)
     for p in range(rows.shape[0]):
         r0 = min(max(int(math.floor(rows[p] + 0.5)), 0), n_rows - 1)
         c0 = min(max(int(math.floor(cols[p])), 0), n - 2)
         f = cols[p] - c0
-        j = src[c0, r0] * (1.0 - f) + src[c0 + 1, r0] * f
-        out[p, 0] = j
-        out[p, 1] = undeformed_offset(indentation, j, (rows[p] + 0.5) * dz, comp)
+        dr = (rows[p] - r0) * dz
+        for q in range(2):
+            a = src[c0, r0, q] + (dr * src[c0, r0, 2] if q == 1 else 0.0)
+            b = src[c0 + 1, r0, q] + (dr * src[c0 + 1, r0, 2] if q == 1 else 0.0)
+            out[p, q] = a * (1.0 - f) + b * f
 
 
 @njit(cache=True, nogil=True)
@@ -258,16 +298,15 @@ def lookup_labels(points, volume, origin, inv_spacing, out):
 
 
 @njit(cache=True, nogil=True)
-def lookup_beams(face, beam, indentation, dz, n_rows, comp, volume, origin, inv, out):
-    """Fused label_points + lookup_labels: labels of beam samples without the points.
+def lookup_beams(face, beam, indentation, dz, n_rows, comp, src, volume, origin, inv, out):
+    """Fused label_points + lookup_labels: labels of beam samples without the points
+    (``src``: :func:`source_columns` of the same beams).
 
     In this module with the compression model it calls, so numba's cache (which checks only the
     file of the cached function) recompiles it whenever the model changes.
     """
     nx, ny, nz = volume.shape
     n = face.shape[0]
-    src = np.empty((n, n_rows))
-    source_columns(indentation, dz, n_rows, comp, src)
     gx = (face[0, 0] - origin[0]) * inv[0] + 0.5
     gy = (face[0, 1] - origin[1]) * inv[1] + 0.5
     gz = (face[0, 2] - origin[2]) * inv[2] + 0.5
@@ -277,13 +316,27 @@ def lookup_beams(face, beam, indentation, dz, n_rows, comp, volume, origin, inv,
     bx = beam[0] * inv[0]
     by = beam[1] * inv[1]
     bz = beam[2] * inv[2]
+    # Rows from r_deep on lie below every column's squeeze: material column c, offset z.
+    r_deep = min(n_rows, max(0, int(math.ceil((comp[0] + comp[1]) / dz - 0.5))))
     for c in range(n):
-        for r in range(n_rows):
-            j = src[c, r]
-            s = undeformed_offset(indentation, j, (r + 0.5) * dz, comp)
+        for r in range(r_deep):
+            j = src[c, r, 0]
+            s = src[c, r, 1]
             fx = gx + j * ex + s * bx
             fy = gy + j * ey + s * by
             fz = gz + j * ez + s * bz
+            if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
+                out[c, r] = volume[int(fx), int(fy), int(fz)]
+            else:
+                out[c, r] = 0
+        hx = gx + c * ex
+        hy = gy + c * ey
+        hz = gz + c * ez
+        for r in range(r_deep, n_rows):
+            s = (r + 0.5) * dz
+            fx = hx + s * bx
+            fy = hy + s * by
+            fz = hz + s * bz
             if fx >= 0.0 and fy >= 0.0 and fz >= 0.0 and fx < nx and fy < ny and fz < nz:
                 out[c, r] = volume[int(fx), int(fy), int(fz)]
             else:
@@ -400,6 +453,7 @@ def reflectivity(
     ex = face[1, 0] - face[0, 0]
     ey = face[1, 1] - face[0, 1]
     ez = face[1, 2] - face[0, 2]
+    deep = comp[0] + comp[1]
     for c in range(n_cols):
         g = col_gain[c]
         # Display depth of the upper edge of each physical sample: echo time at c0 of the path.
@@ -444,8 +498,12 @@ def reflectivity(
             half = half_step[lab]
             a_mid = a * half
             gain = a_mid * g
-            j = src[c, i]
-            s = undeformed_offset(indentation, j, zc, comp)
+            if zc >= deep:
+                j = float(c)
+                s = zc
+            else:
+                j = src[c, i, 0]
+                s = src[c, i, 1] + (zc - (i + 0.5) * dz) * src[c, i, 2]
             px = face[0, 0] + j * ex + s * beam[0]
             py = face[0, 1] + j * ey + s * beam[1]
             pz = face[0, 2] + j * ez + s * beam[2]

@@ -141,7 +141,7 @@ def _workspace(rows: int, cols: int, rows1: int) -> dict[str, np.ndarray]:
             "key": key,
             "points": np.empty((cols, rows1, 3)),
             "labels1": np.empty((cols, rows1), dtype=np.uint8),
-            "src": np.empty((cols, rows1)),
+            "src": np.empty((cols, rows1, 3)),
             "iq": np.empty((cols, rows, 2), dtype=np.float32),
             "iq_psf": np.empty((cols, rows, 2), dtype=np.float32),
             "labels": np.empty((cols, rows), dtype=np.uint8),
@@ -329,10 +329,12 @@ def synthesize_frame(
 
     work = _workspace(rows, cols, prep.rows1)
     comp = compression_parameters(config)
+    src = work["src"]
+    _kernels.source_columns(d_col, config.dz, prep.rows1, comp, src)
     fast = getattr(label_sampler, "sample_beams", None)
     if fast is not None:
         labels1 = work["labels1"]
-        fast(face, beam, d_col, config.dz, prep.rows1, comp, labels1)
+        fast(face, beam, d_col, config.dz, prep.rows1, comp, labels1, src)
     else:
         points = work["points"]
         _kernels.label_points(face, beam, d_col, config.dz, prep.rows1, comp, points)
@@ -351,8 +353,6 @@ def synthesize_frame(
 
     iq = work["iq"]
     labels_beam = work["labels"]
-    src = work["src"]
-    _kernels.source_columns(d_col, config.dz, prep.rows1, comp, src)
     _kernels.reflectivity(
         labels1,
         face,

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from rsv_drake.errors import RsvError
-from rsv_drake.imaging._kernels import lookup_beams, lookup_labels
+from rsv_drake.imaging._kernels import lookup_beams, lookup_labels, source_columns
 
 
 class VolumeLabelSampler:
@@ -57,13 +57,19 @@ class VolumeLabelSampler:
         n_rows: int,
         compression: np.ndarray,
         out: np.ndarray,
+        source: np.ndarray | None = None,
     ) -> None:
         """Optional fast path of the synthesizer: labels along every beam, written into ``out``.
 
-        ``compression`` as :func:`rsv_drake.imaging.probe.compression_parameters`. Same points as
+        ``compression`` as :func:`rsv_drake.imaging.probe.compression_parameters`; ``source``
+        optionally the beams' :func:`rsv_drake.imaging._kernels.source_columns` (computed when
+        None). Same points as
         :func:`rsv_drake.imaging._kernels.label_points` (compression model), same
         labels as calling the sampler on them.
         """
+        if source is None:
+            source = np.empty((face.shape[0], n_rows, 3))
+            source_columns(indentation_m, dz, n_rows, compression, source)
         lookup_beams(
             face,
             beam,
@@ -71,6 +77,7 @@ class VolumeLabelSampler:
             dz,
             n_rows,
             compression,
+            source,
             self.volume,
             self.origin,
             self._inv,
