@@ -26,6 +26,7 @@ _COMMAND_MODULES = [
     "rsv_drake.apps.hardware_cli",
     "rsv_drake.apps.studies.cli",
     "rsv_drake.apps.studies.repeatability",
+    "rsv_drake.apps.studies.population",
     "rsv_drake.apps.studies.centering_options",
 ]
 
