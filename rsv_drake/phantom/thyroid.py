@@ -213,26 +213,30 @@ class IsthmusShape:
         band reaches well into the lobes. The validation's own, finer check
         (:meth:`cap_outside_lobes`) must accept it; where it does not (the quick scan missed a
         cap point), every angle is tried with that check and the span taken the same way, on an
-        angle it accepted. Raises DefinitionError if no angle works.
+        angle it accepted. Raises DefinitionError if no angle works, naming the fields a file
+        with ``span_deg: auto`` sets (the isthmus' height and thickness, the lobes' position).
         """
         from rsv_drake.errors import DefinitionError
 
         step = 0.5
         spans = np.radians(np.arange(20.0, 170.0, step))
         x0, x1 = self.x_range
-        xs = np.linspace(x0, x1, 18)[1:-1]
+        quick_xs = np.linspace(x0, x1, 18)[1:-1]
 
-        def quick(a: float) -> bool:
-            self.span = float(a)
-            caps = self.end_caps(xs, 7).items()
-            return all(lobes[side].contains_ellipse(cap).all() for side, cap in caps)
+        def inside(angles: np.ndarray, xs: np.ndarray, n: int) -> np.ndarray:
+            # (angles,) bool: every cap point at each angle inside its lobe's ellipse stack.
+            ok = np.ones(angles.shape, dtype=bool)
+            for side, pts in self._caps_at(angles, xs, n).items():
+                flat = pts.reshape(-1, 3)
+                ok &= lobes[side].contains_ellipse(flat).reshape(pts.shape[:-1]).all(axis=-1)
+            return ok
 
         def fine(a: float) -> bool:
             self.span = float(a)
             return self.cap_outside_lobes(lobes) is None
 
-        for check, on_grid in ((quick, False), (fine, True)):
-            ok = np.array([check(a) for a in spans])
+        for xs, n, on_grid in ((quick_xs, 7, False), (self._cap_heights(), 9, True)):
+            ok = inside(spans, xs, n)
             if not ok.any():
                 continue
             first = int(np.argmax(ok))
@@ -240,21 +244,44 @@ class IsthmusShape:
             while run + 1 < ok.size and ok[run + 1]:
                 run += 1
             if on_grid:
-                return float(spans[first + min(int(round(5.0 / step)), (run - first) // 2)])
-            span = float(spans[first] + min(np.radians(5.0), 0.5 * (spans[run] - spans[first])))
+                span = float(spans[first + min(int(round(5.0 / step)), (run - first) // 2)])
+            else:
+                span = float(spans[first] + min(np.radians(5.0), 0.5 * (spans[run] - spans[first])))
             if fine(span):
                 return span
+        self.span = math.pi / 2
         raise DefinitionError(
             "thyroid.isthmus: no span_deg lets the band end inside both lobes at every "
-            "height; lower thyroid.isthmus.height_mm or bring the lobes toward the trachea"
+            "height; lower thyroid.isthmus.height_mm or thickness_mm, or bring the lobes toward "
+            "the trachea (their y_mm, centre_depth_mm)"
         )
+
+    def _cap_heights(self) -> np.ndarray:
+        """The heights (x) at which :meth:`cap_outside_lobes` checks the end caps."""
+        x0, x1 = self.x_range
+        return np.linspace(x0, x1, 34)[1:-1]
+
+    def _caps_at(self, angles: np.ndarray, xs: np.ndarray, n: int) -> dict[str, np.ndarray]:
+        """End-cap points for several half angles at once: side -> (angles, points, 3), the
+        points of each angle in :meth:`end_caps` order (heights with a band, n radii each)."""
+        xs = np.asarray(xs, dtype=float)
+        t = self.thickness(xs)
+        xs, t = xs[t > 0], t[t > 0]
+        rr = self.hug_radius + t[:, None] * np.linspace(0.0, 1.0, n)[None, :]  # (heights, n)
+        xx = np.broadcast_to(xs[:, None], rr.shape).ravel()
+        rr = rr.ravel()
+        a = np.asarray(angles, dtype=float)[:, None]
+        out = {}
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            y = rr[None, :] * np.sin(sign * a)
+            z = self.trachea_z + rr[None, :] * np.cos(a)
+            out[side] = np.stack(np.broadcast_arrays(xx[None, :], y, z), axis=-1)
+        return out
 
     def cap_outside_lobes(self, lobes: dict[str, LobeShape]) -> tuple[str, np.ndarray] | None:
         """The first end-cap point outside its lobe, as ``(side, point)``, or None when both
         caps lie inside their lobes over the band's height (32 heights, 9 points across)."""
-        x0, x1 = self.x_range
-        xs = np.linspace(x0, x1, 34)[1:-1]
-        for side, cap in self.end_caps(xs, 9).items():
+        for side, cap in self.end_caps(self._cap_heights(), 9).items():
             inside = lobes[side].contains_ellipse(cap)
             if not inside.all():
                 return side, cap[~inside][0]
@@ -333,18 +360,9 @@ class IsthmusShape:
         return np.concatenate(pts) if pts else np.zeros((0, 3))
 
     def end_caps(self, xs: np.ndarray, n: int) -> dict[str, np.ndarray]:
-        """Points on the two end caps: 'left' (+y, angle +span) and 'right' (-y)."""
-        out = {"left": [], "right": []}
-        for x in np.asarray(xs, dtype=float):
-            t = float(self.thickness(np.array(x)))
-            if t <= 0:
-                continue
-            rr = np.linspace(self.hug_radius, self.hug_radius + t, n)
-            for side, a in (("left", self.span), ("right", -self.span)):
-                out[side].append(
-                    np.stack([np.full(n, x), rr * np.sin(a), self.trachea_z + rr * np.cos(a)], -1)
-                )
-        return {k: (np.concatenate(v) if v else np.zeros((0, 3))) for k, v in out.items()}
+        """Points on the two end caps: 'left' (+y, angle +span) and 'right' (-y); at each
+        height x with a band, n points from the inner to the outer radius."""
+        return {side: pts[0] for side, pts in self._caps_at(np.array([self.span]), xs, n).items()}
 
 
 class NoduleShape:
