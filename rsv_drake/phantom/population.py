@@ -21,62 +21,67 @@ to the range by redrawing):
 ======================  ===============================  =========================================
 quantity                draw                             source / reason
 ======================  ===============================  =========================================
-body habitus h          N(0, 1)                          latent: neck size, fat, lobe-top depth,
-                                                         muscle bulk and vessel size grow with it
-neck semi-axis y        60 + 6 h, in [48, 75]            neck circumference ~30-45 cm (adults);
-neck semi-axis z        y * U(0.78, 0.90)                cirs074 60 x 50; enlarged when the
-                                                         vertebra needs room
-neck length             U(150, 185)                      keeps the sweep's 20 mm past the poles
-gland class             enlarged with p = 0.2            goitre prevalence 5-20 %; clinical.md
-                                                         (goitres 60-100+ ml)
-lobe length             logN(50, 0.13) x 1.12 if         clinical.md: 4-6 cm (up to 7); issue
+body habitus h          N(0, 1)                          latent: neck size, lobe-top depth, muscle
+                                                         and vessel size grow with it
+neck semi-axis y        60 + 6 h + N(0, 2), in [48, 75]  circumference ~30-45 cm (adults); cirs074
+neck semi-axis z        y * U(0.78, 0.90)                is 60 x 50; deepened (y with it) where
+                                                         the vertebra needs room
+neck length             U(150, 185)                      the sweep's 20 mm past the poles fit
+gland class             enlarged with p = 0.3            goitres (clinical.md: 60-100+ ml);
+                                                         prevalence 5-20 %, oversampled so that
+                                                         wide lobes are tested
+lobe length             logN(50, 0.15), x 1.15 if        clinical.md: 4-6 cm (up to 7); issue
                         enlarged, in [35, 75]            range 35-75
-lobe width              logN(18.5, 0.2) x 1.45 ...,      clinical.md: 1.3-1.8 cm; goitres wider;
-                        in [12, 40]                      issue range 12-40
-lobe depth              logN(15.5, 0.18) x 1.4 ...,      clinical.md: 1-2 cm; issue range 10-28
-                        in [10, 28]
-size correlation        0.7 shared factor                bigger lobes are bigger in all three
-asymmetry               lobe volume ratio exp(N(0,       issue: up to 2:1 (the right lobe is often
-                        0.22)), |log| <= log 1.85         the larger); measured <= 2 on the ground
-                                                         truth or redrawn
-lobe shape              taper U(0.55, 0.85), caudal      cirs074's 0.7 / 0.35 / 30 deg / 3 mm
-                        bulk U(0, 0.45), tilt U(15,      spread over plausible shapes
-                        40) deg, pole shift depth U(0,
-                        5), lateral U(-1, 3)
-lobe top depth          U(3.2, 24.5), correlated with    issue: 3-25 mm under the skin; uniform
-                        h (Gaussian copula, 0.6); the    so both extremes are tested; measured on
-                        other lobe + U(0, 3)             the built phantom, redrawn outside [3, 25]
+lobe width              logN(18.5, 0.22), x 1.7 if       clinical.md: 1.3-1.8 cm; goitres 3-4 cm;
+                        enlarged, in [12, 40]            issue range 12-40
+lobe depth              logN(15.5, 0.20), x 1.4 if       clinical.md: 1-2 cm; issue range 10-28
+                        enlarged, in [10, 28]
+size correlation        0.7 on a shared size factor      bigger lobes are bigger in all three
+asymmetry               lobe volume ratio exp(N(0,       issue: up to 2:1; measured on the ground
+                        0.22)), |log| <= log 1.85; each  truth (each lobe with its half of the
+                        size x exp(N(0, 0.03)) per side  isthmus), redrawn beyond 2:1
+lobe shape              taper U(0.55, 0.85), caudal      around cirs074's 0.7 / 0.35 / 30 deg /
+                        bulk U(0, 0.45), tilt U(15, 40)  3 mm
+                        (+ N(0, 3) per side) deg, pole
+                        shifts U(0, 5) deep, U(-1, 3)
+                        lateral (x length / 50)
+lobe top depth          3.2 + 21.3 Phi(0.6 h + 0.8 z):   issue: 3-25 mm under the skin; uniform
+                        uniform on [3.2, 24.5]; the      so that both ends are tested; measured
+                        other lobe + U(0, 3)             on the built phantom, redrawn outside
+                                                         [3, 25]
 skin                    U(1.2, 2.5)                      clinical.md: ~2 mm
-strap muscles           absent if less than 3 mm lie     thin or absent over superficial glands
-                        above the lobe, else p = 0.12;   (issue); a few mm (clinical.md)
-                        thickness U(1, min(8, half the
-                        room))
-fat                     the rest above the lobe less a   issue: skin + fat 2-15 mm (capped at 15,
-                        loose-tissue gap U(0, 25 %)      the rest is loose tissue)
-isthmus                 absent with p = 0.12, else       issue: absent to 8 mm thick; clinical.md
-                        logN(3.2, 0.4) (x 1.5 enlarged)  under 5 mm in normal glands; span auto
-                        in [1.2, 8]; height U(8, 20)
-trachea                 lumen radius 8.2 + 0.6 h in      adult tracheal diameters 13-25 mm; the
-                        [6, 11], wall U(1.5, 2.8), gap   isthmus lies on it, its top level with
-                        U(0.5, 1.5)                      the lobe tops (U(-1, 4) deeper)
-lobe position           medial face U(0, 30 %) of its    anterolateral to the trachea, wrapping
-                        half width into the hug disc     around it (the hug carve-out)
-carotid                 radius U(2.8, 4.3) + 0.2 h,      CCA ~6-8 mm (clinical.md); postero-
-                        U(25, 70) deg below lateral,     lateral to the lobe (the lobe is medial
-                        U(0.5, 3) clear of the lobe      / anteromedial to it)
+strap muscles           absent if under 3 mm lie above   issue: thin or absent over superficial
+                        the lobe, else with p = 0.12;    glands; clinical.md: a few mm
+                        15-45 % of that room, [1, 8]
+fat                     the rest less U(0, 30 %) loose   issue: skin + fat 2-15 mm (capped at 15;
+                        tissue                           the rest is loose tissue)
+isthmus                 absent with p = 0.12, else       issue: absent to 8 mm thick; clinical.md:
+                        logN(3.2, 0.4) (x 1.5 enlarged)  under 5 mm in normal glands; thinner
+                        in [1.2, 8]; height U(8, 20)     where the layers leave less room;
+                        (x 1.2), span auto               ``span_deg: auto`` fits it to the lobes
+trachea                 lumen radius 8.2 + 0.6 h +       adult tracheal diameters 13-25 mm
+                        N(0, 0.9) in [6, 11], wall
+                        U(1.5, 2.8), gland gap U(0.5,
+                        1.5); centre U(0, 8) below the
+                        lobe centres (deeper where the
+                        isthmus needs room)
+lobe position           medial face 2 + U(0, 15 %) of    anterolateral to the trachea, wrapping
+                        its smaller size inside the hug  around it (the hug carve-out); the
+                        disc                             isthmus band ends inside the lobe
+carotid                 radius U(2.8, 4.3) + 0.2 h in    CCA ~6-8 mm (clinical.md); postero-
+                        [2.5, 5], U(25, 70) deg below    lateral to the lobe (the lobe medial /
+                        lateral, U(0.5, 3) clear of it   anteromedial to it)
 jugular                 radius U(3.5, 7), U(-10, 35)     IJV ~10 mm, variable; lateral to the
-                        deg above lateral, U(0.5, 3)     carotid
-                        from the carotid
+                        deg above lateral, U(0.5, 3)     carotid (turned posterior where the
+                        from the carotid                 neck's side leaves no room)
 sternocleidomastoid     thickness U(4, 11) + h in [3,    anterolateral over the carotid sheath;
-                        14]; starts lateral of the lobe  the gland stays under it
-                        points it would cover, 15-28
-                        mm wide
+                        14], from lateral of the lobe    the gland stays under it
+                        points it would cover, 15-28 mm
 vertebra                radius U(11, 15), U(6, 14) mm    the oesophagus between
                         behind the trachea
-nodules                 0/1/2/3 per lobe with p = .45/   issue: 0-3 per lobe; cyst 40 %, lesion
-                        .30/.15/.10; radius U(2, min(8,  60 %; inside the lobe (redrawn in place,
-                        0.4 x the lobe's smaller semi-   dropped after 25 tries), apart from each
-                        axis))                           other
+nodules                 0/1/2/3 per lobe, p = .45/.30/   issue: 0-3 per lobe; cyst 40 %, lesion
+                        .15/.10; radius U(2, min(8, 0.4  60 %; inside the carved lobe (25 tries,
+                        x the smaller semi-axis))        then dropped), apart from each other
 ======================  ===============================  =========================================
 
 The sampler's checks beyond the phantom's own validation (a failing draw is redrawn):
@@ -281,7 +286,6 @@ def _inside_lobe_ellipse(points_yz: np.ndarray, lobe: dict, az: float) -> np.nda
 
 
 def _place_vessel(
-    rng: np.random.Generator,
     start: np.ndarray,
     direction: np.ndarray,
     radius: float,
@@ -313,9 +317,11 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
         :func:`draw_neck` validates it and redraws a rejected one. Raises ``_Reject`` where the
         draw itself finds no room (a vessel, the sternocleidomastoid).
     """
+    from rsv_drake.phantom.geometry import inside_shrunk_ellipse
+
     u, nrm = rng.uniform, rng.normal
     h = float(nrm())  # habitus
-    enlarged = bool(rng.random() < 0.2)
+    enlarged = bool(rng.random() < 0.3)
 
     # Neck.
     ay = _truncated(lambda: 60.0 + 6.0 * h + nrm(0.0, 2.0), 48.0, 75.0)
@@ -331,9 +337,9 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
     while True:
         g = float(nrm())
         base = {
-            "length_mm": size(50.0, 0.13, 1.12 if enlarged else 1.0, *LENGTH_MM)(g),
-            "width_mm": size(18.5, 0.20, 1.45 if enlarged else 1.0, *WIDTH_MM)(g),
-            "depth_mm": size(15.5, 0.18, 1.40 if enlarged else 1.0, *DEPTH_MM)(g),
+            "length_mm": size(50.0, 0.15, 1.15 if enlarged else 1.0, *LENGTH_MM)(g),
+            "width_mm": size(18.5, 0.22, 1.7 if enlarged else 1.0, *WIDTH_MM)(g),
+            "depth_mm": size(15.5, 0.20, 1.4 if enlarged else 1.0, *DEPTH_MM)(g),
         }
         log_ratio = _truncated(lambda: nrm(0.0, 0.22), -math.log(1.85), math.log(1.85))
         dims = {}
@@ -367,7 +373,7 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
         hy, _ = _half_extents(d["width_mm"], d["depth_mm"], tilt)
         # How far the lobe's section reaches into the hug disc around the trachea: the medial
         # face wraps around the trachea, and the isthmus band ends inside the lobe.
-        embed[side] = u(1.5, 1.5 + 0.15 * min(d["width_mm"], d["depth_mm"]))
+        embed[side] = u(2.0, 2.0 + 0.15 * min(d["width_mm"], d["depth_mm"]))
         lobes[side] = {
             "x_mm": _r(x_common + nrm(0.0, 1.5)),
             "y_mm": _r(SIGN[side] * (hug + 0.8 * hy)),
@@ -392,9 +398,9 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
     room = top - skin
     strap = None
     if room >= 3.0 and rng.random() >= 0.12:
-        strap = u(1.0, min(8.0, 0.5 * room))
+        strap = min(8.0, max(1.0, u(0.15, 0.45) * room))
     rest = room - (strap or 0.0)
-    fat = rest * (1.0 - u(0.0, 0.25))
+    fat = rest * (1.0 - u(0.0, 0.3))  # the rest: loose tissue between the layers and the gland
     fat = min(fat, 15.0 - skin)
     skin, fat = _r(skin), _r(fat)
     strap = _r(strap) if strap is not None else None
@@ -462,7 +468,6 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
         rc = _truncated(lambda: u(2.8, 4.3) + 0.2 * h, 2.5, 5.0)
         th = math.radians(u(25.0, 70.0))
         cc = _place_vessel(
-            rng,
             c0,
             np.array([s * math.cos(th), -math.sin(th)]),
             rc,
@@ -472,10 +477,19 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
             u(0.5, 3.0),
         )
         rj = u(3.5, 7.0)
-        ph = math.radians(u(-10.0, 35.0))
-        cj = cc + (rc + rj + u(0.5, 3.0)) * np.array([s * math.cos(ph), math.sin(ph)])
-        if _clearance(cj, outline_yz) < rj + 0.5:
-            cj = _place_vessel(rng, cj, np.array([s, 0.0]), rj, outline_yz, lobe, az, 0.5)
+        phi = u(-10.0, 35.0)
+        dist = rc + rj + u(0.5, 3.0)
+        # Lateral of the carotid; turned toward posterior where the neck's side leaves no room.
+        ring = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+        for turn in np.arange(0.0, 80.0, 5.0):
+            a = math.radians(phi - turn)
+            cj = cc + dist * np.array([s * math.cos(a), math.sin(a)])
+            ry, rz = cj[0] + rj * np.cos(ring), cj[1] + rj * np.sin(ring)
+            fits = inside_shrunk_ellipse(ry, rz, ay, az, skin + 1.0).all()
+            if fits and _clearance(cj, outline_yz) >= rj + 0.5:
+                break
+        else:
+            raise _Reject("no room for the jugular lateral of the carotid")
         carotids[side] = {
             "y_mm": _r(abs(cc[0])),
             "centre_depth_mm": _r(az - cc[1]),
