@@ -5,6 +5,7 @@ rsv phantom show NAME|FILE [--out DIR] [--pixel-mm 0.2]
 rsv phantom list
 rsv phantom import SOURCE --out PHANTOM [--labels MAP.yaml] [--voxel-mm 0.2] [--margin-mm 40]
 rsv phantom export NAME|FILE --out MAP.nii.gz [--voxel-mm 0.2]
+rsv phantom sample --n N [--seed S] --out DIR [--force] [--json OUT]
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
-        "phantom", help="neck phantoms (build, show, list, import, export)"
+        "phantom", help="neck phantoms (build, show, list, import, export, sample)"
     )
     sub = parser.add_subparsers(dest="phantom_command", metavar="ACTION")
     sub.required = True
@@ -66,6 +67,26 @@ def register(subparsers) -> None:
     ex.add_argument("--voxel-mm", type=float, default=0.2, help="voxel size in mm (default 0.2)")
     ex.add_argument("--cache-dir", type=Path, default=None, help="default .cache/phantoms/")
     ex.set_defaults(func=_export)
+
+    from rsv_drake.arguments import seed_argument
+
+    sa = sub.add_parser(
+        "sample",
+        help="draw N random adult necks: DIR/NAME.yaml each and DIR/population.json",
+    )
+    sa.add_argument("--n", type=int, required=True, help="how many necks (at least 1)")
+    sa.add_argument(
+        "--seed",
+        type=seed_argument,
+        default=0,
+        help="the population's seed (default 0); neck i is the same whatever --n",
+    )
+    sa.add_argument("--out", type=Path, required=True, help="the folder to write")
+    sa.add_argument(
+        "--force", action="store_true", help="replace the files an earlier run wrote in --out"
+    )
+    sa.add_argument("--json", type=Path, default=None, metavar="OUT", help="write a JSON summary")
+    sa.set_defaults(func=_sample)
 
 
 def _build(args) -> int:
@@ -185,4 +206,66 @@ def _export(args) -> int:
     gt = result.phantom.ground_truth()
     print(f"{result.phantom.name}: label map {image} (patient LPS header), labels {labels}")
     print(f"  ground-truth thyroid volume {gt['thyroid_ml']:.3f} ml")
+    return 0
+
+
+def _sample(args) -> int:
+    import time
+
+    from rsv_drake.atomic_files import write_text_atomic
+    from rsv_drake.cli import check_json_path
+    from rsv_drake.errors import RsvError
+    from rsv_drake.phantom.population import (
+        definition_yaml,
+        population_paths,
+        population_summary,
+        sample_population,
+    )
+
+    if args.n < 1:
+        raise RsvError(f"--n must be at least 1, got {args.n}")
+    if args.out.exists() and not args.out.is_dir():
+        raise RsvError(f"--out {args.out} is a file: give a folder")
+    check_json_path(str(args.json) if args.json is not None else None)
+    paths = population_paths(args.out, args.n, args.seed)
+    existing = [p for p in paths if p.exists()]
+    if existing and not args.force:
+        raise RsvError(
+            f"{existing[0]} already exists: choose another --out, or pass --force to replace "
+            f"the {len(existing)} file(s) of this population there"
+        )
+
+    def line(neck) -> None:
+        gt, m = neck.ground_truth, neck.measured
+        print(
+            f"{neck.name}  {gt['thyroid_ml']:6.2f} ml  lobe top {m['lobe_top_mm_min']:4.1f} mm  "
+            f"{', '.join(neck.strata) or '-'}",
+            flush=True,
+        )
+
+    t0 = time.perf_counter()
+    necks = sample_population(args.n, args.seed, progress=line)
+    elapsed = time.perf_counter() - t0
+    doc = population_summary(necks, args.seed)
+    for neck, path in zip(necks, paths, strict=False):
+        write_text_atomic(path, definition_yaml(neck, args.seed))
+    write_text_atomic(paths[-1], json.dumps(doc, indent=2) + "\n")
+    s = doc["summary"]
+    v, top = s["thyroid_ml"], s["lobe_top_mm_min"]
+    strata = ", ".join(f"{k} {c}" for k, c in s["strata"].items())
+    print(
+        f"{len(necks)} necks in {elapsed:.1f} s: thyroid {v['min']:.1f}-{v['max']:.1f} ml "
+        f"(median {v['median']:.1f}), lobe tops {top['min']:.1f}-{top['max']:.1f} mm "
+        f"(median {top['median']:.1f}); strata: {strata}; written to {args.out}"
+    )
+    if args.json is not None:
+        _write_json(
+            args.json,
+            {
+                "out": str(args.out),
+                "files": [str(p) for p in paths],
+                "elapsed_s": elapsed,
+                **{k: v for k, v in doc.items() if k != "necks"},
+            },
+        )
     return 0

@@ -27,12 +27,12 @@ neck semi-axis y        60 + 6 h + N(0, 2), in [48, 75]  circumference ~30-45 cm
 neck semi-axis z        y * U(0.78, 0.90)                is 60 x 50; deepened (y with it) where
                                                          the vertebra needs room
 neck length             U(150, 185)                      the sweep's 20 mm past the poles fit
-gland class             enlarged with p = 0.3            goitres (clinical.md: 60-100+ ml);
+gland class             enlarged with p = 0.35           goitres (clinical.md: 60-100+ ml);
                                                          prevalence 5-20 %, oversampled so that
                                                          wide lobes are tested
 lobe length             logN(50, 0.15), x 1.15 if        clinical.md: 4-6 cm (up to 7); issue
                         enlarged, in [35, 75]            range 35-75
-lobe width              logN(18.5, 0.22), x 1.7 if       clinical.md: 1.3-1.8 cm; goitres 3-4 cm;
+lobe width              logN(18.5, 0.22), x 1.8 if       clinical.md: 1.3-1.8 cm; goitres 3-4 cm;
                         enlarged, in [12, 40]            issue range 12-40
 lobe depth              logN(15.5, 0.20), x 1.4 if       clinical.md: 1-2 cm; issue range 10-28
                         enlarged, in [10, 28]
@@ -162,19 +162,32 @@ class SampledNeck:
     def record(self) -> dict[str, Any]:
         """The neck's entry in ``population.json``."""
         gt = self.ground_truth
-        return {
-            "index": self.index,
-            "name": self.name,
-            "file": f"{self.name}.yaml",
-            **self.measured,
-            "ground_truth": {
-                "thyroid_ml": gt["thyroid_ml"],
-                "lobes_ml": dict(gt["lobes_ml"]),
-                "isthmus_ml": gt["isthmus_ml"],
-            },
-            "strata": list(self.strata),
-            "attempts": self.attempts,
-        }
+        return _rounded(
+            {
+                "index": self.index,
+                "name": self.name,
+                "file": f"{self.name}.yaml",
+                **self.measured,
+                "ground_truth": {
+                    "thyroid_ml": gt["thyroid_ml"],
+                    "lobes_ml": dict(gt["lobes_ml"]),
+                    "isthmus_ml": gt["isthmus_ml"],
+                },
+                "strata": list(self.strata),
+                "attempts": self.attempts,
+            }
+        )
+
+
+def _rounded(value: Any, digits: int = 4) -> Any:
+    """Floats rounded to ``digits`` decimals, recursively (readable JSON)."""
+    if isinstance(value, float):
+        return round(value, digits)
+    if isinstance(value, dict):
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_rounded(v, digits) for v in value]
+    return value
 
 
 def neck_name(seed: int, index: int) -> str:
@@ -321,7 +334,7 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
 
     u, nrm = rng.uniform, rng.normal
     h = float(nrm())  # habitus
-    enlarged = bool(rng.random() < 0.3)
+    enlarged = bool(rng.random() < 0.35)
 
     # Neck.
     ay = _truncated(lambda: 60.0 + 6.0 * h + nrm(0.0, 2.0), 48.0, 75.0)
@@ -338,7 +351,7 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
         g = float(nrm())
         base = {
             "length_mm": size(50.0, 0.15, 1.15 if enlarged else 1.0, *LENGTH_MM)(g),
-            "width_mm": size(18.5, 0.22, 1.7 if enlarged else 1.0, *WIDTH_MM)(g),
+            "width_mm": size(18.5, 0.22, 1.8 if enlarged else 1.0, *WIDTH_MM)(g),
             "depth_mm": size(15.5, 0.20, 1.4 if enlarged else 1.0, *DEPTH_MM)(g),
         }
         log_ratio = _truncated(lambda: nrm(0.0, 0.22), -math.log(1.85), math.log(1.85))
@@ -927,11 +940,13 @@ def population_summary(necks: list[SampledNeck], seed: int) -> dict[str, Any]:
         "strata_thresholds": {
             s: {"value": k, "op": op, "threshold": t} for s, (k, op, t) in STRATA.items()
         },
-        "summary": {
-            "thyroid_ml": _quantiles(vols),
-            "lobe_top_mm_min": _quantiles(tops),
-            "strata": counts,
-        },
+        "summary": _rounded(
+            {
+                "thyroid_ml": _quantiles(vols),
+                "lobe_top_mm_min": _quantiles(tops),
+                "strata": counts,
+            }
+        ),
         "necks": [k.record() for k in necks],
     }
 
