@@ -442,10 +442,17 @@ def _validate(ph: Phantom) -> None:
         outside = ist.cap_outside_lobes(ph.lobes)
         if outside is not None:
             side, bad = outside
+            # span_deg: auto chooses a span this check accepts (IsthmusShape._choose_span), so
+            # the first advice only fits a span the file sets; never ask to raise an auto one.
+            fix = (
+                "lower thyroid.isthmus.height_mm or thickness_mm, or move the lobe toward the "
+                "trachea"
+                if ist.auto_span
+                else "raise thyroid.isthmus.span_deg, lower its height_mm, or move the lobe"
+            )
             raise DefinitionError(
                 f"thyroid.isthmus does not end inside {ph.lobes[side].field} (cap point "
-                f"{_mm(bad)}): raise thyroid.isthmus.span_deg, lower its height_mm, or move "
-                "the lobe"
+                f"{_mm(bad)}): {fix}"
             )
     # Vessels and bones entirely inside the gland are caught by their outline.
     for name, y, dep, r in circles[1:]:

@@ -414,8 +414,8 @@ def draw_definition(rng: np.random.Generator, name: str) -> dict[str, Any]:
         strap = min(8.0, max(1.0, u(0.15, 0.45) * room))
     rest = room - (strap or 0.0)
     fat = rest * (1.0 - u(0.0, 0.3))  # the rest: loose tissue between the layers and the gland
-    fat = min(fat, 15.0 - skin)
-    skin, fat = _r(skin), _r(fat)
+    skin = _r(skin)
+    fat = _r(min(fat, 15.0 - skin))
     strap = _r(strap) if strap is not None else None
     cover_mid = skin + fat + (strap or 0.0)
 
@@ -708,37 +708,41 @@ def measure(phantom) -> dict[str, Any]:
     dep, vert = depths(allp)
     band = d.strap_muscles
     scm = d.sternocleidomastoids
-    return {
-        "lobe_top_mm": tops,
-        "lobe_top_mm_min": min(tops.values()),
-        "gland_top_mm": float(np.nanmin(dep)),
-        "gland_bottom_mm": float(np.nanmax(vert)),
-        "lobe_bottom_mm": bottoms,
-        "skin_mm": d.layers.skin_m * 1e3,
-        "fat_mm": d.layers.fat_m * 1e3,
-        "skin_fat_mm": (d.layers.skin_m + d.layers.fat_m) * 1e3,
-        "strap_mm": band.thickness_m * 1e3 if band is not None else None,
-        "sternocleidomastoid_mm": scm.thickness_m * 1e3 if scm is not None else None,
-        "lobes": lobes,
-        "lobe_width_mm_max": max(v["width_mm"] for v in lobes.values()),
-        "isthmus_thickness_mm": ist.t0 * 1e3 if ist is not None else None,
-        "isthmus_span_deg": math.degrees(ist.span) if ist is not None else None,
-        "nodules": sum(v["nodules"] for v in lobes.values()),
-        "neck_mm": {
-            "semi_axis_y": ay * 1e3,
-            "semi_axis_z": az * 1e3,
-            "length": neck.length_m * 1e3,
+    # metres back to mm: rounded to a nanometre so 15 mm of skin and fat reads 15.0
+    return _rounded(
+        {
+            "lobe_top_mm": tops,
+            "lobe_top_mm_min": min(tops.values()),
+            "gland_top_mm": float(np.nanmin(dep)),
+            "gland_bottom_mm": float(np.nanmax(vert)),
+            "lobe_bottom_mm": bottoms,
+            "skin_mm": d.layers.skin_m * 1e3,
+            "fat_mm": d.layers.fat_m * 1e3,
+            "skin_fat_mm": (d.layers.skin_m + d.layers.fat_m) * 1e3,
+            "strap_mm": band.thickness_m * 1e3 if band is not None else None,
+            "sternocleidomastoid_mm": scm.thickness_m * 1e3 if scm is not None else None,
+            "lobes": lobes,
+            "lobe_width_mm_max": max(v["width_mm"] for v in lobes.values()),
+            "isthmus_thickness_mm": ist.t0 * 1e3 if ist is not None else None,
+            "isthmus_span_deg": math.degrees(ist.span) if ist is not None else None,
+            "nodules": sum(v["nodules"] for v in lobes.values()),
+            "neck_mm": {
+                "semi_axis_y": ay * 1e3,
+                "semi_axis_z": az * 1e3,
+                "length": neck.length_m * 1e3,
+            },
+            "trachea_depth_mm": d.trachea.centre_depth_m * 1e3,
+            "carotids_mm": {
+                side: {"depth": v.centre_depth_m * 1e3, "radius": v.radius_m * 1e3}
+                for side, v in d.carotids.items()
+            },
+            "jugulars_mm": {
+                side: {"depth": v.centre_depth_m * 1e3, "radius": v.radius_m * 1e3}
+                for side, v in d.jugulars.items()
+            },
         },
-        "trachea_depth_mm": d.trachea.centre_depth_m * 1e3,
-        "carotids_mm": {
-            side: {"depth": v.centre_depth_m * 1e3, "radius": v.radius_m * 1e3}
-            for side, v in d.carotids.items()
-        },
-        "jugulars_mm": {
-            side: {"depth": v.centre_depth_m * 1e3, "radius": v.radius_m * 1e3}
-            for side, v in d.jugulars.items()
-        },
-    }
+        6,
+    )
 
 
 def _check(phantom, m: dict[str, Any]) -> None:
