@@ -104,6 +104,13 @@ The sampler's checks beyond the phantom's own validation (a failing draw is redr
 Strata (a neck can be in several; thresholds in :data:`STRATA`): ``superficial`` (shallowest
 measured lobe top <= 8 mm under the skin), ``wide_lobes`` (a lobe width >= 30 mm),
 ``small_gland`` (total ground-truth volume <= 10 ml) and ``thick_fat`` (skin + fat >= 10 mm).
+
+Figures (``rsv phantom sample --n 30 --seed 100``, 15.5 s on a shared 2-core machine, 44
+candidates for 30 necks): thyroid 6.3-39.8 ml (median 13.8), shallowest lobe tops 3.5-23.3 mm
+(median 10.9), skin + fat 3.2-15.0 mm, lobe volume ratio 1.00-1.63, isthmus absent in 5, straps
+absent in 8, 46 nodules; strata superficial 8, wide_lobes 2, small_gland 6, thick_fat 8. Over
+40 necks each of seeds 0, 1, 2: medians 15.4 / 13.1 / 12.3 ml, maxima 39.9 / 37.3 / 50.0 ml,
+wide_lobes 9 / 3 / 5.
 """
 
 from __future__ import annotations
