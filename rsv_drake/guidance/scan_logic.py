@@ -49,6 +49,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.events import Event
 from rsv_drake.guidance.corrections import probe_target_pose
+from rsv_drake.guidance.lobe_tracking import LobeTracker, TrackState
 from rsv_drake.guidance.presence import PresenceWindow
 from rsv_drake.guidance.rules import CorrectionInputs
 
@@ -91,6 +92,10 @@ class GuidanceParams:
     # Corrections are commanded as ramps, not steps, so the impedance does not jerk the contact.
     alpha_rate_deg_s: float = 10.0
     y_corr_rate_m_s: float = 0.01
+    # Ours: presence, centering and ends follow the tracked lobe's body, not every labelled
+    # pixel (rsv_drake.guidance.lobe_tracking); false: the paper's whole-mask rules.
+    track_lobe: bool = True
+    tracking: LobeTracker = field(default_factory=LobeTracker)
 
     def validate(self) -> None:
         for name in (
@@ -113,6 +118,7 @@ class GuidanceParams:
             raise DefinitionError("guidance.settle_s must be >= 0 and min_frames_in_window >= 1")
         if not 0 < self.contact_force_fraction <= 1:
             raise DefinitionError("guidance.contact_force_fraction must lie in (0, 1]")
+        self.tracking.validate()
 
 
 @dataclass
@@ -156,6 +162,9 @@ class ScanState:
     window: PresenceWindow = field(default_factory=PresenceWindow)
     events: list[Event] = field(default_factory=list)
     ends_found: list[int] = field(default_factory=list)  # per lobe: how many ends found
+    track: TrackState = field(default_factory=TrackState)  # the lobe's body (track_lobe)
+    track_image_t: float = -math.inf  # image time of the last mask tracked
+    tracked_mask: np.ndarray | None = None  # the lobe's body in that mask (None: not in it)
 
     def __deepcopy__(self, memo):
         # Copied on every update and twice more inside Drake, so field by field: the scalars, the
@@ -252,7 +261,15 @@ class ScanLogic:
         s.alpha_cmd_rad = _ramp(s.alpha_cmd_rad, s.alpha_rad, math.radians(p.alpha_rate_deg_s) * dt)
         s.y_cmd_m = _ramp(s.y_cmd_m, s.y_corr_m, p.y_corr_rate_m_s * dt)
         if obs.mask is not None and s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
-            s.window.add(obs.image_time, obs.thyroid_present)
+            present = obs.thyroid_present
+            if p.track_lobe and obs.image_time > s.track_image_t:
+                s.track_image_t = obs.image_time
+                s.tracked_mask, s.track = p.tracking.track(
+                    obs.mask, obs.lateral_spacing_m, s.y_cmd_m, s.track
+                )
+            if p.track_lobe:
+                present = s.track.present
+            s.window.add(obs.image_time, present)
 
         if s.mode is Mode.SETTLE:
             s.force_control = True
@@ -261,6 +278,7 @@ class ScanLogic:
                 s.last_check_index = 0
                 s.armed = False
                 s.window.clear()
+                s.track, s.tracked_mask = TrackState(), None  # a new lobe is acquired afresh
                 self._enter(s, Mode.SEEK_FIRST_END, t)
         elif s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
             self._sweep(s, obs)
@@ -364,6 +382,18 @@ class ScanLogic:
     def _lobe_end(self, s: ScanState, t: float, found: bool) -> None:
         if not found:
             self._event(s, t, "travel_limit", message="no lobe end within max_travel_m")
+        elif self.params.track_lobe and not self.params.tracking.end_confirmed(s.track):
+            # The lobe left the view at full size: a dropout or a lost track, not a pole.
+            last = 0 if s.track.body is None else s.track.body.area_px
+            self._event(
+                s,
+                t,
+                "end_unconfirmed",
+                message="the lobe left the view without tapering: not counted as an end",
+                last_area_px=int(last),
+                max_area_px=int(s.track.max_area_px),
+            )
+            found = False
         if s.mode is Mode.SEEK_FIRST_END:
             s.ends_found[s.lobe] += int(found)
             self._event(s, t, "first_end", n_steps=float(s.n_steps))
@@ -386,11 +416,14 @@ class ScanLogic:
         """One correction iteration: the rules in order until one changes the targets."""
         t = obs.time
         states = list(s.rule_states)
+        mask = s.tracked_mask if self.params.track_lobe else obs.mask
+        if self.params.track_lobe and mask is None and obs.mask is not None:
+            mask = np.zeros_like(obs.mask)  # the lobe is not in view: nothing to centre on
         for i, rule in enumerate(self.rules):
             inputs = CorrectionInputs(
                 time=t,
                 image=obs.image,
-                mask=obs.mask,
+                mask=mask,
                 lateral_spacing_m=obs.lateral_spacing_m,
                 alpha_rad=s.alpha_rad,
                 y_corr_m=s.y_corr_m,
@@ -404,11 +437,32 @@ class ScanLogic:
             if correction.alpha_rad is not None and correction.alpha_rad != s.alpha_rad:
                 s.alpha_rad, changed = float(correction.alpha_rad), True
             if correction.y_corr_m is not None and correction.y_corr_m != s.y_corr_m:
+                refused = self._off_the_lobe(s, obs, float(correction.y_corr_m))
+                if refused:
+                    self._event(s, t, "correction_refused", rule=rule.name, message=refused)
+                    s.last_correction_t = t
+                    break
                 s.y_corr_m, changed = float(correction.y_corr_m), True
             if changed:
                 s.last_correction_t = t
                 break
         s.rule_states = tuple(states)
+
+    def _off_the_lobe(self, s: ScanState, obs: Observation, y_corr_m: float) -> str | None:
+        """Why a sideways correction to ``y_corr_m`` would move the probe off the tracked lobe
+        (its centroid would leave the image's central 80 %), or None."""
+        if not self.params.track_lobe or s.track.body is None or not s.track.present:
+            return None
+        width = obs.mask.shape[1] if obs.mask is not None else None
+        if not width:
+            return None
+        col = s.track.body.col - (y_corr_m - s.y_cmd_m) / obs.lateral_spacing_m
+        if 0.1 * width <= col <= 0.9 * width:
+            return None
+        return (
+            f"a shift to y_corr {y_corr_m * 1e3:.1f} mm would put the tracked lobe's centre at "
+            f"column {col:.0f} of {width}: off the lobe it follows"
+        )
 
 
 def _ramp(current: float, target: float, max_step: float) -> float:

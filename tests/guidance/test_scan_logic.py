@@ -23,8 +23,11 @@ def _logic(placements, corrections="none", guidance=None, **centering):
     return ScanLogic(guidance or GuidanceParams(), placements, rules=rules)
 
 
-def _run(logic, lobes, *, t_end=200.0, dt=1 / 30):
-    """Drive the logic with a 1D world: lobe k has thyroid for probe x in lobes[k]."""
+def _run(logic, lobes, *, t_end=200.0, dt=1 / 30, false_region=None, dropout=None):
+    """Drive the logic with a 1D world: lobe k has thyroid for probe x in lobes[k], its section
+    tapering to nothing over the last 10 mm toward each pole. ``false_region`` (lo, hi): a
+    segmenter's false body at the image border for probe x in that range, on every lobe;
+    ``dropout`` (lo, hi): the lobe's mask is empty there (a segmentation dropout)."""
     s = logic.initial_state(0.0)
     trace = []
     t = 0.0
@@ -35,8 +38,14 @@ def _run(logic, lobes, *, t_end=200.0, dt=1 / 30):
         present = lo <= x <= hi
         lifted = s.z_offset_m < -1e-3
         mask = np.zeros((50, 250), np.uint8)
+        if dropout is not None and dropout[0] <= x <= dropout[1]:
+            present = False
         if present and not lifted:
-            mask[10:30, 80:170] = 1
+            half = max(1, int(round(45 * min(1.0, (x - lo) / 0.01, (hi - x) / 0.01))))
+            mask[10:30, 125 - half : 125 + half] = 1
+        if false_region is not None and false_region[0] <= x <= false_region[1] and not lifted:
+            mask[5:20, 0:12] = 1
+            present = True
         force = 5.0 if s.z_offset_m >= 0 else 0.0
         obs = Observation(
             t, np.full((50, 250), 128, np.uint8), t, mask, present and not lifted, force, DY
@@ -148,8 +157,10 @@ def test_ends_are_armed_only_after_the_thyroid_was_seen():
     assert min(rec) < -0.05 and max(rec) > -0.01
 
 
-def _centering_after_one_check(mask, **params):
-    logic = _logic([RigidTransform()], "centering", **params)
+def _centering_after_one_check(mask, track_lobe=False, **params):
+    """The centering rule's first correction on ``mask`` (on the whole mask by default: the
+    rule itself; ``track_lobe``: on the tracked lobe's body)."""
+    logic = _logic([RigidTransform()], "centering", GuidanceParams(track_lobe=track_lobe), **params)
     s = logic.initial_state()
     s.mode = Mode.SEEK_FIRST_END
     s.last_t = 1.0
@@ -200,7 +211,8 @@ def test_state_copies_share_the_frozen_events_and_nothing_mutable():
     )
     for f in dataclasses.fields(s):
         value = getattr(s, f.name)
-        if not isinstance(value, immutable):
+        frozen = dataclasses.is_dataclass(value) and value.__dataclass_params__.frozen
+        if not isinstance(value, immutable) and not frozen:
             assert getattr(c, f.name) is not value, f.name
     s.window.add(0.1, True)
     w = copy.deepcopy(s.window)
@@ -258,3 +270,46 @@ def test_centering_on_the_largest_body_ignores_a_separate_border_region():
     assert _centering_after_one_check(mask, min_area_fraction=0.0) != 0.0
     on_lobe = _centering_after_one_check(mask, min_area_fraction=0.0, largest_body=True)
     assert on_lobe == 0.0
+    assert _centering_after_one_check(mask, track_lobe=True, min_area_fraction=0.0) == 0.0
+
+
+def test_a_false_region_at_the_border_neither_keeps_the_lobe_present_nor_pulls_the_probe():
+    # A false body at the image's left border from 5 mm inside the right lobe's lower pole to
+    # 25 mm past it. The paper's whole-mask rules: "present" stays true past the pole and the
+    # centering shifts toward the false body. Tracking the lobe: the end is found at the pole.
+    placements = [RigidTransform([0.5, -0.02, 0.1])]
+    lobes = [(-0.021, 0.027)]
+    false = (0.022, 0.052)
+    paper = GuidanceParams(track_lobe=False)
+    s, trace = _run(_logic(placements, "centering", paper), lobes, false_region=false)
+    far = max(x for (t, m, x, rec) in trace if rec)
+    assert far > 0.05  # the sweep ran on past the pole, on the false region
+    s, trace = _run(_logic(placements, "centering"), lobes, false_region=false)
+    assert s.mode is Mode.DONE and s.ends_found == [2]
+    assert max(x for (t, m, x, rec) in trace if rec) < lobes[0][1] + 2 * 0.005 + 1e-9
+    assert not [e for e in s.events if e.kind == "centering"]  # the lobe stays centred
+
+
+def test_an_end_is_counted_only_where_the_lobe_tapered():
+    # The mask drops out 10-16 mm into the sweep at the lobe's full width: the sweep ends there
+    # (all of the last second without thyroid), but the end is not counted.
+    placements = [RigidTransform([0.5, -0.02, 0.1])]
+    s, _ = _run(_logic(placements), [(-0.021, 0.027)], dropout=(0.004, 0.010))
+    kinds = [e.kind for e in s.events]
+    assert "end_unconfirmed" in kinds
+    assert s.ends_found == [1]  # the first end (a pole) counts, the dropout does not
+
+
+def test_a_shift_that_would_leave_the_tracked_lobe_is_refused():
+    from rsv_drake.guidance.lobe_tracking import TrackState
+    from rsv_drake.guidance.scan_logic import ScanState
+
+    logic = _logic([RigidTransform([0.5, -0.02, 0.1])], "centering")
+    mask = np.zeros((50, 250), np.uint8)
+    mask[10:30, 100:150] = 1
+    obs = Observation(1.0, np.full((50, 250), 128, np.uint8), 1.0, mask, True, 5.0, DY)
+    s = ScanState()
+    _, s.track = logic.params.tracking.track(mask, DY, 0.0, TrackState())
+    assert logic._off_the_lobe(s, obs, 0.003) is None  # 20 columns: still in view
+    why = logic._off_the_lobe(s, obs, 0.015)  # 100 columns: the centre leaves the image
+    assert why is not None and "off the lobe it follows" in why

@@ -68,9 +68,14 @@ def necks(folder: Path) -> list[tuple[str, Path, list[str]]]:
 
 
 def _scan(args: tuple) -> dict:
-    scenario, seed = args
+    """One neck's scan report; the scenario travels as its YAML (Drake configs do not pickle)."""
+    text, seed = args
     from rsv_drake.apps.studies.repeatability import scan_report
+    from rsv_drake.scenario import load_scenario
 
+    scenario = load_scenario(data=text)
+    scenario.recorder = None  # null does not survive the YAML: the volume is what counts
+    scenario.compounder.bmode = False
     return scan_report(scenario, seed)
 
 
@@ -166,7 +171,7 @@ def _run(args) -> int:
     from rsv_drake.atomic_files import write_text_atomic
     from rsv_drake.guidance.rules import correction_setting
     from rsv_drake.machine import machine_info
-    from rsv_drake.scenario import Oracle, QuickNat
+    from rsv_drake.scenario import Oracle, QuickNat, dump_scenario
 
     if args.workers < 1:
         raise RsvError(f"--workers must be at least 1, got {args.workers}")
@@ -177,8 +182,6 @@ def _run(args) -> int:
         base.segmenter = Oracle() if args.segmenter == "oracle" else QuickNat()
     if args.corrections:
         base.corrections = correction_setting(args.corrections)
-    base.recorder = None  # in memory: the volume is what counts
-    base.compounder.bmode = False
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     import copy
@@ -188,7 +191,7 @@ def _run(args) -> int:
         s = copy.deepcopy(base)
         s.phantom = str(path.resolve())
         s.validate()  # a neck that does not load is a setup error, before any scan
-        scenarios[name] = s
+        scenarios[name] = dump_scenario(s)
     pending = [name for name, _, _ in todo if not (out / f"{name}.json").is_file()]
     print(f"population: {len(todo)} necks in {args.folder}, {len(pending)} to scan", flush=True)
 

@@ -1,0 +1,150 @@
+"""Which body of the thyroid mask is the lobe being scanned (ours, not the paper's).
+
+The paper's guidance reads the whole mask: any labelled pixel keeps "thyroid present" true and
+pulls the centering. A segmenter adds false regions (QuickNAT, near a lobe pole, in the bright
+band over shallow carotid and jugular vessels at the image border); fed the whole mask, the
+centering rule shifts the probe onto them, they keep the lobe "present" past its pole and an end
+is declared far beyond it (issue 22). A lobe is one organ that moves through the image only as
+the probe moves, so it is tracked from frame to frame:
+
+- **Acquire**: the first body of at least ``min_area_fraction`` of the image seen on a lobe is
+  its largest (the operator placed the probe on the lobe).
+- **Follow**: in each new mask, the body that overlaps the tracked body's box most, once the box
+  is moved by the probe's commanded sideways motion since (moving the probe by +dy moves the
+  anatomy by -dy in the image); a body whose centroid lies more than ``max_jump_m`` from the
+  predicted centroid is another structure. No such body: the lobe is not in this frame (a miss).
+- **Re-acquire** after misses (past a pole, after the reversal at the first end): only a body
+  within ``reacquire_m`` of where the lobe was last seen, never a distant false region.
+
+Decisions built on it (:mod:`rsv_drake.guidance.scan_logic`, :mod:`lobe_centering`): presence is
+the tracked body's presence; centering aligns the tracked body only and refuses a shift that
+would put it outside the image's central part; an end counts in ``ends_found`` only when it is
+confirmed, i.e. the lobe's cross-section had tapered (its last tracked area at most
+``pole_area_fraction`` of the largest seen on the lobe) before it left the view: a pole, not a
+segmentation dropout in the lobe's middle.
+
+Anatomical plausibility is judged by continuity and the operator's placement only: the mask
+alone does not show the carotid or the trachea.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rsv_drake.errors import DefinitionError
+
+
+@dataclass(frozen=True)
+class Body:
+    """A connected body of a mask: centroid (column, row), area, box [c0, c1) x [r0, r1) (px)."""
+
+    col: float
+    row: float
+    area_px: int
+    box: tuple[int, int, int, int]  # c0, c1, r0, r1
+
+
+@dataclass(frozen=True)
+class TrackState:
+    """Per lobe: the last tracked body, the lateral command when it was seen, the largest
+    cross-section so far, the misses since and the tracked area of the last frame it was in."""
+
+    body: Body | None = None
+    y_cmd_m: float = 0.0
+    max_area_px: int = 0
+    misses: int = 0
+    present: bool = False  # the lobe is in the latest frame
+
+
+@dataclass
+class LobeTracker:
+    """Track the lobe's body through the masks (module docstring); plain data, no Drake."""
+
+    min_area_fraction: float = 0.002  # a body smaller than this is no cross-section (~3.4 mm2)
+    max_jump_m: float = 0.006  # the lobe's centroid moves at most this far between frames
+    reacquire_m: float = 0.010  # after misses: a body this close to where the lobe was last
+    pole_area_fraction: float = 0.5  # an end is confirmed when the lobe had tapered to this
+
+    def validate(self) -> None:
+        if not 0 < self.min_area_fraction < 0.5:
+            raise DefinitionError(
+                f"tracking.min_area_fraction must lie in (0, 0.5), got {self.min_area_fraction}"
+            )
+        for name in ("max_jump_m", "reacquire_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise DefinitionError(f"tracking.{name} must be positive, got {value}")
+        if not 0 < self.pole_area_fraction <= 1:
+            raise DefinitionError(
+                f"tracking.pole_area_fraction must lie in (0, 1], got {self.pole_area_fraction}"
+            )
+
+    def track(
+        self, mask: np.ndarray, lateral_spacing_m: float, y_cmd_m: float, state: TrackState
+    ) -> tuple[np.ndarray | None, TrackState]:
+        """The tracked body's mask in this frame (uint8 0/1, or None: not in it), the new state."""
+        import cv2
+
+        m = (np.asarray(mask) != 0).astype(np.uint8)
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
+        min_px = self.min_area_fraction * m.size
+        bodies = [
+            (
+                k,
+                Body(
+                    float(centroids[k, 0]),
+                    float(centroids[k, 1]),
+                    int(stats[k, cv2.CC_STAT_AREA]),
+                    (
+                        int(stats[k, cv2.CC_STAT_LEFT]),
+                        int(stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH]),
+                        int(stats[k, cv2.CC_STAT_TOP]),
+                        int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT]),
+                    ),
+                ),
+            )
+            for k in range(1, n)
+            if stats[k, cv2.CC_STAT_AREA] >= min_px
+        ]
+        chosen = self._choose(bodies, lateral_spacing_m, y_cmd_m, state)
+        if chosen is None:
+            return None, TrackState(
+                state.body, state.y_cmd_m, state.max_area_px, state.misses + 1, False
+            )
+        k, body = chosen
+        new = TrackState(body, y_cmd_m, max(state.max_area_px, body.area_px), 0, True)
+        lobe = (labels == k).astype(np.uint8)
+        lobe.setflags(write=False)  # shared by the scan state's copies: never changed in place
+        return lobe, new
+
+    def _choose(self, bodies, spacing: float, y_cmd_m: float, state: TrackState):
+        if not bodies:
+            return None
+        prev = state.body
+        if prev is None:
+            return max(bodies, key=lambda kb: kb[1].area_px)
+        shift_px = -(y_cmd_m - state.y_cmd_m) / spacing  # the anatomy's motion in the image
+        gate_m = self.max_jump_m if state.misses == 0 else self.reacquire_m
+        c0, c1, r0, r1 = prev.box
+        best, best_key = None, None
+        for k, b in bodies:
+            dist_m = abs(b.col - prev.col - shift_px) * spacing
+            if dist_m > gate_m:
+                continue
+            # overlap of the boxes (the previous one moved with the probe), then nearness
+            ox = min(b.box[1], c1 + shift_px) - max(b.box[0], c0 + shift_px)
+            oy = min(b.box[3], r1) - max(b.box[2], r0)
+            overlap = max(ox, 0.0) * max(oy, 0.0)
+            key = (overlap, -dist_m)
+            if best_key is None or key > best_key:
+                best, best_key = (k, b), key
+        return best
+
+    def end_confirmed(self, state: TrackState) -> bool:
+        """Whether the lobe had tapered before it left the view (module docstring)."""
+        if state.body is None or state.max_area_px <= 0:
+            return False
+        return state.body.area_px <= self.pole_area_fraction * state.max_area_px

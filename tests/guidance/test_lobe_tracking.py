@@ -1,0 +1,68 @@
+"""The lobe tracker: acquire the placed-on lobe, follow it as the probe moves, ignore other bodies,
+confirm ends only where the lobe tapered."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rsv_drake.errors import RsvError
+from rsv_drake.guidance.lobe_tracking import LobeTracker, TrackState
+
+DY = 0.15e-3  # m per column
+TRACKER = LobeTracker()
+
+
+def _mask(*boxes):
+    m = np.zeros((100, 254), np.uint8)
+    for r0, r1, c0, c1 in boxes:
+        m[r0:r1, c0:c1] = 1
+    return m
+
+
+def test_acquires_the_largest_body_then_follows_it_not_a_bigger_newcomer():
+    lobe, other = (30, 70, 90, 160), (10, 40, 200, 254)
+    body, s = TRACKER.track(_mask(lobe, (5, 15, 0, 20)), DY, 0.0, TrackState())
+    assert s.present and body[50, 120] == 1 and body[10, 10] == 0  # the lobe, not the sliver
+    # Next frame: a bigger false body appears at the border; the lobe stays tracked.
+    body, s = TRACKER.track(_mask(lobe, other, (0, 100, 230, 254)), DY, 0.0, s)
+    assert body[50, 120] == 1 and body[20, 240] == 0
+    assert s.max_area_px == 40 * 70
+
+
+def test_follows_the_lobe_through_the_probe_s_sideways_motion():
+    # Moving the probe 6 mm toward +y moves the anatomy 40 columns toward column 0; a distractor
+    # stays where the lobe was.
+    _, s = TRACKER.track(_mask((30, 70, 100, 160)), DY, 0.0, TrackState())
+    moved = _mask((30, 70, 60, 120), (30, 70, 165, 225))
+    body, s = TRACKER.track(moved, DY, 0.006, s)
+    assert s.present and body[50, 90] == 1 and body[50, 200] == 0
+
+
+def test_a_body_too_far_from_the_lobe_is_another_structure():
+    _, s = TRACKER.track(_mask((30, 70, 100, 160)), DY, 0.0, TrackState())
+    body, s2 = TRACKER.track(_mask((30, 70, 200, 254)), DY, 0.0, s)  # 15 mm away, no motion
+    assert body is None and not s2.present and s2.misses == 1
+    assert s2.body == s.body  # re-acquired only near where the lobe was last seen
+    body, s3 = TRACKER.track(_mask((30, 70, 140, 200)), DY, 0.0, s2)  # 6 mm: within 10
+    assert s3.present and body[50, 170] == 1
+
+
+def test_an_end_is_confirmed_only_after_the_section_tapered():
+    _, s = TRACKER.track(_mask((30, 70, 100, 160)), DY, 0.0, TrackState())
+    assert not TRACKER.end_confirmed(s)  # it left at full size: a dropout
+    _, s = TRACKER.track(_mask((40, 60, 120, 140)), DY, 0.0, s)  # a sixth of the section
+    _, s = TRACKER.track(_mask(), DY, 0.0, s)
+    assert not s.present and TRACKER.end_confirmed(s)
+    assert not TRACKER.end_confirmed(TrackState())
+
+
+def test_parameters_are_checked():
+    for field, bad in (
+        ("min_area_fraction", 0.0),
+        ("max_jump_m", -1.0),
+        ("reacquire_m", float("nan")),
+        ("pole_area_fraction", 1.5),
+    ):
+        with pytest.raises(RsvError, match=f"tracking.{field}"):
+            LobeTracker(**{field: bad}).validate()
