@@ -9,10 +9,12 @@ the probe moves, so it is tracked from frame to frame:
 
 - **Acquire**: the first body of at least ``min_area_fraction`` of the image seen on a lobe is
   its largest (the operator placed the probe on the lobe).
-- **Follow**: in each new mask, the body that overlaps the tracked body's box most, once the box
-  is moved by the probe's commanded sideways motion since (moving the probe by +dy moves the
-  anatomy by -dy in the image); a body whose centroid lies more than ``max_jump_m`` from the
-  predicted centroid is another structure. No such body: the lobe is not in this frame (a miss).
+- **Follow**: in each new mask, every body that meets the tracked lobe's box of the last frame,
+  moved by the probe's commanded sideways motion since (moving the probe by +dy moves the
+  anatomy by -dy in the image) and grown by ``max_jump_m`` sideways: connected to what was
+  tracked before, so a lobe that splits (a cyst, a dropout) and merges again stays the lobe, and
+  a region apart from it does not join. Less than ``min_area_fraction`` of the image: the lobe is
+  not in this frame (a miss).
 - **Re-acquire** after misses (past a pole, after the reversal at the first end): only a body
   within ``reacquire_m`` of where the lobe was last seen, never a distant false region.
 
@@ -64,7 +66,7 @@ class LobeTracker:
     """Track the lobe's body through the masks (module docstring); plain data, no Drake."""
 
     min_area_fraction: float = 0.002  # a body smaller than this is no cross-section (~3.4 mm2)
-    max_jump_m: float = 0.006  # the lobe's centroid moves at most this far between frames
+    max_jump_m: float = 0.004  # the lobe's edge moves at most this far sideways between frames
     reacquire_m: float = 0.010  # after misses: a body this close to where the lobe was last
     pole_area_fraction: float = 0.5  # an end is confirmed when the lobe had tapered to this
 
@@ -90,58 +92,57 @@ class LobeTracker:
 
         m = (np.asarray(mask) != 0).astype(np.uint8)
         n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
-        min_px = self.min_area_fraction * m.size
-        bodies = [
-            (
-                k,
-                Body(
-                    float(centroids[k, 0]),
-                    float(centroids[k, 1]),
-                    int(stats[k, cv2.CC_STAT_AREA]),
-                    (
-                        int(stats[k, cv2.CC_STAT_LEFT]),
-                        int(stats[k, cv2.CC_STAT_LEFT] + stats[k, cv2.CC_STAT_WIDTH]),
-                        int(stats[k, cv2.CC_STAT_TOP]),
-                        int(stats[k, cv2.CC_STAT_TOP] + stats[k, cv2.CC_STAT_HEIGHT]),
-                    ),
-                ),
-            )
-            for k in range(1, n)
-            if stats[k, cv2.CC_STAT_AREA] >= min_px
-        ]
-        chosen = self._choose(bodies, lateral_spacing_m, y_cmd_m, state)
-        if chosen is None:
+        keep = self._choose(n, labels, stats, centroids, lateral_spacing_m, y_cmd_m, state)
+        area = int(stats[keep, cv2.CC_STAT_AREA].sum()) if keep else 0
+        if area < self.min_area_fraction * m.size:
             return None, TrackState(
                 state.body, state.y_cmd_m, state.max_area_px, state.misses + 1, False
             )
-        k, body = chosen
-        new = TrackState(body, y_cmd_m, max(state.max_area_px, body.area_px), 0, True)
-        lobe = (labels == k).astype(np.uint8)
+        lobe = np.isin(labels, keep).astype(np.uint8)
+        rows, cols = np.nonzero(lobe)
+        body = Body(
+            float(cols.mean()),
+            float(rows.mean()),
+            area,
+            (int(cols.min()), int(cols.max()) + 1, int(rows.min()), int(rows.max()) + 1),
+        )
         lobe.setflags(write=False)  # shared by the scan state's copies: never changed in place
-        return lobe, new
+        return lobe, TrackState(body, y_cmd_m, max(state.max_area_px, area), 0, True)
 
-    def _choose(self, bodies, spacing: float, y_cmd_m: float, state: TrackState):
-        if not bodies:
-            return None
+    def _choose(self, n, labels, stats, centroids, spacing, y_cmd_m, state) -> list[int]:
+        """The component labels that make up the lobe in this frame (module docstring)."""
+        import cv2
+
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= 0.25 * self._min_px(labels)]
+        if not big:
+            return []
         prev = state.body
-        if prev is None:
-            return max(bodies, key=lambda kb: kb[1].area_px)
+        if prev is None:  # acquire: the largest body
+            return [max(big, key=lambda k: stats[k, cv2.CC_STAT_AREA])]
         shift_px = -(y_cmd_m - state.y_cmd_m) / spacing  # the anatomy's motion in the image
-        gate_m = self.max_jump_m if state.misses == 0 else self.reacquire_m
-        c0, c1, r0, r1 = prev.box
-        best, best_key = None, None
-        for k, b in bodies:
-            dist_m = abs(b.col - prev.col - shift_px) * spacing
-            if dist_m > gate_m:
-                continue
-            # overlap of the boxes (the previous one moved with the probe), then nearness
-            ox = min(b.box[1], c1 + shift_px) - max(b.box[0], c0 + shift_px)
-            oy = min(b.box[3], r1) - max(b.box[2], r0)
-            overlap = max(ox, 0.0) * max(oy, 0.0)
-            key = (overlap, -dist_m)
-            if best_key is None or key > best_key:
-                best, best_key = (k, b), key
-        return best
+        if state.misses == 0:
+            # Follow: every body that meets the lobe's box of the last frame (moved with the
+            # probe, grown by max_jump_m sideways): a lobe that splits (a cyst, a dropout) or
+            # merges again stays the lobe; a region apart from it is not.
+            grow = self.max_jump_m / spacing
+            c0 = int(math.floor(prev.box[0] + shift_px - grow))
+            c1 = int(math.ceil(prev.box[1] + shift_px + grow))
+            r_grow = max(1, (prev.box[3] - prev.box[2]) // 4)
+            r0, r1 = prev.box[2] - r_grow, prev.box[3] + r_grow
+            h, w = labels.shape
+            window = labels[max(r0, 0) : min(r1, h), max(c0, 0) : min(c1, w)]
+            inside = set(np.unique(window).tolist()) - {0}
+            return [k for k in big if k in inside]
+        # Re-acquire after misses: the largest body near where the lobe was last seen.
+        near = [
+            k
+            for k in big
+            if abs(centroids[k, 0] - prev.col - shift_px) * spacing <= self.reacquire_m
+        ]
+        return [max(near, key=lambda k: stats[k, cv2.CC_STAT_AREA])] if near else []
+
+    def _min_px(self, labels: np.ndarray) -> float:
+        return self.min_area_fraction * labels.size
 
     def end_confirmed(self, state: TrackState) -> bool:
         """Whether the lobe had tapered before it left the view (module docstring)."""

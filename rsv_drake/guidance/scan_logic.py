@@ -96,6 +96,12 @@ class GuidanceParams:
     # pixel (rsv_drake.guidance.lobe_tracking); false: the paper's whole-mask rules.
     track_lobe: bool = True
     tracking: LobeTracker = field(default_factory=LobeTracker)
+    # Ours: a lobe wider than the image (its tracked body touched both lateral border bands,
+    # 4 % of the width each, in at least wide_fraction of the recorded frames) gets two more
+    # sweeps, back and forth, shifted sideways by wide_offset_fraction of the image width to
+    # either side (overlapping the first by the rest), recorded into the same lobe; 0 turns it off.
+    wide_fraction: float = 0.2
+    wide_offset_fraction: float = 0.4
 
     def validate(self) -> None:
         for name in (
@@ -119,6 +125,15 @@ class GuidanceParams:
         if not 0 < self.contact_force_fraction <= 1:
             raise DefinitionError("guidance.contact_force_fraction must lie in (0, 1]")
         self.tracking.validate()
+        if not 0 <= self.wide_fraction <= 1:
+            raise DefinitionError(
+                f"guidance.wide_fraction must lie in [0, 1], got {self.wide_fraction}"
+            )
+        if not 0 < self.wide_offset_fraction < 1:
+            raise DefinitionError(
+                "guidance.wide_offset_fraction must lie in (0, 1) (of the image width), got "
+                f"{self.wide_offset_fraction}"
+            )
 
 
 @dataclass
@@ -165,6 +180,12 @@ class ScanState:
     track: TrackState = field(default_factory=TrackState)  # the lobe's body (track_lobe)
     track_image_t: float = -math.inf  # image time of the last mask tracked
     tracked_mask: np.ndarray | None = None  # the lobe's body in that mask (None: not in it)
+    sweep: int = 0  # of this lobe: 0 the paper's sweep, 1 and 2 the extra ones (wide lobe)
+    recorded_frames: int = 0  # of this lobe's first sweep, tracked
+    wide_frames: int = 0  # of those, the lobe touching both lateral border bands
+    y_sweep_m: float = 0.0  # lateral offset of the extra sweeps (+ first, - second)
+    image_width_m: float = 0.0  # of the latest mask
+    y_centre_m: float = 0.0  # the lateral offset the first sweep ended at
 
     def __deepcopy__(self, memo):
         # Copied on every update and twice more inside Drake, so field by field: the scalars, the
@@ -264,9 +285,13 @@ class ScanLogic:
             present = obs.thyroid_present
             if p.track_lobe and obs.image_time > s.track_image_t:
                 s.track_image_t = obs.image_time
+                s.image_width_m = obs.mask.shape[1] * obs.lateral_spacing_m
                 s.tracked_mask, s.track = p.tracking.track(
                     obs.mask, obs.lateral_spacing_m, s.y_cmd_m, s.track
                 )
+                if s.mode is Mode.RECORD and s.sweep == 0 and s.track.present:
+                    s.recorded_frames += 1
+                    s.wide_frames += int(_touches_both_bands(s.tracked_mask))
             if p.track_lobe:
                 present = s.track.present
             s.window.add(obs.image_time, present)
@@ -279,6 +304,7 @@ class ScanLogic:
                 s.armed = False
                 s.window.clear()
                 s.track, s.tracked_mask = TrackState(), None  # a new lobe is acquired afresh
+                s.sweep, s.recorded_frames, s.wide_frames = 0, 0, 0
                 self._enter(s, Mode.SEEK_FIRST_END, t)
         elif s.mode in (Mode.SEEK_FIRST_END, Mode.RECORD):
             self._sweep(s, obs)
@@ -405,12 +431,54 @@ class ScanLogic:
             s.recording = True
             self._event(s, t, "recording_start")
             self._enter(s, Mode.RECORD, t)
+        elif s.sweep > 0:
+            self._event(s, t, "extra_sweep_end", sweep=s.sweep, n_steps=float(s.n_steps))
+            if s.sweep == 1:
+                self._extra_sweep(s, t, s.y_centre_m - s.y_sweep_m)
+            else:
+                self._stop_recording(s, t)
         else:
             s.ends_found[s.lobe] += int(found)
             self._event(s, t, "second_end", n_steps=float(s.n_steps))
-            s.recording = False
-            self._event(s, t, "recording_stop")
-            self._enter(s, Mode.LIFT_OFF, t)
+            wide = self._wide(s)
+            if wide is not None:
+                self._event(s, t, "wide_lobe", **wide)
+                s.y_sweep_m = wide["offset_mm"] * 1e-3
+                s.y_centre_m = s.y_corr_m
+                self._extra_sweep(s, t, s.y_centre_m + s.y_sweep_m)
+            else:
+                self._stop_recording(s, t)
+
+    def _stop_recording(self, s: ScanState, t: float) -> None:
+        s.recording = False
+        self._event(s, t, "recording_stop")
+        self._enter(s, Mode.LIFT_OFF, t)
+
+    def _wide(self, s: ScanState) -> dict | None:
+        """The wide-lobe figures when the lobe was wider than the image, else None."""
+        p = self.params
+        if not p.track_lobe or p.wide_fraction <= 0 or s.recorded_frames == 0:
+            return None
+        fraction = s.wide_frames / s.recorded_frames
+        if fraction < p.wide_fraction or s.image_width_m <= 0:
+            return None
+        return {
+            "frames_touching_both_borders": int(s.wide_frames),
+            "frames": int(s.recorded_frames),
+            "offset_mm": float(p.wide_offset_fraction * s.image_width_m * 1e3),
+        }
+
+    def _extra_sweep(self, s: ScanState, t: float, y_corr_m: float) -> None:
+        """Shift sideways (the ramp) and sweep back over the lobe, still recording."""
+        s.sweep += 1
+        s.y_corr_m = max(-0.08, min(0.08, y_corr_m))
+        s.direction = -s.direction
+        s.last_check_index = 0
+        s.checks_to_skip = 1
+        s.armed = False
+        s.window.clear()
+        self._event(s, t, "extra_sweep", sweep=s.sweep, y_corr_mm=s.y_corr_m * 1e3)
+        self._enter(s, Mode.RECORD, t)
 
     def _correct(self, s: ScanState, obs: Observation) -> None:
         """One correction iteration: the rules in order until one changes the targets."""
@@ -420,6 +488,8 @@ class ScanLogic:
         if self.params.track_lobe and mask is None and obs.mask is not None:
             mask = np.zeros_like(obs.mask)  # the lobe is not in view: nothing to centre on
         for i, rule in enumerate(self.rules):
+            if s.sweep > 0 and rule.name == "centering":
+                continue  # the extra sweeps keep their sideways offset
             inputs = CorrectionInputs(
                 time=t,
                 image=obs.image,
@@ -463,6 +533,15 @@ class ScanLogic:
             f"a shift to y_corr {y_corr_m * 1e3:.1f} mm would put the tracked lobe's centre at "
             f"column {col:.0f} of {width}: off the lobe it follows"
         )
+
+
+def _touches_both_bands(mask: np.ndarray | None, band_fraction: float = 0.04) -> bool:
+    """Whether a mask has thyroid in both lateral border bands (the lobe is wider than it)."""
+    if mask is None:
+        return False
+    width = mask.shape[1]
+    band = max(1, int(round(band_fraction * width)))
+    return bool(np.any(mask[:, :band]) and np.any(mask[:, width - band :]))
 
 
 def _ramp(current: float, target: float, max_step: float) -> float:

@@ -66,3 +66,15 @@ def test_parameters_are_checked():
     ):
         with pytest.raises(RsvError, match=f"tracking.{field}"):
             LobeTracker(**{field: bad}).validate()
+
+
+def test_a_lobe_that_splits_and_merges_again_stays_the_lobe():
+    # A cyst cuts the lobe in two unequal pieces whose centroids lie far from the lobe's; the
+    # lobe is both pieces (the earlier rule, nearest centroid, lost it), then one body again.
+    _, s = TRACKER.track(_mask((30, 70, 40, 200)), DY, 0.0, TrackState())
+    body, s = TRACKER.track(
+        _mask((30, 70, 40, 80), (30, 70, 86, 200), (5, 15, 240, 254)), DY, 0.0, s
+    )
+    assert s.present and body[50, 60] == 1 and body[50, 150] == 1 and body[10, 245] == 0
+    body, s = TRACKER.track(_mask((30, 70, 40, 200)), DY, 0.0, s)
+    assert s.present and body.sum() == 40 * 160

@@ -23,7 +23,7 @@ def _logic(placements, corrections="none", guidance=None, **centering):
     return ScanLogic(guidance or GuidanceParams(), placements, rules=rules)
 
 
-def _run(logic, lobes, *, t_end=200.0, dt=1 / 30, false_region=None, dropout=None):
+def _run(logic, lobes, *, t_end=200.0, dt=1 / 30, false_region=None, dropout=None, half_max=45):
     """Drive the logic with a 1D world: lobe k has thyroid for probe x in lobes[k], its section
     tapering to nothing over the last 10 mm toward each pole. ``false_region`` (lo, hi): a
     segmenter's false body at the image border for probe x in that range, on every lobe;
@@ -41,7 +41,7 @@ def _run(logic, lobes, *, t_end=200.0, dt=1 / 30, false_region=None, dropout=Non
         if dropout is not None and dropout[0] <= x <= dropout[1]:
             present = False
         if present and not lifted:
-            half = max(1, int(round(45 * min(1.0, (x - lo) / 0.01, (hi - x) / 0.01))))
+            half = max(1, int(round(half_max * min(1.0, (x - lo) / 0.01, (hi - x) / 0.01))))
             mask[10:30, 125 - half : 125 + half] = 1
         if false_region is not None and false_region[0] <= x <= false_region[1] and not lifted:
             mask[5:20, 0:12] = 1
@@ -51,7 +51,7 @@ def _run(logic, lobes, *, t_end=200.0, dt=1 / 30, false_region=None, dropout=Non
             t, np.full((50, 250), 128, np.uint8), t, mask, present and not lifted, force, DY
         )
         s = logic.update(s, obs)
-        trace.append((t, s.mode, x, s.recording))
+        trace.append((t, s.mode, x, s.recording, s.y_cmd_m))
         t += dt
     return s, trace
 
@@ -67,7 +67,7 @@ def test_two_lobes_complete_with_both_ends_and_full_coverage():
     kinds = [e.kind for e in s.events]
     assert kinds.count("first_end") == 2 and kinds.count("second_end") == 2
     for k, (lo, hi) in enumerate(lobes):
-        xs = [x for (t, m, x, rec) in trace if rec and _lobe_at(trace, t, s) == k]
+        xs = [x for (t, m, x, rec, *_) in trace if rec and _lobe_at(trace, t, s) == k]
         assert min(xs) < lo and max(xs) > hi  # the recording spans the whole lobe
         assert min(xs) > lo - 2 * p.step_m - 1e-9  # and stops within two steps past each end
         assert max(xs) < hi + 2 * p.step_m + 1e-9
@@ -86,7 +86,7 @@ def _lobe_at(trace, t, s):
 def test_first_motion_goes_along_minus_x_and_lift_off_releases_force():
     logic = _logic([RigidTransform([0.5, 0, 0.1])])
     s, trace = _run(logic, [(-0.01, 0.01)])
-    seek = [x for (t, m, x, r) in trace if m is Mode.SEEK_FIRST_END]
+    seek = [x for (t, m, x, r, *_) in trace if m is Mode.SEEK_FIRST_END]
     assert seek[-1] < seek[0] <= 0
     lift = [e for e in s.events if e.kind == "done"]
     assert lift and s.force_control is False and s.z_offset_m == pytest.approx(-0.03)
@@ -153,7 +153,7 @@ def test_ends_are_armed_only_after_the_thyroid_was_seen():
     logic = _logic([RigidTransform([0.5, 0, 0.1])])
     s, trace = _run(logic, [(-0.05, -0.01)])
     assert s.mode is Mode.DONE and s.ends_found == [2]
-    rec = [x for (t, m, x, r) in trace if r]
+    rec = [x for (t, m, x, r, *_) in trace if r]
     assert min(rec) < -0.05 and max(rec) > -0.01
 
 
@@ -282,11 +282,11 @@ def test_a_false_region_at_the_border_neither_keeps_the_lobe_present_nor_pulls_t
     false = (0.022, 0.052)
     paper = GuidanceParams(track_lobe=False)
     s, trace = _run(_logic(placements, "centering", paper), lobes, false_region=false)
-    far = max(x for (t, m, x, rec) in trace if rec)
+    far = max(x for (t, m, x, rec, *_) in trace if rec)
     assert far > 0.05  # the sweep ran on past the pole, on the false region
     s, trace = _run(_logic(placements, "centering"), lobes, false_region=false)
     assert s.mode is Mode.DONE and s.ends_found == [2]
-    assert max(x for (t, m, x, rec) in trace if rec) < lobes[0][1] + 2 * 0.005 + 1e-9
+    assert max(x for (t, m, x, rec, *_) in trace if rec) < lobes[0][1] + 2 * 0.005 + 1e-9
     assert not [e for e in s.events if e.kind == "centering"]  # the lobe stays centred
 
 
@@ -313,3 +313,21 @@ def test_a_shift_that_would_leave_the_tracked_lobe_is_refused():
     assert logic._off_the_lobe(s, obs, 0.003) is None  # 20 columns: still in view
     why = logic._off_the_lobe(s, obs, 0.015)  # 100 columns: the centre leaves the image
     assert why is not None and "off the lobe it follows" in why
+
+
+def test_a_lobe_wider_than_the_image_gets_two_overlapping_extra_sweeps():
+    # The lobe's section fills the whole 250-column image over most of its length: after its
+    # second end the probe sweeps back 40 % of the image width (15 mm) to one side and forth
+    # again to the other, still recording; the ends counted are the lobe's two.
+    placements = [RigidTransform([0.5, -0.02, 0.1])]
+    s, trace = _run(_logic(placements), [(-0.021, 0.027)], half_max=125)
+    kinds = [e.kind for e in s.events]
+    assert s.mode is Mode.DONE and s.ends_found == [2]
+    assert kinds.count("wide_lobe") == 1 and kinds.count("extra_sweep") == 2
+    (wide,) = [e for e in s.events if e.kind == "wide_lobe"]
+    assert wide.fields["offset_mm"] == pytest.approx(0.4 * 250 * DY * 1e3)
+    ys = [y for (t, m, x, rec, y) in trace if rec]
+    assert max(ys) == pytest.approx(0.015, abs=1e-4) and min(ys) == pytest.approx(-0.015, abs=1e-4)
+    # a lobe narrower than the image: one sweep
+    s, _ = _run(_logic(placements), [(-0.021, 0.027)])
+    assert "extra_sweep" not in [e.kind for e in s.events]

@@ -242,6 +242,11 @@ def _print_summary(report: dict, out: str) -> None:
             f"  {lobe['side']:5s} lobe: {lobe['volume_ml']:.2f} ml from {lobe['frames']} frames"
             f"{split}"
         )
+        if lobe.get("sweeps", 1) > 1:
+            print(
+                f"  the {lobe['side']} lobe is wider than the image: "
+                f"{lobe['sweeps'] - 1} extra overlapping sweeps, one to each side, compounded in"
+            )
         if lobe["dropped_ml"] >= 0.5:
             print(
                 f"  warning: {lobe['dropped_ml']:.2f} ml apart from the {lobe['side']} lobe left "

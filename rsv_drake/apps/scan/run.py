@@ -72,6 +72,8 @@ class LobeResult:
     # per-lobe definition; volume_ml is what the lobe's sweep compounded (its mask holds the
     # isthmus and what it saw of the other lobe)
     midline_ml: float | None = None
+    # 1, or 3 when the lobe was wider than the image (two extra sweeps, one to each side)
+    sweeps: int = 1
 
 
 @dataclass
@@ -127,6 +129,7 @@ class ScanResult:
                     "frames": lobe.frames,
                     "volume_ml": lobe.volume_ml,
                     "midline_ml": lobe.midline_ml,
+                    "sweeps": lobe.sweeps,
                     "dropped_ml": lobe.dropped_ml,
                     "dropped_frames": lobe.dropped_frames,
                 }
@@ -392,12 +395,15 @@ def _add_volumes(result: ScanResult, scan, context, lobes, only: list[int] | Non
             require_lobe_frames(side, 0)
     vols = scan.compounder.volumes(c_ctx, only)
     result.volumes = vols
+    order = list(lobes)
     if only is not None:
         lobes = [lobes[i] for i in sorted(only)]
     for i, side in enumerate(lobes):
+        index = order.index(side)
         result.lobes.append(
             LobeResult(
                 side=side,
+                sweeps=1 + sum(e.kind == "extra_sweep" and e.lobe == index for e in result.events),
                 frames=int(vols.frames[i]),
                 volume_ml=float(vols.lobe_ml[i]),
                 dropped_ml=float(vols.dropped_ml[i]),
