@@ -17,6 +17,12 @@ Sequence per lobe (Algorithm 2), with continuous motion between checks:
    end (or from a tapered pole the probe is still leaving) do not stop the sweep at once. Absent
    again after that: the second end; stop recording. Seeking is armed the same way, so a
    placement just off the lobe does not count as an end.
+   With ``track_lobe`` (ours, the default) presence is the tracked lobe's
+   (:mod:`rsv_drake.guidance.lobe_tracking`), and an end counts in ``ends_found`` only where the
+   lobe tapered before it left the view. A lobe wider than the image (its tracked body in both
+   lateral border bands in ``wide_fraction`` of the recorded frames) is then swept twice more,
+   still recording: shifted sideways by ``wide_offset_fraction`` of the image width to one side
+   and swept back, then to the other side and swept forth (no centering on these sweeps).
 4. ``LIFT_OFF``: retract along the initial probe -z by ``lift_m`` (force control off).
 5. ``TRANSFER``: move, lifted, to above the next lobe's initial placement; ``DESCEND``: lower until
    the measured contact force reaches ``contact_force_fraction`` of the setpoint; then ``SETTLE``.
