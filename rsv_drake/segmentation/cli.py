@@ -226,6 +226,13 @@ def register(subparsers) -> None:
     e.add_argument(
         "--seed", type=seed_argument, default=None, help="default: the weights' training seed"
     )
+    e.add_argument(
+        "--population",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="every neck of a folder of phantoms (rsv phantom sample), with figures per stratum",
+    )
     e.add_argument("--frames", type=int, default=200, help="frames per phantom")
     e.add_argument("--min-area-px", type=int, default=None, help="presence rule (pixels)")
     e.add_argument("--threads", type=int, default=2)
@@ -486,7 +493,7 @@ def _eval(args) -> int:
     import numpy as np
 
     from rsv_drake.errors import RsvError
-    from rsv_drake.segmentation.evaluate import evaluate_frames
+    from rsv_drake.segmentation.evaluate import combine, evaluate_frames
     from rsv_drake.segmentation.inference import ThyroidSegmenter
     from rsv_drake.segmentation.system import DEFAULT_MIN_AREA_PX
     from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, sha256_of
@@ -515,9 +522,17 @@ def _eval(args) -> int:
     else:
         from rsv_drake.segmentation.data import make_eval_sources
 
-        sources = make_eval_sources(seed, args.phantoms, args.random_variants)
+        names = list(args.phantoms)
+        strata = {}
+        if args.population is not None:
+            from rsv_drake.apps.studies.population import necks
+
+            for name, path, groups in necks(args.population):
+                names.append(str(path))
+                strata[name] = groups
+        variants = 0 if args.population is not None else args.random_variants
+        sources = make_eval_sources(seed, names, variants)
     rows = []
-    all_imgs, all_masks = [], []
     for i, (name, src) in enumerate(sources.items()):
         if name in recordings:  # every frame of the recording, in order
             imgs, masks = recordings[name].images, recordings[name].masks
@@ -527,11 +542,7 @@ def _eval(args) -> int:
             imgs, masks = src(np.random.default_rng([seed, EVAL_STREAM, i]), args.frames)
         m = evaluate_frames(seg.predict, imgs, masks, min_area)
         rows.append({"phantom": name} | m)
-        all_imgs.append(imgs)
-        all_masks.append(masks)
-    pooled = evaluate_frames(
-        seg.predict, np.concatenate(all_imgs), np.concatenate(all_masks), min_area
-    )
+    pooled = combine(rows)  # the frames' figures, without predicting them again
     head = ("phantom", "frames", "w/ thyroid", "dice", "min dice", "presence")
     nw = max([24] + [len(r["phantom"]) for r in rows])
     print(f"{head[0]:<{nw}} {head[1]:>6} {head[2]:>10} {head[3]:>7} {head[4]:>8} {head[5]:>9}")
@@ -540,7 +551,18 @@ def _eval(args) -> int:
             f"{r['phantom']:<{nw}} {r['frames']:>6} {r['frames_with_thyroid']:>10} "
             f"{r['dice']:>7.4f} {r['dice_min']:>8.4f} {r['presence_accuracy']:>9.4f}"
         )
+    by_stratum = {}
+    if args.source == "synth" and strata:
+        for group in sorted({g for gs in strata.values() for g in gs}):
+            members = [r for r in rows if group in strata.get(r["phantom"], [])]
+            by_stratum[group] = combine(members) | {"necks": len(members)}
+            f = by_stratum[group]
+            print(
+                f"stratum {group:<{nw - 8}} {f['frames']:>6} {f['frames_with_thyroid']:>10} "
+                f"{f['dice']:>7.4f} {f['dice_min']:>8.4f} {f['presence_accuracy']:>9.4f}"
+            )
     result = {
+        "strata": by_stratum,
         "dice": pooled["dice"],
         "presence_accuracy": pooled["presence_accuracy"],
         "frames": pooled["frames"],

@@ -100,3 +100,20 @@ def false_regions(pred: np.ndarray, truth: np.ndarray, *, margin_px: int = 20) -
         "false_bodies": int(n - 1 - np.count_nonzero(touching)),
         "false_px": int(np.count_nonzero(p.astype(bool) & ~t)),
     }
+
+
+def combine(rows: list[dict]) -> dict[str, float | int]:
+    """Pool :func:`evaluate_frames` results of disjoint frame sets without predicting again:
+    Dice is the mean over frames with thyroid (weighted by them), presence by all frames."""
+    frames = sum(int(r["frames"]) for r in rows)
+    with_thyroid = sum(int(r["frames_with_thyroid"]) for r in rows)
+    dice = sum(r["dice"] * r["frames_with_thyroid"] for r in rows if r["frames_with_thyroid"])
+    mins = [r["dice_min"] for r in rows if r["frames_with_thyroid"]]
+    correct = sum(r["presence_accuracy"] * r["frames"] for r in rows if r["frames"])
+    return {
+        "dice": dice / with_thyroid if with_thyroid else float("nan"),
+        "dice_min": float(min(mins)) if mins else float("nan"),
+        "presence_accuracy": correct / frames if frames else float("nan"),
+        "frames": frames,
+        "frames_with_thyroid": with_thyroid,
+    }
