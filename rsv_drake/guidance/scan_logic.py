@@ -106,7 +106,7 @@ class GuidanceParams:
     # 4 % of the width each, in at least wide_fraction of the recorded frames) gets two more
     # sweeps, back and forth, shifted sideways by wide_offset_fraction of the image width to
     # either side (overlapping the first by the rest), recorded into the same lobe; 0 turns it off.
-    wide_fraction: float = 0.2
+    wide_fraction: float = 0.1
     wide_offset_fraction: float = 0.4
 
     def validate(self) -> None:
@@ -446,6 +446,14 @@ class ScanLogic:
         else:
             s.ends_found[s.lobe] += int(found)
             self._event(s, t, "second_end", n_steps=float(s.n_steps))
+            if self.params.track_lobe and s.recorded_frames:
+                self._event(
+                    s,
+                    t,
+                    "lobe_width",
+                    frames_touching_both_borders=int(s.wide_frames),
+                    frames=int(s.recorded_frames),
+                )
             wide = self._wide(s)
             if wide is not None:
                 self._event(s, t, "wide_lobe", **wide)
