@@ -7,8 +7,10 @@ centering rule shifts the probe onto them, they keep the lobe "present" past its
 is declared far beyond it (issue 22). A lobe is one organ that moves through the image only as
 the probe moves, so it is tracked from frame to frame:
 
-- **Acquire**: the first body of at least ``min_area_fraction`` of the image seen on a lobe is
-  its largest (the operator placed the probe on the lobe).
+- **Acquire**: of the first bodies of at least ``min_area_fraction`` of the image seen on a lobe,
+  the one nearest the image centre (the operator placed the probe on the lobe; a narrow lobe
+  near the midline shares the view with the other lobe), among those at least a quarter of the
+  largest.
 - **Follow**: in each new mask, every body that meets the tracked lobe's box of the last frame,
   moved by the probe's commanded sideways motion since (moving the probe by +dy moves the
   anatomy by -dy in the image) and grown by ``max_jump_m`` sideways: connected to what was
@@ -117,8 +119,19 @@ class LobeTracker:
         if not big:
             return []
         prev = state.body
-        if prev is None:  # acquire: the largest body
-            return [max(big, key=lambda k: stats[k, cv2.CC_STAT_AREA])]
+        if prev is None:
+            # Acquire: the operator placed the probe on the lobe, so the lobe is the body under
+            # the image centre (nearest to it), among those at least a quarter of the largest:
+            # a narrow lobe near the midline shares the view with the other lobe, which may be
+            # bigger in it.
+            largest = max(stats[k, cv2.CC_STAT_AREA] for k in big)
+            centre = 0.5 * labels.shape[1]
+            return [
+                min(
+                    (k for k in big if stats[k, cv2.CC_STAT_AREA] >= 0.25 * largest),
+                    key=lambda k: _gap_to(stats[k], centre),
+                )
+            ]
         shift_px = -(y_cmd_m - state.y_cmd_m) / spacing  # the anatomy's motion in the image
         if state.misses == 0:
             # Follow: every body that meets the lobe's box of the last frame (moved with the
@@ -149,3 +162,10 @@ class LobeTracker:
         if state.body is None or state.max_area_px <= 0:
             return False
         return state.body.area_px <= self.pole_area_fraction * state.max_area_px
+
+
+def _gap_to(stat: np.ndarray, column: float) -> float:
+    """Columns between a body's box (a connectedComponentsWithStats row) and ``column``."""
+    left = float(stat[0])
+    right = left + float(stat[2])
+    return max(left - column, column - right, 0.0)

@@ -20,10 +20,13 @@ def _mask(*boxes):
     return m
 
 
-def test_acquires_the_largest_body_then_follows_it_not_a_bigger_newcomer():
+def test_acquires_the_body_under_the_probe_then_follows_it_not_a_bigger_newcomer():
     lobe, other = (30, 70, 90, 160), (10, 40, 200, 254)
     body, s = TRACKER.track(_mask(lobe, (5, 15, 0, 20)), DY, 0.0, TrackState())
     assert s.present and body[50, 120] == 1 and body[10, 10] == 0  # the lobe, not the sliver
+    # A narrow lobe under the probe beside a bigger other lobe at the border: the one under it.
+    body, _ = TRACKER.track(_mask((30, 70, 110, 150), (20, 90, 170, 254)), DY, 0.0, TrackState())
+    assert body[50, 130] == 1 and body[50, 200] == 0
     # Next frame: a bigger false body appears at the border; the lobe stays tracked.
     body, s = TRACKER.track(_mask(lobe, other, (0, 100, 230, 254)), DY, 0.0, s)
     assert body[50, 120] == 1 and body[20, 240] == 0
