@@ -192,6 +192,7 @@ class ScanState:
     y_sweep_m: float = 0.0  # lateral offset of the extra sweeps (+ first, - second)
     image_width_m: float = 0.0  # of the latest mask
     y_centre_m: float = 0.0  # the lateral offset the first sweep ended at
+    sweep_length_m: float = 0.0  # how far the first sweep travelled (bounds the extra ones)
 
     def __deepcopy__(self, memo):
         # Copied on every update and twice more inside Drake, so field by field: the scalars, the
@@ -405,14 +406,19 @@ class ScanLogic:
                 present = s.window.present(obs.image_time)
                 if present:
                     s.armed = True
-                if (present is False and s.armed) or travelled >= p.max_travel_m:
+                # An extra sweep (wide lobe) goes no farther than the first sweep did, plus two
+                # steps: it covers the same stretch of neck, never beyond.
+                limit = p.max_travel_m if s.sweep == 0 else s.sweep_length_m + 2 * p.step_m
+                if (present is False and s.armed) or travelled >= limit:
                     self._lobe_end(s, t, present is False and s.armed)
                     return
         if t - s.last_correction_t >= p.correction_period_s and obs.image is not None:
             self._correct(s, obs)
 
     def _lobe_end(self, s: ScanState, t: float, found: bool) -> None:
-        if not found:
+        if not found and s.sweep > 0:
+            self._event(s, t, "extra_sweep_limit", message="the first sweep's length reached")
+        elif not found:
             self._event(s, t, "travel_limit", message="no lobe end within max_travel_m")
         elif self.params.track_lobe and not self.params.tracking.end_confirmed(s.track):
             # The lobe left the view at full size: a dropout or a lost track, not a pole.
@@ -459,6 +465,7 @@ class ScanLogic:
                 self._event(s, t, "wide_lobe", **wide)
                 s.y_sweep_m = wide["offset_mm"] * 1e-3
                 s.y_centre_m = s.y_corr_m
+                s.sweep_length_m = abs(s.n_steps - s.n_start) * self.params.step_m
                 self._extra_sweep(s, t, s.y_centre_m + s.y_sweep_m)
             else:
                 self._stop_recording(s, t)
