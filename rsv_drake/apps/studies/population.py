@@ -16,8 +16,6 @@ the largest and mean absolute errors, overall and per stratum.
 from __future__ import annotations
 
 import json
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -67,16 +65,16 @@ def necks(folder: Path) -> list[tuple[str, Path, list[str]]]:
     return [(f.stem, f, strata.get(f.stem, [])) for f in files]
 
 
-def _scan(args: tuple) -> dict:
-    """One neck's scan report; the scenario travels as its YAML (Drake configs do not pickle)."""
-    text, seed = args
+def scan_neck(job: dict) -> tuple[dict, dict]:
+    """One neck's scan report (a job of :mod:`rsv_drake.apps.studies.executors`); the scenario
+    travels as its YAML (Drake configs do not pickle)."""
     from rsv_drake.apps.studies.repeatability import scan_report
     from rsv_drake.scenario import load_scenario
 
-    scenario = load_scenario(data=text)
+    scenario = load_scenario(data=job["scenario"])
     scenario.recorder = None  # null does not survive the YAML: the volume is what counts
     scenario.compounder.bmode = False
-    return scan_report(scenario, seed)
+    return scan_report(scenario, job["seed"]), {}
 
 
 def neck_row(name: str, strata: list[str], report: dict) -> dict:
@@ -208,14 +206,15 @@ def _run(args) -> int:
                 flush=True,
             )
 
-    if args.workers == 1:
-        for name in pending:
-            store(name, _scan((scenarios[name], args.seed)))
-    else:
-        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            jobs = {name: pool.submit(_scan, (scenarios[name], args.seed)) for name in pending}
-            for name, job in jobs.items():
-                store(name, job.result())
+    from rsv_drake.apps.studies.executors import LocalPoolExecutor
+
+    jobs = [{"name": n, "scenario": scenarios[n], "seed": args.seed} for n in pending]
+    # Ctrl-C or SIGTERM stops the workers too (the executor's), and what was stored stays.
+    errors = LocalPoolExecutor(args.workers).run(
+        scan_neck, jobs, lambda job, report, _files: store(job["name"], report)
+    )
+    for job, error in errors:
+        raise RsvError(f"the scan of {job['name']} failed unexpectedly: {error}")
     rows = [
         neck_row(name, strata, json.loads((out / f"{name}.json").read_text()))
         for name, _, strata in todo
