@@ -50,6 +50,7 @@ _EXPORTS = {
     "resample_labels": "volumetry",
     "voxel_volume_ml": "volumetry",
     "midline_split_ml": "volumetry",
+    "isthmus_thickness_mm": "volumetry",
     "ellipsoid_volume_ml": "volumetry",
     "label_extents_mm": "volumetry",
     "marinelli_activity_mbq": "dose",

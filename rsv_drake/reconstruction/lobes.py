@@ -203,6 +203,8 @@ class ScanVolumes:
     # the union split at N's mid-sagittal plane: {"left", "right"} (ml), the phantoms' per-lobe
     # ground truth's definition (volumetry.midline_split_ml)
     midline_ml: dict[str, float] = field(default_factory=dict)
+    # the isthmus's anteroposterior thickness at the midline (volumetry.isthmus_thickness_mm)
+    isthmus_mm: float | None = None
 
 
 def lobe_settings(spacing_mm: float, pixel_rejection: float | None) -> ReconstructionSettings:
@@ -242,6 +244,7 @@ def finish_scan(
     (if asked), the exact union of the lobes, the counts (shared by the offline and the online
     compounding)."""
     from rsv_drake.reconstruction import (
+        isthmus_thickness_mm,
         largest_component,
         midline_split_ml,
         union_volumes,
@@ -268,6 +271,7 @@ def finish_scan(
         frames=[int(n) for n in frames],
         dropped_frames=[dict(d) for d in dropped_frames],
         midline_ml=midline_split_ml(union),
+        isthmus_mm=isthmus_thickness_mm(union),
     )
 
 

@@ -81,6 +81,29 @@ def midline_split_ml(volume: Volume) -> dict[str, float]:
     return {"left": float(left * ml), "right": float((k.size - left) * ml)}
 
 
+def isthmus_thickness_mm(volume: Volume, half_width_mm: float = 1.0) -> float:
+    """The isthmus's anteroposterior thickness at the midline, in mm (0 when no thyroid there).
+
+    The thyroid within ``half_width_mm`` of the mid-sagittal plane y = 0 of the volume's frame
+    (N), counted along z in every (x, y) column of that slab: the thickness of a column is its
+    labelled voxels times the z spacing; the isthmus's is the largest, over x, of the mean over
+    the slab's columns at that x. Clinicians report the isthmus by this thickness; the grid must
+    be axis-aligned in the frame (a union of lobes is).
+    """
+    g = volume.grid
+    m = g.index_to_frame()
+    if not np.allclose(m[:3, :3], np.diag(np.diag(m[:3, :3]))):
+        raise RsvError("isthmus thickness needs a grid axis-aligned in its frame (a union's)")
+    nx, ny, nz = g.shape_xyz
+    y = m[1, 1] * np.arange(ny) + m[1, 3]
+    rows = np.flatnonzero(np.abs(y) <= half_width_mm)
+    if rows.size == 0:
+        return 0.0
+    slab = np.asarray(volume.data)[:, rows, :] != 0  # (z, y, x)
+    per_column = slab.sum(axis=0) * abs(m[2, 2])  # (y, x): thickness along z, mm
+    return float(per_column.mean(axis=0).max()) if per_column.size else 0.0
+
+
 def largest_component(volume: Volume) -> tuple[Volume, float]:
     """Keep the largest 26-connected body of labelled voxels; return it and the ml dropped.
 

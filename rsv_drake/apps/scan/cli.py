@@ -235,6 +235,10 @@ def _meshcat(args):
 def _print_summary(report: dict, out: str) -> None:
     what = report["ground_truth_of"]
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
+    if report.get("isthmus_thickness_mm") is not None and what == "thyroid":
+        truth = report.get("ground_truth_isthmus_thickness_mm")
+        truth = "" if truth is None else f" (definition {truth:.1f} mm)"
+        print(f"  isthmus: {report['isthmus_thickness_mm']:.1f} mm thick at the midline{truth}")
     for lobe in report["lobes"]:
         split = lobe.get("midline_ml")
         split = "" if split is None else f" ({split:.2f} ml on its side of the midline)"

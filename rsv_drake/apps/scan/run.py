@@ -103,6 +103,7 @@ class ScanResult:
     ground_truth_ml: float | None = None
     ground_truth_of: str = "thyroid"
     error_percent: float | None = None
+    isthmus_mm: float | None = None  # anteroposterior thickness at the midline (both lobes)
     activity_mbq: float | None = None
     machine: dict = field(default_factory=dict)
     code: str = ""
@@ -136,6 +137,8 @@ class ScanResult:
                 for lobe in self.lobes
             ],
             "ground_truth_lobes_ml": s.load_phantom().ground_truth()["lobes_ml"],
+            "isthmus_thickness_mm": self.isthmus_mm,
+            "ground_truth_isthmus_thickness_mm": _isthmus_truth_mm(s.load_phantom()),
             "force_n": self.force_n,
             "force_n_estimated": self.force_n_estimated,
             "force_n_max_whole_scan": self.force_n_max_whole_scan,
@@ -173,6 +176,17 @@ class ScanResult:
                 "volumes_error": self.stopped.volumes_error,
             }
         return out
+
+
+def _isthmus_truth_mm(phantom) -> float | None:
+    """The definition's isthmus thickness (mm), 0 without an isthmus; None for a phantom
+    without a parametric definition (an imported label map)."""
+    thyroid = getattr(getattr(phantom, "definition", None), "thyroid", None)
+    if thyroid is None or not hasattr(thyroid, "isthmus"):
+        return None
+    if thyroid.isthmus is None:
+        return 0.0
+    return float(thyroid.isthmus.thickness_m * thyroid.scale * 1e3)
 
 
 def _asdict(params) -> dict:
@@ -418,6 +432,7 @@ def _add_volumes(result: ScanResult, scan, context, lobes, only: list[int] | Non
     truth_ml = (
         truth["thyroid_ml"] if everything else float(sum(truth["lobes_ml"][side] for side in lobes))
     )
+    result.isthmus_mm = vols.isthmus_mm
     result.volume_ml = float(vols.volume_ml)
     result.ground_truth_ml = float(truth_ml)
     result.ground_truth_of = "thyroid" if everything else f"{'+'.join(lobes)} lobe"

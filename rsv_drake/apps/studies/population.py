@@ -101,6 +101,8 @@ def neck_row(name: str, strata: list[str], report: dict) -> dict:
         lobes=lobes,
         ends_found=report["ends_found"],
         real_time_factor=report["real_time_factor"],
+        isthmus_mm=report.get("isthmus_thickness_mm"),
+        isthmus_truth_mm=report.get("ground_truth_isthmus_thickness_mm"),
     )
     return row
 
@@ -144,22 +146,30 @@ def _lobe_cell(row: dict, side: str) -> str:
     return f"{x['truth_ml']:.2f} / {x['midline_ml']:.2f} ({x['error_percent']:+.2f} %)"
 
 
+def _isthmus_cell(row: dict) -> str:
+    truth, measured = row.get("isthmus_truth_mm"), row.get("isthmus_mm")
+    if measured is None:
+        return "-"
+    return f"{'-' if truth is None else f'{truth:.1f}'} / {measured:.1f}"
+
+
 def table_md(rows: list[dict]) -> str:
     head = (
         "| neck | strata | truth (ml) | volume (ml) | error | right lobe: truth / own side (ml) | "
-        "left lobe: truth / own side (ml) | ends | rtf |\n|---|---|---|---|---|---|---|---|---|\n"
+        "left lobe: truth / own side (ml) | isthmus: definition / measured (mm) | ends | rtf |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for r in rows:
         strata = ", ".join(r["strata"]) or "-"
         if "failed" in r:
-            lines.append(f"| {r['name']} | {strata} | FAILED: {r['failed']} ||||||| ")
+            lines.append(f"| {r['name']} | {strata} | FAILED: {r['failed']} |||||||| ")
             continue
 
         lines.append(
             f"| {r['name']} | {strata} | {r['truth_ml']:.2f} | {r['volume_ml']:.2f} | "
             f"{r['error_percent']:+.2f} % | {_lobe_cell(r, 'right')} | {_lobe_cell(r, 'left')} | "
-            f"{r['ends_found']} | {r['real_time_factor']:.2f} |"
+            f"{_isthmus_cell(r)} | {r['ends_found']} | {r['real_time_factor']:.2f} |"
         )
     return head + "\n".join(lines) + "\n"
 
