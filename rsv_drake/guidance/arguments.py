@@ -1,7 +1,8 @@
 """Command-line options for guidance parameters, shared by ``rsv scan``, ``ablation`` and ``study``.
 
 The paper's parameters are the defaults and have no options; these are our additions to its
-algorithm, off unless asked for.
+algorithm. All are off unless asked for except lobe tracking (``GuidanceParams.track_lobe``),
+which ``--whole-mask`` turns off for the paper's rules exactly.
 """
 
 from __future__ import annotations
@@ -17,6 +18,12 @@ def add_guidance_arguments(parser: argparse.ArgumentParser) -> None:
         help="stop centering a lobe when what it centres does not follow the probe: after a "
         "sideways correction the aligned edge must move at least F (e.g. 0.5) of the expected "
         "distance in the image (ours; off by default, as in the paper)",
+    )
+    parser.add_argument(
+        "--whole-mask",
+        action="store_true",
+        help="presence, centering and lobe ends from the whole mask, as in the paper (default: "
+        "from the tracked lobe's body, ours: README, The robotic scan)",
     )
     parser.add_argument(
         "--centering-largest-body",
@@ -35,6 +42,8 @@ def guidance_overrides(args: argparse.Namespace) -> dict:
         overrides["centering_min_response"] = args.centering_min_response
     if args.centering_largest_body:
         overrides["centering_largest_body"] = True
+    if getattr(args, "whole_mask", False):
+        overrides["track_lobe"] = False
     from rsv_drake.guidance.lobe_centering import LobeCentering  # imports Drake: not at start-up
     from rsv_drake.guidance.scan_logic import GuidanceParams
 

@@ -2,7 +2,7 @@
 ablation or study scans.
 
     rsv centering-options --scans p000-left-both p028-left-both
-        [--segmenter quicknat] [--variants paper largest_body min_response] [--json FILE]
+        [--segmenter quicknat] [--variants default paper largest_body min_response] [--json FILE]
 
 Each scan is an ablation job (``rsv ablation``'s placements, seeds and operator model, named
 ``pNNN-SIDE-SETTING``) or a study robotic scan (``rsv study``'s operators, ``N7-r1-right``) run
@@ -20,7 +20,8 @@ import tempfile
 from pathlib import Path
 
 VARIANTS = {
-    "paper": {},
+    "default": {},
+    "paper": {"track_lobe": False},
     "largest_body": {"centering_largest_body": True},
     "min_response": {"centering_min_response": 0.5},
 }
