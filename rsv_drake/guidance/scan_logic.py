@@ -19,9 +19,8 @@ Sequence per lobe (Algorithm 2), with continuous motion between checks:
    placement just off the lobe does not count as an end.
    With ``track_lobe`` (ours, the default) presence is the tracked lobe's
    (:mod:`rsv_drake.guidance.lobe_tracking`), and an end counts in ``ends_found`` only where the
-   lobe tapered before it left the view. With ``wide_fraction`` > 0 (off by default), a lobe
-   wider than the image (its tracked body in both lateral border bands in that fraction of the
-   recorded frames) is then swept twice more,
+   lobe tapered before it left the view. A lobe wider than the image (its tracked body in both
+   lateral border bands in ``wide_fraction`` of the recorded frames) is then swept twice more,
    still recording: shifted sideways by ``wide_offset_fraction`` of the image width to one side
    and swept back, then to the other side and swept forth (no centering on these sweeps).
 4. ``LIFT_OFF``: retract along the initial probe -z by ``lift_m`` (force control off).
@@ -103,14 +102,15 @@ class GuidanceParams:
     # pixel (rsv_drake.guidance.lobe_tracking); false: the paper's whole-mask rules.
     track_lobe: bool = True
     tracking: LobeTracker = field(default_factory=LobeTracker)
-    # Ours, off (0) by default: a lobe wider than the image (its tracked body touched both
-    # lateral border bands, 4 % of the width each, in at least wide_fraction of the recorded
-    # frames, e.g. 0.1) gets two more sweeps, back and forth, shifted sideways by
-    # wide_offset_fraction of the image width to either side (overlapping the first by the
-    # rest), recorded into the same lobe. Off because the trigger is not yet the lobe's width:
-    # on sampled necks whose lobes lie close to the midline the tracked body joins the isthmus
-    # and the other lobe in the view and triggers it, while the goitre's lobes do not.
-    wide_fraction: float = 0.0
+    # Ours: a lobe wider than the image (its tracked body touched both lateral border bands,
+    # 4 % of the width each, in at least wide_fraction of the recorded frames) gets two more
+    # sweeps, back and forth, shifted sideways by wide_offset_fraction of the image width to
+    # either side (overlapping the first by the rest), recorded into the same lobe; 0 turns it
+    # off. Where the lobes lie close to the midline the tracked body joins the isthmus and the
+    # other lobe in the view, the centering's both-bands case then pulls the probe medially off
+    # the lobe's lateral part, and the extra sweeps recover it (sampled necks: -15 % and -28 %
+    # without them, -0.9 % and -0.8 % with them).
+    wide_fraction: float = 0.1
     wide_offset_fraction: float = 0.4
 
     def validate(self) -> None:

@@ -320,8 +320,7 @@ def test_a_lobe_wider_than_the_image_gets_two_overlapping_extra_sweeps():
     # second end the probe sweeps back 40 % of the image width (15 mm) to one side and forth
     # again to the other, still recording; the ends counted are the lobe's two.
     placements = [RigidTransform([0.5, -0.02, 0.1])]
-    wide = GuidanceParams(wide_fraction=0.1)
-    s, trace = _run(_logic(placements, "both", wide), [(-0.021, 0.027)], half_max=125)
+    s, trace = _run(_logic(placements, "both"), [(-0.021, 0.027)], half_max=125)
     kinds = [e.kind for e in s.events]
     assert s.mode is Mode.DONE and s.ends_found == [2]
     assert kinds.count("wide_lobe") == 1 and kinds.count("extra_sweep") == 2
@@ -329,8 +328,9 @@ def test_a_lobe_wider_than_the_image_gets_two_overlapping_extra_sweeps():
     assert wide.fields["offset_mm"] == pytest.approx(0.4 * 250 * DY * 1e3)
     ys = [y for (t, m, x, rec, y) in trace if rec]
     assert max(ys) == pytest.approx(0.015, abs=1e-4) and min(ys) == pytest.approx(-0.015, abs=1e-4)
-    # a lobe narrower than the image, or the default (off): one sweep
-    s, _ = _run(_logic(placements, "both", GuidanceParams(wide_fraction=0.1)), [(-0.021, 0.027)])
+    # a lobe narrower than the image, or wide_fraction 0 (off): one sweep
+    s, _ = _run(_logic(placements, "both"), [(-0.021, 0.027)])
     assert "extra_sweep" not in [e.kind for e in s.events]
-    s, _ = _run(_logic(placements), [(-0.021, 0.027)], half_max=125)
+    off = GuidanceParams(wide_fraction=0.0)
+    s, _ = _run(_logic(placements, "both", off), [(-0.021, 0.027)], half_max=125)
     assert "extra_sweep" not in [e.kind for e in s.events]
