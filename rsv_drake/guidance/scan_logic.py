@@ -25,7 +25,8 @@ Sequence per lobe (Algorithm 2), with continuous motion between checks:
    and swept back, then to the other side and swept forth (no centering on these sweeps).
 4. ``LIFT_OFF``: retract along the initial probe -z by ``lift_m`` (force control off).
 5. ``TRANSFER``: move, lifted, to above the next lobe's initial placement; ``DESCEND``: lower until
-   the measured contact force reaches ``contact_force_fraction`` of the setpoint; then ``SETTLE``.
+   the measured contact force reaches ``contact_force_fraction`` of the setpoint (or, at the
+   descent's end 5 mm past the placement, a quarter of it); then ``SETTLE``.
 6. After the last lobe: ``DONE`` (lifted).
 
 Safety (``Observation.safety_action``, the SafetySupervisor's action): while it is PAUSE or HOLD
@@ -344,7 +345,12 @@ class ScanLogic:
         elif s.mode is Mode.DESCEND:
             s.force_control = False
             s.z_offset_m = min(0.005, -p.lift_m + (t - s.mode_start_t) * p.descend_speed_m_per_s)
-            if obs.contact_force_n >= p.contact_force_fraction * self.force_setpoint_n:
+            # At the descent's end (5 mm past the placement) a thick, soft layer may still hold
+            # the force under the contact threshold: touching is then enough, force control
+            # presses on to the setpoint (a sampled neck with 13 mm of fat stalled at 2.9 N of
+            # 3.0 N and waited out the scan's time limit).
+            touching = s.z_offset_m >= 0.005 and obs.contact_force_n >= 0.25 * self.force_setpoint_n
+            if touching or obs.contact_force_n >= p.contact_force_fraction * self.force_setpoint_n:
                 s.force_control = True
                 s.z_offset_m = 0.0
                 self._event(s, t, "contact", force_n=float(obs.contact_force_n))

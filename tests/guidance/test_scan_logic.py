@@ -334,3 +334,20 @@ def test_a_lobe_wider_than_the_image_gets_two_overlapping_extra_sweeps():
     off = GuidanceParams(wide_fraction=0.0)
     s, _ = _run(_logic(placements, "both", off), [(-0.021, 0.027)], half_max=125)
     assert "extra_sweep" not in [e.kind for e in s.events]
+
+
+def test_a_descent_onto_a_soft_thick_layer_that_stalls_below_the_threshold_still_makes_contact():
+    # The force saturates at 2.9 N (the threshold is 3 N) once the descent reaches its end.
+    p = GuidanceParams()
+    placements = [RigidTransform([0.5, -0.02, 0.1]), RigidTransform([0.5, 0.02, 0.1])]
+    logic = ScanLogic(p, placements)
+    s = logic.initial_state(0.0)
+    s.mode, s.lobe, s.z_offset_m, s.mode_start_t = Mode.DESCEND, 1, -p.lift_m, 0.0
+    img = np.full((50, 250), 128, np.uint8)
+    t = 0.0
+    while s.mode is Mode.DESCEND and t < 30.0:
+        t += 1 / 30
+        force = 2.9 if s.z_offset_m >= 0.0 else 0.0
+        s = logic.update(s, Observation(t, img, t, None, False, force, DY))
+    assert s.mode is Mode.SETTLE and s.force_control
+    assert [e.kind for e in s.events] == ["contact"]
