@@ -242,12 +242,15 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
     if not DEFAULT_WEIGHTS.exists():
         pytest.skip("needs the shipped segmenter weights (rsv train-segmenter --install)")
     # One lobe swept at twice the default speed (a shorter run), straight sweeps from the nominal
-    # placement, robot-sim paced at 0.2 of real time (the scan follows its clock): a busy 2-core
-    # machine keeps that pace; the in-process scan of the same seed runs after.
+    # placement, one sweep (no wide-lobe extra sweeps: uncentred, this lobe's mask spans the view
+    # with the isthmus, and the extra sweeps' lengths vary with the link's timing), robot-sim
+    # paced at 0.2 of real time (the scan follows its clock): a busy 2-core machine keeps that
+    # pace; the in-process scan of the same seed runs after.
     s = _two_process(
         tmp_path / "scan",
         *("--lobes", "right", "--seed", "3", "--nominal-placement", "--corrections", "none"),
-        *("--realtime-rate", "0.2", "--scenario-text", "guidance: {speed_m_per_s: 0.01}"),
+        *("--realtime-rate", "0.2"),
+        *("--scenario-text", "guidance: {speed_m_per_s: 0.01, wide_fraction: 0}"),
         timeout=600,
     )
     r = s["two_process"]
