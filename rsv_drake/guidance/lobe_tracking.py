@@ -100,14 +100,22 @@ class LobeTracker:
             return None, TrackState(
                 state.body, state.y_cmd_m, state.max_area_px, state.misses + 1, False
             )
-        lobe = np.isin(labels, keep).astype(np.uint8)
-        rows, cols = np.nonzero(lobe)
+        # The body's figures from the components' own (no pass over the pixels): the centroid
+        # of the union is the area-weighted one, its box the union of the boxes.
+        w = stats[keep, cv2.CC_STAT_AREA].astype(float)
+        col, row = (w[:, None] * centroids[keep]).sum(axis=0) / w.sum()
+        left, top = stats[keep, cv2.CC_STAT_LEFT], stats[keep, cv2.CC_STAT_TOP]
+        right = left + stats[keep, cv2.CC_STAT_WIDTH]
+        bottom = top + stats[keep, cv2.CC_STAT_HEIGHT]
         body = Body(
-            float(cols.mean()),
-            float(rows.mean()),
+            float(col),
+            float(row),
             area,
-            (int(cols.min()), int(cols.max()) + 1, int(rows.min()), int(rows.max()) + 1),
+            (int(left.min()), int(right.max()), int(top.min()), int(bottom.max())),
         )
+        lut = np.zeros(n, dtype=np.uint8)
+        lut[keep] = 1
+        lobe = lut[labels]
         lobe.setflags(write=False)  # shared by the scan state's copies: never changed in place
         return lobe, TrackState(body, y_cmd_m, max(state.max_area_px, area), 0, True)
 
