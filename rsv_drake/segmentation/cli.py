@@ -51,6 +51,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 FINETUNE_DEFAULTS = {"steps": 600, "lr": 5e-4, "val_every": 100, "pool_size": 0}
+SYNTH_FINETUNE_DEFAULTS = {"steps": 1500, "lr": 5e-4, "val_every": 250}
 
 
 def _data_arguments(p) -> None:
@@ -169,8 +170,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--init-weights",
         default=None,
-        help="--source sequences: weights to fine-tune (default: the shipped weights; 'none': "
-        "train from scratch); their width, kernel and input size are used",
+        help="weights to fine-tune, their width, kernel and input size used (--source "
+        "sequences: default the shipped weights, 'none' from scratch; --source synth: default "
+        "none, 'shipped' for the shipped weights)",
     )
     p.add_argument(
         "--val-fraction",
@@ -207,6 +209,23 @@ def register(subparsers) -> None:
     p.add_argument("--val-phantoms", nargs="*", default=[])
     p.add_argument("--random-train-variants", type=int, default=12)
     p.add_argument("--random-val-variants", type=int, default=3)
+    p.add_argument(
+        "--train-population",
+        nargs=2,
+        type=int,
+        default=None,
+        metavar=("SEED", "N"),
+        help="train on necks 0 .. N-1 of rsv phantom sample's population SEED as well (drawn "
+        "again, not read from files; keep its seed apart from those you scan or evaluate)",
+    )
+    p.add_argument(
+        "--val-population",
+        nargs=2,
+        type=int,
+        default=None,
+        metavar=("SEED", "N"),
+        help="validate (choose the weights) on necks 0 .. N-1 of population SEED as well",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the run summary as JSON")
     p.set_defaults(func=_train)
 
@@ -288,9 +307,12 @@ def _train(args) -> int:
     data = _data_dir(args)
     d = TrainConfig()
     sequences = args.source == "sequences"
-    if args.init_weights is not None and not sequences:
-        raise RsvError("--init-weights fine-tunes with --source sequences only")
-    ft = FINETUNE_DEFAULTS if sequences else {}
+    if args.init_weights is not None and args.source == "toy":
+        raise RsvError("--init-weights fine-tunes with --source sequences or synth, not toy")
+    init_given = args.init_weights is not None and args.init_weights.lower() != "none"
+    fine_tune = init_given or (sequences and args.init_weights is None)
+    # Fine-tuning on synthesized frames keeps the synthetic frame pool.
+    ft = FINETUNE_DEFAULTS if sequences else SYNTH_FINETUNE_DEFAULTS if fine_tune else {}
 
     def pick(name: str, default):
         v = getattr(args, name)
@@ -300,10 +322,11 @@ def _train(args) -> int:
     filters = args.width if args.width is not None else d.filters
     kernel = args.kernel if args.kernel is not None else d.kernel
     input_size = args.input_size if args.input_size is not None else d.input_size
-    if sequences and (args.init_weights is None or args.init_weights.lower() != "none"):
+    if fine_tune:
         from rsv_drake.segmentation.weights import read_weights
 
-        init_path = Path(args.init_weights) if args.init_weights else DEFAULT_WEIGHTS
+        named = args.init_weights and args.init_weights.lower() != "shipped"
+        init_path = Path(args.init_weights) if named else DEFAULT_WEIGHTS
         wf = read_weights(init_path)
         hp = wf.hyper_parameters
         given = {
@@ -328,6 +351,8 @@ def _train(args) -> int:
         )
     if args.mix_synthetic and not sequences:
         raise RsvError("--mix-synthetic mixes synthetic frames into --source sequences only")
+    if (args.train_population or args.val_population) and args.source != "synth":
+        raise RsvError("--train-population and --val-population are for --source synth")
     if sequences:
         import numpy as np
 
@@ -441,15 +466,23 @@ def _train(args) -> int:
 
         train_src = val_src = EllipseFrameSource((450, 254))
     elif args.source == "synth":
-        from rsv_drake.segmentation.data import make_sources
+        from rsv_drake.segmentation.data import synthetic_sources
 
-        train_src, val_src = make_sources(
-            args.seed,
-            args.train_phantoms,
-            args.val_phantoms,
-            args.random_train_variants,
-            args.random_val_variants,
-        )
+        synthetic = {
+            "train_phantoms": list(args.train_phantoms),
+            "val_phantoms": list(args.val_phantoms),
+            "random_train_variants": args.random_train_variants,
+            "random_val_variants": args.random_val_variants,
+            "train_population": args.train_population,
+            "val_population": args.val_population,
+            "off_lobe_poses": True,
+        }
+        train_src, val_src = synthetic_sources(args.seed, synthetic)
+        extra = {
+            "synthetic": json.dumps(synthetic),
+            "init_weights": str(init_path) if init_path else None,
+            "init_weights_sha256": init_sha,
+        }
     export = DEFAULT_WEIGHTS if args.install else (args.export or args.out / DEFAULT_WEIGHTS.name)
     result = train(
         train_src,
@@ -473,11 +506,11 @@ def _train(args) -> int:
         "source": args.source,
     }
     if sequences:
-        summary |= {
-            "split": split,
-            "init_weights": str(init_path) if init_path else None,
-            "init_weights_sha256": init_sha,
-        }
+        summary |= {"split": split}
+    if init_path is not None:
+        summary |= {"init_weights": str(init_path), "init_weights_sha256": init_sha}
+    if "synthetic" in extra:
+        summary |= {"synthetic": json.loads(extra["synthetic"])}
     print(
         f"train-segmenter: {result.step} steps, best validation dice "
         f"{result.best_val.get('dice', float('nan')):.4f}, presence accuracy "
@@ -527,6 +560,7 @@ def _eval(args) -> int:
         if args.population is not None:
             from rsv_drake.apps.studies.population import necks
 
+            _refuse_trained_population(args.population, seg.meta, weights)
             for name, path, groups in necks(args.population):
                 names.append(str(path))
                 strata[name] = groups
@@ -649,11 +683,32 @@ def _segment(args) -> int:
     return 0
 
 
+def _refuse_trained_population(folder: Path, meta: dict, weights: Path) -> None:
+    """RsvError when ``folder`` is a population the weights trained or validated on."""
+    from rsv_drake.errors import RsvError
+    from rsv_drake.segmentation.data import synthetic_from_meta
+
+    index = folder / "population.json"
+    try:
+        seed = json.loads(index.read_text()).get("seed") if index.is_file() else None
+    except (OSError, ValueError):
+        return  # necks() says what is wrong with the file
+    data = synthetic_from_meta(meta)
+    for role in ("train_population", "val_population"):
+        pop = data.get(role)
+        if pop and seed is not None and int(pop[0]) == int(seed):
+            raise RsvError(
+                f"{folder} is population seed {seed}, which {weights.name} used for "
+                f"{'training' if role.startswith('train') else 'validation'}: evaluate on necks "
+                "of another seed (rsv phantom sample --seed S)"
+            )
+
+
 def _fit_domain(args) -> int:
     import numpy as np
 
     from rsv_drake.errors import RsvError
-    from rsv_drake.segmentation.data import make_sources
+    from rsv_drake.segmentation.data import synthetic_from_meta, synthetic_sources
     from rsv_drake.segmentation.domain import domain_path, fit_domain
     from rsv_drake.segmentation.inference import preprocess
     from rsv_drake.segmentation.weights import DEFAULT_WEIGHTS, read_weights, sha256_of
@@ -669,7 +724,7 @@ def _fit_domain(args) -> int:
         seed = int(json.loads(wf.meta.get("config", "{}")).get("seed", 0))
     except (TypeError, ValueError):
         seed = 0
-    train_src, _ = make_sources(seed)
+    train_src, _ = synthetic_sources(seed, synthetic_from_meta(wf.meta))
 
     def draw(stream, n):
         rng = np.random.default_rng([seed, stream])

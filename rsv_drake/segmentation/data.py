@@ -51,6 +51,19 @@ class PoseRanges:
     yaw_z_deg: float = 10.0  # rotation about probe z, +-
     indentation_m: tuple[float, float] = (0.0005, 0.004)  # push into the skin along probe z
     face_width_m: float = 0.038  # lateral width of the probe face
+    # Frames centred off the lobes, which a scan sees near a lobe pole and when a correction
+    # overshoots: laterally outward of a lobe centre by ``vessel_offset_m`` (the carotid and
+    # jugular under the image, the lobe at its border or out of it), or over the midline within
+    # +-``midline_half_m`` (trachea and isthmus). Zero in the evaluation's distribution.
+    vessel_fraction: float = 0.0
+    vessel_offset_m: tuple[float, float] = (0.014, 0.030)
+    midline_fraction: float = 0.0
+    midline_half_m: float = 0.006
+
+
+# The training's pose distribution: as the evaluation's, plus off-lobe frames (a sixth of them)
+# as negatives and borders (a scan's false regions come from the vessels and the isthmus).
+TRAIN_POSE_RANGES = PoseRanges(vessel_fraction=0.12, midline_fraction=0.05)
 
 
 @dataclass(frozen=True)
@@ -155,7 +168,17 @@ def sample_probe_pose(
     side = 1 if rng.random() < 0.5 else -1
     centres = (-ranges.lobe_y_m, ranges.lobe_y_m) if lobe_y_m is None else lobe_y_m
     y_c = centres[1] if side > 0 else centres[0]
-    y = y_c + rng.uniform(-ranges.lateral_spread_m, ranges.lateral_spread_m)
+    # Drawn only when off-lobe frames are asked for, so the evaluation's stream stays as it was.
+    u = rng.random() if ranges.vessel_fraction or ranges.midline_fraction else 1.0
+    if u < ranges.vessel_fraction:  # outward of the lobe: away from the midline
+        y = y_c + np.sign(y_c or side) * rng.uniform(*ranges.vessel_offset_m)
+    elif u < ranges.vessel_fraction + ranges.midline_fraction:
+        y = rng.uniform(-ranges.midline_half_m, ranges.midline_half_m)
+    else:
+        y = y_c + rng.uniform(-ranges.lateral_spread_m, ranges.lateral_spread_m)
+    if u < 1.0:  # keep an off-lobe face on the front of the neck, not on its side
+        reach = 0.75 * neck.semi_axis_y_m
+        y = float(np.clip(y, -reach, reach))
     half = neck.length_m / 2 - ranges.axial_margin_m
     if half <= 0:
         raise RsvError(f"neck length {neck.length_m} m leaves no room for the probe")
@@ -486,6 +509,21 @@ HELDOUT_VARIANT_STREAM = 12  # random phantoms for validation during training (m
 TEST_VARIANT_STREAM = 13  # random phantoms for rsv eval-segmenter, never seen in training
 
 
+def population_phantoms(population: tuple[int, int] | None) -> list[Any]:
+    """Necks 0 .. n-1 of ``rsv phantom sample``'s population ``(seed, n)`` (none for None).
+
+    Drawn again from the seed rather than read from files, so the weights' meta names them
+    exactly and anyone can rebuild what a run trained on."""
+    if population is None:
+        return []
+    from rsv_drake.phantom.population import draw_neck
+
+    seed, n = (int(v) for v in population)
+    if n < 1:
+        raise RsvError(f"a training population needs at least one neck, got {n}")
+    return [draw_neck(seed, i, fine=False).phantom for i in range(n)]
+
+
 def make_sources(
     seed: int,
     train_phantoms: Sequence[str] = ("cirs074",),
@@ -493,25 +531,41 @@ def make_sources(
     random_train_variants: int = 12,
     random_val_variants: int = 3,
     base_phantom: str = "cirs074",
+    train_pose_ranges: PoseRanges = TRAIN_POSE_RANGES,
+    *,
+    train_population: tuple[int, int] | None = None,
+    val_population: tuple[int, int] | None = None,
 ) -> tuple[SynthesizedSweepSource, SynthesizedSweepSource]:
     """Training and held-out validation sources over shipped and random phantom variants.
 
     The held-out phantoms (``val_phantoms`` and random variants drawn from their own seed
-    stream) are never used for training. This is the connection point to the synthesizer and
-    phantom modules (issue 4).
+    stream) are never used for training. Phantoms are names or definition files; the
+    populations ``(seed, n)`` add ``rsv phantom sample``'s necks (:func:`population_phantoms`).
+    Training frames draw their poses from ``train_pose_ranges`` (off-lobe frames included);
+    validation frames from the evaluation's distribution, so the validation figures that choose
+    the weights are those ``rsv eval-segmenter`` reports.
     """
     overlap = set(train_phantoms) & set(val_phantoms)
     if overlap:
         raise RsvError(f"phantoms {sorted(overlap)} are both training and held-out: pick one")
+    if train_population is not None and val_population is not None:
+        if int(train_population[0]) == int(val_population[0]):
+            raise RsvError(
+                f"the training and validation populations share seed {train_population[0]}: "
+                "give the validation population a seed of its own"
+            )
     train = build_phantoms(
         seed, train_phantoms, random_train_variants, TRAIN_VARIANT_STREAM, base_phantom
-    )
+    ) + population_phantoms(train_population)
     held = build_phantoms(
         seed, val_phantoms, random_val_variants, HELDOUT_VARIANT_STREAM, base_phantom
-    )
+    ) + population_phantoms(val_population)
     if not held:
         raise RsvError("no held-out phantoms: give --val-phantoms or random validation variants")
-    return SynthesizedSweepSource(train), SynthesizedSweepSource(held)
+    return (
+        SynthesizedSweepSource(train, pose_ranges=train_pose_ranges),
+        SynthesizedSweepSource(held),
+    )
 
 
 def make_eval_sources(
@@ -531,3 +585,53 @@ def make_eval_sources(
     if not out:
         raise RsvError("no phantoms to evaluate: give --phantoms or --random-variants")
     return out
+
+
+# What ``rsv train-segmenter`` drew its synthetic phantoms from before the weights' meta said so.
+LEGACY_SYNTHETIC = {
+    "train_phantoms": ["cirs074"],
+    "val_phantoms": [],
+    "random_train_variants": 12,
+    "random_val_variants": 3,
+    "train_population": None,
+    "val_population": None,
+    "off_lobe_poses": False,
+}
+
+
+def synthetic_from_meta(meta: dict) -> dict:
+    """The synthetic data a weights file was trained on (its meta's ``synthetic`` entry, or the
+    defaults of the runs that wrote none)."""
+    import json
+
+    text = meta.get("synthetic")
+    if not text:
+        return dict(LEGACY_SYNTHETIC)
+    try:
+        return LEGACY_SYNTHETIC | json.loads(text)
+    except (TypeError, ValueError):
+        raise RsvError(
+            "the weights' meta 'synthetic' entry is not JSON: the file is damaged; export the "
+            "weights again"
+        ) from None
+
+
+def synthetic_sources(
+    seed: int, synthetic: dict
+) -> tuple[SynthesizedSweepSource, SynthesizedSweepSource]:
+    """:func:`make_sources` for a ``synthetic`` mapping (:data:`LEGACY_SYNTHETIC`'s keys)."""
+    s = LEGACY_SYNTHETIC | dict(synthetic)
+
+    def pair(v):
+        return None if v is None else (int(v[0]), int(v[1]))
+
+    return make_sources(
+        seed,
+        s["train_phantoms"],
+        s["val_phantoms"],
+        s["random_train_variants"],
+        s["random_val_variants"],
+        train_pose_ranges=TRAIN_POSE_RANGES if s["off_lobe_poses"] else PoseRanges(),
+        train_population=pair(s["train_population"]),
+        val_population=pair(s["val_population"]),
+    )

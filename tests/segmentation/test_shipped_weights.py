@@ -11,9 +11,9 @@ contain thyroid of each frame's Dice, over all phantoms' frames together (the ``
 ``rsv eval-segmenter --json``, its "all" row); presence accuracy is the fraction of all frames
 whose predicted presence matches the truth.
 
-Held out: ``test_frames_are_held_out`` rebuilds what ``rsv train-segmenter`` with its defaults
-(the command in the weights' provenance, ``rsv train-segmenter --install``) trained on and
-selected the model with, from the training configuration stored in the weights file, and checks
+Held out: ``test_frames_are_held_out`` rebuilds what ``rsv train-segmenter`` trained on and
+selected the model with, from the training configuration and the synthetic data (phantoms,
+random variants, sampled populations) stored in the weights file, and checks
 that no test phantom is one of them and that no test frame generator starts in the state of a
 generator training or validation drew frames or batches from. That these are the shipped weights'
 phantoms was checked once: ``make_sources(0)`` reproduces the class weights and edge weight stored
@@ -71,22 +71,23 @@ def _definition(phantom) -> dict:
 @pytest.mark.slow  # builds 16 phantoms and imports torch: 15 s on a busy 2-core machine
 def test_frames_are_held_out():
     from rsv_drake.segmentation.cli import EVAL_STREAM
-    from rsv_drake.segmentation.data import make_eval_sources, make_sources
+    from rsv_drake.segmentation.data import (
+        make_eval_sources,
+        synthetic_from_meta,
+        synthetic_sources,
+    )
     from rsv_drake.segmentation.train import CLASS_FREQ_STREAM, POOL_STREAM, VAL_STREAM
+    from rsv_drake.segmentation.weights import read_weights
 
     cfg = _train_config()
-    tr = _cli_defaults("train-segmenter")
+    data = synthetic_from_meta(read_weights(DEFAULT_WEIGHTS).meta)
     ev = _cli_defaults("eval-segmenter")
-    train_src, val_src = make_sources(
-        cfg.seed,
-        tr.train_phantoms,
-        tr.val_phantoms,
-        tr.random_train_variants,
-        tr.random_val_variants,
-    )
+    train_src, val_src = synthetic_sources(cfg.seed, data)
     test = make_eval_sources(cfg.seed, ev.phantoms, ev.random_variants)
     seen = train_src.phantoms + val_src.phantoms
-    assert len(seen) == len(tr.train_phantoms) + tr.random_train_variants + tr.random_val_variants
+    necks = sum(p[1] for p in (data["train_population"], data["val_population"]) if p)
+    named = len(data["train_phantoms"]) + len(data["val_phantoms"])
+    assert len(seen) == named + data["random_train_variants"] + data["random_val_variants"] + necks
     assert len(test) == len(ev.phantoms) + ev.random_variants > 0
     for name, src in test.items():
         (ph,) = src.phantoms
