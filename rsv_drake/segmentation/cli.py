@@ -684,7 +684,8 @@ def _segment(args) -> int:
 
 
 def _refuse_trained_population(folder: Path, meta: dict, weights: Path) -> None:
-    """RsvError when ``folder`` is a population the weights trained or validated on."""
+    """RsvError when ``folder`` is a population the weights trained on; a warning when they
+    were chosen on it (validation figures, not held-out ones)."""
     from rsv_drake.errors import RsvError
     from rsv_drake.segmentation.data import synthetic_from_meta
 
@@ -693,15 +694,21 @@ def _refuse_trained_population(folder: Path, meta: dict, weights: Path) -> None:
         seed = json.loads(index.read_text()).get("seed") if index.is_file() else None
     except (OSError, ValueError):
         return  # necks() says what is wrong with the file
+    if seed is None:
+        return
     data = synthetic_from_meta(meta)
-    for role in ("train_population", "val_population"):
-        pop = data.get(role)
-        if pop and seed is not None and int(pop[0]) == int(seed):
-            raise RsvError(
-                f"{folder} is population seed {seed}, which {weights.name} used for "
-                f"{'training' if role.startswith('train') else 'validation'}: evaluate on necks "
-                "of another seed (rsv phantom sample --seed S)"
-            )
+    train, val = data.get("train_population"), data.get("val_population")
+    if train and int(train[0]) == int(seed):
+        raise RsvError(
+            f"{folder} is population seed {seed}, which {weights.name} trained on: evaluate on "
+            "necks of another seed (rsv phantom sample --seed S)"
+        )
+    if val and int(val[0]) == int(seed):
+        print(
+            f"eval-segmenter: warning: {folder} is population seed {seed}, on which "
+            f"{weights.name} was chosen: these are validation figures, not held-out ones",
+            file=sys.stderr,
+        )
 
 
 def _fit_domain(args) -> int:

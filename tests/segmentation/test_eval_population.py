@@ -61,7 +61,7 @@ def test_eval_on_a_sampled_population_reports_every_neck_and_stratum(tmp_path):
         assert figures["necks"] == sum(group in gs for gs in strata.values())
 
 
-def test_a_population_the_weights_trained_on_is_refused(tmp_path):
+def test_a_population_the_weights_trained_on_is_refused(tmp_path, capsys):
     from pathlib import Path
 
     from rsv_drake.errors import RsvError
@@ -69,11 +69,11 @@ def test_a_population_the_weights_trained_on_is_refused(tmp_path):
 
     (tmp_path / "population.json").write_text(json.dumps({"seed": 300, "necks": []}))
     meta = {"synthetic": json.dumps({"train_population": [300, 60], "val_population": [400, 12]})}
-    with pytest.raises(RsvError, match="seed 300, which w.pt used for training"):
+    with pytest.raises(RsvError, match="seed 300, which w.pt trained on"):
         _refuse_trained_population(tmp_path, meta, Path("w.pt"))
     (tmp_path / "population.json").write_text(json.dumps({"seed": 400}))
-    with pytest.raises(RsvError, match="for validation"):
-        _refuse_trained_population(tmp_path, meta, Path("w.pt"))
+    _refuse_trained_population(tmp_path, meta, Path("w.pt"))
+    assert "validation figures, not held-out ones" in capsys.readouterr().err
     (tmp_path / "population.json").write_text(json.dumps({"seed": 200}))
     _refuse_trained_population(tmp_path, meta, Path("w.pt"))  # held out: evaluated
     _refuse_trained_population(tmp_path, {}, Path("w.pt"))  # weights of no population

@@ -19,11 +19,12 @@ generator training or validation drew frames or batches from. That these are the
 phantoms was checked once: ``make_sources(0)`` reproduces the class weights and edge weight stored
 in the file (64 training frames) and the stored best validation figures (96 frames) exactly.
 
-Measured (seed 0 unless said; Dice / presence): the full evaluation, 600 frames, 0.9596 / 0.9900;
-these 120 frames 0.9696 / 0.9917 (1 wrong); the same 120-frame reduction at eval seeds 1-5 (other
-test phantoms) 0.949-0.965 / 0.975-0.992, seed 4 below 0.98 (3 wrong). Dice has a wide margin;
-presence does not: over 1920 held-out frames it is 0.9865, so 120 frames hold about 1.6 errors
-while 3 fail the claim, and another held-out draw of this size fails about one time in five.
+Measured (seed 0; Dice / presence) with the weights fine-tuned on sampled necks (2b894d95...):
+the full evaluation, 600 frames, 0.9570 / 0.9917; these 120 frames 0.9552 / 0.9917 (1 wrong).
+The cirs074-only weights before them (50ee9efa...) had 0.9596 / 0.9900 and 0.9696 / 0.9917, and
+presence at other eval seeds down to 0.975: the presence claim holds with a margin of one frame
+in these 120, not more. On sampled adult necks (the last test) the earlier weights scored
+0.905 / 0.896 over 2000 frames of 40 held-out necks, these 0.947 / 0.979.
 """
 
 from __future__ import annotations
@@ -132,3 +133,45 @@ def test_shipped_weights_on_held_out_frames():
     assert frames == FRAMES_PER_PHANTOM * len(rows) and 0 < with_thyroid < frames, table
     assert dice >= DICE_MIN, f"dice {dice:.4f} < {DICE_MIN} ({table})"
     assert presence >= PRESENCE_MIN, f"presence {presence:.4f} < {PRESENCE_MIN} ({table})"
+
+
+POPULATION_SEED = 200  # held out: the RESULTS table's population (rsv phantom sample --seed 200)
+POPULATION_NECKS = 10  # its first necks; 20 frames each, 200 frames
+POPULATION_FRAMES = 20
+POPULATION_PRESENCE_MIN = 0.95  # measured 0.979 over 2000 frames of 40 necks: the claim is 0.97
+
+
+@pytest.mark.slow  # draws 10 necks and synthesizes 200 frames: about a minute
+def test_shipped_weights_on_held_out_sampled_necks():
+    """Necks drawn across the adult range (not cirs074's family), from a population seed the
+    weights neither trained nor were chosen on; the frames are the first 20 of each neck's in
+    ``rsv eval-segmenter --population`` of that seed's folder."""
+    from rsv_drake.segmentation.cli import EVAL_STREAM
+    from rsv_drake.segmentation.data import (
+        SynthesizedSweepSource,
+        population_phantoms,
+        synthetic_from_meta,
+    )
+    from rsv_drake.segmentation.evaluate import combine, evaluate_frames
+    from rsv_drake.segmentation.inference import ThyroidSegmenter
+    from rsv_drake.segmentation.system import DEFAULT_MIN_AREA_PX
+    from rsv_drake.segmentation.weights import read_weights
+
+    data = synthetic_from_meta(read_weights(DEFAULT_WEIGHTS).meta)
+    used = {int(p[0]) for p in (data["train_population"], data["val_population"]) if p}
+    assert POPULATION_SEED not in used
+    seed = _train_config().seed
+    seg = ThyroidSegmenter(threads=2)
+    rows = []
+    for i, ph in enumerate(population_phantoms((POPULATION_SEED, POPULATION_NECKS))):
+        src = SynthesizedSweepSource([ph])
+        images, masks = src(np.random.default_rng([seed, EVAL_STREAM, i]), POPULATION_FRAMES)
+        rows.append(evaluate_frames(seg.predict, images, masks, DEFAULT_MIN_AREA_PX))
+    pooled = combine(rows)
+    table = ", ".join(f"{r['dice']:.3f}/{r['presence_accuracy']:.2f}" for r in rows)
+    assert pooled["frames"] == POPULATION_NECKS * POPULATION_FRAMES
+    assert pooled["dice"] >= DICE_MIN, f"dice {pooled['dice']:.4f} (per neck {table})"
+    assert pooled["presence_accuracy"] >= POPULATION_PRESENCE_MIN, (
+        f"presence {pooled['presence_accuracy']:.4f} (per neck {table})"
+    )
+    print(f"sampled necks: dice {pooled['dice']:.4f}, presence {pooled['presence_accuracy']:.4f}")
