@@ -19,6 +19,14 @@ the probe moves, so it is tracked from frame to frame:
   not in this frame (a miss).
 - **Re-acquire** after misses (past a pole, after the reversal at the first end): only a body
   within ``reacquire_m`` of where the lobe was last seen, never a distant false region.
+- **Cut at the isthmus**: at the isthmus's level the lobe, the isthmus and the other lobe are one
+  connected body. Its thickness per image column (rows of thyroid) has a run of lobe-thick
+  columns (at least ``isthmus_fraction`` of its thickest column) per lobe in view; the lobe is
+  the run nearest where it was (the image centre when acquiring), and the body is cut at the
+  thinnest column between that run and each other run. The tracked body keeps the lobe and its
+  half of the isthmus, so the centering's both-borders case (centre of mass to the image centre)
+  is not pulled onto the other lobe: one neck's probe walked 27 mm medially and rotated 30 deg
+  chasing it, and its lobe read -13 %.
 
 Decisions built on it (:mod:`rsv_drake.guidance.scan_logic`, :mod:`lobe_centering`): presence is
 the tracked body's presence; centering aligns the tracked body only and refuses a shift that
@@ -71,19 +79,27 @@ class LobeTracker:
     max_jump_m: float = 0.004  # the lobe's edge moves at most this far sideways between frames
     reacquire_m: float = 0.010  # after misses: a body this close to where the lobe was last
     pole_area_fraction: float = 0.5  # an end is confirmed when the lobe had tapered to this
+    # a column thinner than this fraction of the body's thickest is no lobe (isthmus cut);
+    # 0 keeps the whole connected body
+    isthmus_fraction: float = 0.4
+    isthmus_min_m: float = 0.005  # narrower gaps between lobe-thick runs: a split lobe, not cut
 
     def validate(self) -> None:
         if not 0 < self.min_area_fraction < 0.5:
             raise DefinitionError(
                 f"tracking.min_area_fraction must lie in (0, 0.5), got {self.min_area_fraction}"
             )
-        for name in ("max_jump_m", "reacquire_m"):
+        for name in ("max_jump_m", "reacquire_m", "isthmus_min_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise DefinitionError(f"tracking.{name} must be positive, got {value}")
         if not 0 < self.pole_area_fraction <= 1:
             raise DefinitionError(
                 f"tracking.pole_area_fraction must lie in (0, 1], got {self.pole_area_fraction}"
+            )
+        if not 0 <= self.isthmus_fraction < 1:
+            raise DefinitionError(
+                f"tracking.isthmus_fraction must lie in [0, 1), got {self.isthmus_fraction}"
             )
 
     def track(
@@ -116,6 +132,22 @@ class LobeTracker:
         lut = np.zeros(n, dtype=np.uint8)
         lut[keep] = 1
         lobe = lut[labels]
+        if self.isthmus_fraction > 0:
+            if state.body is None:
+                where = 0.5 * m.shape[1]
+            else:
+                where = state.body.col - (y_cmd_m - state.y_cmd_m) / lateral_spacing_m
+            cut = isthmus_cut(
+                lobe.sum(axis=0, dtype=np.int32),
+                where,
+                self.isthmus_fraction,
+                min_gap_px=self.isthmus_min_m / lateral_spacing_m,
+            )
+            if cut is not None:
+                lobe[:, : cut[0]] = 0
+                lobe[:, cut[1] :] = 0
+                body = _body_of(lobe)
+                area = body.area_px
         lobe.setflags(write=False)  # shared by the scan state's copies: never changed in place
         return lobe, TrackState(body, y_cmd_m, max(state.max_area_px, area), 0, True)
 
@@ -170,6 +202,54 @@ class LobeTracker:
         if state.body is None or state.max_area_px <= 0:
             return False
         return state.body.area_px <= self.pole_area_fraction * state.max_area_px
+
+
+def isthmus_cut(
+    thickness: np.ndarray, column: float, fraction: float, *, min_gap_px: float = 0.0
+) -> tuple[int, int] | None:
+    """The columns [c0, c1) of the lobe nearest ``column`` in a body joined to another lobe by
+    the isthmus, from the body's thickness per column; None when one lobe is in view.
+
+    Lobe columns are those at least ``fraction`` of the thickest (smoothed over 7 columns, so a
+    ragged edge makes no run of its own); a run of them is a lobe, and runs less than
+    ``min_gap_px`` apart are one (a lobe split by a cyst or a dropout: the trachea keeps the
+    lobes farther apart). The cut between the chosen run and a neighbouring one lies at the
+    thinnest column of the gap between them.
+    """
+    t = np.convolve(np.asarray(thickness, float), np.ones(7) / 7.0, mode="same")
+    if t.size == 0 or t.max() <= 0:
+        return None
+    thick = t >= fraction * t.max()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], thick.astype(np.int8), [0]])))
+    runs = []  # [start, stop) of each lobe run
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        if runs and start - runs[-1][1] < min_gap_px:
+            runs[-1] = (runs[-1][0], stop)
+        else:
+            runs.append((start, stop))
+    if len(runs) < 2:
+        return None
+    i = min(range(len(runs)), key=lambda k: max(runs[k][0] - column, column - runs[k][1], 0.0))
+    c0, c1 = 0, t.size
+    if i > 0:
+        gap = slice(runs[i - 1][1], runs[i][0])
+        c0 = gap.start + int(np.argmin(t[gap]))
+    if i + 1 < len(runs):
+        gap = slice(runs[i][1], runs[i + 1][0])
+        c1 = gap.start + int(np.argmin(t[gap])) + 1
+    return c0, c1
+
+
+def _body_of(mask: np.ndarray) -> Body:
+    """A (non-empty) mask's body figures from its row and column profiles."""
+    cols = mask.sum(axis=0, dtype=np.int64)
+    rows = mask.sum(axis=1, dtype=np.int64)
+    area = int(cols.sum())
+    c = np.flatnonzero(cols)
+    r = np.flatnonzero(rows)
+    col = float((np.arange(cols.size) * cols).sum() / area)  # pixel centres, as OpenCV's
+    row = float((np.arange(rows.size) * rows).sum() / area)
+    return Body(col, row, area, (int(c[0]), int(c[-1]) + 1, int(r[0]), int(r[-1]) + 1))
 
 
 def _gap_to(stat: np.ndarray, column: float) -> float:

@@ -66,6 +66,8 @@ def test_parameters_are_checked():
         ("max_jump_m", -1.0),
         ("reacquire_m", float("nan")),
         ("pole_area_fraction", 1.5),
+        ("isthmus_fraction", 1.0),
+        ("isthmus_min_m", -1.0),
     ):
         with pytest.raises(RsvError, match=f"tracking.{field}"):
             LobeTracker(**{field: bad}).validate()
@@ -81,3 +83,44 @@ def test_a_lobe_that_splits_and_merges_again_stays_the_lobe():
     assert s.present and body[50, 60] == 1 and body[50, 150] == 1 and body[10, 245] == 0
     body, s = TRACKER.track(_mask((30, 70, 40, 200)), DY, 0.0, s)
     assert s.present and body.sum() == 40 * 160
+
+
+def _gland(lobe_cols, other_cols, isthmus_rows=(30, 36)):
+    """A lobe and the other lobe joined by a thin isthmus: one connected body."""
+    m = _mask((30, 80, *lobe_cols), (30, 80, *other_cols))
+    m[
+        isthmus_rows[0] : isthmus_rows[1],
+        min(lobe_cols[1], other_cols[1]) : max(lobe_cols[0], other_cols[0]),
+    ] = 1
+    return m
+
+
+def test_the_other_lobe_joined_by_the_isthmus_is_cut_off_at_its_thinnest():
+    # The lobe (columns 150-230) and the other lobe's medial part (0-60) joined by a 6-row
+    # isthmus: the tracked body is the lobe and the isthmus up to the cut, not the other lobe.
+    m = _gland((150, 230), (0, 60))
+    body, s = TRACKER.track(m, DY, 0.0, TrackState())  # acquired at the image centre (127)
+    assert body[50, 200] == 1 and body[50, 30] == 0 and body[33, 100] == 1
+    assert s.body.box[1] == 230 and 60 < s.body.box[0] <= 150
+    cols = body.sum(axis=0)
+    assert s.body.col == pytest.approx((np.arange(254) * cols).sum() / cols.sum())
+    assert s.body.area_px == int(body.sum())
+    # Followed as the probe moves: the anatomy shifts 40 columns; still the same lobe.
+    body, s = TRACKER.track(_gland((110, 190), (0, 20)), DY, 0.006, s)
+    assert body[50, 150] == 1 and body[50, 10] == 0
+    # A lone lobe (no second run of lobe-thick columns) is never cut, its isthmus kept.
+    lone = _mask((30, 80, 150, 230))
+    lone[30:36, 60:150] = 1
+    body, _ = TRACKER.track(lone, DY, 0.0, TrackState())
+    assert body.sum() == lone.sum()
+    # isthmus_fraction 0: the whole connected body, as before.
+    body, _ = LobeTracker(isthmus_fraction=0.0).track(m, DY, 0.0, TrackState())
+    assert body.sum() == m.sum()
+
+
+def test_the_lobe_chosen_is_the_one_where_the_lobe_was():
+    # The probe sits over the isthmus: the lobe tracked before (left of it) is kept, though the
+    # other lobe is bigger in view.
+    _, s = TRACKER.track(_mask((30, 80, 20, 90)), DY, 0.0, TrackState())
+    body, s = TRACKER.track(_gland((20, 90), (150, 254)), DY, 0.0, s)
+    assert body[50, 50] == 1 and body[50, 200] == 0
