@@ -107,10 +107,9 @@ class GuidanceParams:
     # 4 % of the width each, in at least wide_fraction of the recorded frames) gets two more
     # sweeps, back and forth, shifted sideways by wide_offset_fraction of the image width to
     # either side (overlapping the first by the rest), recorded into the same lobe; 0 turns it
-    # off. Where the lobes lie close to the midline the tracked body joins the isthmus and the
-    # other lobe in the view, the centering's both-bands case then pulls the probe medially off
-    # the lobe's lateral part, and the extra sweeps recover it (sampled necks: -15 % and -28 %
-    # without them, -0.9 % and -0.8 % with them).
+    # off. The tracked body is cut at the isthmus (LobeTracker.isthmus_fraction), so the other
+    # lobe in the view no longer makes a narrow lobe near the midline look wide: of 30 sampled
+    # necks scanned with the oracle, the two of the wide_lobes stratum took the extra sweeps.
     wide_fraction: float = 0.1
     wide_offset_fraction: float = 0.4
 
