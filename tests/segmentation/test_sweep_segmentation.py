@@ -97,8 +97,9 @@ def test_training_geometry_frame_is_predict(segmenter, neck_frame):
 
 def test_other_spacing_and_extent_map_back(segmenter, domain, neck_frame):
     """The same anatomy recorded at 0.1 x 0.1 mm, 10 mm of black either side and 25 mm more
-    depth: windows in millimetres find the mask of the preset frame again (Dice >= 0.95),
-    where squashing the whole frame into the network does not."""
+    depth: windows in millimetres find the mask of the preset frame again (Dice >= 0.95) and
+    nothing below the trained depth, where squashing the whole frame into the network marks
+    thyroid there."""
     direct, _ = segment_frame(neck_frame, plan_segmentation(neck_frame.shape, TRAIN_PX), segmenter)
     core = cv2.resize(neck_frame, (380, 450), interpolation=cv2.INTER_AREA)  # 38 x 45 mm at 0.1
     frame = np.zeros((700, 580), np.uint8)  # 58 mm wide, 70 mm deep
@@ -112,10 +113,14 @@ def test_other_spacing_and_extent_map_back(segmenter, domain, neck_frame):
     dice = _dice(back, direct)
     assert dice >= 0.95
     assert not mask[450:].any()  # below the trained depth: never thyroid
-    squashed = segmenter.predict(frame)[:450, 100:480]
-    squashed = cv2.resize(squashed, (254, 900), interpolation=cv2.INTER_NEAREST)
-    assert _dice(squashed, direct) < dice - 0.05  # measured 0.90 against 0.99
+    whole = segmenter.predict(frame)
+    squashed = cv2.resize(whole[:450, 100:480], (254, 900), interpolation=cv2.INTER_NEAREST)
     print(f"windows: Dice {dice:.3f}; whole frame squashed: {_dice(squashed, direct):.3f}")
+    # Squashed, the tissue below the trained depth is read as thyroid (11,801 px measured with
+    # the weights trained on sampled necks, which match the preset frame at 0.97 against the
+    # windows' 0.99; the cirs074-trained weights matched it at 0.90).
+    assert int(whole[450:].sum()) >= 2000
+    assert _dice(squashed, direct) < dice
 
 
 def test_clip_rectangle_is_the_image_region(segmenter, domain, neck_frame):
