@@ -137,8 +137,9 @@ class LobeTracker:
                 where = 0.5 * m.shape[1]
             else:
                 where = state.body.col - (y_cmd_m - state.y_cmd_m) / lateral_spacing_m
+            thickness = lobe.sum(axis=0, dtype=np.int32)
             cut = isthmus_cut(
-                lobe.sum(axis=0, dtype=np.int32),
+                thickness,
                 where,
                 self.isthmus_fraction,
                 min_gap_px=self.isthmus_min_m / lateral_spacing_m,
@@ -146,7 +147,9 @@ class LobeTracker:
             if cut is not None:
                 lobe[:, : cut[0]] = 0
                 lobe[:, cut[1] :] = 0
-                body = _body_of(lobe)
+                thickness[: cut[0]] = 0
+                thickness[cut[1] :] = 0
+                body = _body_of(lobe, thickness)
                 area = body.area_px
         lobe.setflags(write=False)  # shared by the scan state's copies: never changed in place
         return lobe, TrackState(body, y_cmd_m, max(state.max_area_px, area), 0, True)
@@ -240,9 +243,9 @@ def isthmus_cut(
     return c0, c1
 
 
-def _body_of(mask: np.ndarray) -> Body:
-    """A (non-empty) mask's body figures from its row and column profiles."""
-    cols = mask.sum(axis=0, dtype=np.int64)
+def _body_of(mask: np.ndarray, cols: np.ndarray) -> Body:
+    """A (non-empty) mask's body figures from its column profile ``cols`` (pixels per column,
+    already at hand) and its row profile."""
     rows = mask.sum(axis=1, dtype=np.int64)
     area = int(cols.sum())
     c = np.flatnonzero(cols)
