@@ -48,6 +48,23 @@ from rsv_drake.errors import RsvError
 DRIVER_START_GUARD_S = 0.25  # drake-iiwa-driver --start_command_guard
 DRIVER_COMMAND_EXPIRE_S = 0.05  # drake-iiwa-driver --command_expire
 SLOW_STEP_S = 0.01  # an advance longer than this (wall clock) is noted in irregular_advances
+SETTLED_GAPS = 8  # status gaps after which their median, not their longest, sets the silence
+
+
+def silence_threshold(arrivals_s, free_run_after_s: float) -> float:
+    """Wall-clock silence (s) after which the robot counts as silent: three of its status
+    intervals as they arrive (a robot-sim slower than real time), at least ``free_run_after_s``.
+
+    The interval is the median of the gaps between the arrivals (wall times, s) once
+    ``SETTLED_GAPS`` are seen, the longest gap before: the first statuses are read in bursts
+    (queued while the client warmed up, or stamped late by a client still slow on its first
+    evaluations), and a short first gap would put a robot paced slower than real time on the
+    wall clock at every status, each one a late-status hold."""
+    gaps = np.diff(np.asarray(arrivals_s, dtype=float))
+    if gaps.size == 0:
+        raise RsvError("the silence needs two status arrivals")
+    typical = float(np.max(gaps)) if gaps.size < SETTLED_GAPS else float(np.median(gaps))
+    return max(float(free_run_after_s), 3.0 * typical)
 
 
 @dataclass
@@ -190,7 +207,8 @@ class StatusDrivenLoop:
         self._utime0: int | None = None
         self._last_utimes: deque[int] = deque(maxlen=50)
         self._arrivals: deque[float] = deque(maxlen=50)  # wall times of the statuses taken
-        self._silence: float | None = None  # _silence_s's value, refreshed every 16 statuses
+        # _silence_s's value: refreshed at every status until the gaps settle, then every 16
+        self._silence: float | None = None
         self._last_advance_wall = 0.0
         self._sub = lcm.Subscribe(status_channel, self._on_status)
 
@@ -290,7 +308,7 @@ class StatusDrivenLoop:
             self.stats.statuses += 1
             self._last_utimes.append(utime)
             self._arrivals.append(arrival)
-            if self.stats.statuses % 16 == 0:
+            if self.stats.statuses % 16 == 0 or len(self._arrivals) <= SETTLED_GAPS + 1:
                 self._silence = None
             t_robot = (utime - self._utime0) * 1e-6
             target = t_robot + self._lead
@@ -354,13 +372,13 @@ class StatusDrivenLoop:
         return math.floor((t1 + 1e-9) / p) > math.floor((t0 + 1e-9) / p)
 
     def _silence_s(self) -> float:
-        """Wall-clock silence after which the robot counts as silent: ``free_run_after_s``, or
-        three of its status intervals as they arrive (a robot-sim slower than real time)."""
+        """:func:`silence_threshold` of the statuses taken (the wait for the first status
+        before the second)."""
         w = self._arrivals
         if len(w) < 2:  # the second status: wait for it as long as for the first
             return self._timeout
-        if self._silence is None:  # a median per 16 statuses, not one per status
-            self._silence = max(self._free_run_after, 3.0 * float(np.median(np.diff(w))))
+        if self._silence is None:
+            self._silence = silence_threshold(w, self._free_run_after)
         return self._silence
 
     def _note(self, t0: float, t1: float, kind: str) -> None:

@@ -9,9 +9,15 @@ from pydrake.systems.analysis import Simulator
 from rsv_drake.apps.hardware_contact import build_hardware_contact
 from rsv_drake.apps.lockstep import PERIOD_S, advance_lockstep, lockstep_scenario
 from rsv_drake.apps.robot_sim import build_robot_sim, place_arm
+from rsv_drake.errors import RsvError
 from rsv_drake.hardware.driver_rules import DriverRules
 from rsv_drake.hardware.lcm_bus import get_lcm
-from rsv_drake.hardware.status_loop import StatusDrivenLoop, status_driven_loop
+from rsv_drake.hardware.status_loop import (
+    SETTLED_GAPS,
+    StatusDrivenLoop,
+    silence_threshold,
+    status_driven_loop,
+)
 
 
 def _contact(url: str, *, driver_rules=None, robot_ahead_s: float = PERIOD_S):
@@ -119,3 +125,21 @@ def test_a_bad_lead_is_refused():
             lead_s=0.002,
         )
     assert np.isfinite(PERIOD_S)
+
+
+def test_the_silence_is_three_status_intervals_and_a_start_up_burst_does_not_shorten_it():
+    # robot-sim at 0.2 of real time: a status every 25 ms of wall time
+    paced = np.arange(20) * 0.025
+    assert silence_threshold(paced, 0.012) == pytest.approx(0.075)
+    # a real robot at 5 ms: the floor, not 3 x 5 ms
+    assert silence_threshold(np.arange(20) * 0.005, 0.02) == pytest.approx(0.02)
+    # the first two statuses read 3 ms apart (the first one was read late, after a slow first
+    # step): 3 x 3 ms would make each following 25 ms gap a silence, each one a hold
+    burst = np.array([0.0, 0.003, 0.028, 0.053])
+    assert silence_threshold(burst, 0.012) == pytest.approx(0.075)
+    # once the gaps settle, one stall no longer stretches it: the median
+    settled = np.concatenate([burst, 0.053 + 0.025 * np.arange(1, SETTLED_GAPS + 2)])
+    settled[5:] += 0.2
+    assert silence_threshold(settled, 0.012) == pytest.approx(0.075)
+    with pytest.raises(RsvError, match="two status arrivals"):
+        silence_threshold([0.0], 0.012)
