@@ -66,10 +66,6 @@ from rsv_drake.scenario import Scenario, as_simulation
 from rsv_drake.station import MakeStation, station_plant
 from rsv_drake.timing import CPU
 
-# A frame's synthesis time on one core of a 2-core machine (about 20 ms): the latency the
-# lockstep runs model (on a real bus a frame goes out as soon as it is made).
-MODELLED_FRAME_LATENCY_S = 0.02
-
 
 class _Clock(LeafSystem):
     """Outputs the context time (s): the robot's clock for the status stamps."""
@@ -153,15 +149,15 @@ def build_robot_sim(
         if image_lcm is not lcm:
             builder.AddNamedSystem("image_lcm", LcmInterfaceSystem(image_lcm))
     # The frames are made in a worker thread: the status never waits for a frame (on an
-    # in-memory bus, the lockstep runs, each frame appears FRAME_LATENCY_S after its instant,
-    # deterministically).
+    # in-memory bus, the lockstep runs, each frame appears the scanner's modelled latency after
+    # its instant, deterministically, as in the in-process scan).
     in_memory = lcm.get_lcm_url().startswith("memq://")
     station = builder.AddNamedSystem(
         "station",
         MakeStation(
             sim,
             background_imaging=True,
-            imaging_latency_s=MODELLED_FRAME_LATENCY_S if in_memory else None,
+            imaging_latency_s=_frame_latency_s(sim) if in_memory else None,
         ),
     )
     n = 7
@@ -433,3 +429,8 @@ def run_robot_sim(
             "clients_total": rs.igtl.server.clients_total,
         },
     }
+
+
+def _frame_latency_s(sim: Scenario) -> float | None:
+    """The simulated scanner's modelled frame latency (None without one)."""
+    return getattr(sim.ultrasound, "latency_s", None)

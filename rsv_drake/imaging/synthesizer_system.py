@@ -63,6 +63,12 @@ class SimUltrasound:
     # B-mode consumer only the correction rules read the image (the shadow detector its margin
     # strips); the rest of each frame is left black and its cost saved (the studies).
     image_columns: str = "all"
+    # The frame's modelled latency (s): each frame is made in a worker thread from the probe
+    # pose and contact at its instant and appears this long after it, stamped with its instant,
+    # as a real scanner's frame reaches the PC after its acquisition (simulation, deterministic:
+    # the frame is waited for if the worker is late; rsv robot-sim on a real bus shows each
+    # frame as soon as it is made). Under one frame period, so that no frame is skipped.
+    latency_s: float = 0.02
 
     def probe_config(self):
         """The synthesizer's :class:`~rsv_drake.imaging.probe.ProbeConfig` (with ``probe``)."""
@@ -94,6 +100,11 @@ class SimUltrasound:
             raise DefinitionError(f"ultrasound.voxel_mm must be in (0, 5], got {self.voxel_mm}")
         if not 0 <= self.coupling_threshold_pa < self.coupling_full_pa:
             raise DefinitionError("ultrasound: need 0 <= coupling_threshold_pa < coupling_full_pa")
+        if not (math.isfinite(self.latency_s) and 0 <= self.latency_s < 1.0 / self.rate_hz):
+            raise DefinitionError(
+                f"ultrasound.latency_s must be in [0, one frame period {1e3 / self.rate_hz:.1f} "
+                f"ms), got {self.latency_s} s"
+            )
         if self.image_columns not in IMAGE_COLUMNS:
             raise DefinitionError(
                 f"ultrasound.image_columns must be one of {', '.join(IMAGE_COLUMNS)}, "

@@ -5,8 +5,9 @@
 to thyroid tissue (simulation only, for ablations). Both have the same outputs, so the application
 wires either one without branching.
 
-Timing: both run a periodic unrestricted update (default period 1/30 s, i.e. every frame of the
-30 Hz ultrasound stream) that stores the latest mask in abstract state; the outputs read that state.
+Timing: inline, both run a periodic unrestricted update (default period 1/30 s, i.e. every frame
+of the 30 Hz ultrasound stream) that stores the latest mask in abstract state; the outputs read
+that state. The scan runs them in the background instead (:class:`_PeriodicMask`).
 Drake processes simultaneous events from the state before that instant's updates, so an update at
 the same instant as the frame producer's would see the previous frame; the default offset of 1 ms
 places each segmentation just after the frame it segments.
@@ -49,13 +50,14 @@ class _PeriodicMask(LeafSystem):
     """Shared plumbing: the segmentation input, the frame and its time, a periodic mask update,
     and the outputs: the mask, presence, and the frame the mask belongs to.
 
-    In the background (``background=True``, the hardware client) the network runs in a
+    In the background (``background=True``, the scan's mode) the network runs in a
     :class:`~rsv_drake.worker.Worker` thread: an update every ``poll_s`` takes the finished mask
     (with its frame) and hands the newest unsegmented frame to the worker when it is free, so a
     slow network never delays the robot's control loop; a frame that came and went while the
     worker was busy is not segmented (counted). With ``modelled_latency_s`` (the in-process
     lockstep runs) the same structure is deterministic: a job's mask is taken, waited for if
-    need be, at the first update ``modelled_latency_s`` after its submission. The bookkeeping of
+    need be, at the first update ``modelled_latency_s`` after its submission (the simulated scan
+    and the lockstep runs). The bookkeeping of
     the background is the system's own (one run: the hardware client's), not the Context's.
     """
 
@@ -372,10 +374,11 @@ class QuickNat:
     # 440 ms a frame, 1 thread 33 ms)
     threads: int | None = 1
     min_area_mm2: float = 3.0  # presence rule: thyroid present when the mask covers this much
-    # The network's latency (s) where it is modelled rather than measured: a hardware scenario
-    # on an in-memory bus (the lockstep runs) takes each mask this long after its frame, which
-    # keeps those runs deterministic; about one frame of QuickNAT on one core of a 2-core
-    # machine. On a real bus the mask is taken as soon as the worker thread has it.
+    # The network's latency (s) where it is modelled rather than measured: the simulated scan
+    # and a hardware scenario on an in-memory bus (the lockstep runs) take each mask this long
+    # after the worker got its frame, which keeps those runs deterministic; about one frame of
+    # QuickNAT on one core of a 2-core machine. On a real bus the mask is taken as soon as the
+    # worker thread has it.
     latency_s: float = 0.04
 
     def validate(self) -> None:
@@ -398,8 +401,8 @@ class QuickNat:
         deterministic: bool = False,
     ):
         """Add the :class:`Segmenter` named ``segmenter``, reading the station's ``us.image``
-        (``background``: in a worker thread, the hardware client's mode; ``deterministic``: its
-        masks taken ``latency_s`` after their frames, as the in-process lockstep runs need).
+        (``background``: in a worker thread; ``deterministic``: its masks taken ``latency_s``
+        after their frames, as simulation and the in-process lockstep runs need).
 
         Loads (and checks) the weights now: a missing or corrupt file is an error before any
         simulation."""

@@ -104,7 +104,20 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
             "!LcmImages or !FrameGrabber)"
         )
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat))
+    # Perception runs beside the control loop, in worker threads, in simulation as on
+    # hardware: the simulated scanner makes each frame in its worker, appearing its modelled
+    # latency after its instant (the segmenter's worker below likewise); both wait for late
+    # work, so a seed gives the same scan on any machine, while the two cores overlap them.
+    simulated = not scenario.hardware
+    station = builder.AddNamedSystem(
+        "station",
+        MakeStation(
+            scenario,
+            meshcat,
+            background_imaging=simulated,
+            imaging_latency_s=getattr(scenario.ultrasound, "latency_s", None),
+        ),
+    )
     controller_plant = make_controller_plant(
         probe=scenario.probe, probe_mass_scale=scenario.probe_model_mass_scale
     )
@@ -129,17 +142,17 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
     builder.Connect(setpoint.get_output_port(), controller.GetInputPort("force_setpoint"))
 
     geometry = scenario.ultrasound.geometry()
-    # On hardware the network runs in a worker thread: the robot's control loop never waits
-    # for it (simulation segments inline; an in-memory bus, the lockstep runs, models its
-    # latency, deterministically).
+    # The network runs in a worker thread: the robot's control loop never waits for it. On a
+    # real bus each mask is taken as soon as it is done; in simulation and on an in-memory bus
+    # (the lockstep runs) its latency is modelled, deterministically.
     segmenter = scenario.segmenter.add_to(
         builder,
         station,
         geometry=geometry,
         period_s=FRAME_PERIOD_S,
         offset_s=SEGMENT_OFFSET_S,
-        background=scenario.hardware,
-        deterministic=scenario.hardware and scenario.robot.lcm_url.startswith("memq://"),
+        background=True,
+        deterministic=simulated or scenario.robot.lcm_url.startswith("memq://"),
     )
     guidance = AddScanGuidance(
         builder,

@@ -108,6 +108,9 @@ class ScanResult:
     machine: dict = field(default_factory=dict)
     code: str = ""
     cpu: dict = field(default_factory=dict)  # CPU per simulated second (CpuAccounts.report)
+    # simulation: the segmenter's worker (frames seen and segmented, mask latency); hardware:
+    # in ``link``
+    segmenter_worker: dict | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -166,6 +169,8 @@ class ScanResult:
         }
         if self.link is not None:
             out["link"] = self.link
+        else:
+            out["segmenter_worker"] = self.segmenter_worker
         if self.stopped is not None:
             out["stopped"] = {
                 "stopped_at_s": self.stopped.stopped_at_s,
@@ -374,6 +379,7 @@ def collect(scan, context, loop, wall0: float, t_abort: float | None) -> ScanRes
         sim_time_s=context.get_time(),
         wall_time_s=0.0,
         link=_link_summary(scan, context, loop) if scenario.hardware else None,
+        segmenter_worker=None if scenario.hardware else scan.segmenter.background_summary(),
         frames_recorded=frames,
         machine=machine_info(),
         code=code_version(),
