@@ -258,18 +258,18 @@ def test_two_process_scan_volume_agrees_with_the_in_process_scan(tmp_path):
     assert r["report"]["completed"] and r["report"]["ends_found"] == [2]
     assert abs(s["volume_difference_percent"]) <= 2.0
     assert r["report"]["force_source"].startswith("estimated from the measured joint torques")
-    # The client follows robot-sim's clock: no late status, no trip of any kind. The masks come
-    # from the worker thread a poll or more after their frames and the image bus may lose a
-    # frame when the client is late to read it, so the lobe's frames are the in-process scan's
-    # give or take some (measured 196 and 207 against 210 before the area-conserving
-    # compression; 171 and 188 after it, whose synthesizer costs about 20 % more CPU that the
-    # client's QuickNAT worker then lacks on two cores: a regression, issue 20; 158 in a fresh
-    # clone on an idle machine, so the bound is 30 % until issue 20's real-time work lands).
+    # The client follows robot-sim's clock: no late status, no trip of any kind. The in-process
+    # scan runs the same worker threads with modelled latencies (a mask 40 ms after the worker
+    # got its frame: about 5 frames in 6 segmented); the client's worker, on robot-sim's clock
+    # at 0.2 of real time, takes nearly every frame, but the image bus may lose a frame when the
+    # client is late to read it, so the lobe's frames are the in-process scan's give or take
+    # some (measured 182 against 188 in a fresh clone; 186, 201 and 216 in runs beside the
+    # in-process scan's 210 of the inline segmenter).
     rep = r["report"]
     assert rep["safety"]["events"] == []
     assert rep["link"]["dropped_frames"] <= 0.01 * rep["link"]["frames_received"]
     frames, ref = rep["lobes"][0]["frames"], s["in_process"]["lobes"][0]["frames"]
-    assert abs(frames - ref) <= 0.3 * ref, (frames, ref)
+    assert abs(frames - ref) <= 0.2 * ref, (frames, ref)
     seg = rep["link"]["segmenter"]
     assert seg["frames_not_segmented"] <= 0.02 * seg["frames_seen"]
     loop = rep["link"]["status_loop"]
