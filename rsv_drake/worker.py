@@ -9,6 +9,11 @@ loop waits for the GIL while the job runs Python code.
 
 Each job's CPU time (``time.thread_time``: only this thread's, torch's own pool aside) and its
 latency from submission to completion are kept, for the real-time report.
+
+A process with one core of its own (a study's pool worker, one scan per core) gains nothing from
+the threads: :func:`run_jobs_inline` makes the workers created after it run each job in the
+caller's thread at its submission. Where the result is taken at a modelled latency (simulation)
+the diagram computes the same, only nothing overlaps.
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ SWITCH_INTERVAL_S = 0.0005
 # Workers run at a lower priority (niceness +10) than the thread that keeps the robot's time:
 # when the cores are short, the OS gives them what the control loop leaves.
 WORKER_NICE = 10
+_INLINE = False  # run_jobs_inline's setting
+
+
+def run_jobs_inline(inline: bool = True) -> None:
+    """Workers created from now on in this process run each job in the caller's thread, at its
+    submission (see the module docstring); ``inline=False`` restores threads."""
+    global _INLINE
+    _INLINE = bool(inline)
 
 
 def short_switch_interval(interval_s: float = SWITCH_INTERVAL_S) -> None:
@@ -93,24 +106,23 @@ class Worker:
 
     Args:
         name: the thread's name, and its account in :data:`rsv_drake.timing.CPU`.
-        setup: called once in the thread before the first job (e.g. ``torch.set_num_threads``).
         nice: the thread's niceness (Linux; 0: the process's): a worker yields the cores to
             the control loop.
     """
 
-    def __init__(
-        self, name: str, *, setup: Callable[[], None] | None = None, nice: int = WORKER_NICE
-    ):
+    def __init__(self, name: str, *, nice: int = WORKER_NICE):
         self.name = name
         self.stats = WorkStats()
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._done: queue.SimpleQueue = queue.SimpleQueue()
         self._busy = 0  # jobs submitted and not yet taken back
-        self._setup = setup
         self._nice = int(nice)
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-        short_switch_interval()
+        self.inline = _INLINE
+        self._thread = None
+        if not self.inline:
+            self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+            self._thread.start()
+            short_switch_interval()
 
     @property
     def busy(self) -> bool:
@@ -118,9 +130,12 @@ class Worker:
         return self._busy > 0
 
     def submit(self, fn: Callable, *args) -> None:
-        """Queue ``fn(*args)``; never blocks."""
+        """Queue ``fn(*args)``; never blocks (inline: runs it now)."""
         self._busy += 1
-        self._jobs.put((fn, args, time.perf_counter()))
+        if self.inline:
+            self._do(fn, args, time.perf_counter())
+        else:
+            self._jobs.put((fn, args, time.perf_counter()))
 
     def result(self, *, wait: bool = False):
         """The next finished job's ``(value,)``, or None when none is finished (``wait``: block
@@ -151,7 +166,7 @@ class Worker:
 
     def close(self) -> None:
         """Stop the thread after the jobs queued (idempotent)."""
-        if self._thread.is_alive():
+        if self._thread is not None and self._thread.is_alive():
             self._jobs.put(None)
             self._thread.join(timeout=10.0)
 
@@ -161,21 +176,24 @@ class Worker:
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._nice)
             except (AttributeError, OSError):  # not Linux, or not allowed: the default priority
                 pass
-        if self._setup is not None:
-            self._setup()
         while True:
             job = self._jobs.get()
             if job is None:
                 return
-            fn, args, t_submit = job
-            cpu0 = time.thread_time()
-            try:
-                value, error = fn(*args), None
-            except BaseException as exc:  # handed to the caller's thread
-                value, error = None, exc
-            cpu = time.thread_time() - cpu0
-            self.stats.cpu_s += cpu
-            CPU.add(self.name, cpu)
-            self.stats.jobs += 1
-            self.stats.latency_s.append(time.perf_counter() - t_submit)
-            self._done.put((value, error))
+            self._do(*job)
+
+    def _do(self, fn: Callable, args: tuple, t_submit: float) -> None:
+        """Run one job in this thread; its value or its error goes to the finished queue."""
+        cpu0 = time.thread_time()
+        try:
+            value, error = fn(*args), None
+        except BaseException as exc:  # handed to the caller's thread
+            if self.inline and not isinstance(exc, Exception):
+                raise  # Ctrl-C in the caller's own thread: not held for later
+            value, error = None, exc
+        cpu = time.thread_time() - cpu0
+        self.stats.cpu_s += cpu
+        CPU.add(self.name, cpu)
+        self.stats.jobs += 1
+        self.stats.latency_s.append(time.perf_counter() - t_submit)
+        self._done.put((value, error))

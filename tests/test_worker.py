@@ -6,7 +6,7 @@ import time
 import pytest
 
 from rsv_drake.timing import CPU
-from rsv_drake.worker import Worker
+from rsv_drake.worker import Worker, run_jobs_inline
 
 
 def test_jobs_run_in_order_beside_the_caller_and_are_counted():
@@ -48,3 +48,26 @@ def test_a_jobs_error_is_raised_where_its_result_is_taken():
     finally:
         w.close()
     w.close()  # idempotent
+
+
+def test_inline_jobs_run_at_submission_in_the_callers_thread_and_are_taken_as_threaded_ones():
+    run_jobs_inline()
+    try:
+        w = Worker("test (worker)")
+    finally:
+        run_jobs_inline(False)
+    seen = []
+    w.submit(lambda: seen.append(threading.get_ident()) or 3)
+    assert seen == [threading.get_ident()]  # done already, in this thread
+    assert w.busy  # until its result is taken, as a thread's job
+    assert w.result() == (3,) and not w.busy
+    w.submit(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        w.result()
+    assert w.stats.jobs == 2
+    w.close()
+    threaded = Worker("test (worker)")  # threads again after run_jobs_inline(False)
+    try:
+        assert not threaded.inline
+    finally:
+        threaded.close()

@@ -65,9 +65,13 @@ def _keep_freed_memory() -> None:
 
 
 def single_thread_worker() -> None:
-    """Worker initializer: one thread for BLAS, numba and torch (one core per worker), and a
-    malloc that keeps freed memory for the next scan."""
+    """Worker initializer: one thread for BLAS, numba and torch (one core per worker), the
+    scan's perception and compounding in its own thread (the same results: their latencies are
+    modelled), and a malloc that keeps freed memory for the next scan."""
+    from rsv_drake.worker import run_jobs_inline
+
     os.environ.update(_SINGLE_THREAD_ENV)
+    run_jobs_inline()
     _keep_freed_memory()
     try:
         import torch

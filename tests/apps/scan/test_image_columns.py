@@ -72,3 +72,25 @@ def test_consumed_columns_only_where_nothing_else_reads_the_image(tmp_path, extr
 def test_unknown_image_columns_is_refused(tmp_path):
     with pytest.raises(DefinitionError, match="image_columns must be one of all, consumed"):
         _scenario(tmp_path, "some")
+
+
+@pytest.mark.slow
+def test_perception_in_the_callers_thread_gives_the_threaded_scan(tmp_path):
+    # A study's pool worker has one core: its scan runs the workers' jobs inline
+    # (run_jobs_inline); the latencies are modelled, so the scan is the threaded one
+    from rsv_drake.worker import run_jobs_inline
+
+    threaded = run(_scenario(tmp_path, "consumed"))
+    run_jobs_inline()
+    try:
+        inline = run(_scenario(tmp_path, "consumed"))
+    finally:
+        run_jobs_inline(False)
+    assert inline.completed and inline.ends_found == [2]
+    assert inline.lobes[0].volume_ml == threaded.lobes[0].volume_ml
+    assert inline.lobes[0].frames == threaded.lobes[0].frames
+    assert [e.to_record() for e in inline.events] == [e.to_record() for e in threaded.events]
+    seg_inline, seg_threaded = inline.segmenter_worker, threaded.segmenter_worker
+    assert seg_inline["frames_segmented"] == seg_threaded["frames_segmented"] > 0
+    assert seg_inline["mask_latency_ms"] == seg_threaded["mask_latency_ms"]
+    assert "synthesizer (worker)" in inline.cpu["components"]
