@@ -48,7 +48,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import SharedPointerSystem
 
-from rsv_drake.errors import DefinitionError
+from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_LCM_URL
 from rsv_drake.phantom.contact import register_neck
 from rsv_drake.phantom.neck import NeckGeometry, extruded_ellipse_mesh, write_obj
@@ -100,6 +100,9 @@ class LcmIiwa:
     # No command within this long (robot time, s) of the first status the client sees:
     # drake-iiwa-driver aborts on a command within its 0.25 s --start_command_guard.
     start_guard_s: float = 0.3
+    # SCHED_FIFO priority (1-99) of the thread that keeps the robot's time (the status loop;
+    # rsv_drake/hardware/priority.py); 0: the default scheduler. Its workers stay on the default.
+    realtime_priority: int = 0
 
 
 @dataclass
@@ -142,6 +145,12 @@ def check_backend(robot, ultrasound) -> None:
             )
         if not robot.status_timeout_s > 0:
             raise DefinitionError("robot.status_timeout_s must be > 0 s")
+        from rsv_drake.hardware.priority import check_priority
+
+        try:
+            check_priority(robot.realtime_priority, "robot.realtime_priority")
+        except RsvError as exc:
+            raise DefinitionError(str(exc)) from None
         from rsv_drake.hardware.lcm_bus import check_lcm_url
 
         check_lcm_url(robot.lcm_url)

@@ -171,6 +171,9 @@ class Worker:
             self._thread.join(timeout=10.0)
 
     def _run(self) -> None:
+        from rsv_drake.hardware.priority import default_scheduler_here
+
+        default_scheduler_here()  # a real-time control thread's policy is not the workers'
         if self._nice:
             try:  # Linux: a thread's own niceness (its native id is a process id to the call)
                 os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._nice)

@@ -44,6 +44,12 @@ def configure(parser) -> None:
     parser.add_argument(
         "--start-order", choices=("robot-first", "client-first"), default="robot-first"
     )
+    parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        help="both processes' --realtime-priority (SCHED_FIFO of the robot's clock's thread)",
+    )
     parser.add_argument("--in-process", action="store_true", help="also the in-process scan")
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
     parser.set_defaults(func=run)
@@ -85,6 +91,10 @@ def measure(args) -> dict:
     rs_args = ["--driver-rules"] if args.driver_rules else []
     if args.status_period is not None:
         rs_args += ["--status-period", str(args.status_period)]
+    rt = ()
+    if args.realtime_priority:
+        rt = ("--realtime-priority", str(args.realtime_priority))
+        rs_args += list(rt)
     r = run_two_process_scan(
         args.out / "two_process",
         seed=args.seed,
@@ -93,7 +103,7 @@ def measure(args) -> dict:
         corrections=args.corrections,
         weights=args.weights,
         max_sim_time_s=args.max_sim_time,
-        scan_args=("--no-figures", *text),
+        scan_args=("--no-figures", *text, *rt),
         robot_sim_args=tuple(rs_args),
         start_order=args.start_order,
     )
@@ -163,7 +173,8 @@ def describe(figures: dict) -> list[str]:
             f"  statuses {loop['statuses']} ({loop['statuses_skipped']} skipped, a newer one "
             f"waiting; period {loop['status_period_ms']} ms), wall-clock advances "
             f"{loop['free_runs']}, client clock minus robot clock {_ms(loop['clock_lead_ms'])}, "
-            f"first command {loop['first_command_after_first_status_s']} s after the first status"
+            f"first command {loop['first_command_after_first_status_s']} s after the first status; "
+            f"loop thread {loop.get('scheduler', 'default')}"
         )
     trips = [e for e in rep["safety"]["events"] if e["kind"] != "safety_clear"]
     out.append(f"  safety trips: {len(trips)} {sorted({e['kind'] for e in trips})}")

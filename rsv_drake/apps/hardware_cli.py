@@ -80,6 +80,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_scan_flags(g)
     _add_driver_rule_flags(p)
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority 1-99 of the thread that steps the plant (the robot's clock); "
+        "its frame worker stays on the default scheduler (default 0: the default scheduler)",
+    )
     p.set_defaults(func=run_robot_sim_cmd)
 
     p = subparsers.add_parser(
@@ -273,6 +280,7 @@ def run_robot_sim_cmd(args: argparse.Namespace) -> int:
         X_WP_init=X_WP_init,
         igtl=igtl,
         driver_rules=driver_rules,
+        realtime_priority=args.realtime_priority,
     )
     print(
         f"robot-sim: simulated {summary['sim_time_s']:.2f} s in {summary['wall_time_s']:.2f} s "

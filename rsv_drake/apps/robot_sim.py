@@ -59,6 +59,7 @@ from rsv_drake.hardware.igtl_publisher import AddIgtlPublisher, IgtlPublisher, I
 from rsv_drake.hardware.lcm_bus import COMMAND_CHANNEL, IMAGE_CHANNEL, STATUS_CHANNEL, get_lcm
 from rsv_drake.hardware.lcm_images import UsImageLcmPublisher
 from rsv_drake.hardware.pacing import SlippingPacer
+from rsv_drake.hardware.priority import check_priority, set_realtime_priority
 from rsv_drake.progress import ProgressLine
 from rsv_drake.robot.models import make_controller_plant
 from rsv_drake.robot.placement import solve_placement_ik
@@ -297,12 +298,15 @@ def run_robot_sim(
     X_WP_init: RigidTransform | None = None,
     igtl: IgtlPublisherConfig | None = None,
     driver_rules: DriverRules | None = None,
+    realtime_priority: int = 0,
 ) -> dict:
     """Run robot-sim in this process until ``duration_s``, SIGINT / SIGTERM, or (with
     ``driver_rules``) the driver's abort or stop.
 
     ``X_WP_init``: where the arm starts; ``igtl``: serve the frames over OpenIGTLink;
-    ``driver_rules``: play the real driver's rules (see :func:`build_robot_sim`). With
+    ``driver_rules``: play the real driver's rules (see :func:`build_robot_sim`);
+    ``realtime_priority``: SCHED_FIFO priority of this thread, which steps the plant (0: the
+    default scheduler; the frame worker stays on the default). With
     ``progress`` each rule that fires is one line on stderr as it fires.
 
     Returns:
@@ -312,6 +316,7 @@ def run_robot_sim(
     """
     if not realtime_rate > 0:
         raise RsvError("--realtime-rate must be > 0")
+    check_priority(realtime_priority, "--realtime-priority")
     import cv2
 
     cv2.setNumThreads(1)  # the image filters must not take the plant's core
@@ -336,6 +341,7 @@ def run_robot_sim(
             rs.station.GetOutputPort("probe.pose_true").Eval(st_ctx),
             rs.station.GetOutputPort("contact_results").Eval(st_ctx),
         )
+    set_realtime_priority(realtime_priority, what="--realtime-priority")
     stop = {"now": False}
 
     def _stop(signum, frame):

@@ -44,6 +44,7 @@ import numpy as np
 from pydrake.systems.analysis import InitializeParams, Simulator
 
 from rsv_drake.errors import RsvError
+from rsv_drake.hardware.priority import current_policy, set_realtime_priority
 
 DRIVER_START_GUARD_S = 0.25  # drake-iiwa-driver --start_command_guard
 DRIVER_COMMAND_EXPIRE_S = 0.05  # drake-iiwa-driver --command_expire
@@ -94,6 +95,7 @@ class LoopStats:
     publish: list = field(default_factory=list)
     lead: list = field(default_factory=list)  # client clock minus robot clock at each command (s)
     cpu_s: float = 0.0  # process CPU time spent in the loop (s)
+    scheduler: str = "default"  # the loop thread's policy ("SCHED_FIFO 20": realtime_priority)
 
     def summary(self, *, status_period_s: float | None = None) -> dict:
         """Latency (status arrival to command publish), command periods and the client's lead
@@ -138,6 +140,7 @@ class LoopStats:
             "statuses_behind": self.behind,
             "lead_over_any_status_max_ms": 1e3 * self.lead_max_s,
             "cpu_s": self.cpu_s,
+            "scheduler": self.scheduler,
             "irregular_advances": self.irregular,
         }
 
@@ -412,4 +415,7 @@ def status_driven_loop(simulator: Simulator, station, scenario) -> StatusDrivenL
         url=robot.lcm_url,
     )
     loop.initialize()
+    # after the warm-up: the threads the first evaluations start keep the default scheduler
+    if set_realtime_priority(robot.realtime_priority, what="robot.realtime_priority"):
+        loop.stats.scheduler = current_policy()
     return loop

@@ -86,6 +86,12 @@ def register(subparsers) -> None:
     hw.add_argument(
         "--status-timeout", type=float, help="wait for the first status (s; default 10)"
     )
+    hw.add_argument(
+        "--realtime-priority",
+        type=int,
+        help="SCHED_FIFO priority 1-99 of the loop that keeps the robot's time "
+        "(robot.realtime_priority; default 0: the default scheduler)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -150,8 +156,18 @@ def scenario_from_args(args):
             image_lcm_url=args.image_lcm_url,
             status_timeout_s=args.status_timeout,
         )
-    elif args.lcm_url or args.image_lcm_url or args.status_timeout is not None:
-        raise RsvError("--lcm-url, --image-lcm-url and --status-timeout go with --hardware")
+        if args.realtime_priority is not None:
+            scenario.robot.realtime_priority = args.realtime_priority
+    elif (
+        args.lcm_url
+        or args.image_lcm_url
+        or args.status_timeout is not None
+        or args.realtime_priority is not None
+    ):
+        raise RsvError(
+            "--lcm-url, --image-lcm-url, --status-timeout and --realtime-priority go with "
+            "--hardware"
+        )
     scenario.validate()
     return scenario
 
