@@ -48,7 +48,13 @@ def configure(parser) -> None:
         "--realtime-priority",
         type=int,
         default=0,
-        help="both processes' --realtime-priority (SCHED_FIFO of the robot's clock's thread)",
+        help="the scan's --realtime-priority (SCHED_FIFO of its status loop; default 0: none)",
+    )
+    parser.add_argument(
+        "--robot-sim-realtime-priority",
+        type=int,
+        default=0,
+        help="robot-sim's --realtime-priority (SCHED_FIFO of its plant's thread; default 0)",
     )
     parser.add_argument("--in-process", action="store_true", help="also the in-process scan")
     parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON")
@@ -91,10 +97,9 @@ def measure(args) -> dict:
     rs_args = ["--driver-rules"] if args.driver_rules else []
     if args.status_period is not None:
         rs_args += ["--status-period", str(args.status_period)]
-    rt = ()
-    if args.realtime_priority:
-        rt = ("--realtime-priority", str(args.realtime_priority))
-        rs_args += list(rt)
+    rt = ("--realtime-priority", str(args.realtime_priority)) if args.realtime_priority else ()
+    if args.robot_sim_realtime_priority:
+        rs_args += ["--realtime-priority", str(args.robot_sim_realtime_priority)]
     r = run_two_process_scan(
         args.out / "two_process",
         seed=args.seed,

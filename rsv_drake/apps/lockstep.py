@@ -10,6 +10,7 @@ longer advancing it. The result is deterministic: the hardware path for notebook
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -58,7 +59,9 @@ def advance_lockstep(
     """Advance both period by period to ``t_end_s``: robot-sim publishes the status of each
     period, then the client answers it (the client's clock is robot-sim's, one period behind
     from its start); robot-sim is silent (no longer advanced) after ``robot_stops_at_s``."""
-    k = int(round(client.get_context().get_time() / PERIOD_S))
+    # the period the client last answered: its time is a hair past that status's instant, or
+    # a hair before the next one (the work after its command)
+    k = math.floor(client.get_context().get_time() / PERIOD_S + 1e-6)
     while k * PERIOD_S < t_end_s - 1e-9:
         k += 1
         t = k * PERIOD_S

@@ -19,6 +19,12 @@ drake-iiwa-driver's rules the loop keeps:
 - status at 1 kHz (``--time_step=0.001``) or 5 ms: the controller still updates every control
   period on the robot's time; the statuses between are read (the latest only).
 
+Only the command's own work lies between a status and its command: right after publishing, the
+loop advances the diagram to just before the next controller update, so the events between two
+updates (the guidance, the recorder's and the compounder's frames, the segmenter's polls) run
+while the client waits for the next status, and see the status just answered, as they see the
+plant's state of that instant in simulation.
+
 A client that fell behind (another process took its core) skips to the newest status's
 instant: the controller, guidance and recorder events in between are not computed late, as
 the robot's time has passed (counted as ``jumps``, ``jumped_s``).
@@ -49,6 +55,7 @@ from rsv_drake.hardware.priority import current_policy, set_realtime_priority
 DRIVER_START_GUARD_S = 0.25  # drake-iiwa-driver --start_command_guard
 DRIVER_COMMAND_EXPIRE_S = 0.05  # drake-iiwa-driver --command_expire
 SLOW_STEP_S = 0.01  # an advance longer than this (wall clock) is noted in irregular_advances
+PRE_UPDATE_S = 1e-6  # the work after a command stops this long before the next update
 SETTLED_GAPS = 8  # status gaps after which their median, not their longest, sets the silence
 
 
@@ -94,6 +101,7 @@ class LoopStats:
     arrival: list = field(default_factory=list)
     publish: list = field(default_factory=list)
     lead: list = field(default_factory=list)  # client clock minus robot clock at each command (s)
+    after: list = field(default_factory=list)  # wall time of the work after each command (s)
     cpu_s: float = 0.0  # process CPU time spent in the loop (s)
     scheduler: str = "default"  # the loop thread's policy ("SCHED_FIFO 20": realtime_priority)
 
@@ -104,6 +112,7 @@ class LoopStats:
         latency = (publish - arrival) * 1e3
         periods = np.diff(publish) * 1e3
         lead = np.asarray(self.lead) * 1e3
+        after = np.asarray(self.after) * 1e3
 
         def q(a, p):
             return float(np.percentile(a, p)) if a.size else None
@@ -136,6 +145,12 @@ class LoopStats:
                 np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
             ),
             "clock_lead_ms": {"p50": q(lead, 50), "p99": q(lead, 99), "max": q(lead, 100)},
+            # the events up to the next controller update, run after each command
+            "work_after_command_ms": {
+                "p50": q(after, 50),
+                "p99": q(after, 99),
+                "max": q(after, 100),
+            },
             # statuses the client was ahead of (it had run on the wall clock), and by how much
             "statuses_behind": self.behind,
             "lead_over_any_status_max_ms": 1e3 * self.lead_max_s,
@@ -213,6 +228,7 @@ class StatusDrivenLoop:
         # _silence_s's value: refreshed at every status until the gaps settle, then every 16
         self._silence: float | None = None
         self._last_advance_wall = 0.0
+        self._answered_robot_s = -math.inf  # robot time of the status last advanced on (s)
         self._sub = lcm.Subscribe(status_channel, self._on_status)
 
     def _on_status(self, data: bytes) -> None:
@@ -315,6 +331,11 @@ class StatusDrivenLoop:
                 self._silence = None
             t_robot = (utime - self._utime0) * 1e-6
             target = t_robot + self._lead
+            if target <= t_now + 1e-9 and t_robot > self._answered_robot_s:
+                # a 1 kHz status before the next controller update, the work up to which ran
+                # after the last command: nothing to compute from it
+                self.stats.between_updates += 1
+                return
             if target <= t_now + 1e-9:
                 # the robot's clock is behind ours (we ran on the wall clock through a silence,
                 # or a stamp repeated): take the status in a step too short to reach a
@@ -359,7 +380,9 @@ class StatusDrivenLoop:
         self._last_advance_wall = time.perf_counter()
         if self._last_advance_wall - w0 > SLOW_STEP_S:
             self._note(t_now, target, f"slow: {1e3 * (self._last_advance_wall - w0):.0f} ms")
-        if got and self._ticks(t_now, target) and t_robot >= self.stats.guard_s:
+        if not (got and self._ticks(t_now, target)):
+            return
+        if t_robot >= self.stats.guard_s:
             self._pub.ForcedPublish(self._pub.GetMyContextFromRoot(context))
             s = self.stats
             if s.first_command_robot_s is None:
@@ -368,6 +391,13 @@ class StatusDrivenLoop:
             s.arrival.append(arrival)
             s.publish.append(time.perf_counter())
             s.lead.append(target - t_robot)
+        self._answered_robot_s = t_robot
+        # the events before the next controller update, off the command's path
+        w0 = time.perf_counter()
+        t_next = (math.floor((target + 1e-9) / self._period) + 1) * self._period
+        self._sim.AdvanceTo(t_next - PRE_UPDATE_S)
+        self._last_advance_wall = time.perf_counter()
+        self.stats.after.append(self._last_advance_wall - w0)
 
     def _ticks(self, t0: float, t1: float) -> bool:
         """Whether a controller update falls in (t0, t1]."""

@@ -51,11 +51,14 @@ def test_the_client_runs_on_the_robots_clock_and_commands_after_each_controller_
     rs, hc, sim_rs, client = _contact("memq://loop_clock")
     advance_lockstep(sim_rs, client, 1.0)
     s = client.summary()
-    # the client's time is the robot's, its stamps less the first one the client saw, plus
-    # the 0.1 ms lead that lets the controller's update at the status instant run first
+    # the client's time at each command is the robot's, its stamps less the first one the
+    # client saw, plus the 0.1 ms lead that lets the controller's update at the status instant
+    # run first; after the command it runs the events up to just before the next update
     t_robot = _status_time(hc, client) - client._utime0 * 1e-6
-    assert client.get_context().get_time() == pytest.approx(t_robot + 1e-4, abs=1e-9)
+    assert client.get_context().get_time() == pytest.approx(t_robot + PERIOD_S - 1e-6, abs=1e-9)
     assert s["clock_lead_ms"]["max"] == pytest.approx(0.1, abs=1e-6)
+    assert s["clock_lead_ms"]["p50"] == pytest.approx(0.1, abs=1e-6)
+    assert s["work_after_command_ms"]["p50"] is not None
     # one command per 5 ms controller update from the end of the start guard (0.3 s) on
     assert s["first_command_after_first_status_s"] == pytest.approx(0.3, abs=1e-9)
     assert s["commands"] == round((1.0 - 0.3) / PERIOD_S) + 1
@@ -88,13 +91,16 @@ def test_a_client_that_fell_behind_skips_to_the_robots_present():
         sim_rs.AdvanceTo(sim_rs.get_context().get_time() + PERIOD_S)
         client.advance_to(client.get_context().get_time() + PERIOD_S - 1e-6)
     s = client.summary()
-    # one jump, from 0.5001 s to just before the newest status (0.2 s + the first period of
-    # the 60 later, less the 0.1 ms lead and 0.2 ms for the status to be taken first)
-    assert s["jumps"] == 1 and s["jumped_s"] == pytest.approx(0.205 - 3e-4, abs=1e-6)
+    # one jump, from just before 0.505 s (after the command at 0.5 s, the events up to the next
+    # update) to 0.2 ms before the newest status (0.2 s + the first period of the 60 later), so
+    # that the status is taken first
+    after_command = 0.5 + PERIOD_S - 1e-6
+    assert s["jumps"] == 1
+    assert s["jumped_s"] == pytest.approx(0.5 + 0.205 - 2e-4 - after_command, abs=1e-6)
     # it answers the robot's newest status, not the 40 it missed, and the supervisor saw no
     # stale status: after the jump the status is fresh
     t_robot = _status_time(hc, client) - client._utime0 * 1e-6
-    assert client.get_context().get_time() == pytest.approx(t_robot + 1e-4, abs=1e-9)
+    assert client.get_context().get_time() == pytest.approx(t_robot + PERIOD_S - 1e-6, abs=1e-9)
     assert not _supervisor_events(hc, client)
     # a command every 5 ms again after the jump: one per period of the 60
     assert client.stats.commands - n_commands == pytest.approx(60, abs=1)
