@@ -2,8 +2,9 @@
 
     station (sim or hardware: same ports)
       -> ProbeStateEstimator -> CartesianImpedanceController -> station.iiwa.torque
-      us.image / us.label_truth -> segmenter (the scenario's QuickNat or Oracle; on hardware
-          in a worker thread) -> mask and the frame it belongs to (segmented.image, _time)
+      us.image / us.label_truth -> segmenter (the scenario's QuickNat or Oracle, in a worker
+          thread; its latency modelled in simulation) -> mask and the frame it belongs to
+          (segmented.image, _time)
       segmented frame, mask, force -> ScanGuidance -> SafetySupervisor + SafetyOverride
           -> controller
       frames, masks, poses, events -> Recorder (crash-safe files)      [scenario.recorder]
