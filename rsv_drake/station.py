@@ -319,7 +319,7 @@ def MakeStation(  # noqa: N802
     meshcat: Meshcat | None = None,
     *,
     background_imaging: bool = False,
-    imaging_latency_s: float | None = None,
+    modelled_imaging_latency: bool = False,
 ) -> Diagram:
     """Build the station diagram for ``scenario``: simulation, or hardware for ``!LcmIiwa``.
 
@@ -328,8 +328,9 @@ def MakeStation(  # noqa: N802
         meshcat: when given, the simulated plant is drawn there (``scenario.visualization``).
         background_imaging: simulation: the synthesizer makes its frames in a worker thread
             (``rsv robot-sim``: the robot's status never waits for a frame).
-        imaging_latency_s: with ``background_imaging``, each frame appears this long after its
-            instant (deterministic: the lockstep runs); None: as soon as it is made.
+        modelled_imaging_latency: with ``background_imaging``, each frame appears the scanner's
+            ``latency_s`` after its instant (deterministic: the simulated scan, the lockstep
+            runs); False: as soon as it is made.
 
     Returns:
         A Diagram named ``station`` with the ports listed in the module docstring.
@@ -393,7 +394,9 @@ def MakeStation(  # noqa: N802
                 face_thickness_m=scenario.probe.face_thickness_m,
                 random_seed=scenario.random_seed,
                 background=background_imaging,
-                modelled_latency_s=imaging_latency_s,
+                modelled_latency_s=scenario.ultrasound.latency_s
+                if modelled_imaging_latency
+                else None,
             ),
         )
         builder.Connect(pose.get_output_port(), synth.GetInputPort("probe.pose_true"))

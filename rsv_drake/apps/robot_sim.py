@@ -158,7 +158,7 @@ def build_robot_sim(
         MakeStation(
             sim,
             background_imaging=True,
-            imaging_latency_s=_frame_latency_s(sim) if in_memory else None,
+            modelled_imaging_latency=in_memory,
         ),
     )
     n = 7
@@ -435,8 +435,3 @@ def run_robot_sim(
             "clients_total": rs.igtl.server.clients_total,
         },
     }
-
-
-def _frame_latency_s(sim: Scenario) -> float | None:
-    """The simulated scanner's modelled frame latency (None without one)."""
-    return getattr(sim.ultrasound, "latency_s", None)

@@ -116,7 +116,7 @@ def build_scan(scenario: Scenario, *, meshcat: Meshcat | None = None) -> ScanDia
             scenario,
             meshcat,
             background_imaging=simulated,
-            imaging_latency_s=getattr(scenario.ultrasound, "latency_s", None),
+            modelled_imaging_latency=simulated,
         ),
     )
     controller_plant = make_controller_plant(
