@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rsv_drake.hardware.priority import default_scheduler_here
 from rsv_drake.timing import CPU
 
 # CPython's default 5 ms switch interval would let a job's Python code keep a 5 ms control
@@ -171,8 +172,6 @@ class Worker:
             self._thread.join(timeout=10.0)
 
     def _run(self) -> None:
-        from rsv_drake.hardware.priority import default_scheduler_here
-
         default_scheduler_here()  # a real-time control thread's policy is not the workers'
         if self._nice:
             try:  # Linux: a thread's own niceness (its native id is a process id to the call)

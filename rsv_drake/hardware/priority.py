@@ -20,9 +20,9 @@ MAX_PRIORITY = 99
 
 
 def check_priority(priority: int, what: str) -> int:
-    """``priority`` as an int in [0, 99] (0: the default scheduler), else a DefinitionError-like
-    RsvError naming ``what``."""
-    if isinstance(priority, bool) or int(priority) != priority or not 0 <= priority <= 99:
+    """``priority`` as an int in [0, MAX_PRIORITY] (0: the default scheduler), else an RsvError
+    naming ``what``."""
+    if isinstance(priority, bool) or int(priority) != priority or not 0 <= priority <= MAX_PRIORITY:
         raise RsvError(f"{what} must be an integer in [0, {MAX_PRIORITY}], got {priority!r}")
     return int(priority)
 

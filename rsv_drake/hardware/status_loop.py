@@ -331,12 +331,12 @@ class StatusDrivenLoop:
                 self._silence = None
             t_robot = (utime - self._utime0) * 1e-6
             target = t_robot + self._lead
-            if target <= t_now + 1e-9 and t_robot > self._answered_robot_s:
-                # a 1 kHz status before the next controller update, the work up to which ran
-                # after the last command: nothing to compute from it
-                self.stats.between_updates += 1
-                return
             if target <= t_now + 1e-9:
+                if t_robot > self._answered_robot_s:
+                    # a 1 kHz status before the next controller update, the work up to which
+                    # ran after the last command: nothing to compute from it
+                    self.stats.between_updates += 1
+                    return
                 # the robot's clock is behind ours (we ran on the wall clock through a silence,
                 # or a stamp repeated): take the status in a step too short to reach a
                 # controller update, and wait for the robot's time to pass ours
@@ -394,15 +394,18 @@ class StatusDrivenLoop:
         self._answered_robot_s = t_robot
         # the events before the next controller update, off the command's path
         w0 = time.perf_counter()
-        t_next = (math.floor((target + 1e-9) / self._period) + 1) * self._period
+        t_next = (self._update_index(target) + 1) * self._period
         self._sim.AdvanceTo(t_next - PRE_UPDATE_S)
         self._last_advance_wall = time.perf_counter()
         self.stats.after.append(self._last_advance_wall - w0)
 
+    def _update_index(self, t: float) -> int:
+        """The index of the last controller update at or before ``t``."""
+        return math.floor((t + 1e-9) / self._period)
+
     def _ticks(self, t0: float, t1: float) -> bool:
         """Whether a controller update falls in (t0, t1]."""
-        p = self._period
-        return math.floor((t1 + 1e-9) / p) > math.floor((t0 + 1e-9) / p)
+        return self._update_index(t1) > self._update_index(t0)
 
     def _silence_s(self) -> float:
         """:func:`silence_threshold` of the statuses taken (the wait for the first status
