@@ -27,6 +27,7 @@ from enum import Enum
 import numpy as np
 
 from rsv_drake.errors import RsvError
+from rsv_drake.imaging.components import connected_components
 
 
 class CenteringCase(Enum):
@@ -108,7 +109,7 @@ def largest_body(mask: np.ndarray) -> np.ndarray:
     import cv2
 
     m = (np.asarray(mask) != 0).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    n, labels, stats, _ = connected_components(m)
     if n <= 2:
         return m
     return (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rsv_drake.errors import DefinitionError
+from rsv_drake.imaging.components import connected_components
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ class LobeTracker:
         import cv2
 
         m = (np.asarray(mask) != 0).astype(np.uint8)
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
+        n, labels, stats, centroids = connected_components(m)
         keep = self._choose(n, labels, stats, centroids, lateral_spacing_m, y_cmd_m, state)
         area = int(stats[keep, cv2.CC_STAT_AREA].sum()) if keep else 0
         if area < self.min_area_fraction * m.size:
@@ -131,13 +132,17 @@ class LobeTracker:
         )
         lut = np.zeros(n, dtype=np.uint8)
         lut[keep] = 1
-        lobe = lut[labels]
+        # the body lies in its box: the pixels outside it are not looked up
+        c0, c1, r0, r1 = body.box
+        lobe = np.zeros(m.shape, dtype=np.uint8)
+        lobe[r0:r1, c0:c1] = lut[labels[r0:r1, c0:c1]]
         if self.isthmus_fraction > 0:
             if state.body is None:
                 where = 0.5 * m.shape[1]
             else:
                 where = state.body.col - (y_cmd_m - state.y_cmd_m) / lateral_spacing_m
-            thickness = lobe.sum(axis=0, dtype=np.int32)
+            thickness = np.zeros(m.shape[1], dtype=np.int32)
+            thickness[c0:c1] = lobe[r0:r1, c0:c1].sum(axis=0, dtype=np.int32)
             cut = isthmus_cut(
                 thickness,
                 where,
@@ -187,8 +192,8 @@ class LobeTracker:
             r0, r1 = prev.box[2] - r_grow, prev.box[3] + r_grow
             h, w = labels.shape
             window = labels[max(r0, 0) : min(r1, h), max(c0, 0) : min(c1, w)]
-            inside = set(np.unique(window).tolist()) - {0}
-            return [k for k in big if k in inside]
+            inside = np.bincount(window.ravel(), minlength=n) > 0
+            return [k for k in big if inside[k]]
         # Re-acquire after misses: the largest body near where the lobe was last seen.
         near = [
             k

@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from rsv_drake.errors import RsvError
+from rsv_drake.imaging.components import connected_components
 from rsv_drake.segmentation.quicknat import DenseBlock, QuickNAT
 
 THYROID_CLASS = 1  # class index of the thyroid in the network output
@@ -179,7 +180,7 @@ def remove_small_components(mask: np.ndarray, min_px: int) -> np.ndarray:
     mask = np.asarray(mask, dtype=np.uint8)
     if min_px <= 1 or not mask.any():
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels, stats, _ = connected_components(mask)
     keep = np.zeros(n, dtype=np.uint8)
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_px
     return keep[labels]

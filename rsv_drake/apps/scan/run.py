@@ -221,9 +221,15 @@ def run(
         DefinitionError: an impossible scenario.
         RsvError: a setup problem: missing weights, no robot answering (hardware).
     """
+    import cv2
+
     from rsv_drake.apps.scan.diagram import build_scan
     from rsv_drake.timing import CPU
 
+    # OpenCV's own threads would take the core that the loop's thread or a perception worker
+    # runs on: the guidance's labelling in two threads costs more CPU than in one (1.07 ms of
+    # wall on both cores against 0.69 ms on one, a scan's mask)
+    cv2.setNumThreads(1)
     wall0 = time.monotonic()
     scan = build_scan(scenario, meshcat=meshcat)
     CPU.reset()  # this run's accounts (the build's imports and compilations left out)

@@ -37,6 +37,7 @@ from pydrake.math import RotationMatrix
 
 from rsv_drake.apps.studies.operators import ELLIPSOID_C, ConventionalBehaviour
 from rsv_drake.guidance.placement import nominal_placement
+from rsv_drake.imaging.components import connected_components
 from rsv_drake.phantom.labels import THYROID_IDS
 from rsv_drake.reconstruction.volumetry import ellipsoid_volume_ml
 
@@ -71,7 +72,7 @@ def lobe_region(
     r = 0.5 * min_thickness_mm
     disk = _disk(r / pixel_mm[0], r / pixel_mm[1])
     core = cv2.morphologyEx(m, cv2.MORPH_OPEN, disk)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    n, lab, stats, _ = connected_components(core)
     if n <= 1:
         return np.zeros(m.shape, dtype=bool)
     body = (lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
