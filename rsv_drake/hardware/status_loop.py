@@ -102,6 +102,9 @@ class LoopStats:
     publish: list = field(default_factory=list)
     lead: list = field(default_factory=list)  # client clock minus robot clock at each command (s)
     after: list = field(default_factory=list)  # wall time of the work after each command (s)
+    # the loop thread's CPU time in each command's advance and in the work after it (s)
+    command_cpu: list = field(default_factory=list)
+    after_cpu: list = field(default_factory=list)
     cpu_s: float = 0.0  # process CPU time spent in the loop (s)
     scheduler: str = "default"  # the loop thread's policy ("SCHED_FIFO 20": realtime_priority)
 
@@ -111,12 +114,6 @@ class LoopStats:
         arrival, publish = np.asarray(self.arrival), np.asarray(self.publish)
         latency = (publish - arrival) * 1e3
         periods = np.diff(publish) * 1e3
-        lead = np.asarray(self.lead) * 1e3
-        after = np.asarray(self.after) * 1e3
-
-        def q(a, p):
-            return float(np.percentile(a, p)) if a.size else None
-
         return {
             "robot_time_at_start_s": self.robot_time_at_start_s,
             "statuses": self.statuses,
@@ -130,27 +127,19 @@ class LoopStats:
             "start_guard_s": self.guard_s,
             "warm_up_s": self.warm_up_s,
             "first_command_after_first_status_s": self.first_command_robot_s,
-            "command_latency_ms": {
-                "p50": q(latency, 50),
-                "p99": q(latency, 99),
-                "max": q(latency, 100),
-            },
-            "command_period_ms": {
-                "p50": q(periods, 50),
-                "p99": q(periods, 99),
-                "max": q(periods, 100),
-            },
+            "command_latency_ms": _quantiles(latency),
+            "command_period_ms": _quantiles(periods),
             "command_periods_over_10ms": int(np.count_nonzero(periods > 10.0)),
             "command_periods_over_expiry": int(
                 np.count_nonzero(periods > 1e3 * DRIVER_COMMAND_EXPIRE_S)
             ),
-            "clock_lead_ms": {"p50": q(lead, 50), "p99": q(lead, 99), "max": q(lead, 100)},
+            "clock_lead_ms": _quantiles(1e3 * np.asarray(self.lead)),
             # the events up to the next controller update, run after each command
-            "work_after_command_ms": {
-                "p50": q(after, 50),
-                "p99": q(after, 99),
-                "max": q(after, 100),
-            },
+            "work_after_command_ms": _quantiles(1e3 * np.asarray(self.after)),
+            # the loop thread's CPU in them: the rest of their wall time it waited (for the
+            # interpreter's lock a worker thread held, or for a core)
+            "command_cpu_ms": _quantiles(1e3 * np.asarray(self.command_cpu)),
+            "work_after_command_cpu_ms": _quantiles(1e3 * np.asarray(self.after_cpu)),
             # statuses the client was ahead of (it had run on the wall clock), and by how much
             "statuses_behind": self.behind,
             "lead_over_any_status_max_ms": 1e3 * self.lead_max_s,
@@ -158,6 +147,14 @@ class LoopStats:
             "scheduler": self.scheduler,
             "irregular_advances": self.irregular,
         }
+
+
+def _quantiles(a: np.ndarray) -> dict:
+    """p50, p99 and max of ``a`` (None each when it is empty)."""
+    keys = ("p50", "p99", "max")
+    if not a.size:
+        return dict.fromkeys(keys)
+    return {k: float(v) for k, v in zip(keys, np.percentile(a, (50, 99, 100)), strict=True)}
 
 
 class StatusDrivenLoop:
@@ -376,8 +373,10 @@ class StatusDrivenLoop:
                 target = t_now + max(step, time.perf_counter() - self._last_advance_wall)
             self._note(t_now, target, "free run")
         w0 = time.perf_counter()
+        c0 = time.thread_time()
         self._sim.AdvanceTo(target)
         self._last_advance_wall = time.perf_counter()
+        cmd_cpu = time.thread_time() - c0
         if self._last_advance_wall - w0 > SLOW_STEP_S:
             self._note(t_now, target, f"slow: {1e3 * (self._last_advance_wall - w0):.0f} ms")
         if not (got and self._ticks(t_now, target)):
@@ -391,13 +390,16 @@ class StatusDrivenLoop:
             s.arrival.append(arrival)
             s.publish.append(time.perf_counter())
             s.lead.append(target - t_robot)
+            s.command_cpu.append(cmd_cpu)
         self._answered_robot_s = t_robot
         # the events before the next controller update, off the command's path
         w0 = time.perf_counter()
+        c0 = time.thread_time()
         t_next = (self._update_index(target) + 1) * self._period
         self._sim.AdvanceTo(t_next - PRE_UPDATE_S)
         self._last_advance_wall = time.perf_counter()
         self.stats.after.append(self._last_advance_wall - w0)
+        self.stats.after_cpu.append(time.thread_time() - c0)
 
     def _update_index(self, t: float) -> int:
         """The index of the last controller update at or before ``t``."""
