@@ -23,3 +23,9 @@ class SharedOnCopy:
 
     def __deepcopy__(self, memo):
         return self
+
+
+class SharedDict(SharedOnCopy, dict):
+    """A dict for abstract state that nothing changes after it is stored: each handler builds a
+    new one (``SharedDict(old)``, then its changes) and stores that, so Drake's copies at the
+    update rate share it, frame-sized arrays and all."""

@@ -24,6 +24,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.hardware.lcm_bus import DEFAULT_IMAGE_LCM_URL, IMAGE_CHANNEL
 from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
+from rsv_drake.state_values import SharedDict
 from rsv_drake.timing import timed
 
 
@@ -228,9 +229,10 @@ class LcmImageDecoder(LeafSystem):
         empty = np.zeros((1, 1), np.uint8)
         self._msg = self.DeclareAbstractInputPort("lcmt_image", AbstractValue.Make(lcmt_image()))
         self._robot_time = self.DeclareVectorInputPort("robot_time", 1) if robot_clock else None
+        # a new dict each frame, shared by Drake's copies at the 5 ms poll (a frame is 0.2 MB)
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(
-                {"image": empty, "time": -1.0, "device": -1.0, "seq": -1, "n": 0, "dropped": 0}
+                SharedDict(image=empty, time=-1.0, device=-1.0, seq=-1, n=0, dropped=0)
             )
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._poll)
@@ -264,7 +266,7 @@ class LcmImageDecoder(LeafSystem):
         device = msg.header.utime * 1e-6
         if msg.size == 0 or (msg.header.seq == s["seq"] and device == s["device"]):
             return EventStatus.DidNothing()
-        new = dict(s)
+        new = SharedDict(s)
         if s["seq"] >= 0 and msg.header.seq > s["seq"] + 1:
             new["dropped"] += msg.header.seq - s["seq"] - 1
         t = context.get_time() - self._latency

@@ -24,6 +24,7 @@ from pydrake.systems.framework import LeafSystem
 
 from rsv_drake.errors import DefinitionError, RsvError
 from rsv_drake.imaging.calibration import ImageGeometry, configured_geometry
+from rsv_drake.state_values import SharedDict
 
 
 @dataclass
@@ -145,16 +146,17 @@ class FrameGrabberSource(LeafSystem):
         self._nominal_period = 1.0 / fps if fps > 0 else None
         self._clock_origin: float | None = None
         empty = np.zeros((1, 1), np.uint8)
+        # a new dict each grab, shared by Drake's copies (a frame is 0.2 MB)
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(
-                {
-                    "image": empty,
-                    "time": -np.inf,
-                    "dropped": 0,
-                    "frames": 0,
-                    "failed": 0,  # failed reads since the last frame
-                    "ended": False,
-                }
+                SharedDict(
+                    image=empty,
+                    time=-np.inf,
+                    dropped=0,
+                    frames=0,
+                    failed=0,  # failed reads since the last frame
+                    ended=False,
+                )
             )
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._grab)
@@ -200,7 +202,7 @@ class FrameGrabberSource(LeafSystem):
         return context.get_abstract_state(self._state).get_value()
 
     def _grab(self, context, state) -> None:
-        s = dict(self._get(context))
+        s = SharedDict(self._get(context))
         if s["ended"]:
             return
         ok, frame = self._capture.read()

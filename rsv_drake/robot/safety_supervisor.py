@@ -42,7 +42,7 @@ from rsv_drake.robot.safety_rules import (
     SafetyVerdict,
     evaluate_safety,
 )
-from rsv_drake.state_values import SharedOnCopy
+from rsv_drake.state_values import SharedDict
 from rsv_drake.timing import timed
 
 STALE_STATUS_CAUSE = "no robot status"  # the causes that make a STOP retract as well
@@ -147,12 +147,6 @@ def is_stale_status_stop(event: Event) -> bool:
     )
 
 
-class _UpdateState(SharedOnCopy, dict):
-    """The supervisor's abstract state. Each update builds a new one and none is changed after
-    it is stored, so the copies Drake makes of the state on every unrestricted update (at the
-    robot rate) share it."""
-
-
 def _mode(action: Action) -> str:
     if action >= Action.RETRACT:
         return "safe"
@@ -248,7 +242,7 @@ class SafetySupervisor(LeafSystem):
 
     @staticmethod
     def _initial_state() -> dict:
-        return _UpdateState(
+        return SharedDict(
             {
                 "started": False,
                 "action": Action.NONE,
@@ -334,7 +328,7 @@ class SafetySupervisor(LeafSystem):
             causes = ["all rules quiet"]
             events.append(Event(t, "safety_clear", -1, {"action": "NONE", "causes": causes}))
         s.update(action=action, events=tuple(events), verdict=verdict)
-        state.get_mutable_abstract_state(self._state).set_value(_UpdateState(s))
+        state.get_mutable_abstract_state(self._state).set_value(SharedDict(s))
 
 
 def stale_status_latencies(events: list[Event], last_status_arrival_s: float, limits: SafetyLimits):
