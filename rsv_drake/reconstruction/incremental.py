@@ -37,6 +37,7 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.reconstruction.grid import Grid, Volume, check_memory
+from rsv_drake.reconstruction.lattice import largest_frame_gap_mm
 from rsv_drake.reconstruction.lobes import (
     LABEL_FILL_RADIUS_VOXELS,
     LOBE_SIDES,
@@ -460,10 +461,11 @@ class IncrementalCompounder:
         waiting: dict[int, int] = {}
         for frame in self._pending:
             waiting[frame.lobe] = waiting.get(frame.lobe, 0) + 1
-        bmodes, masks, sides, frames, dropped = [], [], [], [], []
+        bmodes, masks, sides, frames, dropped, gaps = [], [], [], [], [], []
         for lobe in chosen:
             acc = self._lobes[lobe]
             require_lobe_frames(acc.side, acc.frames)
+            gaps.append(largest_frame_gap_mm(np.array(acc.poses), self._calib, acc.shape_hw))
             bmode, mask = acc.finish()
             if bmode is not None:
                 bmodes.append(bmode)
@@ -481,6 +483,8 @@ class IncrementalCompounder:
             sides=sides,
             frames=frames,
             dropped_frames=dropped,
+            largest_gap_mm=gaps,
+            spacing_mm=float(self._settings.spacing_mm[0]),
         )
         self._finished = (self._version, chosen, result)
         return result

@@ -90,6 +90,33 @@ def _corners(image_shape_hw: tuple[int, int]) -> np.ndarray:
     return np.array([[0.0, 0.0], [0.0, h - 1.0], [w - 1.0, 0.0], [w - 1.0, h - 1.0]])
 
 
+def largest_frame_gap_mm(
+    X_NP_mm: np.ndarray, image_to_probe_mm: np.ndarray, image_shape_hw: tuple[int, int]
+) -> float:
+    """The largest distance between consecutive frames of a sweep, out of the earlier frame's
+    plane (mm): for each pair, the farthest of the later frame's four image corners from the
+    earlier frame's plane. A sideways move in the image plane (a centering step, the shift to
+    an extra sweep) opens no gap; a translation along the sweep or a tilt does. 0 for fewer
+    than two frames.
+
+    The hole filling bridges a gap of up to ``2 * fill radius + 1`` voxels
+    (:func:`~rsv_drake.reconstruction.lobes.fill_reach_mm`); a wider one (frames the segmenter
+    did not keep up with) leaves the lobe's mask in slabs, and the largest-body rule then keeps
+    one of them.
+    """
+    poses = np.asarray(X_NP_mm, dtype=float).reshape(-1, 4, 4)
+    if poses.shape[0] < 2:
+        return 0.0
+    M = poses @ np.asarray(image_to_probe_mm, dtype=float)  # pixel (u, v, 0, 1) -> N (mm)
+    c = _corners(image_shape_hw)
+    corners = np.einsum("nij,kj->nki", M[:, :3, :2], c) + M[:, None, :3, 3]  # (n, 4, 3)
+    normal = np.cross(M[:, :3, 0], M[:, :3, 1])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offset = corners[1:] - M[:-1, None, :3, 3]
+    gaps = np.abs(np.einsum("nki,ni->nk", offset, normal[:-1])).max(axis=1)
+    return float(gaps.max())
+
+
 def frame_lattice_boxes(
     lattice_mats: np.ndarray, image_shape_hw: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -205,6 +205,10 @@ class ScanVolumes:
     midline_ml: dict[str, float] = field(default_factory=dict)
     # the isthmus's anteroposterior thickness at the midline (volumetry.isthmus_thickness_mm)
     isthmus_mm: float | None = None
+    # per lobe: the largest gap between consecutive frames out of their plane (mm;
+    # lattice.largest_frame_gap_mm), against the widest the hole filling always bridges
+    largest_gap_mm: list[float] = field(default_factory=list)
+    fill_reach_mm: float | None = None
 
 
 def lobe_settings(spacing_mm: float, pixel_rejection: float | None) -> ReconstructionSettings:
@@ -239,6 +243,8 @@ def finish_scan(
     sides: list[str],
     frames: list[int],
     dropped_frames: list[dict[str, int]],
+    largest_gap_mm: list[float] | None = None,
+    spacing_mm: float | None = None,
 ) -> ScanVolumes:
     """From compounded lobe masks (holes filled) to the scan's volumes: each lobe's largest body
     (if asked), the exact union of the lobes, the counts (shared by the offline and the online
@@ -272,7 +278,19 @@ def finish_scan(
         dropped_frames=[dict(d) for d in dropped_frames],
         midline_ml=midline_split_ml(union),
         isthmus_mm=isthmus_thickness_mm(union),
+        largest_gap_mm=[float(g) for g in (largest_gap_mm or [])],
+        fill_reach_mm=None if spacing_mm is None else fill_reach_mm(spacing_mm),
     )
+
+
+def fill_reach_mm(spacing_mm: float) -> float:
+    """The widest gap between two frames that the label hole filling always closes (mm).
+
+    Each frame votes into the voxel layer nearest its plane, and a voxel no frame hit takes the
+    label of a voted voxel within the fill radius r: two layers at most 2 r + 1 voxels apart
+    leave no unfilled layer between them, and a gap of (2 r + 1) voxels or less puts the layers
+    that far apart whatever the lattice's phase. From (2 r + 2) voxels on the mask splits."""
+    return (2.0 * LABEL_FILL_RADIUS_VOXELS + 1.0) * float(spacing_mm)
 
 
 def compound_lobes(
@@ -295,7 +313,12 @@ def compound_lobes(
     (:func:`image_to_probe_mm`); ``image_to_probe`` given instead overrides it.
     """
     from rsv_drake.reconstruction import reconstruct, reconstruct_labels
-    from rsv_drake.reconstruction.lattice import lattice_box, lattice_grid, pixel_to_lattice
+    from rsv_drake.reconstruction.lattice import (
+        largest_frame_gap_mm,
+        lattice_box,
+        lattice_grid,
+        pixel_to_lattice,
+    )
 
     if image_to_probe is None:
         if config is None:
@@ -304,9 +327,10 @@ def compound_lobes(
     else:
         calib = np.asarray(image_to_probe, dtype=float)
     settings = lobe_settings(spacing_mm, pixel_rejection)
-    bmodes, masks = [], []
+    bmodes, masks, gaps = [], [], []
     for sw in sweeps:
         require_lobe_frames(sw.side, sw.masks.shape[0])
+        gaps.append(largest_frame_gap_mm(sw.X_NP_mm, calib, sw.masks.shape[1:]))
         if bmode and sw.images is None:
             raise RsvError(
                 f"the {sw.side} sweep was read without images: compound it with bmode=False, or "
@@ -347,4 +371,6 @@ def compound_lobes(
         sides=[sw.side for sw in sweeps],
         frames=[sw.masks.shape[0] for sw in sweeps],
         dropped_frames=[sw.dropped for sw in sweeps],
+        largest_gap_mm=gaps,
+        spacing_mm=spacing_mm,
     )

@@ -193,3 +193,34 @@ def test_union_resamples_volumes_off_a_common_lattice():
     assert not u.info.get("exact")
     other = Volume(a.data.copy(), lattice_grid(np.zeros(3), np.array([5, 6, 4]), 0.6))
     assert not union_volumes([a, other]).info.get("exact")
+
+
+def _frame(x_mm=0.0, y_mm=0.0, z_mm=0.0, tilt_rad=0.0):
+    """A probe pose in N: translation, and a tilt about the image's depth (v) axis."""
+    c, s = np.cos(tilt_rad), np.sin(tilt_rad)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    T[:3, 3] = x_mm, y_mm, z_mm
+    return T
+
+
+def test_largest_frame_gap_is_the_distance_out_of_the_image_plane():
+    from rsv_drake.reconstruction.lattice import largest_frame_gap_mm
+
+    calib = np.diag([0.15, 0.1, 1.0, 1.0])  # pixel (u, v, 0) -> probe x, y: the plane z = 0
+    shape_hw = (100, 50)
+    steps = [0.2] * 10 + [2.0] + [0.2] * 5  # a sweep along z with one 2 mm gap
+    z = np.concatenate([[0.0], np.cumsum(steps)])
+    sweep = np.stack([_frame(z_mm=v) for v in z])
+    assert largest_frame_gap_mm(sweep, calib, shape_hw) == pytest.approx(2.0, abs=1e-12)
+    # sideways and in-depth moves in the plane (a centering step, an extra sweep's shift)
+    inplane = np.stack([_frame(x_mm=5.0 * k, y_mm=-1.0 * k) for k in range(4)])
+    assert largest_frame_gap_mm(inplane, calib, shape_hw) == pytest.approx(0.0, abs=1e-12)
+    # a tilt about the image's left edge: its right corners leave the plane by w sin(theta)
+    theta = np.radians(3.0)
+    tilted = np.stack([_frame(), _frame(tilt_rad=theta)])
+    width_mm = (shape_hw[1] - 1) * 0.15
+    assert largest_frame_gap_mm(tilted, calib, shape_hw) == pytest.approx(
+        width_mm * np.sin(theta), rel=1e-12
+    )
+    assert largest_frame_gap_mm(sweep[:1], calib, shape_hw) == 0.0

@@ -124,3 +124,34 @@ def test_sweeps_read_without_images_compound_the_same_masks(recording, tmp_path)
     with pytest.raises(RsvError, match="read without images"):
         write_lobe_sweep(sweeps[0], CFG, tmp_path / "sweeps")
     assert not (tmp_path / "sweeps").exists()
+
+
+@pytest.mark.parametrize("beyond", [False, True])
+def test_a_gap_between_frames_wider_than_the_fill_reach_splits_the_lobe(beyond):
+    """The reach ``fill_reach_mm`` claims, against a sweep of a box-shaped lobe with one gap:
+    within it the lobe's mask is one body, past it the largest-body rule drops a slab."""
+    from rsv_drake.reconstruction.lobes import LobeSweep, compound_lobes, fill_reach_mm
+
+    spacing = 0.3
+    reach = fill_reach_mm(spacing)
+    # past the reach by more than a voxel: split whatever the lattice's phase
+    gap = reach + spacing + 0.1 if beyond else reach - 0.1
+    z = np.concatenate([np.arange(0.0, 6.0, 0.2), 6.0 - 0.2 + gap + np.arange(0.0, 4.0, 0.2)])
+    h, w = 60, 60
+    mask = np.zeros((h, w), np.uint8)
+    mask[15:45, 15:45] = 1
+    poses = np.repeat(np.eye(4)[None], z.size, axis=0)
+    poses[:, 2, 3] = z
+    sweep = LobeSweep(
+        lobe=0,
+        side="right",
+        times=np.arange(z.size) / 30.0,
+        images=None,
+        masks=np.repeat(mask[None], z.size, axis=0),
+        X_NP_mm=poses,
+    )
+    calib = np.diag([0.1, 0.1, 1.0, 1.0])  # pixel (u, v, 0) -> the probe's x, y (mm)
+    vols = compound_lobes([sweep], None, image_to_probe=calib, spacing_mm=spacing, bmode=False)
+    assert vols.largest_gap_mm[0] == pytest.approx(gap, abs=1e-9)
+    assert vols.fill_reach_mm == pytest.approx(reach)
+    assert (vols.dropped_ml[0] > 0.0) == beyond

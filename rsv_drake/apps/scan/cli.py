@@ -267,6 +267,14 @@ def _print_summary(report: dict, out: str) -> None:
                 f"  the {lobe['side']} lobe is wider than the image: "
                 f"{lobe['sweeps'] - 1} extra overlapping sweeps, one to each side, compounded in"
             )
+        gap, reach = lobe.get("largest_frame_gap_mm"), lobe.get("gap_bridged_mm")
+        if gap is not None and reach is not None and gap > reach:
+            print(
+                f"  warning: the {lobe['side']} lobe's frames lie up to {gap:.1f} mm apart, "
+                f"wider than the {reach:.1f} mm the compounding bridges (frames not segmented "
+                "in time): its volume may read low; a slower sweep (guidance.speed_m_per_s) "
+                "closes them"
+            )
         if lobe["dropped_ml"] >= 0.5:
             print(
                 f"  warning: {lobe['dropped_ml']:.2f} ml apart from the {lobe['side']} lobe left "

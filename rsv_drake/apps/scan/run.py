@@ -74,6 +74,10 @@ class LobeResult:
     midline_ml: float | None = None
     # 1, or 3 when the lobe was wider than the image (two extra sweeps, one to each side)
     sweeps: int = 1
+    # the largest gap between consecutive frames compounded (mm) and what the hole filling
+    # bridges: a wider gap splits the lobe's mask (frames not segmented in time)
+    largest_gap_mm: float | None = None
+    fill_reach_mm: float | None = None
 
 
 @dataclass
@@ -136,6 +140,8 @@ class ScanResult:
                     "sweeps": lobe.sweeps,
                     "dropped_ml": lobe.dropped_ml,
                     "dropped_frames": lobe.dropped_frames,
+                    "largest_frame_gap_mm": lobe.largest_gap_mm,
+                    "gap_bridged_mm": lobe.fill_reach_mm,
                 }
                 for lobe in self.lobes
             ],
@@ -435,6 +441,8 @@ def _add_volumes(result: ScanResult, scan, context, lobes, only: list[int] | Non
                 dropped_ml=float(vols.dropped_ml[i]),
                 dropped_frames=dict(vols.dropped_frames[i]),
                 midline_ml=vols.midline_ml.get(side),
+                largest_gap_mm=vols.largest_gap_mm[i] if vols.largest_gap_mm else None,
+                fill_reach_mm=vols.fill_reach_mm,
             )
         )
     if only is not None and len(lobes) < len(scenario.scan.lobes):
