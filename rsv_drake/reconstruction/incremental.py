@@ -39,10 +39,11 @@ from rsv_drake.errors import RsvError
 from rsv_drake.reconstruction.grid import Grid, Volume, check_memory
 from rsv_drake.reconstruction.lattice import largest_frame_gap_mm
 from rsv_drake.reconstruction.lobes import (
-    LABEL_FILL_RADIUS_VOXELS,
     LOBE_SIDES,
     ScanVolumes,
+    fill_reach_mm,
     finish_scan,
+    label_fill_radius_voxels,
     lobe_settings,
     require_lobe_frames,
 )
@@ -198,8 +199,9 @@ class _LobeAccumulator:
         kernels.majority_mask_box(counts4, latest3, lo - self.lo, hi - self.lo, out)
         return out
 
-    def finish(self) -> tuple[Volume | None, Volume]:
-        """The lobe's B-mode and (hole-filled) mask volumes on its tight lattice box."""
+    def finish(self, fill_radius_voxels: float) -> tuple[Volume | None, Volume]:
+        """The lobe's B-mode and mask volumes on its tight lattice box, the mask's holes filled
+        within ``fill_radius_voxels``."""
         from rsv_drake.reconstruction.compounding import finish_paste, finish_votes
         from rsv_drake.reconstruction.lattice import lattice_grid
 
@@ -218,7 +220,7 @@ class _LobeAccumulator:
             crop(self.latest),
             _LABEL_IDS,
             grid,
-            LABEL_FILL_RADIUS_VOXELS,
+            fill_radius_voxels,
             frames_used=self.frames,
             frames_skipped=0,
         )
@@ -461,12 +463,15 @@ class IncrementalCompounder:
         waiting: dict[int, int] = {}
         for frame in self._pending:
             waiting[frame.lobe] = waiting.get(frame.lobe, 0) + 1
-        bmodes, masks, sides, frames, dropped, gaps = [], [], [], [], [], []
+        bmodes, masks, sides, frames, dropped, gaps, reaches = [], [], [], [], [], [], []
         for lobe in chosen:
             acc = self._lobes[lobe]
             require_lobe_frames(acc.side, acc.frames)
             gaps.append(largest_frame_gap_mm(np.array(acc.poses), self._calib, acc.shape_hw))
-            bmode, mask = acc.finish()
+            spacing = float(self._settings.spacing_mm[0])
+            radius = label_fill_radius_voxels(gaps[-1], spacing)
+            reaches.append(fill_reach_mm(spacing, radius))
+            bmode, mask = acc.finish(radius)
             if bmode is not None:
                 bmodes.append(bmode)
             masks.append(mask)
@@ -484,7 +489,7 @@ class IncrementalCompounder:
             frames=frames,
             dropped_frames=dropped,
             largest_gap_mm=gaps,
-            spacing_mm=float(self._settings.spacing_mm[0]),
+            fill_reach_mm=reaches,
         )
         self._finished = (self._version, chosen, result)
         return result

@@ -22,6 +22,7 @@ a PLUS XML configuration holding the Image-to-Probe calibration, so ``rsv compou
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -206,9 +207,10 @@ class ScanVolumes:
     # the isthmus's anteroposterior thickness at the midline (volumetry.isthmus_thickness_mm)
     isthmus_mm: float | None = None
     # per lobe: the largest gap between consecutive frames out of their plane (mm;
-    # lattice.largest_frame_gap_mm), against the widest the hole filling always bridges
+    # lattice.largest_frame_gap_mm), and the widest its hole filling always bridges (mm;
+    # label_fill_radius_voxels)
     largest_gap_mm: list[float] = field(default_factory=list)
-    fill_reach_mm: float | None = None
+    fill_reach_mm: list[float] = field(default_factory=list)
 
 
 def lobe_settings(spacing_mm: float, pixel_rejection: float | None) -> ReconstructionSettings:
@@ -244,7 +246,7 @@ def finish_scan(
     frames: list[int],
     dropped_frames: list[dict[str, int]],
     largest_gap_mm: list[float] | None = None,
-    spacing_mm: float | None = None,
+    fill_reach_mm: list[float] | None = None,
 ) -> ScanVolumes:
     """From compounded lobe masks (holes filled) to the scan's volumes: each lobe's largest body
     (if asked), the exact union of the lobes, the counts (shared by the offline and the online
@@ -279,18 +281,40 @@ def finish_scan(
         midline_ml=midline_split_ml(union),
         isthmus_mm=isthmus_thickness_mm(union),
         largest_gap_mm=[float(g) for g in (largest_gap_mm or [])],
-        fill_reach_mm=None if spacing_mm is None else fill_reach_mm(spacing_mm),
+        fill_reach_mm=[float(r) for r in (fill_reach_mm or [])],
     )
 
 
-def fill_reach_mm(spacing_mm: float) -> float:
+# A sweep's gaps between frames are bridged up to this wide: a wider one is a missing part of
+# the lobe, not frames a little too far apart, and nothing is invented over it.
+MAX_BRIDGED_GAP_MM = 5.0
+
+
+def label_fill_radius_voxels(largest_gap_mm: float, spacing_mm: float) -> float:
+    """The label hole filling's radius for a sweep (voxels): ``LABEL_FILL_RADIUS_VOXELS``, or
+    the least that bridges the sweep's largest gap between frames (frames the segmenter did
+    not keep up with, on a loaded machine) when that gap is at most ``MAX_BRIDGED_GAP_MM``.
+
+    A sweep whose frames lie closer than :func:`fill_reach_mm` at the default radius (every
+    simulated scan measured: at most 0.7 mm at 30 frames/s) is compounded as before; a larger
+    radius also lets the mask grow by up to the radius where it meets the edge of what the
+    sweep saw (a lobe cut by the image border), as the filling does there at any radius.
+    """
+    gap = float(largest_gap_mm)
+    if not gap <= MAX_BRIDGED_GAP_MM:
+        return LABEL_FILL_RADIUS_VOXELS
+    need = math.ceil((gap / float(spacing_mm) - 1.0) / 2.0 - 1e-9)
+    return max(LABEL_FILL_RADIUS_VOXELS, float(need))
+
+
+def fill_reach_mm(spacing_mm: float, fill_radius_voxels: float = LABEL_FILL_RADIUS_VOXELS) -> float:
     """The widest gap between two frames that the label hole filling always closes (mm).
 
     Each frame votes into the voxel layer nearest its plane, and a voxel no frame hit takes the
     label of a voted voxel within the fill radius r: two layers at most 2 r + 1 voxels apart
     leave no unfilled layer between them, and a gap of (2 r + 1) voxels or less puts the layers
     that far apart whatever the lattice's phase. From (2 r + 2) voxels on the mask splits."""
-    return (2.0 * LABEL_FILL_RADIUS_VOXELS + 1.0) * float(spacing_mm)
+    return (2.0 * float(fill_radius_voxels) + 1.0) * float(spacing_mm)
 
 
 def compound_lobes(
@@ -327,10 +351,12 @@ def compound_lobes(
     else:
         calib = np.asarray(image_to_probe, dtype=float)
     settings = lobe_settings(spacing_mm, pixel_rejection)
-    bmodes, masks, gaps = [], [], []
+    bmodes, masks, gaps, reaches = [], [], [], []
     for sw in sweeps:
         require_lobe_frames(sw.side, sw.masks.shape[0])
         gaps.append(largest_frame_gap_mm(sw.X_NP_mm, calib, sw.masks.shape[1:]))
+        radius = label_fill_radius_voxels(gaps[-1], spacing_mm)
+        reaches.append(fill_reach_mm(spacing_mm, radius))
         if bmode and sw.images is None:
             raise RsvError(
                 f"the {sw.side} sweep was read without images: compound it with bmode=False, or "
@@ -358,7 +384,7 @@ def compound_lobes(
                 grid,
                 settings,
                 method="majority",
-                fill_radius_voxels=LABEL_FILL_RADIUS_VOXELS,
+                fill_radius_voxels=radius,
                 memory_budget_bytes=memory_budget_bytes,
                 lattice_offset=lo,
             )
@@ -372,5 +398,5 @@ def compound_lobes(
         frames=[sw.masks.shape[0] for sw in sweeps],
         dropped_frames=[sw.dropped for sw in sweeps],
         largest_gap_mm=gaps,
-        spacing_mm=spacing_mm,
+        fill_reach_mm=reaches,
     )

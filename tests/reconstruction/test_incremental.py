@@ -156,7 +156,7 @@ def assert_same_volumes(a, b) -> None:
     assert a.lobe_ml == b.lobe_ml and a.volume_ml == b.volume_ml
     assert a.dropped_ml == b.dropped_ml
     assert a.largest_gap_mm == b.largest_gap_mm and a.fill_reach_mm == b.fill_reach_mm
-    assert len(a.largest_gap_mm) == len(a.sides) and a.fill_reach_mm > 0
+    assert len(a.largest_gap_mm) == len(a.fill_reach_mm) == len(a.sides)
 
 
 @pytest.fixture(scope="module")

@@ -126,32 +126,81 @@ def test_sweeps_read_without_images_compound_the_same_masks(recording, tmp_path)
     assert not (tmp_path / "sweeps").exists()
 
 
-@pytest.mark.parametrize("beyond", [False, True])
-def test_a_gap_between_frames_wider_than_the_fill_reach_splits_the_lobe(beyond):
-    """The reach ``fill_reach_mm`` claims, against a sweep of a box-shaped lobe with one gap:
-    within it the lobe's mask is one body, past it the largest-body rule drops a slab."""
-    from rsv_drake.reconstruction.lobes import LobeSweep, compound_lobes, fill_reach_mm
+def _box_sweep(z: np.ndarray):
+    """A box-shaped lobe (3 x 3 mm) swept along z: in the frames 1 mm or more from either end
+    (the sweep runs past the lobe's poles, as the scan's does)."""
+    from rsv_drake.reconstruction.lobes import LobeSweep
 
-    spacing = 0.3
-    reach = fill_reach_mm(spacing)
-    # past the reach by more than a voxel: split whatever the lattice's phase
-    gap = reach + spacing + 0.1 if beyond else reach - 0.1
-    z = np.concatenate([np.arange(0.0, 6.0, 0.2), 6.0 - 0.2 + gap + np.arange(0.0, 4.0, 0.2)])
-    h, w = 60, 60
-    mask = np.zeros((h, w), np.uint8)
-    mask[15:45, 15:45] = 1
+    box = np.zeros((60, 60), np.uint8)
+    box[15:45, 15:45] = 1
+    inside = (z >= z[0] + 1.0 - 1e-9) & (z <= z[-1] - 1.0 + 1e-9)
+    masks = np.where(inside[:, None, None], box[None], 0).astype(np.uint8)
     poses = np.repeat(np.eye(4)[None], z.size, axis=0)
     poses[:, 2, 3] = z
-    sweep = LobeSweep(
-        lobe=0,
-        side="right",
-        times=np.arange(z.size) / 30.0,
-        images=None,
-        masks=np.repeat(mask[None], z.size, axis=0),
-        X_NP_mm=poses,
+    return LobeSweep(0, "right", np.arange(z.size) / 30.0, None, masks, poses)
+
+
+def _with_gap(gap_mm: float) -> np.ndarray:
+    return np.concatenate([np.arange(0.0, 6.0, 0.2), 5.8 + gap_mm + np.arange(0.0, 4.0, 0.2)])
+
+
+CALIB = np.diag([0.1, 0.1, 1.0, 1.0])  # pixel (u, v, 0) -> the probe's x, y (mm)
+
+
+def test_the_fill_radius_is_the_least_that_bridges_the_largest_gap():
+    from rsv_drake.reconstruction.lobes import (
+        LABEL_FILL_RADIUS_VOXELS,
+        MAX_BRIDGED_GAP_MM,
+        fill_reach_mm,
+        label_fill_radius_voxels,
     )
-    calib = np.diag([0.1, 0.1, 1.0, 1.0])  # pixel (u, v, 0) -> the probe's x, y (mm)
-    vols = compound_lobes([sweep], None, image_to_probe=calib, spacing_mm=spacing, bmode=False)
-    assert vols.largest_gap_mm[0] == pytest.approx(gap, abs=1e-9)
-    assert vols.fill_reach_mm == pytest.approx(reach)
-    assert (vols.dropped_ml[0] > 0.0) == beyond
+
+    for spacing in (0.2, 0.3, 0.5):
+        assert label_fill_radius_voxels(0.5, spacing) == LABEL_FILL_RADIUS_VOXELS
+        for gap in np.linspace(fill_reach_mm(spacing), MAX_BRIDGED_GAP_MM, 23):
+            r = label_fill_radius_voxels(gap, spacing)
+            assert fill_reach_mm(spacing, r) >= gap - 1e-9
+            if r > LABEL_FILL_RADIUS_VOXELS:
+                assert fill_reach_mm(spacing, r - 1) < gap
+        # a wider gap is a missing part: not bridged, nor grown into
+        assert label_fill_radius_voxels(1.01 * MAX_BRIDGED_GAP_MM, spacing) == (
+            LABEL_FILL_RADIUS_VOXELS
+        )
+
+
+@pytest.mark.parametrize("gap_mm", [0.4, 1.9, 2.9, 6.0])
+def test_gaps_between_frames_are_bridged_up_to_the_limit(gap_mm):
+    """Against the same box swept without a gap (its voxelised cross-section times its length):
+    a gap up to MAX_BRIDGED_GAP_MM is filled (one body, the gapless sweep's volume within a
+    voxel layer), a wider one is not (the largest-body rule keeps the longer part). At the
+    default radius (a 1.5 mm reach at 0.3 mm voxels) the 1.9 and 2.9 mm gaps split the mask."""
+    from rsv_drake.reconstruction.lobes import MAX_BRIDGED_GAP_MM, compound_lobes
+
+    spacing = 0.3
+
+    def compound(z):
+        return compound_lobes(
+            [_box_sweep(z)], None, image_to_probe=CALIB, spacing_mm=spacing, bmode=False
+        )
+
+    z = _with_gap(gap_mm)
+    vols = compound(z)
+    assert vols.largest_gap_mm[0] == pytest.approx(gap_mm, abs=1e-9)
+    layer_ml = 9.0 * spacing * 1e-3  # one voxel layer of the cross-section
+    if gap_mm <= MAX_BRIDGED_GAP_MM:
+        gapless = compound(np.arange(0.0, z[-1] + 1e-9, 0.2))  # the same lobe length
+        assert gapless.lobe_ml[0] == pytest.approx(9.0 * (z[-1] - 2.0) * 1e-3, abs=2 * layer_ml)
+        assert vols.fill_reach_mm[0] >= gap_mm
+        assert vols.dropped_ml[0] == 0.0
+        assert vols.lobe_ml[0] == pytest.approx(gapless.lobe_ml[0], abs=layer_ml)
+    else:
+        sweep = _box_sweep(z)
+        first = np.flatnonzero(z < 6.0)  # the part before the gap, on its own
+        sweep.masks, sweep.X_NP_mm = sweep.masks[first], sweep.X_NP_mm[first]
+        sweep.times = sweep.times[first]
+        longer = compound_lobes(
+            [sweep], None, image_to_probe=CALIB, spacing_mm=spacing, bmode=False
+        )
+        assert vols.fill_reach_mm[0] < gap_mm
+        assert vols.dropped_ml[0] > 0.0
+        assert vols.lobe_ml[0] == pytest.approx(longer.lobe_ml[0], abs=layer_ml)

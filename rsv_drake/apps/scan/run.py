@@ -75,7 +75,7 @@ class LobeResult:
     # 1, or 3 when the lobe was wider than the image (two extra sweeps, one to each side)
     sweeps: int = 1
     # the largest gap between consecutive frames compounded (mm) and what the hole filling
-    # bridges: a wider gap splits the lobe's mask (frames not segmented in time)
+    # bridged (widened for gaps up to 5 mm): a wider gap splits the lobe's mask
     largest_gap_mm: float | None = None
     fill_reach_mm: float | None = None
 
@@ -442,7 +442,7 @@ def _add_volumes(result: ScanResult, scan, context, lobes, only: list[int] | Non
                 dropped_frames=dict(vols.dropped_frames[i]),
                 midline_ml=vols.midline_ml.get(side),
                 largest_gap_mm=vols.largest_gap_mm[i] if vols.largest_gap_mm else None,
-                fill_reach_mm=vols.fill_reach_mm,
+                fill_reach_mm=vols.fill_reach_mm[i] if vols.fill_reach_mm else None,
             )
         )
     if only is not None and len(lobes) < len(scenario.scan.lobes):
