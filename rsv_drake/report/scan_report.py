@@ -251,13 +251,23 @@ LOBE_COLUMNS = (
     "on its side of the midline (ml)",
     "dropped apart from the lobe (ml)",
     "frames",
+    "largest gap between frames / bridged (mm)",
     "sweep file",
 )
 
 
+def _gap_cell(lobe: dict) -> str:
+    gap, reach = lobe.get("largest_frame_gap_mm"), lobe.get("gap_bridged_mm")
+    if gap is None or reach is None:
+        return "-"
+    flag = " (wider: may read low)" if gap > reach else ""
+    return f"{gap:.2f} / {reach:.1f}{flag}"
+
+
 def _lobe_rows(report: dict) -> list[list]:
     """Per-lobe table cells: volume, the thyroid on its side of the midline, the detached bodies
-    cut from its mask, frames, sweep."""
+    cut from its mask, frames, the largest gap between them against what the compounding
+    bridged, sweep."""
     return [
         [
             lobe["side"],
@@ -265,6 +275,7 @@ def _lobe_rows(report: dict) -> list[list]:
             "-" if lobe.get("midline_ml") is None else f"{lobe['midline_ml']:.2f}",
             f"{lobe.get('dropped_ml', 0.0):.2f}",
             lobe["frames"],
+            _gap_cell(lobe),
             lobe.get("sweep_file", "-"),
         ]
         for lobe in report.get("lobes", [])

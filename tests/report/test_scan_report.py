@@ -78,8 +78,18 @@ def test_markdown_has_headline_numbers(tmp_path):
                 "midline_ml": 14.5,
                 "frames": 300,
                 "dropped_ml": 0.25,
+                "largest_frame_gap_mm": 0.42,
+                "gap_bridged_mm": 1.5,
                 "sweep_file": "r.igs.mha",
-            }
+            },
+            {
+                "side": "left",
+                "volume_ml": 11.0,
+                "frames": 120,
+                "dropped_ml": 0.0,
+                "largest_frame_gap_mm": 6.2,
+                "gap_bridged_mm": 1.5,
+            },
         ],
         "events": [{"t": 1.0, "kind": "first_end", "lobe": 0}],
         "activity_mbq": None,
@@ -88,7 +98,8 @@ def test_markdown_has_headline_numbers(tmp_path):
     assert (
         "**29.80 ml**" in text
         and "error -0.67 %" in text
-        and "| right | 14.90 | 14.50 | 0.25 | 300 |" in text
+        and "| right | 14.90 | 14.50 | 0.25 | 300 | 0.42 / 1.5 |" in text
+        and "| left | 11.00 | - | 0.00 | 120 | 6.20 / 1.5 (wider: may read low) |" in text
     )
 
 
