@@ -165,6 +165,9 @@ def _run_scan_job(job: dict) -> tuple[dict, dict]:
         "completed": bool(result.completed),
         "frames": int(lobe.frames),
         "dropped_frames": lobe.dropped_frames,
+        # the sweep's largest gap between frames and what the compounding bridged (mm)
+        "largest_frame_gap_mm": lobe.largest_gap_mm,
+        "gap_bridged_mm": lobe.fill_reach_mm,
         "ends_found": list(result.ends_found),
         "event_counts": kinds,
         "placement_W": np.asarray(result.placements_W[0]).tolist(),
