@@ -37,15 +37,13 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.reconstruction.grid import Grid, Volume, check_memory
-from rsv_drake.reconstruction.lattice import largest_frame_gap_mm
 from rsv_drake.reconstruction.lobes import (
     LOBE_SIDES,
     ScanVolumes,
-    fill_reach_mm,
     finish_scan,
-    label_fill_radius_voxels,
     lobe_settings,
     require_lobe_frames,
+    sweep_fill,
 )
 
 # a two-label vote (0 background, 1 thyroid): rows of the counts by label value
@@ -467,10 +465,11 @@ class IncrementalCompounder:
         for lobe in chosen:
             acc = self._lobes[lobe]
             require_lobe_frames(acc.side, acc.frames)
-            gaps.append(largest_frame_gap_mm(np.array(acc.poses), self._calib, acc.shape_hw))
-            spacing = float(self._settings.spacing_mm[0])
-            radius = label_fill_radius_voxels(gaps[-1], spacing)
-            reaches.append(fill_reach_mm(spacing, radius))
+            gap, radius, reach = sweep_fill(
+                np.array(acc.poses), self._calib, acc.shape_hw, self._settings.spacing_mm[0]
+            )
+            gaps.append(gap)
+            reaches.append(reach)
             bmode, mask = acc.finish(radius)
             if bmode is not None:
                 bmodes.append(bmode)

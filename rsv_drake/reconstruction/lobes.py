@@ -31,14 +31,13 @@ import numpy as np
 
 from rsv_drake.errors import RsvError
 from rsv_drake.imaging.probe import ProbeConfig
+from rsv_drake.reconstruction.sweep import LABEL_FILL_RADIUS_VOXELS
 from rsv_drake.recording.sweep_log import SweepLog
 
 if TYPE_CHECKING:
     from rsv_drake.reconstruction.plus_config import ReconstructionSettings
 
 LOBE_SIDES = {0: "right", 1: "left"}
-# compounded lobe masks: voxels no pixel hit take the nearest hit voxel's label within this
-LABEL_FILL_RADIUS_VOXELS = 2.0
 
 
 def image_to_probe_mm(config: ProbeConfig) -> np.ndarray:
@@ -307,6 +306,22 @@ def label_fill_radius_voxels(largest_gap_mm: float, spacing_mm: float) -> float:
     return max(LABEL_FILL_RADIUS_VOXELS, float(need))
 
 
+def sweep_fill(
+    X_NP_mm: np.ndarray,
+    image_to_probe_mm: np.ndarray,
+    image_shape_hw: tuple[int, int],
+    spacing_mm: float,
+) -> tuple[float, float, float]:
+    """A lobe sweep's largest gap between frames (mm), the fill radius that bridges it
+    (voxels) and the widest gap that radius bridges (mm): the one rule the offline and the
+    online compounding share."""
+    from rsv_drake.reconstruction.lattice import largest_frame_gap_mm
+
+    gap = largest_frame_gap_mm(X_NP_mm, image_to_probe_mm, image_shape_hw)
+    radius = label_fill_radius_voxels(gap, spacing_mm)
+    return gap, radius, fill_reach_mm(spacing_mm, radius)
+
+
 def fill_reach_mm(spacing_mm: float, fill_radius_voxels: float = LABEL_FILL_RADIUS_VOXELS) -> float:
     """The widest gap between two frames that the label hole filling always closes (mm).
 
@@ -337,12 +352,7 @@ def compound_lobes(
     (:func:`image_to_probe_mm`); ``image_to_probe`` given instead overrides it.
     """
     from rsv_drake.reconstruction import reconstruct, reconstruct_labels
-    from rsv_drake.reconstruction.lattice import (
-        largest_frame_gap_mm,
-        lattice_box,
-        lattice_grid,
-        pixel_to_lattice,
-    )
+    from rsv_drake.reconstruction.lattice import lattice_box, lattice_grid, pixel_to_lattice
 
     if image_to_probe is None:
         if config is None:
@@ -354,9 +364,9 @@ def compound_lobes(
     bmodes, masks, gaps, reaches = [], [], [], []
     for sw in sweeps:
         require_lobe_frames(sw.side, sw.masks.shape[0])
-        gaps.append(largest_frame_gap_mm(sw.X_NP_mm, calib, sw.masks.shape[1:]))
-        radius = label_fill_radius_voxels(gaps[-1], spacing_mm)
-        reaches.append(fill_reach_mm(spacing_mm, radius))
+        gap, radius, reach = sweep_fill(sw.X_NP_mm, calib, sw.masks.shape[1:], spacing_mm)
+        gaps.append(gap)
+        reaches.append(reach)
         if bmode and sw.images is None:
             raise RsvError(
                 f"the {sw.side} sweep was read without images: compound it with bmode=False, or "

@@ -256,11 +256,18 @@ LOBE_COLUMNS = (
 )
 
 
+def gap_not_bridged(lobe: dict) -> bool:
+    """Whether a report's lobe entry has a gap between frames wider than its compounding
+    bridged (its volume may read low)."""
+    gap, reach = lobe.get("largest_frame_gap_mm"), lobe.get("gap_bridged_mm")
+    return gap is not None and reach is not None and gap > reach
+
+
 def _gap_cell(lobe: dict) -> str:
     gap, reach = lobe.get("largest_frame_gap_mm"), lobe.get("gap_bridged_mm")
     if gap is None or reach is None:
         return "-"
-    flag = " (wider: may read low)" if gap > reach else ""
+    flag = " (wider: may read low)" if gap_not_bridged(lobe) else ""
     return f"{gap:.2f} / {reach:.1f}{flag}"
 
 

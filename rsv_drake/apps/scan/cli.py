@@ -249,6 +249,8 @@ def _meshcat(args):
 
 
 def _print_summary(report: dict, out: str) -> None:
+    from rsv_drake.report.scan_report import gap_not_bridged
+
     what = report["ground_truth_of"]
     print(f"{what} volume: {report['volume_ml']:.2f} ml ({report['backend']})")
     if report.get("isthmus_thickness_mm") is not None and what == "thyroid":
@@ -267,11 +269,11 @@ def _print_summary(report: dict, out: str) -> None:
                 f"  the {lobe['side']} lobe is wider than the image: "
                 f"{lobe['sweeps'] - 1} extra overlapping sweeps, one to each side, compounded in"
             )
-        gap, reach = lobe.get("largest_frame_gap_mm"), lobe.get("gap_bridged_mm")
-        if gap is not None and reach is not None and gap > reach:
+        if gap_not_bridged(lobe):
             print(
-                f"  warning: the {lobe['side']} lobe's frames lie up to {gap:.1f} mm apart, "
-                f"wider than the {reach:.1f} mm the compounding bridges (frames not segmented "
+                f"  warning: the {lobe['side']} lobe's frames lie up to "
+                f"{lobe['largest_frame_gap_mm']:.1f} mm apart, wider than the "
+                f"{lobe['gap_bridged_mm']:.1f} mm the compounding bridges (frames not segmented "
                 "in time): its volume may read low; a slower sweep (guidance.speed_m_per_s) "
                 "closes them"
             )
